@@ -1,0 +1,33 @@
+"""Physical ranges shared by every stage: what a posture may be, what the sensors can read.
+
+A posture (antigen or antibody) is a (5, 2) float array: one row per finger in FINGERS order,
+column 0 the flex angle in degrees (mean of the finger's coupled joints), column 1 the
+fingertip force in newtons. A batch of postures is (N, 5, 2).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+FINGERS = ("thumb", "index", "middle", "ring", "little")
+N_FINGERS = 5
+ANGLE = 0
+FORCE = 1
+
+ANGLE_MIN_DEG = 0.0
+ANGLE_MAX_DEG = 90.0
+FORCE_MIN_N = 0.0
+FORCE_MAX_N = 20.0
+
+# Per-finger force past which the object counts as damaged (chapter section 7); the thumb
+# opposes four fingers and is allowed more.
+DAMAGE_FORCE_N = np.array([9.0, 6.0, 6.0, 6.0, 6.0])
+
+POSTURE_SHAPE = (N_FINGERS, 2)
+LOWER = np.array([[ANGLE_MIN_DEG, FORCE_MIN_N]] * N_FINGERS)
+UPPER = np.array([[ANGLE_MAX_DEG, FORCE_MAX_N]] * N_FINGERS)
+
+
+def clamp(postures: np.ndarray) -> np.ndarray:
+    """Clamp postures of shape (..., 5, 2) to the servo and force ranges."""
+    return np.clip(postures, LOWER, UPPER)
