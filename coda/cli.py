@@ -1,0 +1,153 @@
+"""The `coda` command: the product's surface (DESIGN §5). Subcommands live in cli_*.py."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+from shared.bus import BusError, add_bus_args, config_from_args
+
+
+def _teach(args: argparse.Namespace) -> int:
+    from coda.client import Client, ClientError, outcome_view
+    from services.glove.recording import RecordingError, extract
+    from shared.objects import ObjectSpecError, parse_object_spec
+
+    try:
+        ex = extract(args.demo)
+        spec = args.object or ex.object
+        if not spec:
+            raise ObjectSpecError(f"{args.demo} names no object; pass --object SPEC")
+        spec = str(parse_object_spec(spec))
+    except (RecordingError, ObjectSpecError) as exc:
+        print(f"coda teach: {exc}", file=sys.stderr)
+        return 2
+    progress = sys.stderr if args.json else sys.stdout
+
+    def on_event(kind: str, msg: dict) -> None:
+        if kind == "antigen":
+            line = f"glove     antigen {msg['antigen_id']} published"
+        elif kind == "recall":
+            line = (f"memory    recalled class {msg['class_id']} (affinity {msg['affinity']:.2f})"
+                    if msg["hit"] else f"memory    new class {msg['class_id']}")
+        elif kind == "antibodies":
+            line = f"cloner    {len(msg['antibodies'])} antibodies cloned"
+        elif kind == "repertoire":
+            line = (f"evaluator repertoire of {len(msg['antibodies'])}, "
+                    f"{100 * msg['success_rate']:.0f}% pass the trial, {msg['trials_used']} trials, "
+                    f"{msg['generations']} generation(s)")
+        else:
+            line = (f"trainer   {msg['response']} response: grasp "
+                    f"{'succeeded' if msg['success'] else 'failed'} ({msg['latency_s']:.3f} s)")
+        print(line, file=progress, flush=True)
+
+    try:
+        with Client(config_from_args(args)) as client:
+            msg = client.teach(ex.antigen, spec, timeout=args.timeout, on_event=on_event,
+                               person=ex.person, source=os.path.basename(args.demo))
+    except (BusError, ClientError) as exc:
+        print(f"coda teach: {exc}", file=sys.stderr)
+        return 1
+    view = outcome_view(msg)
+    if args.json:
+        print(json.dumps(view, indent=2))
+    else:
+        best = view.get("best", {})
+        print(f"response {view['response']}  success {view['success']}  class {view['class_id']}  "
+              f"latency {view['latency_s']:.3f} s  repertoire {view['repertoire_size']} "
+              f"({100 * view['repertoire_success_rate']:.0f}% pass)")
+        if best:
+            print("best angles " + ", ".join(f"{a:.1f}" for a in best["angles_deg"]) +
+                  " deg; forces " + ", ".join(f"{f:.2f}" for f in best["forces_n"]) + " N")
+    return 0 if msg["success"] else 1
+
+
+def _query(args: argparse.Namespace) -> int:
+    from coda.client import Client, ClientError
+    from shared.codec import to_jsonable
+
+    try:
+        with Client(config_from_args(args)) as client:
+            selector = args.selector
+            if not selector.startswith(client.keys.prefix + "/"):
+                selector = f"{client.keys.prefix}/{selector}"
+            replies = client.query(selector, timeout=args.timeout)
+    except (BusError, ClientError) as exc:
+        print(f"coda query: {exc}", file=sys.stderr)
+        return 1
+    replies = to_jsonable(replies)
+    if args.json:
+        print(json.dumps(replies, indent=2))
+    else:
+        for r in replies:
+            print(f"{r['key'] or '(error)'}: {json.dumps(r['value'])}")
+    return 0 if all(r["ok"] for r in replies) else 1
+
+
+def _up(args: argparse.Namespace) -> int:
+    from coda.launcher import up
+
+    return up(args)
+
+
+def _router(args: argparse.Namespace) -> int:
+    from coda.launcher import router
+
+    return router(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from coda import cli_glove, cli_sim
+
+    parser = argparse.ArgumentParser(prog="coda", description="CODA one-shot grasp learning")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("up", help="start the router and the six services locally")
+    p.add_argument("--prefix", default=os.environ.get("CODA_PREFIX", "coda"))
+    p.add_argument("--listen", default=os.environ.get("CODA_LISTEN", "tcp/127.0.0.1:7447"))
+    p.add_argument("--data-dir", default=os.environ.get("CODA_DATA_DIR", ".coda"))
+    p.add_argument("--hands", type=int, default=1)
+    p.add_argument("--evaluators", type=int, default=1)
+    p.add_argument("--ready-timeout", type=float, default=60.0)
+    p.add_argument("--no-router", action="store_true", help="use a router that is already running")
+    p.set_defaults(func=_up)
+
+    p = sub.add_parser("router", help="run a Zenoh router (a Python session in router mode)")
+    p.add_argument("--listen", default=os.environ.get("CODA_LISTEN", "tcp/127.0.0.1:7447"))
+    p.add_argument("--connect", action="append", help="other routers to connect to")
+    p.add_argument("--prefix", default=os.environ.get("CODA_PREFIX", "coda"))
+    p.set_defaults(func=_router)
+
+    p = sub.add_parser("teach", help="teach one demonstration to a running system")
+    p.add_argument("demo", metavar="DEMO", help="JSON antigen, or CSV/JSONL glove recording")
+    p.add_argument("--object", metavar="SPEC", help="object spec (default: the one in DEMO)")
+    p.add_argument("--timeout", type=float, default=180.0)
+    p.add_argument("--json", action="store_true")
+    add_bus_args(p)
+    p.set_defaults(func=_teach)
+
+    p = sub.add_parser("query", help="a Zenoh get on a running system; replies as JSON")
+    p.add_argument("selector", metavar="SELECTOR", help="e.g. memory/classes or coda/memory/stats")
+    p.add_argument("--timeout", type=float, default=5.0)
+    p.add_argument("--json", action="store_true")
+    add_bus_args(p)
+    p.set_defaults(func=_query)
+
+    cli_sim.register(sub)
+    cli_glove.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    code = args.func(args)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
+if __name__ == "__main__":
+    main()

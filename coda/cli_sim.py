@@ -1,0 +1,143 @@
+"""`coda sim`: run one grasp trial or render a grasp snapshot on the hand simulator, no bus."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import numpy as np
+
+from shared.objects import ObjectSpecError, parse_object_spec
+from shared.ranges import FINGERS, N_FINGERS
+
+DEFAULT_OBJECT = "cube:0.05"
+
+
+class PostureError(ValueError):
+    """Posture text that is not A1,..,A5[:F1,..,F5]."""
+
+
+def parse_posture(text: str) -> np.ndarray:
+    """'A1,..,A5' -> (5,) angles; 'A1,..,A5:F1,..,F5' -> (5, 2) [angle, force]."""
+    parts = text.strip().split(":")
+    if len(parts) > 2:
+        raise PostureError(f"posture {text!r}: expected A1,..,A5[:F1,..,F5] (one ':' at most)")
+    rows = []
+    for part, what in zip(parts, ("angles", "forces")):
+        items = [s.strip() for s in part.split(",")]
+        if len(items) != N_FINGERS:
+            raise PostureError(
+                f"posture {text!r}: {what} need {N_FINGERS} comma-separated numbers "
+                f"({', '.join(FINGERS)}), got {len(items)}"
+            )
+        try:
+            values = [float(s) for s in items]
+        except ValueError:
+            raise PostureError(f"posture {text!r}: {what} must be numbers") from None
+        if not all(np.isfinite(values)):
+            raise PostureError(f"posture {text!r}: {what} must be finite")
+        rows.append(values)
+    if len(rows) == 1:
+        return np.array(rows[0])
+    return np.column_stack(rows)
+
+
+def _inputs(args) -> tuple:
+    try:
+        spec = parse_object_spec(args.object)
+        posture = parse_posture(args.posture)
+    except (ObjectSpecError, PostureError) as exc:
+        print(f"coda sim {args.sim_command}: {exc}", file=sys.stderr)
+        return None
+    return spec, posture
+
+
+def _table(result: dict) -> str:
+    head = (
+        f"object {result['object']}  seed {result['seed']}  "
+        f"success {'yes' if result['success'] else 'no'}  "
+        f"damage {'YES' if result['damage'] else 'no'}"
+    )
+    motion = (
+        f"lift {result['lift_m']:.3f} m  slip {result['slip_m']:.3f} m  "
+        f"palm {result['palm_force_n']:.2f} N"
+    )
+    lines = [head, motion, f"{'finger':8s} {'flex deg':>9s} {'fsr N':>7s} {'peak N':>7s}"]
+    for i, name in enumerate(FINGERS):
+        lines.append(
+            f"{name:8s} {result['flex_deg'][i]:9.1f} {result['fsr_n'][i]:7.2f} "
+            f"{result['peak_force_n'][i]:7.2f}"
+        )
+    return "\n".join(lines)
+
+
+def run_trial(args) -> int:
+    """One grasp trial; prints the TrialResult as JSON or a short table."""
+    inputs = _inputs(args)
+    if inputs is None:
+        return 2
+    from services.hand.sim import HandSim
+
+    spec, posture = inputs
+    try:
+        with HandSim() as sim:
+            result = sim.trial(spec, posture, seed=args.seed, jitter_m=args.jitter).to_dict()
+    except ObjectSpecError as exc:
+        print(f"coda sim trial: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(result) if args.json else _table(result))
+    return 0
+
+
+def run_snapshot(args) -> int:
+    """Render the closed grasp (or the lifted one) to a PNG."""
+    inputs = _inputs(args)
+    if inputs is None:
+        return 2
+    from services.hand.snapshot import snapshot
+
+    spec, posture = inputs
+    try:
+        path = snapshot(spec, posture, args.png, seed=args.seed, lifted=args.lifted, view=args.view)
+    except ObjectSpecError as exc:
+        print(f"coda sim snapshot: {exc}", file=sys.stderr)
+        return 2
+    print(path)
+    return 0
+
+
+def register(subparsers) -> None:
+    """Add `sim trial` and `sim snapshot` to the top-level `coda` parser."""
+    sim = subparsers.add_parser("sim", help="hand simulator: one grasp trial or a snapshot")
+    sub = sim.add_subparsers(dest="sim_command", required=True)
+    posture_help = "A1,..,A5[:F1,..,F5] flex degrees (thumb..little), optional force limits N"
+
+    trial = sub.add_parser("trial", help="run one grasp trial and print the result")
+    trial.add_argument("--object", default=DEFAULT_OBJECT, help="object SPEC, e.g. cube:0.05")
+    trial.add_argument("--posture", required=True, help=posture_help)
+    trial.add_argument("--seed", type=int, default=0, help="placement jitter seed")
+    trial.add_argument("--jitter", type=float, default=0.005, help="placement jitter, metres")
+    trial.add_argument("--json", action="store_true", help="print the result as JSON")
+    trial.set_defaults(func=run_trial)
+
+    snap = sub.add_parser("snapshot", help="render a grasp to a PNG (headless TinyRenderer)")
+    snap.add_argument("--object", default=DEFAULT_OBJECT, help="object SPEC, e.g. cube:0.05")
+    snap.add_argument("--posture", required=True, help=posture_help)
+    snap.add_argument("--seed", type=int, default=0, help="placement jitter seed")
+    snap.add_argument("--png", required=True, help="output PNG file")
+    snap.add_argument("--lifted", action="store_true", help="render after the lift test")
+    snap.add_argument("--view", choices=("side", "front", "below"), default="side")
+    snap.set_defaults(func=run_snapshot)
+
+
+def main(argv=None) -> int:
+    """Stand-alone entry for manual testing: `python -m coda.cli_sim sim trial ...`."""
+    parser = argparse.ArgumentParser(prog="coda")
+    register(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

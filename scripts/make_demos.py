@@ -1,0 +1,106 @@
+"""Regenerate the shipped demonstrations in data/demos/ from the synthetic teacher.
+
+Deterministic: the same code writes byte-identical files. Usage:
+    .venv/bin/python scripts/make_demos.py [--out data/demos]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from services.glove.recording import extract
+from services.glove.teacher import Person, demonstrate, write_csv
+from shared.ranges import FINGERS
+
+OBJECTS = ("cube:0.05", "hexprism:0.028x0.05", "sphere:0.027", "cylinder:0.025x0.06")
+PEOPLE = (1, 2, 3)
+ANTIGEN_PERSON = 1  # whose demonstration becomes the object's JSON antigen
+
+
+def demo_seed(obj_index: int, person: int) -> int:
+    return 100 * (obj_index + 1) + person
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default=str(Path(__file__).resolve().parent.parent / "data/demos"))
+    out = Path(parser.parse_args(argv).out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    antigens = []
+    for i, spec in enumerate(OBJECTS):
+        shape = spec.split(":", 1)[0]
+        for k in PEOPLE:
+            person = Person.from_seed(k)
+            recording = demonstrate(spec, person, seed=demo_seed(i, k))
+            path = out / f"{shape}-p{k}.csv"
+            write_csv(recording, path)
+            ex = extract(path)
+            rows.append((path.name, spec, person, recording, ex))
+            if k == ANTIGEN_PERSON:
+                antigen = {
+                    "angles_deg": [round(float(a), 2) for a in ex.antigen[:, 0]],
+                    "forces_n": [round(float(f), 3) for f in ex.antigen[:, 1]],
+                    "object": spec,
+                    "glove": ex.glove,
+                    "person": ex.person,
+                    "source": path.name,
+                }
+                json_path = out / f"{shape}.json"
+                json_path.write_text(json.dumps(antigen, indent=2) + "\n", encoding="utf-8")
+                antigens.append((json_path.name, antigen))
+    (out / "README.md").write_text(_readme(rows, antigens), encoding="utf-8")
+    for name, *_ in rows:
+        print(out / name)
+    return 0
+
+
+def _readme(rows, antigens) -> str:
+    lines = [
+        "# Shipped demonstrations",
+        "",
+        "Synthetic human demonstrations from `services/glove/teacher.py`, written by",
+        "`scripts/make_demos.py` (deterministic: rerunning it gives identical files). Each CSV",
+        "is one grasp (reach, close, hold, maybe release) recorded by a seeded person wearing",
+        "their own, imperfectly calibrated glove; its first line `# object: SPEC` names the",
+        "object. `coda glove extract FILE` prints the antigen: the mean of the stable window.",
+        "Each JSON file is the antigen of that object's `p1` recording, ready for `coda teach`.",
+        "",
+        "## Recordings",
+        "",
+        "| file | object | person | rate | frames | stable window (s) | "
+        + " | ".join(f"{f} deg/N" for f in FINGERS)
+        + " |",
+        "|---|---|---|---|---|---|" + "---|" * len(FINGERS),
+    ]
+    for name, spec, person, recording, ex in rows:
+        w = ex.window
+        cells = [f"{a:.1f} / {f:.2f}" for a, f in ex.antigen]
+        lines.append(
+            f"| `{name}` | `{spec}` | {person.name} | {person.rate_hz:g} Hz | {ex.frames} | "
+            f"{w.start_s:.2f}..{w.end_s:.2f} | " + " | ".join(cells) + " |"
+        )
+    lines += [
+        "",
+        "## JSON antigens",
+        "",
+        "| file | object | angles_deg | forces_n |",
+        "|---|---|---|---|",
+    ]
+    for name, antigen in antigens:
+        angles = ", ".join(f"{a:g}" for a in antigen["angles_deg"])
+        forces = ", ".join(f"{f:g}" for f in antigen["forces_n"])
+        lines.append(f"| `{name}` | `{antigen['object']}` | {angles} | {forces} |")
+    lines += [
+        "",
+        "People (seeds 1..3) differ in hand size, habits, grip, tremor, drift, sample rate and",
+        "their glove's per-finger calibration gain and offset; see `docs/glove.md`.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,3 @@
+from services.cloner.service import main
+
+main()

@@ -1,0 +1,59 @@
+"""Cloner service: on a recall miss, clone N antibodies from the antigen (appendix line 15).
+
+One batch array per antigen goes out on `antibodies/<antigen>`. Stateless, so several cloners
+may run; the seed is derived from the antigen id so that every cloner produces the same batch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+import zlib
+
+import numpy as np
+
+from services.cloner.cloning import CloneConfig, clone
+from shared import schemas
+from shared.runner import Service, run_service
+
+log = logging.getLogger("coda")
+
+
+def add_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--clones", type=int, default=500, help="N antibodies per antigen")
+    parser.add_argument("--angle-sigma", type=float, default=CloneConfig.angle_sigma_deg,
+                        help="Gaussian spread of angles, degrees")
+    parser.add_argument("--force-sigma", type=float, default=CloneConfig.force_sigma_n,
+                        help="Gaussian spread of forces, newtons")
+    parser.add_argument("--seed", type=int, default=0, help="base seed, mixed with the antigen id")
+
+
+def antigen_seed(base: int, antigen_id: str) -> int:
+    """A seed that depends only on the base seed and the antigen: reruns repeat exactly."""
+    return (base * 1_000_003 + zlib.crc32(antigen_id.encode())) % (2**31)
+
+
+def build(args: argparse.Namespace, svc: Service):
+    config = CloneConfig(n=args.clones, angle_sigma_deg=args.angle_sigma,
+                         force_sigma_n=args.force_sigma, seed=args.seed)
+
+    def on_recall(msg: dict, key: str) -> None:
+        if msg["hit"]:
+            return  # secondary response: the trainer answers from memory
+        seed = antigen_seed(config.seed, msg["antigen_id"])
+        t0 = time.perf_counter()
+        batch = clone(msg["antigen"], config, np.random.default_rng(seed))
+        dt = time.perf_counter() - t0
+        log.info("antigen %s: cloned %d antibodies in %.1f ms", msg["antigen_id"], len(batch),
+                 dt * 1e3)
+        svc.publish(svc.keys.antibodies(msg["antigen_id"]), schemas.make(
+            "antibodies", antigen_id=msg["antigen_id"], class_id=msg["class_id"],
+            antigen=msg["antigen"], antibodies=batch, t_antigen=msg["t_antigen"],
+            object=msg.get("object"), seed=seed))
+
+    svc.subscribe(svc.keys.recall("*"), "recall", on_recall)
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_service("cloner", "CODA cloner: clonal expansion of antigens", build, add_args, argv)

@@ -1,0 +1,109 @@
+"""Evaluator service: affinity filter, reward, and grasp trials on the live hands -> repertoire.
+
+Adapter around services.evaluator.selection. Several evaluators may run: each batch is owned
+by one of them (services.evaluator.sharing); the others keep it until its repertoire appears,
+and take it over if the owner's liveliness token goes away first.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+
+import numpy as np
+
+from services.evaluator.selection import SelectionConfig, select
+from services.evaluator.sharing import owner
+from shared import handclient, schemas
+from shared.reward import RewardConfig
+from shared.runner import Service, run_service
+
+log = logging.getLogger("coda")
+
+
+def add_args(parser: argparse.ArgumentParser) -> None:
+    d = SelectionConfig()
+    parser.add_argument("--affinity-threshold", type=float, default=d.affinity_threshold)
+    parser.add_argument("--top-k", type=int, default=d.top_k, help="trials per generation")
+    parser.add_argument("--trial-budget", type=int, default=d.trial_budget)
+    parser.add_argument("--generations", type=int, default=d.max_generations)
+    parser.add_argument("--jitter", type=float, default=0.005, help="placement jitter, metres")
+    parser.add_argument("--trial-timeout", type=float, default=120.0)
+
+
+def build(args: argparse.Namespace, svc: Service):
+    config = SelectionConfig(affinity_threshold=args.affinity_threshold, top_k=args.top_k,
+                             trial_budget=args.trial_budget, max_generations=args.generations)
+    reward_cfg = RewardConfig()
+    pending: dict[str, dict] = {}
+    live: set[str] = set()
+
+    def evaluate(msg: dict) -> None:
+        antigen_id = msg["antigen_id"]
+        if not msg.get("object"):
+            raise schemas.MessageError(f"antibodies.object: antigen {antigen_id} names no object, "
+                                       "so no grasp trial can confirm it")
+        counter = [0]
+        t0 = time.perf_counter()
+
+        def run_trials(postures: np.ndarray) -> list[dict]:
+            seeds = msg["seed"] + counter[0] + np.arange(len(postures))
+            counter[0] += len(postures)
+            results = handclient.run_trials(svc.session, svc.keys, msg["object"], postures, seeds,
+                                            args.jitter, args.trial_timeout)
+            ok = sum(r["success"] and not r["damage"] for r in results)
+            log.info("antigen %s: %d trials, %d passed", antigen_id, len(results), ok)
+            return results
+
+        rep = select(msg["antigen"], msg["antibodies"], run_trials, config, reward_cfg,
+                     np.random.default_rng(msg["seed"]))
+        dt = time.perf_counter() - t0
+        log.info("antigen %s: repertoire of %d, success rate %.0f%%, %d generations, %d trials, %.2f s",
+                 antigen_id, len(rep.antibodies), 100 * rep.success_rate, rep.generations,
+                 rep.trials_used, dt)
+        svc.publish(svc.keys.repertoire(antigen_id), schemas.make(
+            "repertoire", antigen_id=antigen_id, class_id=msg["class_id"], antigen=msg["antigen"],
+            t_antigen=msg["t_antigen"], object=msg["object"], antibodies=rep.antibodies,
+            affinity=rep.affinity, expected_reward=rep.expected_reward,
+            trial_success=rep.trial_success, trial_damage=rep.trial_damage,
+            trials=[_plain(r) for r in rep.trial_results], best_index=int(rep.best_index),
+            success_rate=float(rep.success_rate), generations=int(rep.generations),
+            trials_used=int(rep.trials_used),
+            stats={"evaluator": svc.instance, "evaluate_s": dt, "history": rep.history,
+                   "clones": int(len(msg["antibodies"]))}))
+
+    def consider(antigen_id: str) -> None:
+        msg = pending.get(antigen_id)
+        if msg is None or owner(antigen_id, sorted(live | {svc.instance})) != svc.instance:
+            return
+        try:
+            evaluate(msg)
+        finally:
+            pending.pop(antigen_id, None)
+
+    def on_batch(msg: dict, key: str) -> None:
+        pending[msg["antigen_id"]] = msg
+        consider(msg["antigen_id"])
+
+    def on_repertoire(msg: dict, key: str) -> None:
+        pending.pop(msg["antigen_id"], None)
+
+    def on_alive(instance: str, alive: bool) -> None:
+        (live.add if alive else live.discard)(instance)
+        if not alive:
+            for antigen_id in list(pending):
+                consider(antigen_id)
+
+    svc.watch_alive("evaluator", on_alive)
+    svc.subscribe(svc.keys.antibodies("*"), "antibodies", on_batch)
+    svc.subscribe(svc.keys.repertoire("*"), "repertoire", on_repertoire)
+
+
+def _plain(result: dict) -> dict:
+    return {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in result.items()}
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_service("evaluator", "CODA evaluator: affinity, reward and trial selection",
+                       build, add_args, argv)

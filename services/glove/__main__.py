@@ -1,0 +1,3 @@
+from services.glove.service import main
+
+main()

@@ -1,0 +1,3 @@
+from services.hand.service import main
+
+main()

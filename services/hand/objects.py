@@ -1,0 +1,180 @@
+"""Build an `ObjectSpec` (shared/objects.py) as a pybullet body.
+
+Primitive shapes are made from pybullet geometry (the hexagonal prism from its 12 vertices as a
+convex hull); `mesh:` and `urdf:` paths are used as given, else looked up in pybullet_data so its
+real test objects (the duck, the teddy, ...) work by name. A missing or unreadable file is an
+`ObjectSpecError` naming the file, never a pybullet crash later in a trial.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+import pybullet as p
+import pybullet_data
+
+from shared.objects import ObjectSpec, ObjectSpecError, parse_object_spec
+
+OBJECT_RGBA = (0.25, 0.5, 0.9, 1.0)
+
+
+def as_spec(obj: ObjectSpec | str) -> ObjectSpec:
+    """Accept a spec or its text."""
+    return obj if isinstance(obj, ObjectSpec) else parse_object_spec(obj)
+
+
+def resolve_path(spec: ObjectSpec) -> str:
+    """The file a mesh/urdf spec names: as given, else relative to pybullet_data."""
+    path = spec.path or ""
+    candidates = [path]
+    if not os.path.isabs(path):
+        candidates.append(os.path.join(pybullet_data.getDataPath(), path))
+    for candidate in candidates:
+        if os.path.isfile(candidate):
+            if not os.access(candidate, os.R_OK):
+                raise ObjectSpecError(f"object spec {str(spec)!r}: cannot read file {candidate!r}")
+            return candidate
+    raise ObjectSpecError(
+        f"object spec {str(spec)!r}: file {path!r} not found (looked as given and in pybullet_data)"
+    )
+
+
+def hexprism_mesh(circumradius: float, height: float) -> tuple[list, list]:
+    """Vertices and triangle indices of a hexagonal prism centred on the origin.
+
+    Vertices at 30 + 60k degrees put flat faces at +-x, where the thumb and fingers meet it.
+    """
+    ring = [math.radians(30 + 60 * k) for k in range(6)]
+    verts = [
+        [circumradius * math.cos(a), circumradius * math.sin(a), z]
+        for z in (-height / 2, height / 2)
+        for a in ring
+    ]
+    tris = []
+    for k in range(6):
+        a, b = k, (k + 1) % 6
+        tris += [a, b, 6 + b, a, 6 + b, 6 + a]  # side
+    for k in range(1, 5):
+        tris += [0, k + 1, k]  # bottom
+        tris += [6, 6 + k, 6 + k + 1]  # top
+    return verts, tris
+
+
+def _obj_centre(path: str, spec: ObjectSpec) -> list[float]:
+    """Centre of the OBJ's vertex bounds; meshes are often modelled far from their origin."""
+    try:
+        with open(path, encoding="utf-8", errors="replace") as handle:
+            verts = [line.split()[1:4] for line in handle if line.startswith("v ")]
+        pts = np.array(verts, dtype=float)
+    except (OSError, ValueError) as exc:
+        raise ObjectSpecError(
+            f"object spec {str(spec)!r}: cannot read file {path!r}: {exc}"
+        ) from None
+    if pts.ndim != 2 or len(pts) < 4 or pts.shape[1] != 3:
+        raise ObjectSpecError(f"object spec {str(spec)!r}: file {path!r} has no mesh vertices")
+    return ((pts.min(axis=0) + pts.max(axis=0)) / 2).tolist()
+
+
+def _shapes(spec: ObjectSpec, client: int) -> tuple[int, int]:
+    rgba = list(OBJECT_RGBA)
+    if spec.shape == "cube":
+        half = [spec.size[0] / 2] * 3
+        col = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=client)
+        vis = p.createVisualShape(
+            p.GEOM_BOX, halfExtents=half, rgbaColor=rgba, physicsClientId=client
+        )
+    elif spec.shape == "sphere":
+        col = p.createCollisionShape(p.GEOM_SPHERE, radius=spec.size[0], physicsClientId=client)
+        vis = p.createVisualShape(
+            p.GEOM_SPHERE, radius=spec.size[0], rgbaColor=rgba, physicsClientId=client
+        )
+    elif spec.shape == "cylinder":
+        radius, height = spec.size
+        col = p.createCollisionShape(
+            p.GEOM_CYLINDER, radius=radius, height=height, physicsClientId=client
+        )
+        vis = p.createVisualShape(
+            p.GEOM_CYLINDER, radius=radius, length=height, rgbaColor=rgba, physicsClientId=client
+        )
+    elif spec.shape == "hexprism":
+        verts, tris = hexprism_mesh(*spec.size)
+        col = p.createCollisionShape(p.GEOM_MESH, vertices=verts, physicsClientId=client)
+        vis = p.createVisualShape(
+            p.GEOM_MESH, vertices=verts, indices=tris, rgbaColor=rgba, physicsClientId=client
+        )
+    elif spec.shape == "mesh":
+        path = resolve_path(spec)
+        # centre the mesh on the body origin so its mass centre sits mid-shape
+        shift = [-spec.scale * v for v in _obj_centre(path, spec)]
+        scale = [spec.scale] * 3
+        try:
+            col = p.createCollisionShape(
+                p.GEOM_MESH,
+                fileName=path,
+                meshScale=scale,
+                collisionFramePosition=shift,
+                physicsClientId=client,
+            )
+            vis = p.createVisualShape(
+                p.GEOM_MESH,
+                fileName=path,
+                meshScale=scale,
+                visualFramePosition=shift,
+                rgbaColor=rgba,
+                physicsClientId=client,
+            )
+        except p.error as exc:
+            raise ObjectSpecError(f"object spec {str(spec)!r}: cannot load mesh {path!r}: {exc}")
+    else:
+        raise ObjectSpecError(f"object spec {str(spec)!r}: shape {spec.shape!r} is not a primitive")
+    if col < 0:
+        raise ObjectSpecError(f"object spec {str(spec)!r}: pybullet could not build the shape")
+    return col, vis
+
+
+def load_object(
+    spec: ObjectSpec | str,
+    client: int,
+    friction: float | None = None,
+    rolling_friction: float = 1e-4,
+    spinning_friction: float = 1e-3,
+) -> int:
+    """Create the object's body (at the origin, unplaced) and return its body id."""
+    spec = as_spec(spec)
+    if spec.shape == "urdf":
+        path = resolve_path(spec)
+        try:
+            body = p.loadURDF(path, globalScaling=spec.scale, physicsClientId=client)
+        except p.error as exc:
+            raise ObjectSpecError(
+                f"object spec {str(spec)!r}: cannot load URDF {path!r}: {exc}"
+            ) from None
+        p.changeDynamics(body, -1, mass=spec.mass, physicsClientId=client)
+    else:
+        col, vis = _shapes(spec, client)
+        body = p.createMultiBody(spec.mass, col, vis, physicsClientId=client)
+    lo, hi = (np.array(v) for v in p.getAABB(body, physicsClientId=client))
+    if not np.all(np.isfinite(hi - lo)) or np.min(hi - lo) <= 1e-6:
+        raise ObjectSpecError(f"object spec {str(spec)!r}: the loaded object has no extent")
+    mu = spec.friction if friction is None else friction
+    for link in range(-1, p.getNumJoints(body, physicsClientId=client)):
+        p.changeDynamics(
+            body,
+            link,
+            lateralFriction=mu,
+            rollingFriction=rolling_friction,
+            spinningFriction=spinning_friction,
+            physicsClientId=client,
+        )
+    return body
+
+
+def aabb(body: int, client: int) -> tuple[np.ndarray, np.ndarray]:
+    """Axis-aligned bounds of a whole body (all links)."""
+    lo, hi = (np.array(v) for v in p.getAABB(body, -1, physicsClientId=client))
+    for link in range(p.getNumJoints(body, physicsClientId=client)):
+        llo, lhi = p.getAABB(body, link, physicsClientId=client)
+        lo, hi = np.minimum(lo, llo), np.maximum(hi, lhi)
+    return lo, hi

@@ -1,0 +1,128 @@
+"""Hand simulator service: servo commands in, sensor state out, grasp trials on request.
+
+Two pybullet worlds per process: the live hand that the trainer drives step by step over
+`hand/<id>/cmd` and `hand/<id>/state` (its scene placed and lifted through `hand/<id>/scene`),
+and a trial world that answers batches on `hand/<id>/trial` without disturbing the live one.
+A serial bridge to a real InMoov hand would serve the same keys.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+
+import numpy as np
+import zenoh
+
+from services.hand.sim import HandSim
+from shared import schemas
+from shared.objects import ObjectSpecError, parse_object_spec
+from shared.runner import Service, run_service
+
+log = logging.getLogger("coda")
+
+
+def add_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--rate", type=float, default=20.0, help="state messages per second")
+    parser.add_argument("--settle", type=float, default=0.1,
+                        help="simulated seconds stepped after each command before the state reply")
+
+
+def build(args: argparse.Namespace, svc: Service):
+    hand_id = svc.instance
+    live = HandSim()
+    trials = HandSim()
+    state = {"seq": 0, "cmd_seq": -1, "object": None}
+    keys = svc.keys
+
+    def publish_state() -> None:
+        r = live.read()
+        state["seq"] += 1
+        svc.publish(keys.hand_state(hand_id), schemas.make(
+            "hand_state", hand=hand_id, seq=state["seq"], cmd_seq=state["cmd_seq"], t=time.time(),
+            flex_deg=np.asarray(r.flex_deg, float), fsr_n=np.asarray(r.fsr_n, float),
+            palm_force_n=float(r.palm_force_n), stalled=np.asarray(r.stalled, bool),
+            object=state["object"]), block=False)
+
+    def on_cmd(msg: dict, key: str) -> None:
+        live.command(msg["angles_deg"], msg.get("force_limit_n"), msg.get("wrist_deg", 0.0))
+        live.step(live.params.steps(msg.get("settle_s", args.settle)))
+        state["cmd_seq"] = msg["seq"]
+        publish_state()
+
+    def tick() -> None:
+        live.step(live.params.steps(1.0 / args.rate))
+        publish_state()
+
+    def parse_query(query: zenoh.Query, schema: str) -> dict | None:
+        try:
+            if query.payload is None:
+                raise schemas.MessageError(f"{schema}: the query carries no payload")
+            return schemas.parse(query.payload.to_bytes(), schema)
+        except schemas.MessageError as exc:
+            svc.reply_error(query, str(exc))
+            return None
+
+    def on_trial(query: zenoh.Query) -> None:
+        msg = parse_query(query, "trial_request")
+        if msg is None:
+            return
+        if len(msg["seeds"]) != len(msg["postures"]):
+            svc.reply_error(query, f"trial_request.seeds: {len(msg['seeds'])} seeds for "
+                                   f"{len(msg['postures'])} postures")
+            return
+        t0 = time.perf_counter()
+        try:
+            results = trials.trials(msg["object"], msg["postures"], msg["seeds"], msg["jitter_m"])
+        except (ObjectSpecError, ValueError) as exc:
+            svc.reply_error(query, f"trial_request.object: {exc}")
+            return
+        log.info("ran %d trials on %s in %.2f s", len(results), msg["object"],
+                 time.perf_counter() - t0)
+        svc.reply(query, schemas.make("trial_reply", hand=hand_id,
+                                      results=[r.to_dict() for r in results]))
+
+    def on_scene(query: zenoh.Query) -> None:
+        msg = parse_query(query, "scene")
+        if msg is None:
+            return
+        action = msg["action"]
+        result: dict = {}
+        try:
+            if action == "place":
+                if not msg.get("object"):
+                    raise ValueError("scene.object: place needs an object spec")
+                spec = parse_object_spec(msg["object"])
+                jitter = live.place(spec, seed=msg.get("seed", 0), jitter_m=msg.get("jitter_m", 0.0))
+                state["object"] = str(spec)
+                result = {"jitter": list(jitter)}
+            elif action == "lift":
+                result = dict(live.lift_test())
+                result["peak_force_n"] = np.asarray(live.peak_force_n, float).tolist()
+            elif action == "open":
+                live.command(np.zeros(5))
+                live.step(live.params.steps(0.3))
+        except (ObjectSpecError, ValueError) as exc:
+            svc.reply_error(query, str(exc))
+            return
+        state["cmd_seq"] = -1
+        svc.reply(query, schemas.make("scene_reply", hand=hand_id, action=action, result=result))
+        publish_state()
+
+    svc.subscribe(keys.hand_cmd(hand_id), "hand_cmd", on_cmd)
+    svc.queryable(keys.hand_trial(hand_id), on_trial)
+    svc.queryable(keys.hand_scene(hand_id), on_scene)
+    svc.every(1.0 / args.rate, tick)
+
+    def close() -> None:
+        live.close()
+        trials.close()
+
+    return close
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_service("hand", "CODA hand simulator (pybullet)", build, add_args, argv)
+
+

@@ -1,0 +1,542 @@
+"""The simulated InMoov hand: compliant servos, flex and FSR sensors, and THE grasp trial.
+
+One `HandSim` owns one pybullet DIRECT client, so several simulators can live in one process or
+in several processes. Every pybullet call passes `physicsClientId`.
+
+Servo model: plain POSITION_CONTROL pins the contact force at the motor limit the moment a finger
+touches, so forces carry no information about the posture. Each coupled joint is instead driven
+by an explicit series-elastic PD torque, tau = clip(k (target - q) - d qdot, +-tau_max), after the
+default velocity motors are switched off. Past contact the fingertip force then grows smoothly
+with how far the command is past the contact angle, as with a real compliant tendon servo.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import tempfile
+from dataclasses import asdict, dataclass, field
+from typing import Self
+
+import numpy as np
+import pybullet as p
+
+from shared.objects import ObjectSpec
+from shared.ranges import ANGLE_MAX_DEG, ANGLE_MIN_DEG, DAMAGE_FORCE_N, N_FINGERS
+
+from .model import ARM_JOINTS, HandParams, finger_joint_names, hand_urdf
+from .objects import aabb, as_spec, load_object
+
+PARK_X_M = 5.0  # idle cached objects wait this far away on the (infinite) table plane
+PARK_SPACING_M = 1.0
+
+
+@dataclass(frozen=True)
+class SensorNoise:
+    """Seeded gaussian sensor noise; zero by default so trials stay exactly reproducible."""
+
+    flex_sd_deg: float = 0.0
+    fsr_sd_n: float = 0.0
+    seed: int = 0
+
+
+@dataclass
+class HandReading:
+    """One sensor read: what the glove-side of the system would see from a real hand."""
+
+    flex_deg: np.ndarray  # (5,) mean of each finger's coupled joint angles
+    fsr_n: np.ndarray  # (5,) normal force on each distal phalanx, windowed mean
+    palm_force_n: float
+    stalled: np.ndarray  # (5,) bool: servo pushing but the finger not moving
+    t_s: float
+
+
+@dataclass
+class TrialResult:
+    """Outcome of one grasp trial (DESIGN section 4)."""
+
+    success: bool
+    damage: bool
+    flex_deg: np.ndarray
+    fsr_n: np.ndarray
+    peak_force_n: np.ndarray
+    lift_m: float
+    slip_m: float
+    palm_force_n: float
+    seed: int
+    object: str
+    in_hand: bool = False
+    stalled: np.ndarray = field(default_factory=lambda: np.zeros(N_FINGERS, bool))
+    posture: np.ndarray = field(default_factory=lambda: np.zeros((N_FINGERS, 2)))
+    jitter: tuple[float, float, float] = (0.0, 0.0, 0.0)  # dx m, dy m, yaw deg
+
+    def to_dict(self) -> dict:
+        """Plain JSON-able floats, lists and bools."""
+        out = {}
+        for key, value in asdict(self).items():
+            if isinstance(value, np.ndarray):
+                value = [_plain(v) for v in value.tolist()]
+            elif isinstance(value, tuple):
+                value = [float(v) for v in value]
+            elif isinstance(value, (np.bool_, bool)):
+                value = bool(value)
+            elif isinstance(value, (np.integer, int)):
+                value = int(value)
+            elif isinstance(value, (np.floating, float)):
+                value = float(value)
+            out[key] = value
+        return out
+
+
+def _plain(value):
+    """Nested lists with NaN (no force limit) as None, for JSON."""
+    if isinstance(value, list):
+        return [_plain(v) for v in value]
+    if isinstance(value, float) and math.isnan(value):
+        return None
+    return value
+
+
+@dataclass
+class _Placed:
+    body: int
+    state: int | None
+    rest_pos: tuple
+    rest_orn: tuple
+    hand_z: float
+    park_pos: tuple
+
+
+def split_posture(posture) -> tuple[np.ndarray, np.ndarray | None]:
+    """(5,2) [angle, force] or (5,) angles -> (angles, force limits or None)."""
+    arr = np.asarray(posture, dtype=float)
+    if arr.shape == (N_FINGERS,):
+        return arr.copy(), None
+    if arr.shape == (N_FINGERS, 2):
+        return arr[:, 0].copy(), arr[:, 1].copy()
+    raise ValueError(f"posture must have shape (5,) or (5, 2), got {arr.shape}")
+
+
+class HandSim:
+    """A generated InMoov-style hand over a table, in its own pybullet DIRECT client."""
+
+    def __init__(self, params: HandParams | None = None, noise: SensorNoise | None = None):
+        self.params = hp = params or HandParams()
+        self.noise = noise
+        self.dt = hp.timestep_s
+        self.client = p.connect(p.DIRECT)
+        c = self.client
+        p.setGravity(0, 0, hp.gravity, physicsClientId=c)
+        p.setTimeStep(hp.timestep_s, physicsClientId=c)
+        p.setPhysicsEngineParameter(
+            numSolverIterations=hp.solver_iterations,
+            deterministicOverlappingPairs=1,
+            physicsClientId=c,
+        )
+        table_col = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=c)
+        table_vis = p.createVisualShape(
+            p.GEOM_BOX,
+            halfExtents=[0.3, 0.3, 0.001],
+            rgbaColor=[0.55, 0.45, 0.35, 1],
+            physicsClientId=c,
+        )
+        self.table = p.createMultiBody(0, table_col, table_vis, physicsClientId=c)
+        p.changeDynamics(self.table, -1, lateralFriction=hp.table_friction, physicsClientId=c)
+        self.hand = self._load_hand()
+        self._objects: dict[str, _Placed] = {}
+        self.current: ObjectSpec | None = None
+        self._rng = np.random.default_rng(noise.seed if noise else 0)
+        self._reset_controller()
+
+    # ------------------------------------------------------------------ setup
+    def _load_hand(self) -> int:
+        hp, c = self.params, self.client
+        fd, path = tempfile.mkstemp(suffix=".urdf", prefix="coda_hand_")
+        try:
+            with os.fdopen(fd, "w") as handle:
+                handle.write(hand_urdf(hp))
+            hand = p.loadURDF(
+                path, useFixedBase=True, flags=p.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c
+            )
+        finally:
+            os.unlink(path)
+        index = {
+            p.getJointInfo(hand, j, physicsClientId=c)[1].decode(): j
+            for j in range(p.getNumJoints(hand, physicsClientId=c))
+        }
+        self._arm = [index[name] for name in ARM_JOINTS]
+        self._palm = index["wrist"]  # the palm is the wrist joint's child link
+        self._fingers = np.array([[index[n] for n in names] for names in finger_joint_names()])
+        self._finger_joints = self._fingers.ravel().tolist()
+        self._distal = self._fingers[:, 2].tolist()
+        self._link_finger = {int(j): f for f in range(N_FINGERS) for j in self._fingers[f]}
+        all_joints = list(range(p.getNumJoints(hand, physicsClientId=c)))
+        p.setJointMotorControlArray(
+            hand, all_joints, p.VELOCITY_CONTROL, forces=[0.0] * len(all_joints), physicsClientId=c
+        )
+        for link in [-1] + all_joints:
+            p.changeDynamics(
+                hand,
+                link,
+                lateralFriction=hp.hand_friction,
+                linearDamping=0.0,
+                angularDamping=0.0,
+                jointDamping=0.0,
+                physicsClientId=c,
+            )
+        n = N_FINGERS
+        self._k = np.repeat(np.asarray(hp.servo_stiffness_nm_per_rad, float)[:, None], 3, 1)
+        self._d = np.repeat(np.asarray(hp.servo_damping_nms_per_rad, float)[:, None], 3, 1)
+        self._tau_max = np.repeat(np.asarray(hp.servo_torque_max_nm, float)[:, None], 3, 1)
+        self._ratio = np.broadcast_to(np.asarray(hp.coupling_ratio, float), (n, 3))
+        return hand
+
+    def _reset_controller(self) -> None:
+        hp = self.params
+        self.t_s = 0.0
+        self._cmd = np.zeros(N_FINGERS)
+        self._target = np.zeros(N_FINGERS)
+        self._limit = np.full(N_FINGERS, np.inf)
+        self._wrist = 0.0
+        self._lift = self._objects[str(self.current)].hand_z if self.current else 0.3
+        self._lift_v = 0.0
+        self._shake = 0.0
+        self._shake_v = 0.0
+        self._fsr_buf = np.zeros((hp.fsr_window_steps, N_FINGERS))
+        self._palm_buf = np.zeros(hp.fsr_window_steps)
+        self._buf_i = 0
+        self._q = np.zeros((N_FINGERS, 3))
+        self._qd = np.zeros((N_FINGERS, 3))
+        self.peak_force_n = np.zeros(N_FINGERS)
+
+    def close(self) -> None:
+        """Disconnect the pybullet client."""
+        if self.client is not None and p.isConnected(self.client):
+            p.disconnect(self.client)
+        self.client = None
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __del__(self) -> None:
+        # at interpreter shutdown pybullet may already be gone
+        with contextlib.suppress(AttributeError, TypeError, p.error):
+            self.close()
+
+    # ------------------------------------------------------------------ objects
+    def _set_hand(self, lift_z: float) -> None:
+        c = self.client
+        p.resetJointState(self.hand, self._arm[0], lift_z, 0.0, physicsClientId=c)
+        p.resetJointState(self.hand, self._arm[1], 0.0, 0.0, physicsClientId=c)
+        p.resetJointState(self.hand, self._arm[2], 0.0, 0.0, physicsClientId=c)
+        for j in self._finger_joints:
+            p.resetJointState(self.hand, j, 0.0, 0.0, physicsClientId=c)
+
+    def _park_all(self) -> None:
+        for placed in self._objects.values():
+            p.resetBasePositionAndOrientation(
+                placed.body, placed.park_pos, placed.rest_orn, physicsClientId=self.client
+            )
+            p.resetBaseVelocity(placed.body, [0, 0, 0], [0, 0, 0], physicsClientId=self.client)
+
+    def _cache(self, spec: ObjectSpec) -> _Placed:
+        """Load an object once; its reset state is built lazily (new bodies void old states)."""
+        key = str(spec)
+        if key in self._objects:
+            return self._objects[key]
+        hp, c = self.params, self.client
+        body = load_object(
+            spec, c, rolling_friction=hp.rolling_friction, spinning_friction=hp.spinning_friction
+        )
+        for placed in self._objects.values():
+            if placed.state is not None:
+                p.removeState(placed.state, physicsClientId=c)
+                placed.state = None
+        lo, hi = aabb(body, c)
+        pos, orn = p.getBasePositionAndOrientation(body, physicsClientId=c)
+        # rest pose: AABB centred over the palm axis, bottom on the table
+        centre = (lo + hi) / 2
+        rest = (pos[0] - centre[0], pos[1] - centre[1], pos[2] - lo[2] + 1e-4)
+        park = (PARK_X_M + PARK_SPACING_M * len(self._objects), 0.0, rest[2])
+        placed = _Placed(body, None, rest, orn, 0.0, park)
+        self._objects[key] = placed
+        return placed
+
+    def _build_state(self, spec: ObjectSpec, placed: _Placed) -> None:
+        """Settle the object alone under the raised hand, set the approach height, save."""
+        hp, c = self.params, self.client
+        self._park_all()
+        self._set_hand(1.0)
+        p.resetBasePositionAndOrientation(
+            placed.body, placed.rest_pos, placed.rest_orn, physicsClientId=c
+        )
+        self.current = None
+        self._reset_controller()
+        self._lift = 1.0
+        for _ in range(hp.steps(0.3)):
+            self._step_once()
+        pos, orn = p.getBasePositionAndOrientation(placed.body, physicsClientId=c)
+        centre, top = self._probe(placed.body)
+        # re-centre the settled object under the palm axis (it may have rolled a little)
+        pos = (pos[0] - centre[0], pos[1] - centre[1], pos[2])
+        placed.rest_pos, placed.rest_orn = pos, orn
+        p.resetBasePositionAndOrientation(placed.body, pos, orn, physicsClientId=c)
+        palm_bottom = max(top + hp.approach_clearance_m, hp.min_palm_height_m)
+        placed.hand_z = palm_bottom + hp.palm_bottom_offset_m
+        p.resetBaseVelocity(placed.body, [0, 0, 0], [0, 0, 0], physicsClientId=c)
+        self._set_hand(placed.hand_z)
+        placed.state = p.saveState(physicsClientId=c)
+
+    def _probe(self, body: int, n: int = 15) -> tuple[np.ndarray, float]:
+        """True xy centre and top height of a body, by vertical rays (AABBs of tilted meshes
+        are loose by centimetres, which would misplace the approach height)."""
+        c = self.client
+        lo, hi = aabb(body, c)
+        xs, ys = np.meshgrid(np.linspace(lo[0], hi[0], n), np.linspace(lo[1], hi[1], n))
+        starts = [[x, y, hi[2] + 0.05] for x, y in zip(xs.ravel(), ys.ravel())]
+        ends = [[x, y, lo[2] - 0.05] for x, y, _ in starts]
+        hits = [h for h in p.rayTestBatch(starts, ends, physicsClientId=c) if h[0] == body]
+        if not hits:
+            return (lo + hi)[:2] / 2, float(hi[2])
+        pts = np.array([h[3] for h in hits])
+        centre = (pts[:, :2].min(axis=0) + pts[:, :2].max(axis=0)) / 2
+        return centre, float(pts[:, 2].max())
+
+    def place(self, obj: ObjectSpec | str, seed: int = 0, jitter_m: float = 0.005) -> tuple:
+        """Put the object on the table under the open hand, with seeded (x, y, yaw) jitter.
+
+        Returns the jitter (dx m, dy m, yaw deg). The physics is reset by restoreState, so a
+        trial costs no reload and is bit-for-bit repeatable.
+        """
+        spec = as_spec(obj)
+        placed = self._cache(spec)
+        if placed.state is None:
+            self._build_state(spec, placed)
+        c = self.client
+        p.restoreState(placed.state, physicsClientId=c)
+        self.current = spec
+        rng = np.random.default_rng(seed)
+        u = rng.uniform(-1.0, 1.0, 3)
+        dx, dy = (u[:2] * jitter_m) if jitter_m > 0 else (0.0, 0.0)
+        yaw = float(u[2] * self.params.yaw_jitter_deg) if jitter_m > 0 else 0.0
+        spin = p.getQuaternionFromEuler([0, 0, math.radians(yaw)])
+        rx, ry, rz = placed.rest_pos
+        cy, sy = math.cos(math.radians(yaw)), math.sin(math.radians(yaw))
+        pos = (cy * rx - sy * ry + dx, sy * rx + cy * ry + dy, rz)
+        orn = p.multiplyTransforms([0, 0, 0], spin, [0, 0, 0], placed.rest_orn)[1]
+        p.resetBasePositionAndOrientation(placed.body, pos, orn, physicsClientId=c)
+        p.resetBaseVelocity(placed.body, [0, 0, 0], [0, 0, 0], physicsClientId=c)
+        self._reset_controller()
+        if self.noise is not None:
+            self._rng = np.random.default_rng([self.noise.seed, seed])
+        self._read_joints()
+        return (float(dx), float(dy), yaw)
+
+    @property
+    def object_body(self) -> int | None:
+        return self._objects[str(self.current)].body if self.current else None
+
+    # ------------------------------------------------------------------ control
+    def command(self, angles_deg, force_limit_n=None, wrist_deg: float = 0.0) -> None:
+        """Set servo targets (deg, 0 open .. 90 closed) and optional per-finger FSR force limits.
+
+        A finger's servo slews towards its angle and stops advancing while its FSR reads at or
+        above its limit (a limit of 0 means "stop at first touch").
+        """
+        angles = np.asarray(angles_deg, dtype=float).reshape(N_FINGERS)
+        self._cmd = np.clip(angles, ANGLE_MIN_DEG, ANGLE_MAX_DEG)
+        if force_limit_n is None:
+            self._limit = np.full(N_FINGERS, np.inf)
+        else:
+            limit = np.asarray(force_limit_n, dtype=float).reshape(N_FINGERS)
+            self._limit = np.maximum(limit, self.params.force_floor_n)
+        lo, hi = self.params.wrist_range_deg
+        self._wrist = float(np.clip(wrist_deg, lo, hi))
+
+    def _read_joints(self) -> None:
+        states = p.getJointStates(self.hand, self._finger_joints, physicsClientId=self.client)
+        self._q = np.array([s[0] for s in states]).reshape(N_FINGERS, 3)
+        self._qd = np.array([s[1] for s in states]).reshape(N_FINGERS, 3)
+
+    def _step_once(self) -> None:
+        hp, c = self.params, self.client
+        fsr = self._fsr_buf.mean(axis=0)
+        move = np.clip(
+            self._cmd - self._target,
+            -hp.servo_speed_deg_s * self.dt,
+            hp.servo_speed_deg_s * self.dt,
+        )
+        move[(move > 0) & (fsr >= self._limit)] = 0.0
+        self._target += move
+        goal = np.radians(self._target)[:, None] * self._ratio
+        tau = np.clip(
+            self._k * (goal - self._q) - self._d * self._qd, -self._tau_max, self._tau_max
+        )
+        p.setJointMotorControlArray(
+            self.hand,
+            self._finger_joints,
+            p.TORQUE_CONTROL,
+            forces=tau.ravel().tolist(),
+            physicsClientId=c,
+        )
+        p.setJointMotorControlArray(
+            self.hand,
+            self._arm,
+            p.POSITION_CONTROL,
+            targetPositions=[self._lift, self._shake, math.radians(self._wrist)],
+            targetVelocities=[self._lift_v, self._shake_v, 0.0],
+            forces=[hp.arm_force_n, hp.arm_force_n, hp.wrist_force_nm],
+            positionGains=[0.3, 0.3, 0.3],
+            velocityGains=[1.0, 1.0, 1.0],
+            physicsClientId=c,
+        )
+        p.stepSimulation(physicsClientId=c)
+        self.t_s += self.dt
+        self._read_joints()
+        tip = np.zeros(N_FINGERS)
+        palm = 0.0
+        for contact in p.getContactPoints(bodyA=self.hand, physicsClientId=c):
+            link, force = contact[3], min(contact[9], hp.fsr_saturation_n)
+            if link == self._palm:
+                palm += force
+            elif link in self._distal:
+                tip[self._distal.index(link)] += force
+        i = self._buf_i % hp.fsr_window_steps
+        self._fsr_buf[i] = tip
+        self._palm_buf[i] = palm
+        self._buf_i += 1
+        np.maximum(self.peak_force_n, self._fsr_buf.mean(axis=0), out=self.peak_force_n)
+
+    def step(self, n: int = 1) -> None:
+        """Advance the physics n steps of params.timestep_s under the servo controller."""
+        for _ in range(int(n)):
+            self._step_once()
+
+    def read(self) -> HandReading:
+        """Flex (deg), FSR (N, windowed), palm force, stall flags; noisy if SensorNoise is set."""
+        hp = self.params
+        flex = np.degrees(self._q.mean(axis=1))
+        fsr = self._fsr_buf.mean(axis=0)
+        speed = np.degrees(np.abs(self._qd.mean(axis=1)))
+        stalled = (np.abs(self._target - flex) > hp.stall_error_deg) & (
+            speed < hp.stall_speed_deg_s
+        )
+        if self.noise is not None:
+            flex = flex + self._rng.normal(0.0, self.noise.flex_sd_deg, N_FINGERS)
+            fsr = np.maximum(fsr + self._rng.normal(0.0, self.noise.fsr_sd_n, N_FINGERS), 0.0)
+        return HandReading(flex, fsr, float(self._palm_buf.mean()), stalled, self.t_s)
+
+    # ------------------------------------------------------------------ trial
+    def _object_pose(self) -> tuple[np.ndarray, tuple]:
+        pos, orn = p.getBasePositionAndOrientation(self.object_body, physicsClientId=self.client)
+        return np.array(pos), orn
+
+    def _object_in_palm_frame(self) -> np.ndarray:
+        c = self.client
+        palm = p.getLinkState(self.hand, self._palm, physicsClientId=c)
+        inv = p.invertTransform(palm[4], palm[5])
+        pos, _ = self._object_pose()
+        return np.array(p.multiplyTransforms(inv[0], inv[1], pos, [0, 0, 0, 1])[0])
+
+    def in_hand(self) -> bool:
+        """Whether the object touches any part of the hand."""
+        return bool(
+            p.getContactPoints(bodyA=self.hand, bodyB=self.object_body, physicsClientId=self.client)
+        )
+
+    def lift_test(self) -> dict:
+        """Lift the hand, hold, shake sideways, and judge whether the object came along."""
+        hp = self.params
+        z0 = self._object_pose()[0][2]
+        base = self._lift
+        n = hp.steps(hp.lift_s)
+        for i in range(n):  # smooth (cosine) lift
+            s = (i + 1) / n
+            self._lift = base + hp.lift_height_m * 0.5 * (1 - math.cos(math.pi * s))
+            self._lift_v = hp.lift_height_m * 0.5 * math.pi / hp.lift_s * math.sin(math.pi * s)
+            self._step_once()
+        self._lift_v = 0.0
+        self.step(hp.steps(hp.hold_s))
+        rel0 = self._object_in_palm_frame()
+        n = hp.steps(hp.shake_cycles / hp.shake_hz)
+        w = 2 * math.pi * hp.shake_hz
+        for i in range(n):
+            t = (i + 1) * self.dt
+            self._shake = hp.shake_amplitude_m * math.sin(w * t)
+            self._shake_v = hp.shake_amplitude_m * w * math.cos(w * t)
+            self._step_once()
+        self._shake, self._shake_v = 0.0, 0.0
+        self.step(hp.steps(hp.hold_s))
+        slip = float(np.linalg.norm(self._object_in_palm_frame() - rel0))
+        lift = float(self._object_pose()[0][2] - z0)
+        held = self.in_hand()
+        success = held and lift >= hp.success_lift_fraction * hp.lift_height_m
+        success = success and slip <= hp.max_slip_m
+        return {"success": bool(success), "lift_m": lift, "slip_m": slip, "in_hand": held}
+
+    def grasp(self, posture) -> HandReading:
+        """Close to the posture (force-limited), settle, and read the sensors over the window."""
+        hp = self.params
+        angles, forces = split_posture(posture)
+        self.command(angles, forces)
+        self.step(hp.steps(hp.close_s) + hp.steps(hp.settle_s))
+        readings = []
+        for _ in range(hp.read_window_steps):
+            self._step_once()
+            readings.append(self.read())
+        return HandReading(
+            np.mean([r.flex_deg for r in readings], axis=0),
+            np.mean([r.fsr_n for r in readings], axis=0),
+            float(np.mean([r.palm_force_n for r in readings])),
+            readings[-1].stalled,
+            self.t_s,
+        )
+
+    def trial(
+        self, obj: ObjectSpec | str, posture, seed: int = 0, jitter_m: float = 0.005
+    ) -> TrialResult:
+        """THE grasp trial: place with jitter, close, settle, read, lift, hold+shake, report."""
+        spec = as_spec(obj)
+        angles, forces = split_posture(posture)
+        jitter = self.place(spec, seed=seed, jitter_m=jitter_m)
+        reading = self.grasp(posture)
+        outcome = self.lift_test()
+        peak = self.peak_force_n.copy()
+        full = np.column_stack(
+            [
+                np.clip(angles, ANGLE_MIN_DEG, ANGLE_MAX_DEG),
+                np.full(N_FINGERS, np.nan) if forces is None else forces,
+            ]
+        )
+        return TrialResult(
+            success=outcome["success"],
+            damage=bool(np.any(peak > DAMAGE_FORCE_N)),
+            flex_deg=reading.flex_deg,
+            fsr_n=reading.fsr_n,
+            peak_force_n=peak,
+            lift_m=outcome["lift_m"],
+            slip_m=outcome["slip_m"],
+            palm_force_n=reading.palm_force_n,
+            seed=int(seed),
+            object=str(spec),
+            in_hand=outcome["in_hand"],
+            stalled=reading.stalled,
+            posture=full,
+            jitter=jitter,
+        )
+
+    def trials(
+        self, obj: ObjectSpec | str, postures, seeds=0, jitter_m: float = 0.005
+    ) -> list[TrialResult]:
+        """A batch of trials on one object: postures (N,5,2) or (N,5); seeds int or (N,)."""
+        batch = np.asarray(postures, dtype=float)
+        if batch.ndim == 2:
+            batch = batch[None]
+        seed_list = np.broadcast_to(np.asarray(seeds, dtype=np.int64), (len(batch),))
+        return [
+            self.trial(obj, posture, int(seed), jitter_m) for posture, seed in zip(batch, seed_list)
+        ]

@@ -1,0 +1,178 @@
+"""Answers to `<prefix>/memory/**` queries, as plain values for the bus adapter to encode.
+
+Selectors (suffix after `<prefix>/memory/`):
+
+    classes[?cluster=N]                       summaries of every class
+    class/<id>                                one class, arrays included
+    match?angles=a1,..,a5&forces=f1,..,f5[&threshold=x]   nearest class, hit or miss; creates
+                                              nothing (unlike a published antigen)
+    clusters                                  label per class, n_clusters, silhouette
+    stats                                     counts, file, settings
+
+`answer` returns (status, payload): 200 with the result; 400 for a bad parameter, 404 for an
+unknown selector or class id, both with `error` saying exactly what is wrong; 500 if the store
+itself failed. Payloads hold numpy arrays; `to_jsonable` turns them into lists for JSON.
+"""
+
+from __future__ import annotations
+
+import math
+import sqlite3
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from services.memory.store import MemoryFileError
+from shared.ranges import (
+    ANGLE_MAX_DEG,
+    ANGLE_MIN_DEG,
+    FORCE_MAX_N,
+    FORCE_MIN_N,
+    N_FINGERS,
+)
+
+SELECTORS = ("classes", "class/<id>", "match", "clusters", "stats")
+_PARAMS = {
+    "classes": {"cluster"},
+    "class": set(),
+    "match": {"angles", "forces", "threshold"},
+    "clusters": set(),
+    "stats": set(),
+}
+
+
+class QueryError(ValueError):
+    def __init__(self, status: int, message: str) -> None:
+        super().__init__(message)
+        self.status = status
+
+
+def _check_params(name: str, params: Mapping[str, str]) -> None:
+    allowed = _PARAMS[name]
+    unknown = sorted(set(params) - allowed)
+    if unknown:
+        accepted = ", ".join(sorted(allowed)) if allowed else "none"
+        raise QueryError(
+            400, f"{name}: unknown parameter {', '.join(map(repr, unknown))} (accepted: {accepted})"
+        )
+
+
+def _number(name: str, text: str) -> float:
+    try:
+        value = float(text)
+    except (TypeError, ValueError):
+        raise QueryError(400, f"{name} {text!r} is not a number") from None
+    if not math.isfinite(value):
+        raise QueryError(400, f"{name} {text!r} is not a finite number")
+    return value
+
+
+def _finger_values(name: str, text: str | None, low: float, high: float, unit: str) -> np.ndarray:
+    if text is None:
+        raise QueryError(
+            400,
+            f"match: missing parameter {name!r} ({N_FINGERS} comma-separated"
+            f" numbers in {unit}, thumb..little)",
+        )
+    items = [t.strip() for t in text.split(",")]
+    if len(items) != N_FINGERS:
+        raise QueryError(
+            400,
+            f"match: {name} needs {N_FINGERS} comma-separated numbers"
+            f" (thumb..little), got {len(items)}",
+        )
+    values = []
+    for i, item in enumerate(items, start=1):
+        value = _number(f"match: {name} item {i}", item)
+        if not low <= value <= high:
+            raise QueryError(
+                400, f"match: {name} item {i} = {item} is outside {low:g}..{high:g} {unit}"
+            )
+        values.append(value)
+    return np.array(values)
+
+
+def _classes(params: Mapping[str, str], book: Any) -> dict[str, Any]:
+    classes = book.list_classes()
+    if "cluster" in params:
+        value = _number("classes: cluster", params["cluster"])
+        if value != int(value) or value < 0:
+            raise QueryError(400, f"classes: cluster {params['cluster']!r} must be an integer >= 0")
+        classes = [c for c in classes if c["cluster"] == int(value)]
+    return {"classes": classes, "n": len(classes)}
+
+
+def _match(params: Mapping[str, str], book: Any) -> dict[str, Any]:
+    angles = _finger_values("angles", params.get("angles"), ANGLE_MIN_DEG, ANGLE_MAX_DEG, "degrees")
+    forces = _finger_values("forces", params.get("forces"), FORCE_MIN_N, FORCE_MAX_N, "newtons")
+    threshold = None
+    if "threshold" in params:
+        threshold = _number("match: threshold", params["threshold"])
+        if threshold <= 0:
+            raise QueryError(400, f"match: threshold {params['threshold']!r} must be > 0")
+    result = book.match(np.stack([angles, forces], axis=1), threshold)
+    return result.as_dict()
+
+
+def _clusters(book: Any) -> dict[str, Any]:
+    info = dict(book.clusters())
+    info.pop("digest", None)
+    return info
+
+
+def answer(
+    path_suffix: str, params: Mapping[str, str] | None, book: Any
+) -> tuple[int, dict[str, Any]]:
+    """Handle one query under `<prefix>/memory/`; never raises for bad input."""
+    params = dict(params or {})
+    parts = [p for p in str(path_suffix).strip("/").split("/") if p]
+    try:
+        if parts == ["classes"]:
+            _check_params("classes", params)
+            return 200, _classes(params, book)
+        if len(parts) == 2 and parts[0] == "class":
+            _check_params("class", params)
+            found = book.get_class(parts[1])
+            if found is None:
+                raise QueryError(404, f"class/{parts[1]}: unknown class id {parts[1]!r}")
+            return 200, {"class": found}
+        if parts == ["match"]:
+            _check_params("match", params)
+            return 200, _match(params, book)
+        if parts == ["clusters"]:
+            _check_params("clusters", params)
+            return 200, _clusters(book)
+        if parts == ["stats"]:
+            _check_params("stats", params)
+            return 200, book.stats()
+        raise QueryError(
+            404, f"unknown memory selector {'/'.join(parts)!r}; known: {', '.join(SELECTORS)}"
+        )
+    except QueryError as exc:
+        return exc.status, {"error": str(exc), "path": "/".join(parts)}
+    except (sqlite3.Error, MemoryFileError, OSError, ValueError, KeyError) as exc:
+        # the store failed: report it, do not take the service down
+        return 500, {"error": f"{type(exc).__name__}: {exc}", "path": "/".join(parts)}
+
+
+def to_jsonable(value: Any) -> Any:
+    """Arrays to lists and non-finite floats to None, recursively, for a JSON reply."""
+    if isinstance(value, Mapping):
+        return {str(k): to_jsonable(v) for k, v in value.items()}
+    if isinstance(value, np.ndarray):
+        if value.dtype.kind == "f":
+            return to_jsonable(value.tolist())
+        return value.tolist()
+    if isinstance(value, (list, tuple, set, frozenset)):
+        return [to_jsonable(v) for v in value]
+    if isinstance(value, np.generic):
+        return to_jsonable(value.item())
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, Path):
+        return str(value)
+    if isinstance(value, bytes):
+        return value.hex()
+    return value

@@ -1,0 +1,883 @@
+"""Durable memory of classes: antigen, repertoire, Q-table and trial outcomes (appendix line 41).
+
+One SQLite file (WAL journal) under the data directory. Each write method is one transaction and
+returns only after the commit is on disk (`synchronous=FULL`), so a class whose write returned
+survives `kill -9`, a crash of the OS or a power cut. A file that is not ours (not SQLite, corrupt,
+another application's database, another schema version) is refused with `MemoryFileError`
+naming the file and is never modified, replaced or overwritten.
+
+Arrays are stored as `np.save` bytes (dtype and shape travel with the data; loaded with
+`allow_pickle=False`); every other value is JSON. The store holds no policy about recall,
+clustering or forgetting: those rules live in `recall.py`, `clustering.py` and `forgetting.py`.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import os
+import sqlite3
+import threading
+import time
+import uuid
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, Self
+
+import numpy as np
+
+from shared.ranges import POSTURE_SHAPE
+
+FILENAME = "memory.sqlite"
+APPLICATION = "coda-memory"
+APPLICATION_ID = 0x434F4441  # "CODA" as PRAGMA application_id
+SCHEMA_VERSION = 1
+SQLITE_MAGIC = b"SQLite format 3\x00"
+
+DEFAULT_MAX_ANTIBODIES = 64
+DEFAULT_MAX_OUTCOMES = 100
+DEFAULT_MAX_ANTIGENS = 200
+
+REPERTOIRE_ARRAYS = ("antibodies", "affinity", "expected_reward", "trial_success", "trial_damage")
+
+_SCHEMA = """
+CREATE TABLE meta (
+    key   TEXT PRIMARY KEY,
+    value TEXT NOT NULL
+);
+CREATE TABLE classes (
+    id            TEXT PRIMARY KEY,
+    seq           INTEGER NOT NULL UNIQUE,
+    created       REAL NOT NULL,
+    updated       REAL NOT NULL,
+    last_used     REAL NOT NULL,
+    last_recalled REAL,
+    recall_count  INTEGER NOT NULL DEFAULT 0,
+    antigen       BLOB NOT NULL,
+    object_spec   TEXT,
+    person_id     TEXT,
+    glove_id      TEXT,
+    meta          TEXT NOT NULL DEFAULT '{}',
+    best_antibody BLOB,
+    best_reward   REAL,
+    best_affinity REAL,
+    cluster       INTEGER,
+    strength      REAL NOT NULL DEFAULT 1.0
+);
+CREATE TABLE antibodies (
+    class_id        TEXT NOT NULL REFERENCES classes(id) ON DELETE CASCADE,
+    rank            INTEGER NOT NULL,
+    posture         BLOB NOT NULL,
+    affinity        REAL,
+    expected_reward REAL,
+    trial_success   REAL,
+    trial_damage    REAL,
+    is_best         INTEGER NOT NULL DEFAULT 0,
+    PRIMARY KEY (class_id, rank)
+);
+CREATE TABLE policies (
+    class_id TEXT PRIMARY KEY REFERENCES classes(id) ON DELETE CASCADE,
+    updated  REAL NOT NULL,
+    fields   TEXT NOT NULL
+);
+CREATE TABLE policy_arrays (
+    class_id TEXT NOT NULL REFERENCES classes(id) ON DELETE CASCADE,
+    name     TEXT NOT NULL,
+    data     BLOB NOT NULL,
+    PRIMARY KEY (class_id, name)
+);
+CREATE TABLE outcomes (
+    id       INTEGER PRIMARY KEY AUTOINCREMENT,
+    class_id TEXT NOT NULL REFERENCES classes(id) ON DELETE CASCADE,
+    at       REAL NOT NULL,
+    outcome  TEXT NOT NULL
+);
+CREATE INDEX outcomes_by_class ON outcomes(class_id, id);
+CREATE TABLE antigens_seen (
+    id       INTEGER PRIMARY KEY AUTOINCREMENT,
+    class_id TEXT NOT NULL REFERENCES classes(id) ON DELETE CASCADE,
+    at       REAL NOT NULL,
+    antigen  BLOB NOT NULL,
+    affinity REAL,
+    response TEXT NOT NULL,
+    meta     TEXT NOT NULL DEFAULT '{}'
+);
+CREATE INDEX antigens_by_class ON antigens_seen(class_id, id);
+"""
+
+_TABLES = (
+    "meta",
+    "classes",
+    "antibodies",
+    "policies",
+    "policy_arrays",
+    "outcomes",
+    "antigens_seen",
+)
+
+_SUMMARY_COLUMNS = (
+    "id, created, updated, last_used, last_recalled, recall_count, object_spec, person_id, "
+    "glove_id, best_reward, best_affinity, cluster, strength"
+)
+
+
+class MemoryFileError(RuntimeError):
+    """The memory file cannot be used as it is; the message names the file and the fault."""
+
+
+class UnknownClassError(KeyError):
+    """A class id that is not (or no longer) in memory."""
+
+
+def encode_array(array: np.ndarray) -> bytes:
+    """np.save bytes: self-describing (dtype, shape) and safe to load without pickle."""
+    buf = io.BytesIO()
+    np.save(buf, np.ascontiguousarray(array), allow_pickle=False)
+    return buf.getvalue()
+
+
+def decode_array(blob: bytes) -> np.ndarray:
+    return np.load(io.BytesIO(blob), allow_pickle=False)
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, (set, frozenset)):
+        return sorted(value)
+    raise TypeError(f"{type(value).__name__} is not JSON-serialisable")
+
+
+def dumps(value: Any) -> str:
+    try:
+        return json.dumps(value, default=_json_default, sort_keys=True)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"cannot store value as JSON: {exc}") from None
+
+
+def _posture(value: Any, what: str) -> np.ndarray:
+    array = np.asarray(value, dtype=np.float64)
+    if array.shape != POSTURE_SHAPE:
+        raise ValueError(f"{what} must have shape {POSTURE_SHAPE}, got {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{what} has non-finite values")
+    return array
+
+
+def _real(value: Any) -> float | None:
+    """SQLite stores NaN as NULL; keep that explicit so it round-trips as NaN."""
+    value = float(value)
+    return None if math.isnan(value) else value
+
+
+def _nan(value: float | None) -> float:
+    return math.nan if value is None else float(value)
+
+
+def _now(now: float | None) -> float:
+    return time.time() if now is None else float(now)
+
+
+class MemoryStore:
+    """Classes in one SQLite file; every write method is one atomic, durable transaction.
+
+    Caps implement the chapter's contraction (Table 2): at most `max_antibodies` repertoire
+    antibodies per class (the best by trial success, then lack of damage, then expected
+    reward), and only the newest `max_outcomes` outcomes and `max_antigens` demonstrations.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        max_antibodies: int = DEFAULT_MAX_ANTIBODIES,
+        max_outcomes: int = DEFAULT_MAX_OUTCOMES,
+        max_antigens: int = DEFAULT_MAX_ANTIGENS,
+        check: bool = True,
+    ) -> None:
+        for name, cap in (
+            ("max_antibodies", max_antibodies),
+            ("max_outcomes", max_outcomes),
+            ("max_antigens", max_antigens),
+        ):
+            if int(cap) < 1:
+                raise ValueError(f"{name} must be at least 1, got {cap}")
+        self.path = Path(path)
+        self.max_antibodies = int(max_antibodies)
+        self.max_outcomes = int(max_outcomes)
+        self.max_antigens = int(max_antigens)
+        self._lock = threading.RLock()
+        if _inspect(self.path, check=check) == "missing":
+            _create(self.path)
+            _inspect(self.path, check=False)
+        try:
+            self._db = sqlite3.connect(
+                self.path, isolation_level=None, check_same_thread=False, timeout=10.0
+            )
+        except sqlite3.Error as exc:
+            raise MemoryFileError(f"memory file {self.path}: cannot open: {exc}") from None
+        try:
+            self._db.execute("PRAGMA busy_timeout = 10000")
+            self.journal_mode = self._db.execute("PRAGMA journal_mode = WAL").fetchone()[0]
+            self._db.execute("PRAGMA synchronous = FULL")
+            self._db.execute("PRAGMA foreign_keys = ON")
+            _check_ours(self._db, self.path)
+        except BaseException:
+            self._db.close()
+            raise
+
+    @classmethod
+    def in_dir(cls, data_dir: str | Path, **kwargs: Any) -> MemoryStore:
+        """The store at `DATA_DIR/memory.sqlite`."""
+        return cls(Path(data_dir) / FILENAME, **kwargs)
+
+    # -- lifecycle -----------------------------------------------------------------------------
+
+    def close(self) -> None:
+        with self._lock:
+            if self._db is not None:
+                self._db.close()
+                self._db = None
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @contextmanager
+    def _tx(self) -> Iterator[sqlite3.Connection]:
+        """BEGIN IMMEDIATE ... COMMIT: the write lock is taken up front, so the transaction
+        never fails half-way on a lock; any error rolls everything back."""
+        with self._lock:
+            if self._db is None:
+                raise MemoryFileError(f"memory file {self.path}: store is closed")
+            self._db.execute("BEGIN IMMEDIATE")
+            try:
+                yield self._db
+                self._db.execute("COMMIT")
+            except BaseException:
+                if self._db.in_transaction:  # also when COMMIT itself failed (disk full)
+                    self._db.execute("ROLLBACK")
+                raise
+
+    def _read(self, sql: str, args: tuple = ()) -> list[tuple]:
+        with self._lock:
+            if self._db is None:
+                raise MemoryFileError(f"memory file {self.path}: store is closed")
+            return self._db.execute(sql, args).fetchall()
+
+    # -- writes --------------------------------------------------------------------------------
+
+    def new_class(
+        self,
+        antigen: np.ndarray,
+        object_spec: str | None = None,
+        meta: Mapping[str, Any] | None = None,
+        now: float | None = None,
+        *,
+        strength: float = 1.0,
+    ) -> str:
+        """Create a class for a new antigen (appendix lines 12-13); returns its id `c-NNNNNN`.
+
+        Ids come from a counter in the metadata table, so they are never reused after a class
+        is forgotten. `meta` may carry `person`/`person_id` and `glove`/`glove_id`.
+        """
+        antigen = _posture(antigen, "antigen")
+        meta = dict(meta or {})
+        person = meta.get("person_id", meta.get("person"))
+        glove = meta.get("glove_id", meta.get("glove"))
+        at = _now(now)
+        meta_json = dumps(meta)
+        blob = encode_array(antigen)
+        with self._tx() as db:
+            seq = int(db.execute("SELECT value FROM meta WHERE key = 'next_class'").fetchone()[0])
+            class_id = f"c-{seq:06d}"
+            db.execute("UPDATE meta SET value = ? WHERE key = 'next_class'", (str(seq + 1),))
+            db.execute(
+                "INSERT INTO classes (id, seq, created, updated, last_used, antigen, object_spec,"
+                " person_id, glove_id, meta, strength) VALUES (?,?,?,?,?,?,?,?,?,?,?)",
+                (
+                    class_id,
+                    seq,
+                    at,
+                    at,
+                    at,
+                    blob,
+                    None if object_spec is None else str(object_spec),
+                    None if person is None else str(person),
+                    None if glove is None else str(glove),
+                    meta_json,
+                    float(strength),
+                ),
+            )
+            self._log_antigen(db, class_id, at, blob, 0.0, "primary", meta_json)
+        return class_id
+
+    def record_recall(
+        self,
+        class_id: str,
+        now: float | None = None,
+        *,
+        antigen: np.ndarray | None = None,
+        affinity: float | None = None,
+        meta: Mapping[str, Any] | None = None,
+        strength: float | None = None,
+    ) -> None:
+        """A secondary response (appendix lines 6-10): count it, refresh the class's last use,
+        and log the demonstration that triggered it, all in one transaction."""
+        at = _now(now)
+        blob = None if antigen is None else encode_array(_posture(antigen, "antigen"))
+        with self._tx() as db:
+            cur = db.execute(
+                "UPDATE classes SET recall_count = recall_count + 1, last_recalled = ?,"
+                " last_used = max(last_used, ?), strength = coalesce(?, strength) WHERE id = ?",
+                (at, at, strength, class_id),
+            )
+            if cur.rowcount == 0:
+                raise UnknownClassError(class_id)
+            if blob is not None:
+                self._log_antigen(
+                    db,
+                    class_id,
+                    at,
+                    blob,
+                    None if affinity is None else float(affinity),
+                    "secondary",
+                    dumps(dict(meta or {})),
+                )
+
+    def _log_antigen(
+        self,
+        db: sqlite3.Connection,
+        class_id: str,
+        at: float,
+        blob: bytes,
+        affinity: float | None,
+        response: str,
+        meta_json: str,
+    ) -> None:
+        db.execute(
+            "INSERT INTO antigens_seen (class_id, at, antigen, affinity, response, meta)"
+            " VALUES (?,?,?,?,?,?)",
+            (class_id, at, blob, affinity, response, meta_json),
+        )
+        db.execute(
+            "DELETE FROM antigens_seen WHERE class_id = ? AND id NOT IN (SELECT id FROM"
+            " antigens_seen WHERE class_id = ? ORDER BY id DESC LIMIT ?)",
+            (class_id, class_id, self.max_antigens),
+        )
+
+    def store_outcome(
+        self,
+        class_id: str,
+        repertoire: Mapping[str, Any] | None,
+        policy: Mapping[str, Any] | None,
+        outcome: Mapping[str, Any],
+        now: float | None = None,
+    ) -> dict[str, int]:
+        """Store repertoire, best antibody-reward pair, Q-table and outcome (appendix line 41).
+
+        The repertoire replaces the previous one, capped to `max_antibodies` (contraction);
+        the best antibody is always kept and stored first, so it comes back as `best_index`
+        0. An empty or None repertoire (e.g. the outcome of a secondary response) and
+        `policy=None` leave what is stored as it is. The outcome is appended.
+        Returns how many antibodies were kept and dropped.
+        """
+        rep = _validate_repertoire(repertoire) if repertoire else None
+        policy_rows = None if policy is None else _split_policy(policy)
+        outcome_json = dumps(dict(outcome))
+        at = _now(now)
+        with self._tx() as db:
+            if not db.execute("SELECT 1 FROM classes WHERE id = ?", (class_id,)).fetchone():
+                raise UnknownClassError(class_id)
+            if rep is None:
+                kept = {"kept": 0, "dropped": 0}
+                db.execute(
+                    "UPDATE classes SET updated = ?, last_used = max(last_used, ?) WHERE id = ?",
+                    (at, at, class_id),
+                )
+            else:
+                kept = self._replace_repertoire(db, class_id, rep, at)
+            if policy_rows is not None:
+                fields_json, arrays = policy_rows
+                db.execute("DELETE FROM policy_arrays WHERE class_id = ?", (class_id,))
+                db.execute(
+                    "INSERT OR REPLACE INTO policies (class_id, updated, fields) VALUES (?,?,?)",
+                    (class_id, at, fields_json),
+                )
+                db.executemany(
+                    "INSERT INTO policy_arrays (class_id, name, data) VALUES (?,?,?)",
+                    [(class_id, name, blob) for name, blob in arrays],
+                )
+            db.execute(
+                "INSERT INTO outcomes (class_id, at, outcome) VALUES (?,?,?)",
+                (class_id, at, outcome_json),
+            )
+            db.execute(
+                "DELETE FROM outcomes WHERE class_id = ? AND id NOT IN (SELECT id FROM outcomes"
+                " WHERE class_id = ? ORDER BY id DESC LIMIT ?)",
+                (class_id, class_id, self.max_outcomes),
+            )
+        return kept
+
+    def _replace_repertoire(
+        self, db: sqlite3.Connection, class_id: str, rep: dict[str, Any], at: float
+    ) -> dict[str, int]:
+        order = _rank(rep, self.max_antibodies)
+        best = rep["best_index"]
+        db.execute("DELETE FROM antibodies WHERE class_id = ?", (class_id,))
+        db.executemany(
+            "INSERT INTO antibodies (class_id, rank, posture, affinity, expected_reward,"
+            " trial_success, trial_damage, is_best) VALUES (?,?,?,?,?,?,?,?)",
+            [
+                (
+                    class_id,
+                    rank,
+                    encode_array(rep["antibodies"][i]),
+                    _real(rep["affinity"][i]),
+                    _real(rep["expected_reward"][i]),
+                    _real(rep["trial_success"][i]),
+                    _real(rep["trial_damage"][i]),
+                    int(i == best),
+                )
+                for rank, i in enumerate(order)
+            ],
+        )
+        if best is None:
+            best_blob, best_affinity = None, None
+        else:
+            best_blob = encode_array(rep["antibodies"][best])
+            best_affinity = _real(rep["affinity"][best])
+        db.execute(
+            "UPDATE classes SET best_antibody = ?, best_reward = ?, best_affinity = ?,"
+            " updated = ?, last_used = max(last_used, ?) WHERE id = ?",
+            (best_blob, rep["best_reward"], best_affinity, at, at, class_id),
+        )
+        return {"kept": len(order), "dropped": len(rep["antibodies"]) - len(order)}
+
+    def set_clusters(self, labels: Mapping[str, int], info: Mapping[str, Any]) -> None:
+        """Cluster labels per class plus the run's summary (appendix line 43), atomically."""
+        info_json = dumps(dict(info))
+        with self._tx() as db:
+            db.execute("UPDATE classes SET cluster = NULL")
+            db.executemany(
+                "UPDATE classes SET cluster = ? WHERE id = ?",
+                [(int(label), cid) for cid, label in labels.items()],
+            )
+            db.execute(
+                "INSERT OR REPLACE INTO meta (key, value) VALUES ('clusters', ?)", (info_json,)
+            )
+
+    def delete_class(self, class_id: str) -> bool:
+        """Remove a class and everything stored for it; False if it was not there."""
+        return bool(self.delete_classes([class_id]))
+
+    def delete_classes(
+        self, class_ids: list[str], strengths: Mapping[str, float] | None = None
+    ) -> list[str]:
+        """Remove several classes and set the others' strength, in one transaction (the
+        forgetting step); returns the ids that were present."""
+        removed = []
+        with self._tx() as db:
+            for cid in class_ids:
+                for table in (
+                    "antibodies",
+                    "policy_arrays",
+                    "policies",
+                    "outcomes",
+                    "antigens_seen",
+                ):
+                    db.execute(f"DELETE FROM {table} WHERE class_id = ?", (cid,))
+                if db.execute("DELETE FROM classes WHERE id = ?", (cid,)).rowcount:
+                    removed.append(cid)
+            db.executemany(
+                "UPDATE classes SET strength = ? WHERE id = ?",
+                [(float(v), cid) for cid, v in (strengths or {}).items()],
+            )
+        return removed
+
+    # -- reads ---------------------------------------------------------------------------------
+
+    def has_class(self, class_id: str) -> bool:
+        return bool(self._read("SELECT 1 FROM classes WHERE id = ?", (class_id,)))
+
+    def get_summary(self, class_id: str) -> dict[str, Any] | None:
+        rows = self._read(f"SELECT {_SUMMARY_COLUMNS} FROM classes WHERE id = ?", (class_id,))
+        return _summary(rows[0]) if rows else None
+
+    def class_antigens(self) -> tuple[list[str], np.ndarray]:
+        """All class ids (creation order) and their antigens (K, 5, 2): the recall index."""
+        rows = self._read("SELECT id, antigen FROM classes ORDER BY seq")
+        ids = [r[0] for r in rows]
+        antigens = np.array([decode_array(r[1]) for r in rows], dtype=np.float64)
+        return ids, antigens.reshape((len(ids), *POSTURE_SHAPE))
+
+    def class_postures(self, source: str = "best") -> tuple[list[str], np.ndarray]:
+        """Per class its best antibody (falling back to the antigen while it has none), or its
+        antigen when `source='antigen'`: what the self-organised memory clusters."""
+        if source not in ("best", "antigen"):
+            raise ValueError(f"posture source must be 'best' or 'antigen', got {source!r}")
+        column = "coalesce(best_antibody, antigen)" if source == "best" else "antigen"
+        rows = self._read(f"SELECT id, {column} FROM classes ORDER BY seq")
+        ids = [r[0] for r in rows]
+        postures = np.array([decode_array(r[1]) for r in rows], dtype=np.float64)
+        return ids, postures.reshape((len(ids), *POSTURE_SHAPE))
+
+    def usage(self) -> list[dict[str, Any]]:
+        """What the forgetting rule needs per class: id, last use, recall count, strength."""
+        rows = self._read(
+            "SELECT id, last_used, recall_count, strength, created FROM classes ORDER BY seq"
+        )
+        return [
+            {"id": r[0], "last_used": r[1], "recall_count": r[2], "strength": r[3], "created": r[4]}
+            for r in rows
+        ]
+
+    def list_classes(self) -> list[dict[str, Any]]:
+        """Summaries without arrays, one dict per class in creation order."""
+        rows = self._read(
+            f"SELECT {_SUMMARY_COLUMNS},"
+            " (SELECT count(*) FROM antibodies a WHERE a.class_id = c.id),"
+            " (SELECT count(*) FROM outcomes o WHERE o.class_id = c.id),"
+            " EXISTS (SELECT 1 FROM policies p WHERE p.class_id = c.id)"
+            " FROM classes c ORDER BY seq"
+        )
+        out = []
+        for r in rows:
+            summary = _summary(r)
+            summary.update(repertoire_size=r[13], n_outcomes=r[14], has_policy=bool(r[15]))
+            out.append(summary)
+        return out
+
+    def get_class(self, class_id: str) -> dict[str, Any] | None:
+        """Everything stored for a class, arrays back as numpy; None if unknown."""
+        with self._lock:
+            rows = self._read(
+                f"SELECT {_SUMMARY_COLUMNS}, antigen, best_antibody, meta FROM classes"
+                " WHERE id = ?",
+                (class_id,),
+            )
+            if not rows:
+                return None
+            r = rows[0]
+            out = _summary(r)
+            out["antigen"] = decode_array(r[13])
+            out["best_antibody"] = None if r[14] is None else decode_array(r[14])
+            out["meta"] = json.loads(r[15])
+            out["repertoire"] = self._repertoire(class_id, out["best_reward"])
+            out["policy"] = self._policy(class_id)
+            out["outcomes"] = [
+                {"at": at, "outcome": json.loads(text)}
+                for at, text in self._read(
+                    "SELECT at, outcome FROM outcomes WHERE class_id = ? ORDER BY id", (class_id,)
+                )
+            ]
+            seen = self._read(
+                "SELECT at, antigen, affinity, response, meta FROM antigens_seen"
+                " WHERE class_id = ? ORDER BY id",
+                (class_id,),
+            )
+        out["antigens_seen"] = [
+            {
+                "at": at,
+                "antigen": decode_array(blob),
+                "affinity": _nan(aff),
+                "response": resp,
+                "meta": json.loads(meta),
+            }
+            for at, blob, aff, resp, meta in seen
+        ]
+        return out
+
+    def _repertoire(self, class_id: str, best_reward: float | None) -> dict[str, Any] | None:
+        rows = self._read(
+            "SELECT posture, affinity, expected_reward, trial_success, trial_damage, is_best"
+            " FROM antibodies WHERE class_id = ? ORDER BY rank",
+            (class_id,),
+        )
+        if not rows and best_reward is None:
+            return None
+        best = [i for i, r in enumerate(rows) if r[5]]
+        return {
+            "antibodies": np.array([decode_array(r[0]) for r in rows], dtype=np.float64).reshape(
+                (len(rows), *POSTURE_SHAPE)
+            ),
+            "affinity": np.array([_nan(r[1]) for r in rows], dtype=np.float64),
+            "expected_reward": np.array([_nan(r[2]) for r in rows], dtype=np.float64),
+            "trial_success": np.array([_nan(r[3]) for r in rows], dtype=np.float64),
+            "trial_damage": np.array([_nan(r[4]) for r in rows], dtype=np.float64),
+            "best_index": best[0] if best else None,
+            "best_reward": _nan(best_reward),
+        }
+
+    def _policy(self, class_id: str) -> dict[str, Any] | None:
+        rows = self._read("SELECT fields FROM policies WHERE class_id = ?", (class_id,))
+        if not rows:
+            return None
+        policy = json.loads(rows[0][0])
+        for name, blob in self._read(
+            "SELECT name, data FROM policy_arrays WHERE class_id = ? ORDER BY name", (class_id,)
+        ):
+            policy[name] = decode_array(blob)
+        return policy
+
+    def cluster_info(self) -> dict[str, Any] | None:
+        rows = self._read("SELECT value FROM meta WHERE key = 'clusters'")
+        return json.loads(rows[0][0]) if rows else None
+
+    def stats(self) -> dict[str, Any]:
+        def count(table: str) -> int:
+            return int(self._read(f"SELECT count(*) FROM {table}")[0][0])
+
+        recalls = self._read("SELECT coalesce(sum(recall_count), 0) FROM classes")[0][0]
+        size = sum(p.stat().st_size for p in (self.path, Path(f"{self.path}-wal")) if p.exists())
+        return {
+            "path": str(self.path),
+            "schema_version": SCHEMA_VERSION,
+            "journal_mode": self.journal_mode,
+            "synchronous": "FULL",
+            "n_classes": count("classes"),
+            "n_antibodies": count("antibodies"),
+            "n_policies": count("policies"),
+            "n_outcomes": count("outcomes"),
+            "n_antigens_seen": count("antigens_seen"),
+            "n_recalls": int(recalls),
+            "file_bytes": size,
+            "max_antibodies": self.max_antibodies,
+        }
+
+
+def _summary(r: tuple) -> dict[str, Any]:
+    return {
+        "id": r[0],
+        "created": r[1],
+        "updated": r[2],
+        "last_used": r[3],
+        "last_recalled": r[4],
+        "recall_count": r[5],
+        "object_spec": r[6],
+        "person_id": r[7],
+        "glove_id": r[8],
+        "best_reward": r[9],
+        "best_affinity": r[10],
+        "cluster": r[11],
+        "strength": r[12],
+    }
+
+
+def _validate_repertoire(repertoire: Mapping[str, Any]) -> dict[str, Any]:
+    missing = [k for k in (*REPERTOIRE_ARRAYS, "best_index", "best_reward") if k not in repertoire]
+    if missing:
+        raise ValueError(f"repertoire is missing {', '.join(missing)}")
+    antibodies = np.asarray(repertoire["antibodies"], dtype=np.float64)
+    if antibodies.ndim != 3 or antibodies.shape[1:] != POSTURE_SHAPE:
+        raise ValueError(f"repertoire antibodies must have shape (M, 5, 2), got {antibodies.shape}")
+    if not np.all(np.isfinite(antibodies)):
+        raise ValueError("repertoire antibodies have non-finite values")
+    m = len(antibodies)
+    rep: dict[str, Any] = {"antibodies": antibodies}
+    for key in REPERTOIRE_ARRAYS[1:]:
+        column = np.asarray(repertoire[key], dtype=np.float64)
+        if column.shape != (m,):
+            raise ValueError(f"repertoire {key} must have shape ({m},), got {column.shape}")
+        rep[key] = column
+    best = repertoire["best_index"]
+    if best is None or (m == 0 and int(best) < 0):
+        rep["best_index"] = None
+    else:
+        best = int(best)
+        if not 0 <= best < m:
+            raise ValueError(f"repertoire best_index {best} is outside 0..{m - 1}")
+        rep["best_index"] = best
+    reward = repertoire["best_reward"]
+    rep["best_reward"] = None if reward is None else _real(reward)
+    return rep
+
+
+def _rank(rep: dict[str, Any], cap: int) -> list[int]:
+    """Indices to keep, best first: the best antibody, then by trial success, no damage,
+    expected reward (untried antibodies count as neither success nor damage)."""
+    success = np.nan_to_num(rep["trial_success"], nan=0.0)
+    damage = np.nan_to_num(rep["trial_damage"], nan=0.0)
+    reward = np.nan_to_num(rep["expected_reward"], nan=-np.inf)
+    order = [int(i) for i in np.lexsort((-reward, damage, -success))]
+    best = rep["best_index"]
+    if best is not None:
+        order.remove(best)
+        order.insert(0, best)
+    return order[:cap]
+
+
+def _split_policy(policy: Mapping[str, Any]) -> tuple[str, list[tuple[str, bytes]]]:
+    arrays, fields = [], {}
+    for name, value in policy.items():
+        if isinstance(value, np.ndarray):
+            if value.dtype == object:
+                raise ValueError(f"policy array {name!r} has dtype object")
+            arrays.append((str(name), encode_array(value)))
+        else:
+            fields[str(name)] = value
+    return dumps(fields), arrays
+
+
+def _inspect(path: Path, check: bool) -> str:
+    """'missing' (create it), 'ours', or MemoryFileError saying why the file is not usable.
+
+    Only reads: the header bytes, then a read-only connection; a zero-byte file counts as
+    missing (it holds nothing to lose).
+    """
+    if path.is_dir():
+        raise MemoryFileError(
+            f"memory file {path} is a directory; pass a file path such as {path / FILENAME}"
+        )
+    if not path.exists():
+        return "missing"
+    size = path.stat().st_size
+    if size == 0:
+        return "missing"
+    with path.open("rb") as fh:
+        header = fh.read(100)
+    if len(header) < 100 or not header.startswith(SQLITE_MAGIC):
+        raise MemoryFileError(
+            f"memory file {path} is not an SQLite database (bad header, {size} bytes); "
+            "refusing to use or overwrite it — move it away or pass another --data-dir"
+        )
+    sidecars = [Path(f"{path}{suffix}") for suffix in ("-wal", "-shm")]
+    existed = [p.exists() for p in sidecars]
+    try:
+        return _inspect_sqlite(path, check)
+    except MemoryFileError:
+        # a read-only look at a WAL-mode file creates empty -wal/-shm; leave no trace
+        for sidecar, was_there in zip(sidecars, existed):
+            if (
+                not was_there
+                and sidecar.exists()
+                and (sidecar.name.endswith("-shm") or sidecar.stat().st_size == 0)
+            ):
+                sidecar.unlink(missing_ok=True)
+        raise
+
+
+def _inspect_sqlite(path: Path, check: bool) -> str:
+    try:
+        db = sqlite3.connect(f"{path.resolve().as_uri()}?mode=ro", uri=True)
+    except sqlite3.Error as exc:
+        raise MemoryFileError(f"memory file {path}: cannot open read-only: {exc}") from None
+    try:
+        app_id = db.execute("PRAGMA application_id").fetchone()[0]
+        version = db.execute("PRAGMA user_version").fetchone()[0]
+        objects = [r[0] for r in db.execute("SELECT name FROM sqlite_master")]
+        _check_ours(db, path, app_id=app_id, version=version, objects=objects)
+        if check:
+            result = db.execute("PRAGMA quick_check").fetchone()[0]
+            if result != "ok":
+                raise MemoryFileError(
+                    f"memory file {path} is corrupt (quick_check: {result}); "
+                    "refusing to use or overwrite it"
+                )
+        return "ours"
+    except sqlite3.DatabaseError as exc:
+        raise MemoryFileError(
+            f"memory file {path} is corrupt or not a database ({exc}); "
+            "refusing to use or overwrite it"
+        ) from None
+    finally:
+        db.close()
+
+
+def _create(path: Path) -> None:
+    """Build a fully initialised database beside `path`, then move it into place atomically
+    (hard link: never over an existing file), so `path` is either absent or complete; a crash
+    during creation leaves at most a stray `.memory.sqlite.init-*` file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.init-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+    try:
+        db = sqlite3.connect(tmp, isolation_level=None)
+        try:
+            db.execute("PRAGMA synchronous = FULL")
+            db.execute("BEGIN IMMEDIATE")
+            db.execute(f"PRAGMA application_id = {APPLICATION_ID}")
+            db.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+            for statement in _SCHEMA.split(";"):
+                if statement.strip():
+                    db.execute(statement)
+            db.executemany(
+                "INSERT INTO meta (key, value) VALUES (?, ?)",
+                [
+                    ("application", APPLICATION),
+                    ("schema_version", str(SCHEMA_VERSION)),
+                    ("created", repr(time.time())),
+                    ("next_class", "1"),
+                ],
+            )
+            db.execute("COMMIT")
+            db.execute("PRAGMA journal_mode = WAL")  # persistent in the header
+        finally:
+            db.close()
+        with tmp.open("rb+") as fh:
+            os.fsync(fh.fileno())
+        if path.exists() and path.stat().st_size == 0:
+            os.replace(tmp, path)
+        else:
+            try:
+                os.link(tmp, path)
+            except FileExistsError:
+                pass  # another process created it first; the caller inspects what is there
+        _fsync_dir(path.parent)
+    except OSError as exc:
+        raise MemoryFileError(f"memory file {path}: cannot create: {exc}") from None
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def _fsync_dir(directory: Path) -> None:
+    fd = os.open(directory, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _check_ours(
+    db: sqlite3.Connection,
+    path: Path,
+    app_id: int | None = None,
+    version: int | None = None,
+    objects: list[str] | None = None,
+) -> None:
+    if app_id is None:
+        app_id = db.execute("PRAGMA application_id").fetchone()[0]
+        version = db.execute("PRAGMA user_version").fetchone()[0]
+        objects = [r[0] for r in db.execute("SELECT name FROM sqlite_master")]
+    if app_id != APPLICATION_ID:
+        tables = ", ".join(sorted(objects)[:8]) or "none"
+        raise MemoryFileError(
+            f"memory file {path} is an SQLite database of another application "
+            f"(application_id {app_id:#x}, expected {APPLICATION_ID:#x}; tables: {tables}); "
+            "refusing to use or overwrite it"
+        )
+    if version != SCHEMA_VERSION:
+        raise MemoryFileError(
+            f"memory file {path} has memory schema version {version}; this build reads "
+            f"version {SCHEMA_VERSION} only — refusing to use or overwrite it"
+        )
+    missing = [t for t in _TABLES if t not in objects]
+    if missing:
+        raise MemoryFileError(
+            f"memory file {path} lacks tables {', '.join(missing)}; refusing to use or overwrite it"
+        )
+    meta = dict(
+        db.execute(
+            "SELECT key, value FROM meta WHERE key IN ('application', 'schema_version')"
+        ).fetchall()
+    )
+    if meta.get("application") != APPLICATION or meta.get("schema_version") != str(SCHEMA_VERSION):
+        raise MemoryFileError(
+            f"memory file {path}: metadata {meta} does not name "
+            f"{APPLICATION} schema {SCHEMA_VERSION}; refusing to use it"
+        )

@@ -1,0 +1,146 @@
+"""Trainer service: SARSA toward the repertoire's best antibody, then the grasp on the hand.
+
+Primary response: a repertoire arrives, a hand model is fitted from the evaluator's trials,
+SARSA trains on it (appendix lines 25-38), the policy drives a live hand closed-loop, the hand
+lifts, and the outcome (with Q-table, best pair and trial result, line 41) goes to memory.
+Secondary response: a recall hit carries the stored policy, which drives the hand at once.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+import zlib
+
+import numpy as np
+
+from services.trainer.execute import HandError, HandLink, execute
+from services.trainer.grasp import GraspConfig, GraspPolicy, fit_hand_model, train_grasp_policy
+from shared import handclient, schemas
+from shared.ranges import DAMAGE_FORCE_N
+from shared.reward import RewardConfig, reward
+from shared.runner import Service, run_service
+
+log = logging.getLogger("coda")
+
+
+def add_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--algorithm", choices=("sarsa", "qlearning"), default="sarsa")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--jitter", type=float, default=0.005, help="placement jitter, metres")
+
+
+def _trial_rows(trials: list[dict]) -> list[dict]:
+    rows = []
+    for t in trials:
+        if not t or "flex_deg" not in t:
+            continue
+        posture = np.array([[np.nan if v is None else v for v in row] for row in t["posture"]])
+        rows.append({"posture": posture, "flex_deg": np.asarray(t["flex_deg"], float),
+                     "fsr_n": np.asarray(t["fsr_n"], float)})
+    return rows
+
+
+def build(args: argparse.Namespace, svc: Service):
+    keys = svc.keys
+    reward_cfg = RewardConfig()
+    links: dict[str, HandLink] = {}
+
+    def link() -> HandLink:
+        hands = handclient.live_instances(svc.session, keys, "hand")
+        if not hands:
+            raise HandError("no live hand simulator to execute the grasp on")
+        hand = hands[0]
+        if hand not in links:
+            links[hand] = HandLink(svc.session, keys, hand, svc.instance)
+        return links[hand]
+
+    def grasp(policy: GraspPolicy, obj: str, antigen_id: str, goal: np.ndarray) -> tuple[dict, dict]:
+        hand = link()
+        seed = zlib.crc32(antigen_id.encode()) % (2**31)
+        hand.scene("place", object=obj, seed=seed, jitter_m=args.jitter)
+        run = execute(policy, hand)
+        # hold the reached posture with the goal's force limits, then the lift test
+        hand.command(run.final_cmd, goal[:, 1])
+        lifted = hand.scene("lift")
+        peak = np.maximum(run.peak_force_n, lifted.get("peak_force_n", 0.0))
+        trial = {"success": bool(lifted["success"]), "damage": bool(np.any(peak > DAMAGE_FORCE_N)),
+                 "lift_m": lifted["lift_m"], "slip_m": lifted["slip_m"], "peak_force_n": peak.tolist(),
+                 "flex_deg": run.final_flex_deg, "fsr_n": run.final_fsr_n, "hand": hand.hand,
+                 "seed": seed, "object": obj}
+        hand.scene("open")
+        return trial, run.to_dict() | {"first_cmd_t": run.first_cmd_t}
+
+    def on_repertoire(msg: dict, key: str) -> None:
+        t0 = time.perf_counter()
+        antigen_id = msg["antigen_id"]
+        best_index = msg["best_index"]
+        base = dict(antigen_id=antigen_id, class_id=msg["class_id"], response="primary",
+                    object=msg.get("object"), t_antigen=msg["t_antigen"],
+                    repertoire_size=len(msg["antibodies"]),
+                    repertoire_success_rate=msg["success_rate"])
+        repertoire = {k: msg[k] for k in ("antibodies", "affinity", "expected_reward",
+                                          "trial_success", "trial_damage", "best_index")}
+        if best_index < 0:
+            publish(base | dict(success=False, latency_s=time.time() - msg["t_antigen"], best={},
+                                trial={"error": "empty repertoire"}, repertoire=repertoire))
+            return
+        goal = msg["antibodies"][best_index]
+        model = fit_hand_model(_trial_rows(msg["trials"]), seed=args.seed)
+        antigen = msg["antigen"]
+        policy, tlog = train_grasp_policy(
+            goal, model, GraspConfig(), args.algorithm, args.seed,
+            task_reward=lambda postures: reward(postures, antigen, reward_cfg))
+        t_train = time.perf_counter() - t0
+        log.info("antigen %s: %s trained in %.2f s (%d TD updates)", antigen_id, args.algorithm,
+                 t_train, tlog.td_updates)
+        trial, execution = grasp(policy, msg["object"], antigen_id, goal)
+        latency = time.time() - msg["t_antigen"]
+        log.info("antigen %s: grasp %s after %d steps (%.2f s from demonstration)", antigen_id,
+                 "succeeded" if trial["success"] else "failed", execution["steps"], latency)
+        best = {"angles_deg": goal[:, 0].tolist(), "forces_n": goal[:, 1].tolist(),
+                "reward": float(msg["expected_reward"][best_index]),
+                "affinity": float(msg["affinity"][best_index])}
+        repertoire["best_reward"] = best["reward"]
+        publish(base | dict(success=trial["success"] and not trial["damage"], latency_s=latency,
+                            best=best, trial=trial, repertoire=repertoire,
+                            policy=policy.to_message(), execution=execution,
+                            stages={"train_s": t_train, "td_updates": tlog.td_updates,
+                                    "model": model.to_dict()}))
+
+    def on_recall(msg: dict, key: str) -> None:
+        if not msg["hit"] or not msg.get("policy"):
+            return
+        policy = GraspPolicy.from_message(msg["policy"])
+        goal = np.asarray(msg["best"])
+        trial, execution = grasp(policy, msg["object"], msg["antigen_id"], goal)
+        latency = execution["first_cmd_t"] - msg["t_antigen"]
+        summary = msg.get("summary") or {}
+        log.info("antigen %s: secondary response from class %s, first command after %.1f ms",
+                 msg["antigen_id"], msg["class_id"], latency * 1e3)
+        best = {"angles_deg": goal[:, 0].tolist(), "forces_n": goal[:, 1].tolist(),
+                "reward": float(msg.get("best_reward") or 0.0), "affinity": float(msg["affinity"])}
+        publish(dict(antigen_id=msg["antigen_id"], class_id=msg["class_id"], response="secondary",
+                     object=msg.get("object"), t_antigen=msg["t_antigen"],
+                     repertoire_size=int(summary.get("repertoire_size", 0)),
+                     repertoire_success_rate=float(summary.get("repertoire_success_rate", 0.0)),
+                     success=trial["success"] and not trial["damage"], latency_s=max(latency, 0.0),
+                     best=best, trial=trial, execution=execution))
+
+    def publish(fields: dict) -> None:
+        svc.publish(keys.outcome(fields["antigen_id"]), schemas.make("outcome", **fields))
+
+    svc.subscribe(keys.repertoire("*"), "repertoire", on_repertoire)
+    svc.subscribe(keys.recall("*"), "recall", on_recall)
+
+    def close() -> None:
+        for hand_link in links.values():
+            hand_link.close()
+
+    return close
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_service("trainer", "CODA trainer: SARSA and closed-loop grasping", build,
+                       add_args, argv)

@@ -1,0 +1,86 @@
+"""The one codec: msgpack maps, numpy arrays as raw bytes with dtype and shape (DESIGN §3).
+
+Arrays never travel as Python lists: a batch of 1e5 antibodies is one buffer, not 1e6 floats.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import msgpack
+import numpy as np
+
+MAX_MESSAGE_BYTES = 8 * 1024 * 1024
+_ND = "__nd__"
+_ALLOWED_KINDS = set("biuf")
+
+
+class CodecError(ValueError):
+    """A payload that is not a CODA message; the message says why."""
+
+
+def _default(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        if obj.dtype.kind not in _ALLOWED_KINDS:
+            raise TypeError(f"cannot encode array of dtype {obj.dtype}")
+        arr = np.ascontiguousarray(obj)
+        return {_ND: True, "dtype": arr.dtype.str, "shape": list(arr.shape), "data": arr.tobytes()}
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, (set, frozenset, tuple)):
+        return list(obj)
+    raise TypeError(f"cannot encode {type(obj).__name__}")
+
+
+def _hook(obj: dict) -> Any:
+    if obj.get(_ND) is not True:
+        return obj
+    try:
+        dtype = np.dtype(obj["dtype"])
+        shape = tuple(int(s) for s in obj["shape"])
+        data = obj["data"]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise CodecError(f"malformed array: {exc}") from None
+    if dtype.kind not in _ALLOWED_KINDS:
+        raise CodecError(f"array dtype {dtype} is not allowed (numbers and booleans only)")
+    if not isinstance(data, bytes):
+        raise CodecError("array data must be bytes")
+    if any(s < 0 for s in shape) or int(np.prod(shape, dtype=np.int64)) * dtype.itemsize != len(data):
+        raise CodecError(f"array of shape {shape} and dtype {dtype} does not match {len(data)} bytes")
+    return np.frombuffer(data, dtype=dtype).reshape(shape).copy()
+
+
+def encode(message: dict) -> bytes:
+    return msgpack.packb(message, default=_default, use_bin_type=True)
+
+
+def decode(payload: bytes, max_bytes: int = MAX_MESSAGE_BYTES) -> dict:
+    """Bytes to a message map; CodecError on anything that is not one."""
+    if len(payload) > max_bytes:
+        raise CodecError(f"message of {len(payload)} bytes exceeds the {max_bytes}-byte limit")
+    try:
+        obj = msgpack.unpackb(payload, object_hook=_hook, raw=False, strict_map_key=True)
+    except CodecError:
+        raise
+    except Exception as exc:  # msgpack raises many types on garbage
+        raise CodecError(f"not msgpack: {type(exc).__name__}: {exc}") from None
+    if not isinstance(obj, dict):
+        raise CodecError(f"message must be a map, got {type(obj).__name__}")
+    return obj
+
+
+def to_jsonable(obj: Any) -> Any:
+    """Arrays to lists, bytes to hex, for printing replies as JSON."""
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, dict):
+        return {str(k): to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [to_jsonable(v) for v in obj]
+    if isinstance(obj, bytes):
+        return obj.hex()
+    if isinstance(obj, float) and obj != obj:
+        return None
+    return obj

@@ -1,0 +1,228 @@
+"""The service runner: one Zenoh session, a liveliness token, a bounded work queue, clean stop.
+
+Zenoh callbacks only enqueue and return (a slow handler must never stall the bus); one worker
+thread decodes, validates and handles in arrival order. Every rejected message is reported on
+`<prefix>/errors/<service>` and logged, and the service keeps running. SIGINT/SIGTERM set a
+stop event: declarations are undeclared, the session closed, and the process exits 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import queue
+import signal
+import sys
+import threading
+import time
+import uuid
+from typing import Any, Callable
+
+import zenoh
+
+from shared import codec, schemas
+from shared.bus import BusConfig, BusError, add_bus_args, config_from_args, open_session
+
+log = logging.getLogger("coda")
+QUEUE_SIZE = 4096
+
+
+def setup_logging(service: str) -> None:
+    logging.basicConfig(
+        level=os.environ.get("CODA_LOG", "INFO").upper(),
+        format=f"%(asctime)s {service} %(levelname)s %(message)s",
+        datefmt="%H:%M:%S",
+        stream=sys.stderr,
+    )
+
+
+def service_parser(service: str, description: str) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog=f"python -m services.{service}", description=description)
+    add_bus_args(parser)
+    parser.add_argument("--id", default=None, help="instance id (default: host-pid)")
+    return parser
+
+
+class Service:
+    """Session, token, queue and stop handling shared by the six services."""
+
+    def __init__(self, name: str, bus: BusConfig, instance: str | None = None):
+        self.name = name
+        self.bus = bus
+        self.keys = bus.keys
+        self.instance = instance or f"{os.uname().nodename}-{os.getpid()}"
+        self.stop_event = threading.Event()
+        self.work: queue.Queue = queue.Queue(maxsize=QUEUE_SIZE)
+        self.session: zenoh.Session | None = None
+        self._declared: list[Any] = []
+        self._timers: list[tuple[float, Callable[[], None]]] = []
+        self.rejected = 0
+
+    # declarations ---------------------------------------------------------------
+    def subscribe(self, key: str, schema: str, handler: Callable[[dict, str], None]) -> None:
+        """Messages on `key` of `schema` go through the queue to handler(message, key)."""
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            self._enqueue(("msg", schema, handler, str(sample.key_expr), sample.payload.to_bytes()))
+
+        self._declared.append(self.session.declare_subscriber(key, on_sample))
+
+    def queryable(self, key: str, handler: Callable[[zenoh.Query], None], inline: bool = False) -> None:
+        """Queries on `key`; handler replies. `inline` answers on the Zenoh thread (fast reads)."""
+
+        def on_query(query: zenoh.Query) -> None:
+            if inline:
+                self._safe(handler, query)
+            else:
+                self._enqueue(("query", None, handler, str(query.key_expr), query))
+
+        self._declared.append(self.session.declare_queryable(key, on_query, complete=False))
+
+    def watch_alive(self, service: str, on_change: Callable[[str, bool], None]) -> None:
+        """on_change(instance, alive) on the worker thread as tokens of `service` come and go."""
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            inst = self.keys.alive_instance(str(sample.key_expr))[1]
+            alive = sample.kind == zenoh.SampleKind.PUT
+            self.call_soon(lambda: on_change(inst, alive))
+
+        self._declared.append(self.session.liveliness().declare_subscriber(
+            self.keys.alive_all(service), on_sample, history=True))
+
+    def call_soon(self, fn: Callable[[], None]) -> None:
+        """Run fn on the worker thread, after the work already queued."""
+        self._enqueue(("call", None, fn, "", None))
+
+    def every(self, period_s: float, fn: Callable[[], None]) -> None:
+        """Run fn on the worker thread every period_s seconds (never concurrently with handlers)."""
+        self._timers.append((period_s, fn))
+
+    # sending -------------------------------------------------------------------
+    def publish(self, key: str, message: dict, block: bool = True) -> None:
+        cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
+        self.session.put(key, codec.encode(message), congestion_control=cc)
+
+    def reject(self, reason: str, key: str = "") -> None:
+        self.rejected += 1
+        log.warning("rejected message on %s: %s", key or "?", reason)
+        try:
+            msg = schemas.make("error", service=self.name, reason=reason[:2000], key=key or None,
+                               t=time.time())
+            self.session.put(self.keys.errors(self.name), codec.encode(msg))
+        except Exception:  # the report itself must never take the service down
+            log.exception("could not publish rejection")
+
+    def reply(self, query: zenoh.Query, message: dict) -> None:
+        query.reply(query.key_expr, codec.encode(message))
+
+    def reply_error(self, query: zenoh.Query, reason: str) -> None:
+        self.reject(reason, str(query.key_expr))
+        query.reply_err(codec.encode(schemas.make("error", service=self.name, reason=reason,
+                                                  key=str(query.key_expr), t=time.time())))
+
+    # running -------------------------------------------------------------------
+    def _enqueue(self, item: tuple) -> None:
+        try:
+            self.work.put_nowait(item)
+        except queue.Full:
+            self.reject(f"work queue full ({QUEUE_SIZE}); message dropped", item[3])
+
+    def _safe(self, fn: Callable, *args: Any) -> None:
+        try:
+            fn(*args)
+        except schemas.MessageError as exc:
+            self.reject(str(exc), args[-1] if args and isinstance(args[-1], str) else "")
+        except Exception as exc:
+            log.exception("handler failed")
+            self.reject(f"{type(exc).__name__}: {exc}", "")
+
+    def _worker(self) -> None:
+        due = [time.monotonic() + period for period, _ in self._timers]
+        while not self.stop_event.is_set():
+            timeout = 0.1
+            if due:
+                timeout = max(0.0, min(0.1, min(due) - time.monotonic()))
+            try:
+                kind, schema, handler, key, payload = self.work.get(timeout=timeout)
+            except queue.Empty:
+                kind = None
+            if kind == "msg":
+                try:
+                    message = schemas.parse(payload, schema)
+                except schemas.MessageError as exc:
+                    self.reject(str(exc), key)
+                else:
+                    self._safe(handler, message, key)
+            elif kind == "call":
+                self._safe(handler)
+            elif kind == "query":
+                self._safe(handler, payload)
+                payload.drop()
+            now = time.monotonic()
+            for i, (period, fn) in enumerate(self._timers):
+                if now >= due[i]:
+                    due[i] = now + period
+                    self._safe(fn)
+
+    def run(self, setup: Callable[["Service"], None], teardown: Callable[[], None] | None = None) -> int:
+        """Open the session, call setup(self) to declare, then serve until SIGINT/SIGTERM."""
+        signal.signal(signal.SIGINT, self._on_signal)
+        signal.signal(signal.SIGTERM, self._on_signal)
+        try:
+            self.session = open_session(self.bus)
+        except BusError as exc:
+            log.error("%s", exc)
+            return 3
+        try:
+            setup(self)
+            worker = threading.Thread(target=self._worker, name=f"{self.name}-worker", daemon=True)
+            worker.start()
+            token = self.session.liveliness().declare_token(self.keys.alive(self.name, self.instance))
+            log.info("%s %s ready on %s (prefix %s)", self.name, self.instance,
+                     ",".join(self.bus.connect or self.bus.listen), self.bus.prefix)
+            while not self.stop_event.wait(0.2):
+                pass
+            log.info("stopping")
+            token.undeclare()
+            for decl in reversed(self._declared):
+                try:
+                    decl.undeclare()
+                except Exception:
+                    pass
+            worker.join(timeout=2.0)
+            if teardown:
+                teardown()
+        finally:
+            try:
+                self.session.close()
+            except Exception:
+                pass
+        return 0
+
+    def _on_signal(self, signum: int, frame: Any) -> None:
+        if self.stop_event.is_set():
+            os._exit(1)
+        self.stop_event.set()
+
+
+def run_service(name: str, description: str, build: Callable[[argparse.Namespace, Service], Callable[[], None] | None],
+                add_args: Callable[[argparse.ArgumentParser], None] | None = None,
+                argv: list[str] | None = None) -> int:
+    """The main() of every service: parse flags, set up logging, run until stopped."""
+    parser = service_parser(name, description)
+    if add_args:
+        add_args(parser)
+    args = parser.parse_args(argv)
+    setup_logging(name)
+    try:
+        bus = config_from_args(args)
+    except ValueError as exc:
+        parser.error(str(exc))
+    service = Service(name, bus, args.id or f"{name}-{uuid.uuid4().hex[:6]}")
+    teardown: list[Callable[[], None] | None] = []
+    code = service.run(lambda s: teardown.append(build(args, s)),
+                       lambda: [fn() for fn in teardown if fn])
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)

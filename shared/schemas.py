@@ -1,0 +1,234 @@
+"""Message schemas, all in one place: every payload is a map with `schema` and `v`.
+
+`make(name, **fields)` builds a message and checks it before it leaves; `parse(payload, name)`
+decodes and validates one on arrival and raises MessageError naming the field at fault.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import numpy as np
+
+from shared import codec, ranges
+
+MAX_BATCH = 200_000
+MAX_TEXT = 512
+MAX_LIST = 10_000
+
+
+class MessageError(ValueError):
+    """A message rejected on arrival; str() is the reason published on the errors key."""
+
+
+@dataclass(frozen=True)
+class F:
+    """One field: kind is str|int|float|bool|array|map|list|any."""
+
+    kind: str
+    required: bool = True
+    shape: tuple | None = None  # arrays: dims, None = any length
+    dtype: str = "f"  # arrays: allowed dtype kinds
+    lo: Any = None
+    hi: Any = None
+    choices: tuple | None = None
+    check: Callable[[Any], None] | None = None
+
+
+_POSTURE_LO = ranges.LOWER
+_POSTURE_HI = ranges.UPPER
+
+
+def _object_spec(text: str) -> None:
+    from shared.objects import ObjectSpecError, parse_object_spec
+
+    try:
+        parse_object_spec(text)
+    except ObjectSpecError as exc:
+        raise MessageError(str(exc)) from None
+
+
+POSTURE = F("array", shape=(5, 2), lo=_POSTURE_LO, hi=_POSTURE_HI)
+POSTURES = F("array", shape=(None, 5, 2), lo=_POSTURE_LO, hi=_POSTURE_HI)
+ANGLES5 = F("array", shape=(5,), lo=ranges.ANGLE_MIN_DEG, hi=ranges.ANGLE_MAX_DEG)
+FORCES5 = F("array", shape=(5,), lo=0.0, hi=1000.0)
+ID = F("str")
+OBJECT = F("str", required=False, check=_object_spec)
+
+SCHEMAS: dict[str, dict[str, F]] = {
+    "antigen": {
+        "antigen_id": ID, "glove": ID, "seq": F("int", lo=0), "posture": POSTURE,
+        "t": F("float"), "object": OBJECT, "person": F("str", required=False),
+        "source": F("str", required=False), "window": F("map", required=False),
+    },
+    "demo_request": {
+        "posture": POSTURE, "object": OBJECT, "person": F("str", required=False),
+        "source": F("str", required=False), "window": F("map", required=False),
+    },
+    "recall": {
+        "antigen_id": ID, "hit": F("bool"), "class_id": ID, "affinity": F("float", lo=0.0),
+        "antigen": POSTURE, "t_antigen": F("float"), "object": OBJECT,
+        "best": F("array", required=False, shape=(5, 2)),
+        "best_reward": F("float", required=False), "policy": F("map", required=False),
+        "summary": F("map", required=False),
+    },
+    "antibodies": {
+        "antigen_id": ID, "class_id": ID, "antigen": POSTURE, "antibodies": POSTURES,
+        "t_antigen": F("float"), "object": OBJECT, "seed": F("int", lo=0),
+    },
+    "repertoire": {
+        "antigen_id": ID, "class_id": ID, "antigen": POSTURE, "t_antigen": F("float"),
+        "object": OBJECT, "antibodies": F("array", shape=(None, 5, 2)),
+        "affinity": F("array", shape=(None,)), "expected_reward": F("array", shape=(None,)),
+        "trial_success": F("array", shape=(None,), dtype="b"),
+        "trial_damage": F("array", shape=(None,), dtype="b"),
+        "trials": F("list"), "best_index": F("int", lo=-1), "success_rate": F("float", lo=0, hi=1),
+        "generations": F("int", lo=0), "trials_used": F("int", lo=0), "stats": F("map", required=False),
+    },
+    "outcome": {
+        "antigen_id": ID, "class_id": ID, "response": F("str", choices=("primary", "secondary")),
+        "success": F("bool"), "latency_s": F("float", lo=0.0), "best": F("map"),
+        "repertoire_size": F("int", lo=0), "repertoire_success_rate": F("float", lo=0, hi=1),
+        "trial": F("map"), "object": OBJECT, "t_antigen": F("float"),
+        "repertoire": F("map", required=False), "policy": F("map", required=False),
+        "execution": F("map", required=False), "stages": F("map", required=False),
+    },
+    "hand_cmd": {
+        "seq": F("int", lo=0), "angles_deg": ANGLES5,
+        "force_limit_n": F("array", required=False, shape=(5,), lo=0.0, hi=ranges.FORCE_MAX_N),
+        "wrist_deg": F("float", required=False, lo=-90.0, hi=90.0),
+        "settle_s": F("float", required=False, lo=0.0, hi=2.0), "sender": F("str", required=False),
+    },
+    "hand_state": {
+        "hand": ID, "seq": F("int", lo=0), "cmd_seq": F("int", lo=-1), "t": F("float"),
+        "flex_deg": F("array", shape=(5,)), "fsr_n": F("array", shape=(5,)),
+        "palm_force_n": F("float"), "stalled": F("array", shape=(5,), dtype="b"),
+        "object": F("str", required=False),
+    },
+    "trial_request": {
+        "object": F("str", check=_object_spec), "postures": POSTURES,
+        "seeds": F("array", shape=(None,), dtype="iu"), "jitter_m": F("float", lo=0.0, hi=0.05),
+    },
+    "trial_reply": {"hand": ID, "results": F("list")},
+    "scene": {
+        "action": F("str", choices=("place", "lift", "open")), "object": OBJECT,
+        "seed": F("int", required=False, lo=0), "jitter_m": F("float", required=False, lo=0, hi=0.05),
+    },
+    "scene_reply": {"hand": ID, "action": F("str"), "result": F("map")},
+    "demo_reply": {"antigen_id": ID, "glove": ID, "seq": F("int", lo=0), "t": F("float")},
+    "error": {"service": ID, "reason": F("str"), "key": F("str", required=False), "t": F("float")},
+}
+VERSIONS = {name: 1 for name in SCHEMAS}
+
+
+def _fail(schema: str, field: str, why: str) -> None:
+    raise MessageError(f"{schema}.{field}: {why}")
+
+
+def _check_field(schema: str, name: str, spec: F, value: Any) -> Any:
+    kind = spec.kind
+    if kind == "str":
+        if not isinstance(value, str):
+            _fail(schema, name, f"expected text, got {type(value).__name__}")
+        if not value and spec.required:
+            _fail(schema, name, "must not be empty")
+        if len(value) > MAX_TEXT and spec.check is None and name != "reason":
+            _fail(schema, name, f"longer than {MAX_TEXT} characters")
+        if spec.choices and value not in spec.choices:
+            _fail(schema, name, f"{value!r} is not one of {', '.join(spec.choices)}")
+    elif kind == "bool":
+        if not isinstance(value, bool):
+            _fail(schema, name, f"expected true/false, got {type(value).__name__}")
+    elif kind in ("int", "float"):
+        ok = isinstance(value, int) and not isinstance(value, bool)
+        if kind == "float":
+            ok = ok or isinstance(value, float)
+        if not ok:
+            _fail(schema, name, f"expected {'an integer' if kind == 'int' else 'a number'}, "
+                                f"got {type(value).__name__}")
+        if kind == "float":
+            value = float(value)
+            if not math.isfinite(value):
+                _fail(schema, name, f"must be finite, got {value}")
+        if spec.lo is not None and value < spec.lo:
+            _fail(schema, name, f"{value} is below {spec.lo}")
+        if spec.hi is not None and value > spec.hi:
+            _fail(schema, name, f"{value} is above {spec.hi}")
+    elif kind == "map":
+        if not isinstance(value, dict):
+            _fail(schema, name, f"expected a map, got {type(value).__name__}")
+    elif kind == "list":
+        if not isinstance(value, list):
+            _fail(schema, name, f"expected a list, got {type(value).__name__}")
+        if len(value) > MAX_LIST:
+            _fail(schema, name, f"more than {MAX_LIST} items")
+    elif kind == "array":
+        value = _check_array(schema, name, spec, value)
+    if spec.check is not None:
+        try:
+            spec.check(value)
+        except MessageError as exc:
+            _fail(schema, name, str(exc))
+    return value
+
+
+def _check_array(schema: str, name: str, spec: F, value: Any) -> np.ndarray:
+    if not isinstance(value, np.ndarray):
+        _fail(schema, name, f"expected an array (bytes with dtype and shape), got {type(value).__name__}")
+    if value.dtype.kind not in spec.dtype:
+        _fail(schema, name, f"dtype {value.dtype} not allowed here")
+    if spec.shape is not None:
+        if value.ndim != len(spec.shape) or any(
+            want is not None and got != want for want, got in zip(spec.shape, value.shape)
+        ):
+            want = "x".join("N" if d is None else str(d) for d in spec.shape)
+            _fail(schema, name, f"shape {tuple(value.shape)} is not {want}")
+        if value.ndim and value.shape[0] > MAX_BATCH:
+            _fail(schema, name, f"{value.shape[0]} rows exceed the limit of {MAX_BATCH}")
+    if value.dtype.kind == "f":
+        if not np.all(np.isfinite(value)):
+            _fail(schema, name, "contains NaN or infinite values")
+        value = value.astype(np.float64, copy=False)
+        if spec.lo is not None and np.any(value < spec.lo):
+            _fail(schema, name, f"values below the allowed range (min {np.min(value):.4g})")
+        if spec.hi is not None and np.any(value > spec.hi):
+            _fail(schema, name, f"values above the allowed range (max {np.max(value):.4g})")
+    return value
+
+
+def validate(message: Any, expected: str) -> dict:
+    """Check a decoded message against its schema; return it with arrays normalised."""
+    if not isinstance(message, dict):
+        raise MessageError(f"{expected}: message must be a map")
+    name = message.get("schema")
+    if name != expected:
+        raise MessageError(f"schema: expected {expected!r}, got {name!r}")
+    if message.get("v") != VERSIONS[expected]:
+        raise MessageError(f"{expected}.v: version {message.get('v')!r} is not supported "
+                           f"(this build speaks v{VERSIONS[expected]})")
+    fields = SCHEMAS[expected]
+    out = {"schema": name, "v": message["v"]}
+    for field, spec in fields.items():
+        if field not in message or message[field] is None:
+            if spec.required:
+                _fail(expected, field, "missing")
+            continue
+        out[field] = _check_field(expected, field, spec, message[field])
+    return out
+
+
+def make(name: str, **fields: Any) -> dict:
+    """A message of schema `name`, validated so that nothing malformed is ever sent."""
+    message = {"schema": name, "v": VERSIONS[name], **{k: v for k, v in fields.items() if v is not None}}
+    validate(message, name)
+    return message
+
+
+def parse(payload: bytes, expected: str, max_bytes: int = codec.MAX_MESSAGE_BYTES) -> dict:
+    try:
+        message = codec.decode(payload, max_bytes)
+    except codec.CodecError as exc:
+        raise MessageError(f"{expected}: {exc}") from None
+    return validate(message, expected)

@@ -1,0 +1,224 @@
+"""Selection (appendix lines 16-24): affinity filter, ranking, suppression, trials, generations."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from services.cloner.cloning import CloneConfig, clone
+from services.evaluator.selection import (
+    Repertoire,
+    SelectionConfig,
+    best_pair_index,
+    filter_by_affinity,
+    rank,
+    select,
+    suppress,
+)
+from shared.affinity import ANGLE_UNIT_DEG, FORCE_UNIT_N, affinity
+from shared.reward import RewardConfig, damaged
+
+CONTACT_DEG = 35.0
+# The raw demonstration fails: every finger stops 10 deg short of contact.
+ANTIGEN = np.array([[30.0, 2.5], [25.0, 1.5], [25.0, 1.5], [25.0, 1.5], [25.0, 1.5]])
+
+
+class FakeHand:
+    """Synthetic grasp trial: success iff every finger reaches contact and nothing is crushed."""
+
+    def __init__(self) -> None:
+        self.calls: list[int] = []
+
+    def __call__(self, postures: np.ndarray) -> list[dict]:
+        self.calls.append(len(postures))
+        reach = (postures[:, :, 0] >= CONTACT_DEG).all(axis=1)
+        crush = damaged(postures)
+        return [
+            {"success": bool(r and not c), "damage": bool(c), "lifted": bool(r)}
+            for r, c in zip(reach, crush, strict=True)
+        ]
+
+
+def test_filter_keeps_exactly_the_antibodies_within_the_threshold():
+    batch = np.repeat(ANTIGEN[None], 5, axis=0)
+    batch[1, 2, 0] += 1.0 * ANGLE_UNIT_DEG  # affinity 1
+    batch[2, 3, 0] += 2.0 * ANGLE_UNIT_DEG  # affinity 2, on the threshold
+    batch[3, 0, 1] += 2.5 * FORCE_UNIT_N  # affinity 2.5
+    batch[4, 1, 0] += 3.0 * ANGLE_UNIT_DEG  # affinity 3
+    kept, aff, mask = filter_by_affinity(batch, ANTIGEN, 2.0)
+    np.testing.assert_array_equal(mask, [True, True, True, False, False])
+    np.testing.assert_allclose(aff, [0.0, 1.0, 2.0])
+    np.testing.assert_array_equal(kept, batch[:3])
+
+
+def test_rank_orders_by_reward_then_affinity():
+    base = ANTIGEN.copy()
+    closer = base.copy()
+    closer[:, 0] += 10.0  # more closure: more reward
+    crushing = closer.copy()
+    crushing[1, 1] = 8.0  # past the index threshold
+    same_reward_far = base.copy()
+    same_reward_far[0, 1] = 2.6  # within the band: same reward, slightly farther
+    batch = np.stack([base, closer, crushing, same_reward_far])
+    order = rank(batch, ANTIGEN, ANTIGEN, RewardConfig())
+    assert list(order) == [1, 0, 3, 2]
+
+
+def test_suppress_drops_near_duplicates_greedily():
+    a = ANTIGEN
+    b = ANTIGEN + np.array([0.0, 3.0])
+    batch = np.stack([a, a + 0.01, b, b - 0.01, a + np.array([5.0, 0.0])])
+    assert list(suppress(batch, 0.5)) == [0, 2, 4]
+    assert list(suppress(batch, 0.5, limit=2)) == [0, 2]
+    assert list(suppress(batch, 0.0)) == [0, 1, 2, 3, 4]
+    assert list(suppress(batch, 0.5, taken=b[None])) == [0, 4]
+
+
+def test_best_pair_prefers_passing_antibodies():
+    r = np.array([0.9, 0.8, 0.7, 0.6])
+    assert best_pair_index(r, [False, True, True, True], [False, True, False, False]) == 2
+    assert best_pair_index(r, [False] * 4, [False] * 4) == 0
+    assert best_pair_index(np.empty(0), [], []) == -1
+
+
+def test_repertoire_success_rate_and_best():
+    antibodies = np.repeat(ANTIGEN[None], 4, axis=0) + np.arange(4)[:, None, None]
+    rep = Repertoire(
+        antigen=ANTIGEN,
+        antibodies=antibodies,
+        affinity=np.arange(4.0),
+        expected_reward=np.array([0.9, 0.8, 0.7, 0.6]),
+        trial_success=np.array([True, True, False, True]),
+        trial_damage=np.array([True, False, False, False]),
+    )
+    assert rep.success_rate == pytest.approx(0.5)
+    assert rep.best_index == 1
+    np.testing.assert_array_equal(rep.best, antibodies[1])
+    assert rep.best_reward == pytest.approx(0.8) and rep.best_affinity == 1.0
+    assert rep.trial_results == [{}, {}, {}, {}]
+    empty = Repertoire(ANTIGEN, np.empty((0, 5, 2)), [], [], [], [])
+    assert empty.success_rate == 0.0 and empty.best is None
+    with pytest.raises(ValueError, match="affinity"):
+        Repertoire(ANTIGEN, antibodies, [0.0], [0.0] * 4, [True] * 4, [False] * 4)
+
+
+def test_selection_finds_passing_postures_from_a_failing_demonstration():
+    hand = FakeHand()
+    assert not hand(ANTIGEN[None])[0]["success"]
+    hand.calls.clear()
+    cfg = SelectionConfig(top_k=16, max_generations=12, trial_budget=160, patience=5)
+    rng = np.random.default_rng(0)
+    first = clone(ANTIGEN, CloneConfig(), rng)
+    rep = select(ANTIGEN, first, hand, cfg, RewardConfig(), rng)
+
+    assert rep.trials_used == sum(hand.calls) <= cfg.trial_budget
+    assert all(k <= cfg.top_k for k in hand.calls)
+    assert rep.generations == len(hand.calls) == len(rep.history) <= cfg.max_generations
+    assert len(rep) == cfg.m
+    assert rep.passed.any() and rep.success_rate > 0
+    assert rep.passed[rep.best_index]
+    assert np.all(rep.best[:, 0] >= CONTACT_DEG)
+    assert rep.trial_results[rep.best_index]["success"]
+    np.testing.assert_array_equal(rep.trial_success, [r["success"] for r in rep.trial_results])
+    assert np.all(affinity(rep.antibodies, ANTIGEN) <= cfg.affinity_threshold + 1e-12)
+    np.testing.assert_allclose(rep.affinity, affinity(rep.antibodies, ANTIGEN))
+    scores = rep.expected_reward - cfg.affinity_weight * rep.affinity
+    assert np.all(np.diff(scores) <= 1e-12)
+    assert rep.history[-1]["repertoire_success_rate"] == pytest.approx(rep.success_rate)
+
+
+def test_selection_respects_a_small_budget():
+    hand = FakeHand()
+    cfg = SelectionConfig(top_k=8, trial_budget=20, max_generations=10, patience=10)
+    rng = np.random.default_rng(1)
+    rep = select(ANTIGEN, clone(ANTIGEN, CloneConfig(n=200), rng), hand, cfg, rng=rng)
+    assert hand.calls == [8, 8, 4]
+    assert rep.trials_used == 20
+
+
+def test_selection_stops_at_once_when_every_repertoire_antibody_passes():
+    hand = FakeHand()
+    easy = ANTIGEN.copy()
+    easy[:, 0] = 60.0
+    rng = np.random.default_rng(2)
+    rep = select(easy, clone(easy, CloneConfig(n=300), rng), hand, SelectionConfig(), rng=rng)
+    assert rep.generations == 1 and rep.success_rate == 1.0
+
+
+def test_selection_gives_up_after_patience_generations_without_progress():
+    def never(postures):
+        return [{"success": False, "damage": False}] * len(postures)
+
+    cfg = SelectionConfig(patience=2, max_generations=10, trial_budget=1000)
+    rng = np.random.default_rng(3)
+    rep = select(ANTIGEN, clone(ANTIGEN, CloneConfig(n=200), rng), never, cfg, rng=rng)
+    assert rep.generations == 3
+    assert rep.success_rate == 0.0
+    assert rep.best_index == int(np.argmax(rep.expected_reward))
+
+
+def test_selection_is_seeded():
+    def run():
+        rng = np.random.default_rng(5)
+        cfg = SelectionConfig(max_generations=4, trial_budget=64)
+        return select(ANTIGEN, clone(ANTIGEN, CloneConfig(n=200), rng), FakeHand(), cfg, rng=rng)
+
+    a, b = run(), run()
+    np.testing.assert_array_equal(a.antibodies, b.antibodies)
+    assert a.best_index == b.best_index and a.trials_used == b.trials_used
+
+
+def test_custom_mutate_fn_is_used_for_later_generations():
+    seen = []
+
+    def mutate_fn(parents, fitness, rng):
+        seen.append((parents.shape, fitness.shape))
+        return clone(parents[0], CloneConfig(n=50), rng)
+
+    cfg = SelectionConfig(max_generations=3, patience=5, n_parents=3)
+    rng = np.random.default_rng(4)
+    select(
+        ANTIGEN,
+        clone(ANTIGEN, CloneConfig(n=100), rng),
+        FakeHand(),
+        cfg,
+        rng=rng,
+        mutate_fn=mutate_fn,
+    )
+    assert seen and all(p[0] <= 3 and p[1:] == (5, 2) and f == (p[0],) for p, f in seen)
+
+
+def test_short_or_malformed_trial_results_are_errors():
+    rng = np.random.default_rng(0)
+    batch = clone(ANTIGEN, CloneConfig(n=100), rng)
+    with pytest.raises(RuntimeError, match="returned 1 results for"):
+        select(ANTIGEN, batch, lambda p: [{"success": True, "damage": False}], rng=rng)
+    with pytest.raises(ValueError, match="'damage'"):
+        select(ANTIGEN, batch, lambda p: [{"success": True}] * len(p), rng=rng)
+
+
+def test_nothing_within_the_threshold_gives_an_empty_repertoire():
+    far = np.repeat(ANTIGEN[None], 10, axis=0)
+    far[:, :, 0] += 60.0
+    hand = FakeHand()
+    rep = select(
+        ANTIGEN, far, hand, SelectionConfig(max_generations=1), rng=np.random.default_rng(0)
+    )
+    assert len(rep) == 0 and rep.best is None and hand.calls == []
+
+
+@pytest.mark.parametrize(
+    "kwargs, word",
+    [
+        ({"affinity_threshold": -1.0}, "affinity_threshold"),
+        ({"top_k": 0}, "top_k"),
+        ({"trial_budget": 1.5}, "trial_budget"),
+        ({"patience": 0}, "patience"),
+        ({"suppression_radius": float("nan")}, "suppression_radius"),
+        ({"repertoire_size": 0}, "repertoire_size"),
+        ({"seed": -1}, "seed"),
+    ],
+)
+def test_config_rejects_bad_values(kwargs, word):
+    with pytest.raises(ValueError, match=word):
+        SelectionConfig(**kwargs)

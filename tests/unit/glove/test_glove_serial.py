@@ -1,0 +1,228 @@
+"""The serial glove end to end through pseudo-terminals standing in for the Arduino."""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+import tty
+
+import numpy as np
+import pytest
+
+from services.glove.calibration import Calibration
+from services.glove.recording import RecordingError, StableWindowConfig
+from services.glove.serial_glove import (
+    GloveFrame,
+    GloveTimeout,
+    SerialGlove,
+    capture_antigen,
+    checksum,
+    format_line,
+    parse_line,
+)
+from services.glove.teacher import Person, demonstrate
+
+pytestmark = pytest.mark.skipif(not hasattr(os, "openpty"), reason="needs pseudo-terminals")
+
+
+def wait_for(condition, timeout=5.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(0.005)
+    return condition()
+
+
+def test_line_format_and_strict_parsing():
+    line = format_line(1234, [0, 1, 22, 333, 1023, 5, 6, 7, 8, 9])
+    assert line.endswith(b"\r\n")
+    body = line[: line.index(b"*")]
+    assert body == b"F,1234,0,1,22,333,1023,5,6,7,8,9"
+    assert line.rstrip()[-2:] == f"{checksum(body):02X}".encode()
+    ms, counts = parse_line(line.rstrip(b"\n"))
+    assert ms == 1234 and counts.tolist() == [0, 1, 22, 333, 1023, 5, 6, 7, 8, 9]
+    good = line.rstrip(b"\r\n")
+    assert parse_line(good.lower()) is None  # 'f,' is not a frame
+    for bad in (
+        good[:-1] + (b"0" if good[-1:] != b"0" else b"1"),  # checksum
+        good[5:],  # the cut first line
+        b"F,1234,1,2,3,4,5,6,7,8,9*00",  # nine values
+        b"F,1234,1,2,3,4,5,6,7,8,9,1024"
+        + b"*"
+        + f"{checksum(b'F,1234,1,2,3,4,5,6,7,8,9,1024'):02X}".encode(),
+        b"F,1234,1,2,3,4,5,6,7,8,9,-1*00",
+        b"F,1234,1,2,3,4,5, 6,7,8,9,10*00",
+        good + good,  # two lines run together
+        b"",
+        b"\xff\xfe\x00junk",
+    ):
+        assert parse_line(bad) is None, bad
+    no_ck = b"F,1,1,2,3,4,5,6,7,8,9,10"
+    assert parse_line(no_ck) is None and parse_line(no_ck, require_checksum=False)[0] == 1
+
+
+class FakeArduino:
+    """Writes to the master side of a pty; `link` (a symlink) is the port the reader opens."""
+
+    def __init__(self, link):
+        self.link = link
+        self.master = None
+        self.sent: list[int] = []  # ms of every valid frame written
+        self.garbled = 0
+        self.plug()
+
+    def plug(self):
+        master, slave = os.openpty()
+        tty.setraw(slave)  # the reader sets raw mode too; no echo before it opens
+        self.master, self.slave = master, slave
+        tmp = self.link + ".new"
+        os.symlink(os.ttyname(slave), tmp)
+        os.replace(tmp, self.link)
+
+    def unplug(self):
+        os.close(self.master)
+        os.close(self.slave)
+
+    def frame(self, ms, counts):
+        os.write(self.master, format_line(ms, counts))
+        self.sent.append(ms)
+
+    def junk(self, data: bytes):
+        os.write(self.master, data)
+        self.garbled += 1
+
+
+def counts_for(i):
+    return [(100 + 7 * i + 13 * c) % 1024 for c in range(10)]
+
+
+def test_pty_half_line_garbage_disconnect_reconnect(tmp_path):
+    link = str(tmp_path / "ttyGLOVE")
+    arduino = FakeArduino(link)
+    glove = SerialGlove(link, 115200, Calibration.nominal(), reconnect_s=0.02)
+    stop = threading.Event()
+    got_live: list[GloveFrame] = []
+    reader = threading.Thread(
+        target=lambda: [got_live.append(f) for f in glove.frames(stop)], daemon=True
+    )
+    reader.start()
+    try:
+        assert wait_for(glove.connected.is_set)
+        ms = 0
+
+        def burst(n):
+            nonlocal ms
+            for _ in range(n):
+                ms += 10
+                arduino.frame(ms, counts_for(ms))
+
+        os.write(arduino.master, format_line(5, counts_for(5))[9:])  # the half line at start
+        burst(20)
+        arduino.junk(b"F,999001,1,2,3,4,5,6,7,8,9,10*00\r\n")  # wrong checksum
+        burst(5)
+        arduino.junk(b"\xff\x00\xfe noise\n")
+        arduino.junk(format_line(999002, counts_for(1))[:20] + b"\n")  # cut short
+        burst(5)
+        arduino.junk(b"x" * 300 + b"\n")  # runaway line
+        arduino.junk(b"F,999003,1,2,3,4,5,6,7,8,9,10\r\n")  # no checksum
+        burst(10)
+        assert wait_for(lambda: len(got_live) == len(arduino.sent))
+
+        # disconnect mid-line: the device vanishes, then comes back on a new pty
+        os.write(arduino.master, format_line(999004, counts_for(2))[:15])
+        arduino.unplug()
+        assert wait_for(lambda: glove.stats.disconnects == 1)
+        time.sleep(0.1)  # a few failed reopen attempts against the dead path
+        arduino.plug()
+        assert wait_for(lambda: glove.stats.opens == 2)
+        os.write(arduino.master, format_line(999005, counts_for(3))[12:])  # half line again
+        ms = 0  # the Arduino reset on reconnect: millis() restarts
+        burst(15)
+        arduino.junk(b"F,999006,1,2,3,4,5,6,7,8,9,10*ZZ\r\n")
+        burst(15)
+        assert wait_for(lambda: len(got_live) == len(arduino.sent))
+    finally:
+        stop.set()
+        reader.join(5)
+        arduino.unplug()
+    assert not reader.is_alive()
+    assert [f.ms for f in got_live] == arduino.sent  # nothing valid lost, in order
+    assert all(f.ms < 999000 for f in got_live)  # nothing invalid passed
+    stats = glove.stats
+    assert stats.frames == len(arduino.sent) == 70
+    assert stats.garbled == arduino.garbled == 6
+    # two half lines at open; the line cut by the disconnect counts only if its bytes were
+    # read before the pty closed (the kernel may discard them)
+    assert stats.partial in (2, 3)
+    assert stats.disconnects == 1 and stats.opens == 2
+    times = np.array([f.t for f in got_live])
+    assert np.all(np.diff(times) > 0)  # kept increasing across the Arduino's reset
+    for f in got_live:
+        angles, forces = Calibration.nominal().apply(np.array(counts_for(f.ms), dtype=float))
+        np.testing.assert_array_equal(f.angles, angles)
+        np.testing.assert_array_equal(f.forces, forces)
+
+
+def test_idle_timeout_when_no_port(tmp_path):
+    glove = SerialGlove(str(tmp_path / "absent"), reconnect_s=0.02)
+    with pytest.raises(GloveTimeout, match="cannot open"):
+        next(glove.frames(idle_timeout_s=0.2))
+
+
+def test_stop_while_waiting_for_the_port(tmp_path):
+    glove = SerialGlove(str(tmp_path / "absent"), reconnect_s=0.02)
+    stop = threading.Event()
+    threading.Timer(0.1, stop.set).start()
+    assert list(glove.frames(stop)) == []
+
+
+def test_live_capture_of_a_demonstration_through_a_pty(tmp_path):
+    """A teacher's demonstration streamed as raw counts: the live antigen matches the file's."""
+    cal = Calibration.nominal()
+    person = Person.from_seed(2)
+    rec = demonstrate("cube:0.05", person, seed=7, release=False)
+    counts = np.round(cal.counts_for(rec.angles, rec.forces)).astype(int)
+    link = str(tmp_path / "ttyGLOVE")
+    arduino = FakeArduino(link)
+    glove = SerialGlove(link, calibration=cal, reconnect_s=0.02)
+    stop = threading.Event()
+    result = {}
+
+    def capture():
+        result["ex"] = capture_antigen(glove.frames(stop), source=link, object="cube:0.05")
+
+    reader = threading.Thread(target=capture, daemon=True)
+    reader.start()
+    try:
+        assert wait_for(glove.connected.is_set)
+        for t, c in zip(rec.t, counts, strict=True):
+            arduino.frame(round(t * 1000), c)
+        assert wait_for(lambda: "ex" in result, timeout=10)
+    finally:
+        stop.set()
+        reader.join(5)
+        arduino.unplug()
+    ex = result["ex"]
+    hold = rec.meta["hold_glove"]
+    assert np.abs(ex.antigen[:, 0] - hold[:, 0]).max() < 1.5
+    assert np.abs(ex.antigen[:, 1] - hold[:, 1]).max() < 0.2
+    assert ex.window.duration_s >= StableWindowConfig().min_duration_s
+    assert ex.window.start_s >= rec.meta["phases_s"]["close"]
+    assert ex.object == "cube:0.05" and ex.source == link
+
+
+def test_capture_reports_no_stable_window():
+    frames = (
+        GloveFrame(i / 100, np.full(5, 10.0 + (i % 40)), np.full(5, 1.0), np.zeros(10), i * 10)
+        for i in range(300)
+    )
+    with pytest.raises(RecordingError, match="ended before a stable window"):
+        capture_antigen(frames, source="glove0")
+    frames = (
+        GloveFrame(i / 100, np.full(5, 10.0 + (i % 40)), np.full(5, 1.0), np.zeros(10), i * 10)
+        for i in range(10_000)
+    )
+    with pytest.raises(RecordingError, match="no stable window within 1 s"):
+        capture_antigen(frames, source="glove0", timeout_s=1.0)

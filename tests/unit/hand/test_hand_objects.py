@@ -1,0 +1,65 @@
+"""Objects: primitives, pybullet_data meshes and URDFs load; bad files fail with their name."""
+
+from __future__ import annotations
+
+import pybullet as p
+import pytest
+from conftest import DUCK, FIRM, OPEN
+
+from services.hand.objects import hexprism_mesh, load_object
+from shared.objects import ObjectSpecError
+
+
+def test_pybullet_data_mesh_loads_and_is_grasped(sim):
+    assert not sim.trial(DUCK, OPEN, seed=0).success
+    for seed in (0, 1):
+        assert sim.trial(DUCK, FIRM, seed=seed).success
+
+
+def test_pybullet_data_urdf_loads(sim):
+    sim.place("urdf:duck_vhacd.urdf@0.6", seed=0)
+    lo, hi = p.getAABB(sim.object_body, physicsClientId=sim.client)
+    assert 0.02 < hi[2] - lo[2] < 0.08  # duck_vhacd at 0.6 is hand-sized, resting on the table
+    assert lo[2] > -0.005
+
+
+def test_hexprism_has_flat_faces_towards_the_fingers():
+    verts, tris = hexprism_mesh(0.028, 0.05)
+    assert len(verts) == 12 and len(tris) == 60
+    assert max(v[0] for v in verts) == pytest.approx(0.028 * 3**0.5 / 2)
+
+
+@pytest.mark.parametrize("spec", ["mesh:no_such_mesh.obj@1", "urdf:/nowhere/thing.urdf@1"])
+def test_missing_file_error_names_it(sim, spec):
+    name = spec.split(":", 1)[1].split("@")[0]
+    with pytest.raises(ObjectSpecError, match=name):
+        sim.trial(spec, FIRM)
+
+
+def test_unreadable_mesh_error_names_it(sim, tmp_path):
+    bad = tmp_path / "garbage.obj"
+    bad.write_bytes(b"\x00\x01 this is not a mesh \xff\n")
+    with pytest.raises(ObjectSpecError, match="garbage.obj"):
+        sim.trial(f"mesh:{bad}@1", FIRM)
+
+
+def test_broken_urdf_error_names_it(tmp_path):
+    bad = tmp_path / "broken.urdf"
+    bad.write_text("<robot name='x'><link name=")
+    client = p.connect(p.DIRECT)
+    try:
+        with pytest.raises(ObjectSpecError, match="broken.urdf"):
+            load_object(f"urdf:{bad}@1", client)
+    finally:
+        p.disconnect(client)
+
+
+def test_bad_spec_text_is_an_object_spec_error(sim):
+    with pytest.raises(ObjectSpecError, match="blob"):
+        sim.trial("blob:3", FIRM)
+
+
+def test_simulator_still_works_after_a_bad_object(sim):
+    with pytest.raises(ObjectSpecError):
+        sim.trial("mesh:missing_again.obj@1", FIRM)
+    assert sim.trial("cube:0.05", FIRM, seed=0).success

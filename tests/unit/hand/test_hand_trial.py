@@ -1,0 +1,148 @@
+"""The grasp trial: posture decides success, damage is flagged, results are reproducible."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from conftest import CRUSH, FIRM, OPEN, SHAPES, SHORT, posture
+
+from services.hand.sim import HandSim, SensorNoise, TrialResult
+from shared.ranges import DAMAGE_FORCE_N
+
+
+@pytest.mark.parametrize("shape", SHAPES)
+def test_open_posture_fails(sim, shape):
+    result = sim.trial(shape, OPEN, seed=0)
+    assert not result.success
+    assert result.lift_m < 0.02
+    assert not result.damage
+
+
+@pytest.mark.parametrize("shape", SHAPES)
+def test_short_of_a_firm_grip_fails(sim, shape):
+    for seed in (0, 1):
+        assert not sim.trial(shape, SHORT, seed=seed).success
+
+
+@pytest.mark.parametrize("shape", SHAPES)
+def test_firm_power_grasp_passes(sim, shape):
+    for seed in (0, 1, 2):
+        result = sim.trial(shape, FIRM, seed=seed)
+        assert result.success, result.to_dict()
+        assert not result.damage
+        assert result.lift_m > 0.06
+        assert result.slip_m < 0.015
+        # fingertips press in the newton range, below damage; the thumb opposes all four
+        assert 1.0 < result.fsr_n[0] < DAMAGE_FORCE_N[0]
+        assert np.all(result.fsr_n[1:] > 0.3)
+        assert np.all(result.peak_force_n < DAMAGE_FORCE_N)
+
+
+@pytest.mark.parametrize("shape", SHAPES)
+def test_crushing_posture_holds_but_is_flagged_damage(sim, shape):
+    result = sim.trial(shape, CRUSH, seed=0)
+    assert result.success
+    assert result.damage
+    assert np.any(result.peak_force_n > DAMAGE_FORCE_N)
+
+
+def test_angles_only_posture_means_no_force_limit(sim):
+    result = sim.trial("cube:0.05", np.full(5, 50.0), seed=0)
+    assert result.success
+    assert result.to_dict()["posture"][0] == [50.0, None]
+
+
+def test_same_seed_twice_is_identical(sim):
+    first = sim.trial("cube:0.05", FIRM, seed=3).to_dict()
+    sim.trial("sphere:0.027", FIRM, seed=1)  # another object in between
+    assert sim.trial("cube:0.05", FIRM, seed=3).to_dict() == first
+
+
+def test_result_does_not_depend_on_simulator_history(sim):
+    sim.trial("cylinder:0.025x0.06", FIRM, seed=5)
+    with HandSim() as fresh:
+        assert fresh.trial("cube:0.05", FIRM, seed=4).to_dict() == (
+            sim.trial("cube:0.05", FIRM, seed=4).to_dict()
+        )
+
+
+def test_other_jitter_seeds_vary(sim):
+    results = [sim.trial("cube:0.05", FIRM, seed=s).to_dict() for s in range(3)]
+    assert len({tuple(r["jitter"]) for r in results}) == 3
+    assert len({tuple(r["fsr_n"]) for r in results}) == 3
+    no_jitter = sim.trial("cube:0.05", FIRM, seed=7, jitter_m=0.0)
+    assert no_jitter.jitter == (0.0, 0.0, 0.0)
+
+
+def test_fsr_rises_with_commanded_closure_past_contact(sim):
+    totals, thumb = [], []
+    for angle in range(35, 70, 5):
+        sim.place("cube:0.05", seed=0)
+        reading = sim.grasp(np.full(5, float(angle)))
+        totals.append(reading.fsr_n.sum())
+        thumb.append(reading.fsr_n[0])
+    assert np.all(np.diff(totals) > 0.3), totals
+    assert np.all(np.diff(thumb) > 0.2), thumb
+    # roughly proportional to how far past contact the command is
+    slope = np.diff(totals) / 5.0
+    assert slope.max() < 3 * slope.min()
+
+
+def test_force_limit_caps_the_squeeze(sim):
+    capped = sim.trial("cube:0.05", posture(90, 2), seed=0)
+    assert capped.success
+    assert not capped.damage
+    assert capped.fsr_n[0] < 3.5
+
+
+def test_to_dict_is_plain_json(sim):
+    result = sim.trial("cube:0.05", FIRM, seed=0)
+    data = result.to_dict()
+    text = json.dumps(data, allow_nan=False)
+    assert json.loads(text) == data
+    for key in ("success", "damage", "flex_deg", "fsr_n", "peak_force_n", "lift_m", "slip_m",
+                "palm_force_n", "seed", "object"):
+        assert key in data
+    assert isinstance(data["success"], bool) and isinstance(data["damage"], bool)
+    assert len(data["flex_deg"]) == 5 and all(isinstance(v, float) for v in data["fsr_n"])
+    assert data["object"] == "cube:0.05"
+    assert isinstance(result, TrialResult)
+
+
+def test_trials_batch_matches_single_trials(sim):
+    postures = np.stack([OPEN, FIRM])
+    batch = sim.trials("cube:0.05", postures, seeds=[0, 1])
+    assert [r.success for r in batch] == [False, True]
+    assert batch[1].to_dict() == sim.trial("cube:0.05", FIRM, seed=1).to_dict()
+
+
+def test_bad_posture_shape_is_rejected(sim):
+    with pytest.raises(ValueError, match="shape"):
+        sim.trial("cube:0.05", np.zeros((4, 2)))
+
+
+def test_read_and_stall_while_squeezing(sim):
+    sim.place("cube:0.05", seed=0, jitter_m=0.0)
+    sim.command(np.full(5, 80.0))
+    sim.step(sim.params.steps(0.8))
+    reading = sim.read()
+    assert reading.flex_deg.shape == (5,) and reading.fsr_n.shape == (5,)
+    assert reading.stalled[0]  # the thumb pushes against the object and cannot move
+    assert reading.t_s == pytest.approx(sim.params.steps(0.8) * sim.params.timestep_s)
+    sim.command(np.zeros(5))
+    sim.step(sim.params.steps(0.6))
+    assert not sim.read().stalled.any()
+
+
+def test_sensor_noise_is_seeded():
+    noise = SensorNoise(flex_sd_deg=1.0, fsr_sd_n=0.05, seed=11)
+    with HandSim(noise=noise) as noisy:
+        a = noisy.trial("cube:0.05", FIRM, seed=2).to_dict()
+        b = noisy.trial("cube:0.05", FIRM, seed=2).to_dict()
+    with HandSim() as clean:
+        c = clean.trial("cube:0.05", FIRM, seed=2).to_dict()
+    assert a == b
+    assert a["flex_deg"] != c["flex_deg"]
+    assert np.allclose(a["flex_deg"], c["flex_deg"], atol=1.0)
