@@ -60,15 +60,20 @@ class HandParams:
     phalanx_radius_m: tuple[float, ...] = _per_finger(0.008, 0.007)
     # Light printed phalanges; the minimum inertia keeps the explicit servo PD stable at 240 Hz.
     phalanx_mass_kg: float = 0.004
-    phalanx_min_inertia: float = 6.0e-5
+    # (per finger: the thumb's stiffer servo needs 4x the inertia for the same step stability)
+    phalanx_min_inertia: tuple[float, ...] = _per_finger(2.4e-4, 6.0e-5)
     joint_limit_deg: tuple[float, float] = (-5.0, 100.0)
     # Joint angle = servo flex * ratio (the tendon). All 1: the flex reading is the joint mean.
     coupling_ratio: tuple[float, float, float] = (1.0, 1.0, 1.0)
 
     # --- compliant (series-elastic) servo, per finger, torques per coupled joint
     servo_stiffness_nm_per_rad: tuple[float, ...] = _per_finger(0.48, 0.12)
-    servo_damping_nms_per_rad: tuple[float, ...] = _per_finger(0.006, 0.002)
+    servo_damping_nms_per_rad: tuple[float, ...] = _per_finger(0.02, 0.005)
+    # The proximal joint swings the whole finger (about 3x the distal's inertia): more damping
+    # there keeps every joint near critical damping. Scales proximal, middle, distal.
+    servo_damping_scale: tuple[float, float, float] = (1.7, 1.4, 1.0)
     servo_torque_max_nm: tuple[float, ...] = _per_finger(1.2, 0.3)
+    gravity_compensation: bool = True  # servo holds the phalanges' weight (integral action)
     servo_speed_deg_s: float = 240.0  # how fast the position target slews to the command
     # A force limit below this means "stop at first touch" (a 0 N limit would never move).
     force_floor_n: float = 0.1
@@ -250,7 +255,9 @@ def hand_urdf(params: HandParams) -> str:
             name = f"{finger}_{phalanx}"
             geom = f'<capsule radius="{r}" length="{length}"/>'
             origin = f'xyz="{length / 2:.6g} 0 0" rpy="0 {math.pi / 2:.6g} 0"'
-            inertia = _inertia(hp.phalanx_mass_kg, (length, 2 * r, 2 * r), hp.phalanx_min_inertia)
+            inertia = _inertia(
+                hp.phalanx_mass_kg, (length, 2 * r, 2 * r), hp.phalanx_min_inertia[f]
+            )
             rgba = "0.95 0.55 0.2 1" if phalanx == "distal" else "0.9 0.9 0.85 1"
             parts.append(
                 _link(

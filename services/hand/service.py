@@ -25,8 +25,12 @@ log = logging.getLogger("coda")
 
 def add_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rate", type=float, default=20.0, help="state messages per second")
-    parser.add_argument("--settle", type=float, default=0.1,
-                        help="simulated seconds stepped after each command before the state reply")
+    parser.add_argument(
+        "--settle",
+        type=float,
+        default=0.1,
+        help="simulated seconds stepped after each command before the state reply",
+    )
 
 
 def build(args: argparse.Namespace, svc: Service):
@@ -39,11 +43,22 @@ def build(args: argparse.Namespace, svc: Service):
     def publish_state() -> None:
         r = live.read()
         state["seq"] += 1
-        svc.publish(keys.hand_state(hand_id), schemas.make(
-            "hand_state", hand=hand_id, seq=state["seq"], cmd_seq=state["cmd_seq"], t=time.time(),
-            flex_deg=np.asarray(r.flex_deg, float), fsr_n=np.asarray(r.fsr_n, float),
-            palm_force_n=float(r.palm_force_n), stalled=np.asarray(r.stalled, bool),
-            object=state["object"]), block=False)
+        svc.publish(
+            keys.hand_state(hand_id),
+            schemas.make(
+                "hand_state",
+                hand=hand_id,
+                seq=state["seq"],
+                cmd_seq=state["cmd_seq"],
+                t=time.time(),
+                flex_deg=np.asarray(r.flex_deg, float),
+                fsr_n=np.asarray(r.fsr_n, float),
+                palm_force_n=float(r.palm_force_n),
+                stalled=np.asarray(r.stalled, bool),
+                object=state["object"],
+            ),
+            block=False,
+        )
 
     def on_cmd(msg: dict, key: str) -> None:
         live.command(msg["angles_deg"], msg.get("force_limit_n"), msg.get("wrist_deg", 0.0))
@@ -69,8 +84,11 @@ def build(args: argparse.Namespace, svc: Service):
         if msg is None:
             return
         if len(msg["seeds"]) != len(msg["postures"]):
-            svc.reply_error(query, f"trial_request.seeds: {len(msg['seeds'])} seeds for "
-                                   f"{len(msg['postures'])} postures")
+            svc.reply_error(
+                query,
+                f"trial_request.seeds: {len(msg['seeds'])} seeds for "
+                f"{len(msg['postures'])} postures",
+            )
             return
         t0 = time.perf_counter()
         try:
@@ -78,10 +96,12 @@ def build(args: argparse.Namespace, svc: Service):
         except (ObjectSpecError, ValueError) as exc:
             svc.reply_error(query, f"trial_request.object: {exc}")
             return
-        log.info("ran %d trials on %s in %.2f s", len(results), msg["object"],
-                 time.perf_counter() - t0)
-        svc.reply(query, schemas.make("trial_reply", hand=hand_id,
-                                      results=[r.to_dict() for r in results]))
+        log.info(
+            "ran %d trials on %s in %.2f s", len(results), msg["object"], time.perf_counter() - t0
+        )
+        svc.reply(
+            query, schemas.make("trial_reply", hand=hand_id, results=[r.to_dict() for r in results])
+        )
 
     def on_scene(query: zenoh.Query) -> None:
         msg = parse_query(query, "scene")
@@ -94,7 +114,9 @@ def build(args: argparse.Namespace, svc: Service):
                 if not msg.get("object"):
                     raise ValueError("scene.object: place needs an object spec")
                 spec = parse_object_spec(msg["object"])
-                jitter = live.place(spec, seed=msg.get("seed", 0), jitter_m=msg.get("jitter_m", 0.0))
+                jitter = live.place(
+                    spec, seed=msg.get("seed", 0), jitter_m=msg.get("jitter_m", 0.0)
+                )
                 state["object"] = str(spec)
                 result = {"jitter": list(jitter)}
             elif action == "lift":
@@ -124,5 +146,3 @@ def build(args: argparse.Namespace, svc: Service):
 
 def main(argv: list[str] | None = None) -> int:
     return run_service("hand", "CODA hand simulator (pybullet)", build, add_args, argv)
-
-

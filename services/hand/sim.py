@@ -106,6 +106,8 @@ class _Placed:
     rest_orn: tuple
     hand_z: float
     park_pos: tuple
+    dynamics: list  # (mass, local inertia diagonal) per link, base first
+    drop_pose: tuple  # where the settle starts, so a rebuilt state equals the first one
 
 
 def split_posture(posture) -> tuple[np.ndarray, np.ndarray | None]:
@@ -169,6 +171,7 @@ class HandSim:
         self._palm = index["wrist"]  # the palm is the wrist joint's child link
         self._fingers = np.array([[index[n] for n in names] for names in finger_joint_names()])
         self._finger_joints = self._fingers.ravel().tolist()
+        self._all_joints = list(range(p.getNumJoints(hand, physicsClientId=c)))
         self._distal = self._fingers[:, 2].tolist()
         self._link_finger = {int(j): f for f in range(N_FINGERS) for j in self._fingers[f]}
         all_joints = list(range(p.getNumJoints(hand, physicsClientId=c)))
@@ -187,7 +190,7 @@ class HandSim:
             )
         n = N_FINGERS
         self._k = np.repeat(np.asarray(hp.servo_stiffness_nm_per_rad, float)[:, None], 3, 1)
-        self._d = np.repeat(np.asarray(hp.servo_damping_nms_per_rad, float)[:, None], 3, 1)
+        self._d = np.outer(hp.servo_damping_nms_per_rad, hp.servo_damping_scale)
         self._tau_max = np.repeat(np.asarray(hp.servo_torque_max_nm, float)[:, None], 3, 1)
         self._ratio = np.broadcast_to(np.asarray(hp.coupling_ratio, float), (n, 3))
         return hand
@@ -206,9 +209,8 @@ class HandSim:
         self._fsr_buf = np.zeros((hp.fsr_window_steps, N_FINGERS))
         self._palm_buf = np.zeros(hp.fsr_window_steps)
         self._buf_i = 0
-        self._q = np.zeros((N_FINGERS, 3))
-        self._qd = np.zeros((N_FINGERS, 3))
         self.peak_force_n = np.zeros(N_FINGERS)
+        self._read_joints()
 
     def close(self) -> None:
         """Disconnect the pybullet client."""
@@ -236,12 +238,32 @@ class HandSim:
         for j in self._finger_joints:
             p.resetJointState(self.hand, j, 0.0, 0.0, physicsClientId=c)
 
-    def _park_all(self) -> None:
+    def _activate(self, active: _Placed) -> None:
+        """Make `active` the one dynamic object; park the others as static, collision-free.
+
+        Idle objects must not take part in the solve at all: their contacts would change the
+        solver's work and so, in the last digits, every trial's result. Mass and collision
+        filters are not part of a saved state, so this runs before every restore.
+        """
+        c = self.client
         for placed in self._objects.values():
-            p.resetBasePositionAndOrientation(
-                placed.body, placed.park_pos, placed.rest_orn, physicsClientId=self.client
-            )
-            p.resetBaseVelocity(placed.body, [0, 0, 0], [0, 0, 0], physicsClientId=self.client)
+            on = placed is active
+            for link, (mass, inertia) in enumerate(placed.dynamics, start=-1):
+                p.changeDynamics(
+                    placed.body,
+                    link,
+                    mass=mass if on else 0.0,
+                    localInertiaDiagonal=inertia,
+                    physicsClientId=c,
+                )
+                p.setCollisionFilterGroupMask(
+                    placed.body, link, 1 if on else 0, -1 if on else 0, physicsClientId=c
+                )
+            if not on:
+                p.resetBasePositionAndOrientation(
+                    placed.body, placed.park_pos, placed.rest_orn, physicsClientId=c
+                )
+                p.resetBaseVelocity(placed.body, [0, 0, 0], [0, 0, 0], physicsClientId=c)
 
     def _cache(self, spec: ObjectSpec) -> _Placed:
         """Load an object once; its reset state is built lazily (new bodies void old states)."""
@@ -262,18 +284,24 @@ class HandSim:
         centre = (lo + hi) / 2
         rest = (pos[0] - centre[0], pos[1] - centre[1], pos[2] - lo[2] + 1e-4)
         park = (PARK_X_M + PARK_SPACING_M * len(self._objects), 0.0, rest[2])
-        placed = _Placed(body, None, rest, orn, 0.0, park)
+        dynamics = [
+            (info[0], info[2])
+            for info in (
+                p.getDynamicsInfo(body, link, physicsClientId=c)
+                for link in range(-1, p.getNumJoints(body, physicsClientId=c))
+            )
+        ]
+        placed = _Placed(body, None, rest, orn, 0.0, park, dynamics, (rest, orn))
         self._objects[key] = placed
         return placed
 
     def _build_state(self, spec: ObjectSpec, placed: _Placed) -> None:
         """Settle the object alone under the raised hand, set the approach height, save."""
         hp, c = self.params, self.client
-        self._park_all()
+        self._activate(placed)
         self._set_hand(1.0)
-        p.resetBasePositionAndOrientation(
-            placed.body, placed.rest_pos, placed.rest_orn, physicsClientId=c
-        )
+        p.resetBasePositionAndOrientation(placed.body, *placed.drop_pose, physicsClientId=c)
+        p.resetBaseVelocity(placed.body, [0, 0, 0], [0, 0, 0], physicsClientId=c)
         self.current = None
         self._reset_controller()
         self._lift = 1.0
@@ -317,6 +345,7 @@ class HandSim:
         if placed.state is None:
             self._build_state(spec, placed)
         c = self.client
+        self._activate(placed)
         p.restoreState(placed.state, physicsClientId=c)
         self.current = spec
         rng = np.random.default_rng(seed)
@@ -358,9 +387,19 @@ class HandSim:
         self._wrist = float(np.clip(wrist_deg, lo, hi))
 
     def _read_joints(self) -> None:
-        states = p.getJointStates(self.hand, self._finger_joints, physicsClientId=self.client)
-        self._q = np.array([s[0] for s in states]).reshape(N_FINGERS, 3)
-        self._qd = np.array([s[1] for s in states]).reshape(N_FINGERS, 3)
+        states = p.getJointStates(self.hand, self._all_joints, physicsClientId=self.client)
+        self._q_all = [s[0] for s in states]
+        self._q = np.array(self._q_all)[self._fingers]
+        self._qd = np.array([s[1] for s in states])[self._fingers]
+
+    def _gravity_torque(self) -> np.ndarray:
+        """(5, 3) torques holding the phalanges' own weight: the servo's integral action, so a
+        finger in free air sits at its command instead of sagging on its compliant spring."""
+        zeros = [0.0] * len(self._all_joints)
+        tau = p.calculateInverseDynamics(
+            self.hand, self._q_all, zeros, zeros, physicsClientId=self.client
+        )
+        return np.asarray(tau)[self._fingers]
 
     def _step_once(self) -> None:
         hp, c = self.params, self.client
@@ -373,9 +412,10 @@ class HandSim:
         move[(move > 0) & (fsr >= self._limit)] = 0.0
         self._target += move
         goal = np.radians(self._target)[:, None] * self._ratio
-        tau = np.clip(
-            self._k * (goal - self._q) - self._d * self._qd, -self._tau_max, self._tau_max
-        )
+        tau = self._k * (goal - self._q) - self._d * self._qd
+        if hp.gravity_compensation:
+            tau += self._gravity_torque()
+        tau = np.clip(tau, -self._tau_max, self._tau_max)
         p.setJointMotorControlArray(
             self.hand,
             self._finger_joints,

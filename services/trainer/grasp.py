@@ -262,16 +262,16 @@ class GraspConfig:
     tol_angle_deg: float = 3.0
     tol_force_n: float = 0.5
     touch_force_n: float = 0.3
-    flex_edges_deg: tuple[float, ...] = (-30.0, -16.0, -8.0, -3.0, 3.0, 8.0, 16.0)
+    flex_edges_deg: tuple[float, ...] = (-30.0, -16.0, -8.0, -4.0, -1.5, 1.5, 4.0, 8.0, 16.0)
     force_edges_n: tuple[float, ...] = (-4.0, -2.0, -1.0, -0.5, 0.5, 1.0, 2.0)
     big_step_deg: float = 8.0
-    mid_force_n: float = 1.6
+    mid_force_fraction: float = 0.5
     fine_force_n: float = 0.4
     fine_step_bounds_deg: tuple[float, float] = (0.25, 2.0)
     free_margin_deg: float = 8.0
     safe_fraction: float = 0.9
     shield_stiffness_margin: float = 0.5
-    shield_in_training: bool = False
+    shield_in_training: bool = True
     sigma_angle_deg: float = 10.0
     sigma_force_n: float = 1.0
     w_sim: float = 1.0
@@ -289,7 +289,7 @@ class GraspConfig:
 
     def __post_init__(self) -> None:
         positive = ("tol_angle_deg", "tol_force_n", "touch_force_n", "big_step_deg",
-                    "mid_force_n", "fine_force_n", "sigma_angle_deg", "sigma_force_n")
+                    "mid_force_fraction", "fine_force_n", "sigma_angle_deg", "sigma_force_n")
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ValueError(f"GraspConfig.{name} must be > 0")
@@ -400,7 +400,7 @@ def make_goal_spec(goal: np.ndarray, model: HandModel, cfg: GraspConfig) -> Goal
     lo, hi = cfg.fine_step_bounds_deg
     fine = np.where(contact, np.clip(cfg.fine_force_n / k, lo, hi), hi)
     big = np.full(N_FINGERS, cfg.big_step_deg)
-    mid = np.clip(cfg.mid_force_n / k, fine, big)
+    mid = np.clip(cfg.mid_force_fraction * target[:, 1] / k, fine, big)
     deltas = np.stack([-big, -mid, -fine, fine, mid, big], axis=1)
     shield_k = k * (1.0 + cfg.shield_stiffness_margin)
     return GoalSpec(g.copy(), target, contact, flex_edges, force_edges, deltas, shield_k, safe,

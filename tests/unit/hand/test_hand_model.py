@@ -17,7 +17,7 @@ def test_urdf_has_fifteen_finger_joints_and_the_arm(sim):
     assert names[:3] == ["lift", "shake", "wrist"]
     assert len(names) == 18
     assert "thumb_distal" in names and "little_proximal" in names
-    assert hand_urdf(HandParams()).count("<capsule") == 15
+    assert hand_urdf(HandParams()).count("<capsule") == 2 * 15  # visual + collision
 
 
 def test_flex_reading_is_the_mean_of_the_coupled_joints(sim):

@@ -1,0 +1,113 @@
+"""A real router and the six real services, started with `coda up` on a free loopback port and
+a unique prefix; readiness by liveliness tokens; teardown by SIGINT with exit codes checked."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class System:
+    """`coda up` in its own process group, its output collected for failure reports."""
+
+    def __init__(self, tmp: Path, hands: int = 1, evaluators: int = 1, extra: list[str] = ()):
+        self.port = free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.prefix = f"test-{uuid.uuid4().hex[:8]}"
+        self.data_dir = tmp / "data"
+        self.lines: list[str] = []
+        self.ready = threading.Event()
+        self.argv = [sys.executable, "-m", "coda.cli", "up", "--prefix", self.prefix, "--listen",
+                     self.endpoint, "--data-dir", str(self.data_dir), "--hands", str(hands),
+                     "--evaluators", str(evaluators), *extra]
+        self.proc: subprocess.Popen | None = None
+
+    def start(self, timeout: float = 60.0) -> "System":
+        self.proc = subprocess.Popen(self.argv, cwd=ROOT, stdout=subprocess.PIPE,
+                                     stderr=subprocess.STDOUT, text=True, bufsize=1,
+                                     start_new_session=True)
+        threading.Thread(target=self._read, daemon=True).start()
+        if not self.ready.wait(timeout):
+            self.stop()
+            raise AssertionError("coda up not ready:\n" + self.log())
+        return self
+
+    def _read(self) -> None:
+        for line in iter(self.proc.stdout.readline, ""):
+            self.lines.append(line)
+            if line.startswith("coda up: ready"):
+                self.ready.set()
+
+    def log(self) -> str:
+        return "".join(self.lines[-400:])
+
+    def stop(self, timeout: float = 20.0) -> int:
+        if self.proc is None or self.proc.poll() is not None:
+            return self.proc.returncode if self.proc else 0
+        self.proc.send_signal(signal.SIGINT)
+        try:
+            return self.proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+            self.proc.wait()
+            raise AssertionError("coda up did not stop within %.0f s:\n%s" % (timeout, self.log()))
+
+    def coda(self, *args: str, timeout: float = 180.0) -> subprocess.CompletedProcess:
+        """Run a `coda` command against this system."""
+        env = {**os.environ, "CODA_PREFIX": self.prefix, "CODA_CONNECT": self.endpoint}
+        return subprocess.run([sys.executable, "-m", "coda.cli", *args], cwd=ROOT, env=env,
+                              capture_output=True, text=True, timeout=timeout)
+
+    def teach(self, demo: str, *extra: str) -> dict:
+        done = self.coda("teach", demo, "--json", *extra)
+        assert done.returncode in (0, 1), done.stderr + "\n" + self.log()
+        try:
+            return json.loads(done.stdout)
+        except ValueError:
+            raise AssertionError(f"teach printed no JSON:\n{done.stdout}\n{done.stderr}\n{self.log()}")
+
+    def bus(self):
+        """A BusConfig for an independent client of this system (the test process)."""
+        from shared.bus import BusConfig
+
+        return BusConfig(connect=[self.endpoint], prefix=self.prefix)
+
+
+@pytest.fixture(scope="module")
+def system(tmp_path_factory):
+    sys_ = System(tmp_path_factory.mktemp("coda")).start()
+    yield sys_
+    code = sys_.stop()
+    assert code == 0, "coda up exited %s:\n%s" % (code, sys_.log())
+
+
+@pytest.fixture
+def wait_for():
+    def wait(predicate, timeout: float = 10.0, what: str = "condition"):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            value = predicate()
+            if value:
+                return value
+            time.sleep(0.1)
+        raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+
+    return wait

@@ -1,0 +1,57 @@
+"""The walking skeleton, end to end through real processes on a real router."""
+
+from __future__ import annotations
+
+import json
+
+import zenoh
+
+from coda.client import Client
+from shared import codec
+from shared.keys import SERVICES
+
+
+def test_six_services_are_live_by_liveliness(system):
+    with Client(system.bus()) as client:
+        services = {s for s, _ in client.alive()}
+    assert services == set(SERVICES)
+
+
+def test_a_demonstration_is_taught_and_stored(system, wait_for):
+    outcome = system.teach("data/demos/cube.json")
+    assert outcome["response"] == "primary"
+    assert outcome["class_id"].startswith("c-")
+    for field in ("success", "latency_s", "best", "repertoire_size", "repertoire_success_rate"):
+        assert field in outcome
+    assert outcome["repertoire_size"] > 0
+    assert set(outcome["best"]) >= {"angles_deg", "forces_n", "reward", "affinity"}
+
+    def stored():
+        done = system.coda("query", f"memory/class/{outcome['class_id']}", "--json")
+        if done.returncode != 0:
+            return None
+        return json.loads(done.stdout)[0]["value"]["class"]
+
+    cls = wait_for(stored, 15, "the class to be stored")
+    assert cls["id"] == outcome["class_id"]
+
+    # an independent zenoh client, not the coda CLI, sees the memory store
+    with zenoh.open(system.bus().zenoh_config()) as session:
+        replies = list(session.get(f"{system.prefix}/memory/**", timeout=5.0))
+        assert replies and all(r.ok is not None for r in replies)
+        stats = codec.decode(replies[0].ok.payload.to_bytes())
+        assert stats["n_classes"] >= 1
+        json_reply = list(session.get(f"{system.prefix}/memory/classes?format=json", timeout=5.0))
+        classes = json.loads(json_reply[0].ok.payload.to_bytes())["classes"]
+        assert outcome["class_id"] in {c["id"] for c in classes}
+
+    again = system.teach("data/demos/cube.json")
+    assert again["response"] == "secondary"
+    assert again["class_id"] == outcome["class_id"]
+
+
+def test_bad_query_gets_an_error_reply_that_says_why(system):
+    done = system.coda("query", "memory/match?angles=1,2,x", "--json")
+    assert done.returncode == 1
+    reply = json.loads(done.stdout)[0]
+    assert reply["ok"] is False and "angles" in json.dumps(reply["value"])

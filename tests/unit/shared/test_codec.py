@@ -1,0 +1,60 @@
+"""The one codec: numpy arrays survive as raw bytes, garbage is refused with a reason."""
+
+import msgpack
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+from shared import codec
+
+DTYPES = st.sampled_from(["<f8", "<f4", "<i8", "<i4", "<u2", "|u1", "|b1", ">f8"])
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.data())
+def test_arrays_round_trip_with_dtype_and_shape(data):
+    dtype = np.dtype(data.draw(DTYPES))
+    shape = data.draw(hnp.array_shapes(min_dims=0, max_dims=4, min_side=0, max_side=6))
+    arr = data.draw(hnp.arrays(dtype, shape))
+    back = codec.decode(codec.encode({"a": arr, "nested": {"b": [arr, 1, "x"]}}))
+    for got in (back["a"], back["nested"]["b"][0]):
+        assert got.dtype == arr.dtype and got.shape == arr.shape
+        np.testing.assert_array_equal(got, arr)
+
+
+@given(st.dictionaries(st.text(max_size=8), st.one_of(st.integers(-(2**63), 2**64 - 1), st.floats(allow_nan=False),
+                                                      st.text(), st.booleans(), st.none())))
+def test_plain_maps_round_trip(message):
+    assert codec.decode(codec.encode(message)) == message
+
+
+def test_arrays_travel_as_bytes_not_lists():
+    arr = np.arange(1000, dtype=np.float64)
+    raw = msgpack.unpackb(codec.encode({"a": arr}), raw=False)
+    assert isinstance(raw["a"]["data"], bytes) and len(raw["a"]["data"]) == 8000
+
+
+@pytest.mark.parametrize("payload, reason", [
+    (b"\xc1\xc1garbage", "not msgpack"),
+    (msgpack.packb([1, 2, 3]), "must be a map"),
+    (msgpack.packb({"a": {"__nd__": True, "dtype": "<f8", "shape": [3], "data": b"\0" * 7}}),
+     "does not match"),
+    (msgpack.packb({"a": {"__nd__": True, "dtype": "|O", "shape": [1], "data": b"\0" * 8}}),
+     "not allowed"),
+    (b"\x80" + b"\0" * 20, "not msgpack"),
+])
+def test_garbage_is_refused_with_a_reason(payload, reason):
+    with pytest.raises(codec.CodecError, match=reason):
+        codec.decode(payload)
+
+
+def test_size_limit():
+    with pytest.raises(codec.CodecError, match="exceeds"):
+        codec.decode(b"\0" * 101, max_bytes=100)
+
+
+def test_object_arrays_cannot_be_sent():
+    with pytest.raises(TypeError):
+        codec.encode({"a": np.array([object()])})
