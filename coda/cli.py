@@ -24,24 +24,12 @@ def _teach(args: argparse.Namespace) -> int:
     except (RecordingError, ObjectSpecError) as exc:
         print(f"coda teach: {exc}", file=sys.stderr)
         return 2
+    from coda.demo import describe
+
     progress = sys.stderr if args.json else sys.stdout
 
     def on_event(kind: str, msg: dict) -> None:
-        if kind == "antigen":
-            line = f"glove     antigen {msg['antigen_id']} published"
-        elif kind == "recall":
-            line = (f"memory    recalled class {msg['class_id']} (affinity {msg['affinity']:.2f})"
-                    if msg["hit"] else f"memory    new class {msg['class_id']}")
-        elif kind == "antibodies":
-            line = f"cloner    {len(msg['antibodies'])} antibodies cloned"
-        elif kind == "repertoire":
-            line = (f"evaluator repertoire of {len(msg['antibodies'])}, "
-                    f"{100 * msg['success_rate']:.0f}% pass the trial, {msg['trials_used']} trials, "
-                    f"{msg['generations']} generation(s)")
-        else:
-            line = (f"trainer   {msg['response']} response: grasp "
-                    f"{'succeeded' if msg['success'] else 'failed'} ({msg['latency_s']:.3f} s)")
-        print(line, file=progress, flush=True)
+        print(describe(kind, msg), file=progress, flush=True)
 
     try:
         with Client(config_from_args(args)) as client:

@@ -61,14 +61,14 @@ class HandParams:
     # Light printed phalanges; the minimum inertia keeps the explicit servo PD stable at 240 Hz.
     phalanx_mass_kg: float = 0.004
     # (per finger: the thumb's stiffer servo needs 4x the inertia for the same step stability)
-    phalanx_min_inertia: tuple[float, ...] = _per_finger(2.4e-4, 6.0e-5)
+    phalanx_min_inertia: tuple[float, ...] = _per_finger(6.0e-5, 6.0e-5)
     joint_limit_deg: tuple[float, float] = (-5.0, 100.0)
     # Joint angle = servo flex * ratio (the tendon). All 1: the flex reading is the joint mean.
     coupling_ratio: tuple[float, float, float] = (1.0, 1.0, 1.0)
 
     # --- compliant (series-elastic) servo, per finger, torques per coupled joint
     servo_stiffness_nm_per_rad: tuple[float, ...] = _per_finger(0.48, 0.12)
-    servo_damping_nms_per_rad: tuple[float, ...] = _per_finger(0.02, 0.005)
+    servo_damping_nms_per_rad: tuple[float, ...] = _per_finger(0.006, 0.0035)
     # The proximal joint swings the whole finger (about 3x the distal's inertia): more damping
     # there keeps every joint near critical damping. Scales proximal, middle, distal.
     servo_damping_scale: tuple[float, float, float] = (1.7, 1.4, 1.0)

@@ -40,8 +40,11 @@ SCHEMA = "coda.grasp_policy"
 VERSION = 1
 
 DEFAULT_CONTACT_DEG = ANGLE_MAX_DEG  # no contact seen: assume the finger closes freely
-DEFAULT_STIFFNESS_N_PER_DEG = 0.25
-DEFAULT_COMPLIANCE = 0.05
+# Defaults when trials say nothing: what services/hand's simulator measures (cube, cylinder)
+# with its default HandParams: thumb about 0.17 N/deg, fingers about 0.045 N/deg, and the
+# flex creeping about 0.3 deg per commanded degree past contact.
+DEFAULT_STIFFNESS_N_PER_DEG = np.array([0.17, 0.045, 0.045, 0.045, 0.045])
+DEFAULT_COMPLIANCE = 0.3
 ACTION_NAMES = ("open_big", "open_mid", "open_fine", "close_fine", "close_mid", "close_big")
 
 TaskReward = Callable[[np.ndarray], np.ndarray]
@@ -165,60 +168,83 @@ def _vec5(x, name: str) -> np.ndarray:
 
 
 def fit_hand_model(trials: list[dict[str, Any]], touch_force_n: float = 0.3,
-                   default_stiffness: float = DEFAULT_STIFFNESS_N_PER_DEG,
+                   default_stiffness: np.ndarray | float = DEFAULT_STIFFNESS_N_PER_DEG,
                    default_compliance: float = DEFAULT_COMPLIANCE,
                    min_noise: tuple[float, float] = (0.5, 0.05), seed: int = 0) -> HandModel:
-    """Fit per finger the contact angle c and stiffness k from grasp trials.
+    """Fit per finger the contact angle c, stiffness k and compliance from grasp trials.
 
-    Each trial is {"posture": (5, 2) with the commanded angles in column 0, "flex_deg": (5,),
-    "fsr_n": (5,)}. Per finger, trials with force >= touch_force_n are in contact:
-    * two or more contact trials with commands >= 2 degrees apart: least-squares hinge fit
-      force = k * max(0, cmd - c) over all trials (grid over c, k in closed form);
-    * one contact trial (or several at one command): c from the flex reading, which saturates
-      at the contact angle, and k = force / (cmd - c);
-    * no contact: c = 90 (closes freely in range) and the default k.
-    The residual spread sets the model's noise (at least `min_noise`). Few trials give the
-    defaults, never an error, so a one-trial repertoire still trains.
+    Each trial is {"posture": (5, 2) commanded angles and force limits (NaN = none),
+    "flex_deg": (5,), "fsr_n": (5,)}; malformed or non-finite trials are skipped. The hand's
+    servo stops advancing once the FSR reaches the posture's force limit, so a finger that
+    read at least 90 % of its limit is censored: its command says nothing about k. Per finger:
+    * two or more uncensored contact trials (force >= touch_force_n) with commands >= 2 deg
+      apart: least-squares hinge fit force = k * max(0, cmd - c) over the uncensored trials
+      (grid over c, k in closed form), and compliance from the flex rise past c;
+    * otherwise, with contact: k from the one uncensored contact trial if any (else the
+      default), and c from the flex reading, which past contact is c + compliance * force / k;
+    * no contact but the finger stopped short of its command (flex < cmd - 3 deg): c = that
+      flex (the object blocks a phalanx without a fingertip reading);
+    * nothing: c = 90 (closes freely in range) and the defaults.
+    The residual spread sets the model's noise (at least `min_noise`). Few or no trials give
+    the defaults, never an error.
     """
     c = np.full(N_FINGERS, DEFAULT_CONTACT_DEG)
-    k = np.full(N_FINGERS, float(default_stiffness))
+    k = _vec5(default_stiffness, "default_stiffness")
     comp = np.full(N_FINGERS, float(default_compliance))
-    if trials:
-        cmd = np.array([np.asarray(t["posture"], dtype=np.float64)[:, 0] for t in trials])
-        flex = np.array([np.asarray(t["flex_deg"], dtype=np.float64) for t in trials])
-        force = np.array([np.asarray(t["fsr_n"], dtype=np.float64) for t in trials])
-        if cmd.shape[1:] != (N_FINGERS,) or flex.shape != cmd.shape or force.shape != cmd.shape:
-            raise ValueError("each trial needs posture (5, 2), flex_deg (5,) and fsr_n (5,)")
-        ok = np.isfinite(cmd).all(1) & np.isfinite(flex).all(1) & np.isfinite(force).all(1)
-        cmd, flex, force = cmd[ok], flex[ok], force[ok]
+    rows = [r for r in (_trial_row(t) for t in trials or []) if r is not None]
+    if rows:
+        cmd, limit, flex, force = (np.array([r[j] for r in rows]) for j in range(4))
     else:
-        cmd = np.zeros((0, N_FINGERS))
-        flex = force = cmd
+        cmd = limit = flex = force = np.zeros((0, N_FINGERS))
     flex_res, force_res = [], []
     for i in range(N_FINGERS):
-        ci, fi, xi = cmd[:, i], force[:, i], flex[:, i]
+        ci, fi, xi, li = cmd[:, i], force[:, i], flex[:, i], limit[:, i]
         touch = fi >= touch_force_n
-        if not touch.any():
-            continue
-        if np.ptp(ci[touch]) >= 2.0 and touch.sum() >= 2:
-            c[i], k[i] = _hinge_fit(ci, fi)
+        free = ~(np.isfinite(li) & (fi >= 0.9 * li - 0.05))
+        fit = touch & free
+        if fit.sum() >= 2 and np.ptp(ci[fit]) >= 2.0:
+            c[i], k[i] = _hinge_fit(ci[free], fi[free])
+            past = ci[fit] - c[i]
+            if np.ptp(past) > 1.0:
+                comp[i] = float(np.clip(np.polyfit(past, xi[fit] - c[i], 1)[0], 0.0, 0.6))
+        elif touch.any():
+            if fit.any():
+                j = np.flatnonzero(fit)[0]
+                gap = ci[j] - xi[j]  # = (1 - comp) * (cmd - c) past contact
+                if gap > 0.5:
+                    k[i] = fi[j] * (1.0 - comp[i]) / gap
+            c[i] = float(np.median(xi[touch] - comp[i] * fi[touch] / k[i]))
         else:
-            c_flex = (xi[touch] - default_compliance * ci[touch]) / (1.0 - default_compliance)
-            c[i] = float(np.clip(np.median(c_flex), ANGLE_MIN_DEG, ci[touch].min() - 0.5))
-            h = np.maximum(0.0, ci[touch] - c[i])
-            if h.sum() > 0.5:
-                k[i] = float(np.sum(h * fi[touch]) / np.sum(h * h))
-        past = np.maximum(0.0, ci - c[i])
-        if touch.sum() >= 2 and np.ptp(past[touch]) > 1.0:
-            slope = np.polyfit(past[touch], xi[touch] - c[i], 1)[0]
-            comp[i] = float(np.clip(slope, 0.0, 0.5))
-        pf, pfor = _hinge(ci, c[i], k[i], comp[i])
-        flex_res.append(xi - pf)
-        force_res.append(fi - pfor)
-    k = np.clip(k, 0.02, 5.0)
+            blocked = xi < ci - 3.0
+            if blocked.any():
+                c[i] = float(np.median(xi[blocked]))
+            continue
+        c[i] = float(np.clip(c[i], ANGLE_MIN_DEG, ANGLE_MAX_DEG - 1.0))
+        pf, pfor = _hinge(ci[free], c[i], k[i], comp[i])
+        flex_res.append(xi[free] - pf)
+        force_res.append(fi[free] - pfor)
+    k = np.clip(k, 0.01, 5.0)
     flex_noise = max(min_noise[0], _rms(flex_res))
     force_noise = max(min_noise[1], _rms(force_res))
-    return HandModel(c, k, comp, min(flex_noise, 3.0), min(force_noise, 0.5), seed, len(cmd))
+    return HandModel(c, k, comp, min(flex_noise, 3.0), min(force_noise, 0.5), seed, len(rows))
+
+
+def _trial_row(t: dict[str, Any]):
+    """(cmd, force limit, flex, force), each (5,), from one trial dict; None if unusable."""
+    try:
+        posture = np.asarray(t["posture"], dtype=np.float64)
+        flex = np.asarray(t["flex_deg"], dtype=np.float64).reshape(N_FINGERS)
+        force = np.asarray(t["fsr_n"], dtype=np.float64).reshape(N_FINGERS)
+    except (KeyError, TypeError, ValueError):
+        return None
+    if posture.shape == (N_FINGERS,):
+        posture = np.stack([posture, np.full(N_FINGERS, np.nan)], axis=1)
+    if posture.shape != (N_FINGERS, 2):
+        return None
+    cmd, limit = posture[:, 0], posture[:, 1]
+    if not (np.isfinite(cmd).all() and np.isfinite(flex).all() and np.isfinite(force).all()):
+        return None
+    return np.clip(cmd, ANGLE_MIN_DEG, ANGLE_MAX_DEG), limit, flex, force
 
 
 def _rms(parts: list[np.ndarray]) -> float:

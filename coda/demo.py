@@ -1,0 +1,133 @@
+"""`make demo`: start everything locally, teach the shipped demonstrations, repeat one (the
+secondary response), print and save the outcomes, stop. Prints each stage as it happens."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+DEMOS = ["cube-p1.csv", "hexprism-p1.csv", "sphere-p1.csv", "cylinder-p1.csv"]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m coda.demo")
+    parser.add_argument("--run-dir", default=None, help="where results go (default runs/demo-TIME)")
+    parser.add_argument("--hands", type=int, default=2)
+    parser.add_argument("--verbose", action="store_true", help="show every service log line")
+    args = parser.parse_args(argv)
+    run_dir = Path(args.run_dir or ROOT / "runs" / time.strftime("demo-%Y%m%d-%H%M%S"))
+    run_dir.mkdir(parents=True, exist_ok=True)
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    prefix = f"demo-{os.getpid()}"
+    up = subprocess.Popen(
+        [sys.executable, "-m", "coda.cli", "up", "--prefix", prefix, "--listen", endpoint,
+         "--data-dir", str(run_dir / "data"), "--hands", str(args.hands)],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1,
+        start_new_session=True)
+    ready = threading.Event()
+    log_path = run_dir / "services.log"
+
+    def pump() -> None:
+        with open(log_path, "w") as log:
+            for line in iter(up.stdout.readline, ""):
+                log.write(line)
+                log.flush()
+                if line.startswith("coda up:"):
+                    ready.set() if "ready" in line else None
+                    print(line.rstrip(), flush=True)
+                elif args.verbose:
+                    print(line.rstrip(), flush=True)
+
+    threading.Thread(target=pump, daemon=True).start()
+    print(f"demo: starting router and six services on {endpoint} (prefix {prefix})", flush=True)
+    if not ready.wait(90):
+        print(f"demo: services did not come up; see {log_path}", file=sys.stderr)
+        up.send_signal(signal.SIGINT)
+        return 1
+
+    from coda.client import Client, outcome_view
+    from services.glove.recording import extract
+    from shared.bus import BusConfig
+
+    outcomes = []
+    plan = [(d, "first demonstration") for d in DEMOS] + [(DEMOS[0], "repeat of the cube")]
+    code = 0
+    try:
+        with Client(BusConfig(connect=[endpoint], prefix=prefix)) as client:
+            for demo, why in plan:
+                ex = extract(ROOT / "data" / "demos" / demo)
+                print(f"\n== teach {demo} ({why}): object {ex.object}, antigen angles "
+                      + ", ".join(f"{a:.0f}" for a in ex.antigen[:, 0]) + " deg", flush=True)
+
+                def on_event(kind: str, msg: dict) -> None:
+                    print("   " + describe(kind, msg), flush=True)
+
+                msg = client.teach(ex.antigen, ex.object, timeout=180, on_event=on_event,
+                                   person=ex.person, source=demo)
+                view = outcome_view(msg) | {"demo": demo}
+                outcomes.append(view)
+                print(f"   => response {view['response']}, success {view['success']}, "
+                      f"latency {view['latency_s']:.3f} s, repertoire {view['repertoire_size']} "
+                      f"({100 * view['repertoire_success_rate']:.0f}% pass)", flush=True)
+    except Exception as exc:  # report, then stop the services cleanly
+        print(f"demo: {type(exc).__name__}: {exc}", file=sys.stderr)
+        code = 1
+    finally:
+        up.send_signal(signal.SIGINT)
+        try:
+            up.wait(30)
+        except subprocess.TimeoutExpired:
+            os.killpg(up.pid, signal.SIGKILL)
+    (run_dir / "outcomes.json").write_text(json.dumps(outcomes, indent=2))
+    print(f"\ndemo: {len(outcomes)} outcomes saved to {run_dir / 'outcomes.json'}; "
+          f"service logs in {log_path}")
+    if outcomes:
+        print("\n| demo | response | success | latency s | repertoire | pass rate |")
+        print("|---|---|---|---|---|---|")
+        for o in outcomes:
+            print(f"| {o['demo']} | {o['response']} | {o['success']} | {o['latency_s']:.3f} | "
+                  f"{o['repertoire_size']} | {100 * o['repertoire_success_rate']:.0f}% |")
+    try:
+        from coda.report import report
+
+        written = report(run_dir)
+        print(f"demo: report written to {run_dir} ({len(written)} files)")
+    except ImportError:
+        pass
+    return code
+
+
+def describe(kind: str, msg: dict) -> str:
+    if kind == "antigen":
+        return f"glove     published antigen {msg['antigen_id']}"
+    if kind == "recall":
+        if msg["hit"]:
+            return f"memory    recalled class {msg['class_id']} (affinity {msg['affinity']:.2f})"
+        return f"memory    no match: new class {msg['class_id']}"
+    if kind == "antibodies":
+        return f"cloner    cloned {len(msg['antibodies'])} antibodies"
+    if kind == "repertoire":
+        return (f"evaluator repertoire of {len(msg['antibodies'])}: "
+                f"{100 * msg['success_rate']:.0f}% pass the grasp trial "
+                f"({msg['trials_used']} trials, {msg['generations']} generations)")
+    return (f"trainer   {msg['response']} response, grasp "
+            f"{'succeeded' if msg['success'] else 'failed'}")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
