@@ -87,7 +87,7 @@ def _router(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from coda import cli_glove, cli_sim
+    from coda import cli_bench, cli_glove, cli_sim
 
     parser = argparse.ArgumentParser(prog="coda", description="CODA one-shot grasp learning")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -124,6 +124,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_query)
 
     cli_sim.register(sub)
+    cli_bench.register(sub)
     cli_glove.register(sub)
     return parser
 

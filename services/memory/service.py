@@ -47,6 +47,7 @@ def build(args: argparse.Namespace, svc: Service):
         log.error("%s", exc)
         raise SystemExit(4) from None
     keys = svc.keys
+    book.clusters(force=True)  # loads scikit-learn now, not on the first recall after a store
 
     def on_antigen(msg: dict, key: str) -> None:
         meta = {k: msg[k] for k in ("object", "person", "glove", "source") if k in msg}

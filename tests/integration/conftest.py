@@ -111,3 +111,70 @@ def wait_for():
         raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
 
     return wait
+
+
+class Procs:
+    """A router and individual services started one by one (for killing and restarting)."""
+
+    def __init__(self, tmp: Path):
+        self.port = free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.prefix = f"test-{uuid.uuid4().hex[:8]}"
+        self.tmp = tmp
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.logs: dict[str, Path] = {}
+
+    def start(self, name: str, argv: list[str]) -> subprocess.Popen:
+        log = self.tmp / f"{name}.log"
+        self.logs[name] = log
+        proc = subprocess.Popen(argv, cwd=ROOT, stdout=open(log, "a"), stderr=subprocess.STDOUT,
+                                start_new_session=True)
+        self.procs[name] = proc
+        return proc
+
+    def router(self) -> subprocess.Popen:
+        proc = self.start("router", [sys.executable, "-m", "coda.cli", "router", "--listen",
+                                     self.endpoint])
+        from coda.launcher import wait_port
+
+        wait_port(self.endpoint, 15)
+        return proc
+
+    def service(self, service: str, instance: str, *extra: str) -> subprocess.Popen:
+        return self.start(instance, [sys.executable, "-m", f"services.{service}", "--prefix",
+                                     self.prefix, "--connect", self.endpoint, "--id", instance,
+                                     *extra])
+
+    def stop(self, name: str, sig: int = signal.SIGINT, timeout: float = 10.0) -> int:
+        proc = self.procs[name]
+        if proc.poll() is None:
+            proc.send_signal(sig)
+            try:
+                proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+                raise AssertionError(f"{name} did not stop within {timeout} s:\n{self.log(name)}")
+        return proc.returncode
+
+    def log(self, name: str) -> str:
+        return self.logs[name].read_text()[-6000:] if name in self.logs else ""
+
+    def close(self) -> None:
+        for name in list(self.procs):
+            if self.procs[name].poll() is None:
+                os.killpg(self.procs[name].pid, signal.SIGKILL)
+                self.procs[name].wait()
+
+    def bus(self):
+        from shared.bus import BusConfig
+
+        return BusConfig(connect=[self.endpoint], prefix=self.prefix)
+
+
+@pytest.fixture
+def procs(tmp_path):
+    p = Procs(tmp_path)
+    p.router()
+    yield p
+    p.close()
