@@ -87,7 +87,7 @@ def _router(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from coda import cli_bench, cli_glove, cli_sim
+    from coda import cli_bench, cli_glove, cli_sim, report
 
     parser = argparse.ArgumentParser(prog="coda", description="CODA one-shot grasp learning")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -125,6 +125,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     cli_sim.register(sub)
     cli_bench.register(sub)
+    report.register(sub)
     cli_glove.register(sub)
     return parser
 

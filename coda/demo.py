@@ -61,6 +61,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
 
     from coda.client import Client, outcome_view
+    from coda.report import save_record
     from services.glove.recording import extract
     from shared.bus import BusConfig
 
@@ -69,17 +70,21 @@ def main(argv: list[str] | None = None) -> int:
     code = 0
     try:
         with Client(BusConfig(connect=[endpoint], prefix=prefix)) as client:
-            for demo, why in plan:
+            for index, (demo, why) in enumerate(plan):
                 ex = extract(ROOT / "data" / "demos" / demo)
                 print(f"\n== teach {demo} ({why}): object {ex.object}, antigen angles "
                       + ", ".join(f"{a:.0f}" for a in ex.antigen[:, 0]) + " deg", flush=True)
 
+                events: dict = {}
+
                 def on_event(kind: str, msg: dict) -> None:
+                    events[kind] = msg
                     print("   " + describe(kind, msg), flush=True)
 
                 msg = client.teach(ex.antigen, ex.object, timeout=180, on_event=on_event,
                                    person=ex.person, source=demo)
                 view = outcome_view(msg) | {"demo": demo}
+                save_record(run_dir, index, demo, events, msg)
                 outcomes.append(view)
                 print(f"   => response {view['response']}, success {view['success']}, "
                       f"latency {view['latency_s']:.3f} s, repertoire {view['repertoire_size']} "
@@ -102,13 +107,11 @@ def main(argv: list[str] | None = None) -> int:
         for o in outcomes:
             print(f"| {o['demo']} | {o['response']} | {o['success']} | {o['latency_s']:.3f} | "
                   f"{o['repertoire_size']} | {100 * o['repertoire_success_rate']:.0f}% |")
-    try:
+    if outcomes:
         from coda.report import report
 
         written = report(run_dir)
-        print(f"demo: report written to {run_dir} ({len(written)} files)")
-    except ImportError:
-        pass
+        print(f"demo: report written to {run_dir}: {', '.join(p.name for p in written)}")
     return code
 
 

@@ -42,6 +42,14 @@ def _trial_rows(trials: list[dict]) -> list[dict]:
     return rows
 
 
+def learning_curve(returns: np.ndarray, points: int = 100) -> list[float]:
+    """Mean return per bin of episodes, for the report's learning-curve plot."""
+    returns = np.asarray(returns, float)
+    if not len(returns):
+        return []
+    return [float(b.mean()) for b in np.array_split(returns, min(points, len(returns)))]
+
+
 def build(args: argparse.Namespace, svc: Service):
     keys = svc.keys
     reward_cfg = RewardConfig()
@@ -107,7 +115,8 @@ def build(args: argparse.Namespace, svc: Service):
                             best=best, trial=trial, repertoire=repertoire,
                             policy=policy.to_message(), execution=execution,
                             stages={"train_s": t_train, "td_updates": tlog.td_updates,
-                                    "model": model.to_dict()}))
+                                    "model": model.to_dict(),
+                                    "learning_curve": learning_curve(tlog.returns)}))
 
     def on_recall(msg: dict, key: str) -> None:
         if not msg["hit"] or not msg.get("policy"):
