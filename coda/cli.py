@@ -52,6 +52,42 @@ def _teach(args: argparse.Namespace) -> int:
     return 0 if msg["success"] else 1
 
 
+def _replay(args: argparse.Namespace) -> int:
+    """`coda glove replay`: what `coda teach` does, without waiting unless asked."""
+    if args.wait:
+        args.demo = args.file
+        return _teach(args)
+    from coda.client import Client, ClientError
+    from services.glove.recording import RecordingError, extract
+    from shared import codec, schemas
+    from shared.handclient import live_instances
+
+    try:
+        ex = extract(args.file)
+        with Client(config_from_args(args)) as client:
+            gloves = live_instances(client.session, client.keys, "glove")
+            if not gloves:
+                raise ClientError("no live glove source; is `coda up` running with this --prefix?")
+            request = schemas.make("demo_request", posture=ex.antigen, object=args.object or ex.object,
+                                   source=os.path.basename(args.file))
+            reply = client.query(client.keys.glove_demo(gloves[0]), payload=codec.encode(request))[0]
+    except (RecordingError, BusError, ClientError, schemas.MessageError) as exc:
+        print(f"coda glove replay: {exc}", file=sys.stderr)
+        return 1
+    if not reply["ok"]:
+        print(f"coda glove replay: refused: {reply['value'].get('reason')}", file=sys.stderr)
+        return 1
+    print(json.dumps(reply["value"]) if args.json else f"published antigen {reply['value']['antigen_id']}")
+    return 0
+
+
+def _serve_glove(args: argparse.Namespace) -> int:
+    from services.glove.service import main as glove_main
+
+    rest = [a for a in args.service_args if a != "--"]
+    return glove_main(rest)
+
+
 def _query(args: argparse.Namespace) -> int:
     from coda.client import Client, ClientError
     from shared.codec import to_jsonable
@@ -126,7 +162,21 @@ def build_parser() -> argparse.ArgumentParser:
     cli_sim.register(sub)
     cli_bench.register(sub)
     report.register(sub)
-    cli_glove.register(sub)
+    glove = cli_glove.register(sub)
+    p = glove.add_parser("replay", help="replay a recording into a running system (one antigen)")
+    p.add_argument("file", metavar="FILE", help="JSON antigen, CSV or JSONL recording")
+    p.add_argument("--object", metavar="SPEC", help="object spec (default: the one in FILE)")
+    p.add_argument("--wait", action="store_true", help="wait for the outcome and print it")
+    p.add_argument("--timeout", type=float, default=180.0)
+    p.add_argument("--json", action="store_true")
+    add_bus_args(p)
+    p.set_defaults(func=_replay)
+    p = glove.add_parser("serve", help="run a glove source: a serial glove, a file or the teacher",
+                         description="Runs the glove service in this process (python -m "
+                                     "services.glove); flags after -- go to it, e.g. "
+                                     "coda glove serve -- --port /dev/ttyACM0 --object cube:0.05")
+    p.add_argument("service_args", nargs=argparse.REMAINDER)
+    p.set_defaults(func=_serve_glove)
     return parser
 
 

@@ -88,6 +88,13 @@ def register(subparsers: argparse._SubParsersAction) -> argparse._SubParsersActi
         help="known weights in newtons (default 100, 200, 500 g)",
     )
     cal.add_argument("--fist-angle", type=float, default=90.0, metavar="DEG")
+    cal.add_argument(
+        "--seconds",
+        type=float,
+        default=READ_SECONDS,
+        metavar="S",
+        help="how long each step records (default %(default)g s)",
+    )
     cal.add_argument("--glove", help="glove id stored in the calibration")
     cal.add_argument("--person", help="person id stored in the calibration")
     cal.set_defaults(func=run_calibrate)
@@ -157,8 +164,8 @@ def run_calibrate(args: argparse.Namespace) -> int:
     def read_frames() -> np.ndarray:
         counts = []
         glove.discard_pending()
-        until = time.monotonic() + READ_SECONDS
-        print(f"  recording {READ_SECONDS:g} s ...", flush=True)
+        until = time.monotonic() + args.seconds
+        print(f"  recording {args.seconds:g} s ...", flush=True)
         for frame in frames:
             counts.append(frame.counts)
             if time.monotonic() >= until:
@@ -166,6 +173,8 @@ def run_calibrate(args: argparse.Namespace) -> int:
         return np.array(counts, dtype=np.float64)
 
     try:
+        print(f"waiting for the glove on {args.port} ...", flush=True)
+        next(frames)
         calibration = calibrate(
             read_frames,
             input,

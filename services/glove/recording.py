@@ -13,7 +13,7 @@ sidecar beside the file) say what was grasped, by whom, with which glove. Anothe
 column names and units are read through a `ColumnMapping`. Every fault raises `RecordingError`
 naming the file, the line where there is one, and what is wrong.
 
-The antigen of a recording is the mean of its stable window (`find_stable_window`).
+The antigen of a recording is the mean of its stable window (`stable_antigen`).
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ import csv
 import json
 import math
 import re
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -76,7 +77,7 @@ class Recording:
     object: str | None = None
     person: str | None = None
     glove: str | None = None
-    meta: dict[str, Any] = field(default_factory=dict, compare=False)
+    meta: dict[str, Any] = field(default_factory=dict)
 
     @property
     def t(self) -> np.ndarray:
@@ -364,10 +365,17 @@ def _read_text(path: Path) -> str:
         raise RecordingError(path, f"not UTF-8 text (byte 0x{data[exc.start]:02x})", line) from None
 
 
-def _meta_comment(line: str, meta: dict[str, str]) -> None:
-    match = _META_LINE.match(line)
-    if match and match.group(2):
-        meta.setdefault(match.group(1).lower(), match.group(2))
+def _content_lines(path: Path, meta: dict[str, str]) -> Iterator[tuple[int, str]]:
+    """(line number, stripped text) of each line that is neither blank nor a `#` comment;
+    `# object/person/glove: VALUE` comments go into `meta` (the first of each wins)."""
+    for lineno, raw in enumerate(_read_text(path).splitlines(), 1):
+        line = raw.strip()
+        if line.startswith("#"):
+            match = _META_LINE.match(line)
+            if match and match.group(2):
+                meta.setdefault(match.group(1).lower(), match.group(2))
+        elif line:
+            yield lineno, line
 
 
 def _sidecar(path: Path) -> dict[str, str]:
@@ -401,14 +409,8 @@ def read_csv(path: str | Path, mapping: ColumnMapping | None = None) -> Recordin
     picks: list[int | None] = []
     rows: list[np.ndarray] = []
     last_t = None
-    for lineno, raw in enumerate(_read_text(path).splitlines(), 1):
-        stripped = raw.strip()
-        if not stripped:
-            continue
-        if stripped.startswith("#"):
-            _meta_comment(stripped, meta)
-            continue
-        cells = [c.strip() for c in next(csv.reader([raw], delimiter=mapping.delimiter))]
+    for lineno, line in _content_lines(path, meta):
+        cells = [c.strip() for c in next(csv.reader([line], delimiter=mapping.delimiter))]
         if header is None:
             header = cells
             picks = _header_picks(src, lineno, header, wanted, mapping)
@@ -480,15 +482,9 @@ def read_jsonl(path: str | Path, mapping: ColumnMapping | None = None) -> Record
     meta: dict[str, str] = {}
     rows: list[np.ndarray] = []
     last_t = None
-    for lineno, raw in enumerate(_read_text(path).splitlines(), 1):
-        stripped = raw.strip()
-        if not stripped:
-            continue
-        if stripped.startswith("#"):
-            _meta_comment(stripped, meta)
-            continue
+    for lineno, line in _content_lines(path, meta):
         try:
-            item = json.loads(stripped, parse_constant=_reject_constant)
+            item = json.loads(line, parse_constant=_reject_constant)
         except json.JSONDecodeError as exc:
             raise RecordingError(src, f"not valid JSON: {exc.msg}", lineno) from None
         except ValueError as exc:
@@ -680,16 +676,17 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1, strict=True))
 
 
-def find_stable_window(
+def stable_antigen(
     frames: np.ndarray, config: StableWindowConfig | None = None
-) -> Window | None:
-    """The stable window of (n, 11) frames, or None.
+) -> tuple[Window, np.ndarray] | None:
+    """The stable window of (n, 11) frames and its antigen (5, 2), or None.
 
     Stable: every window_s slice inside it has each angle's std <= angle_threshold_deg and each
     force's std <= force_threshold_n (after spike filtering); during the grasp: the mean total
     fingertip force of each slice is >= grip_force_n, so the still open hand before the reach
     and after the release never counts. Of the stretches lasting >= min_duration_s, the
     longest is the hold of the grasp (ties: the later); `choose="last"` takes the last one.
+    The antigen is the mean of the spike-filtered readings inside the window.
     """
     config = config or StableWindowConfig()
     if len(frames) < config.min_frames:
@@ -699,8 +696,7 @@ def find_stable_window(
     t = frames[:, 0]
     best = None
     for first, last in _runs(ok):
-        start, end = first, last + scan.w - 1
-        duration = t[end] - t[start]
+        duration = t[last + scan.w - 1] - t[first]
         if duration + 1e-9 < config.min_duration_s:
             continue
         if best is None or config.choose == "last" or duration >= best[2] - 1e-9:
@@ -708,25 +704,26 @@ def find_stable_window(
     if best is None:
         return None
     first, last, _ = best
+    end = last + scan.w - 1
     std = scan.std[first : last + 1]
-    return Window(
+    window = Window(
         start_s=float(t[first]),
-        end_s=float(t[last + scan.w - 1]),
+        end_s=float(t[end]),
         start_index=int(first),
-        end_index=int(last + scan.w - 1),
+        end_index=int(end),
         spread_deg=float(std[:, :N_FINGERS].max()),
         spread_n=float(std[:, N_FINGERS:].max()),
     )
+    mean = scan.filtered[first : end + 1].mean(axis=0)
+    return window, np.column_stack([mean[:N_FINGERS], mean[N_FINGERS:]])
 
 
-def window_antigen(
-    frames: np.ndarray, window: Window, config: StableWindowConfig | None = None
-) -> np.ndarray:
-    """The antigen (5, 2): the mean of the spike-filtered readings inside the window."""
-    config = config or StableWindowConfig()
-    filtered = _scan(frames, config).filtered[window.start_index : window.end_index + 1]
-    mean = filtered.mean(axis=0)
-    return np.column_stack([mean[:N_FINGERS], mean[N_FINGERS:]])
+def find_stable_window(
+    frames: np.ndarray, config: StableWindowConfig | None = None
+) -> Window | None:
+    """The stable window of (n, 11) frames (the rule of `stable_antigen`), or None."""
+    found = stable_antigen(frames, config)
+    return found[0] if found else None
 
 
 def explain_no_window(frames: np.ndarray, config: StableWindowConfig | None = None) -> str:
@@ -738,7 +735,7 @@ def explain_no_window(frames: np.ndarray, config: StableWindowConfig | None = No
     span = t[-1] - t[0]
     if span < config.min_duration_s:
         return (
-            f"recording lasts {span:.2f} s, shorter than the "
+            f"no stable window: the recording lasts {span:.2f} s, shorter than the "
             f"{config.min_duration_s:g} s stable window needed"
         )
     scan = _scan(frames, config)
@@ -779,11 +776,12 @@ def extract_recording(recording: Recording, config: StableWindowConfig | None = 
     config = config or StableWindowConfig()
     src = recording.source or "recording"
     frames = validate_frames(recording.frames, src)
-    window = find_stable_window(frames, config)
-    if window is None:
+    found = stable_antigen(frames, config)
+    if found is None:
         raise RecordingError(src, explain_no_window(frames, config))
+    window, antigen = found
     return Extraction(
-        antigen=window_antigen(frames, window, config),
+        antigen=antigen,
         window=window,
         frames=len(frames),
         source=src,

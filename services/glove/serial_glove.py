@@ -33,15 +33,13 @@ from services.glove.recording import (
     RecordingError,
     StableWindowConfig,
     explain_no_window,
-    find_stable_window,
-    window_antigen,
+    stable_antigen,
 )
-from shared.ranges import N_FINGERS
 
 log = logging.getLogger(__name__)
 
 DEFAULT_BAUD = 115200
-MAX_LINE = 128  # a valid line is at most 69 bytes; longer without a newline is noise
+MAX_LINE = 128  # a valid line is at most 66 bytes; longer without a newline is noise
 _LINE = re.compile(rb"F,(\d{1,10})((?:,\d{1,4}){10})(?:\*([0-9A-Fa-f]{2}))?")
 
 
@@ -209,9 +207,9 @@ class SerialGlove:
                             self.stats.garbled += 1
                     first = False
                     if frame is not None:
-                        last_frame = time.monotonic()
                         self.stats.frames += 1
                         yield frame
+                        last_frame = time.monotonic()  # time the caller held us is not idle
                 if len(buf) > MAX_LINE:
                     self.stats.garbled += 1
                     buf.clear()
@@ -283,21 +281,22 @@ def capture_antigen(
     object: str | None = None,
     person: str | None = None,
     glove: str | None = None,
+    check_s: float = 0.05,
 ) -> Extraction:
     """Collect live frames until the readings stay stable during the grasp (the chapter's
     protocol), and return that window's antigen: the first stretch that meets the recording
-    module's rule (`find_stable_window`) for min_duration_s.
+    module's rule (`stable_antigen`) for min_duration_s.
 
-    Only the last few seconds are scanned, enough for any stretch to be seen when it first
-    reaches min_duration_s; window indices count from the first frame of the capture.
+    The last few seconds are scanned every `check_s` of glove time, enough for any stretch to
+    be seen when it first reaches min_duration_s; window indices count from the capture's
+    first frame.
     `timeout_s` is in glove time; RecordingError if it passes or the frames end first.
     """
     config = config or StableWindowConfig()
     span_s = 2 * (config.min_duration_s + config.window_s) + 1.0
     rows: deque[np.ndarray] = deque()
     dropped = 0
-    t0 = None
-    arr = np.empty((0, 1 + 2 * N_FINGERS))
+    t0 = checked = None
     for frame in frames:
         row = frame.row()
         t0 = row[0] if t0 is None else t0
@@ -305,10 +304,13 @@ def capture_antigen(
         while row[0] - rows[0][0] > span_s:
             rows.popleft()
             dropped += 1
+        if checked is not None and row[0] - checked < check_s:
+            continue
+        checked = row[0]
         arr = np.array(rows)
-        window = find_stable_window(arr, config)
-        if window is not None:
-            antigen = window_antigen(arr, window, config)
+        found = stable_antigen(arr, config)
+        if found is not None:
+            window, antigen = found
             return Extraction(
                 antigen=antigen,
                 window=replace(
@@ -326,5 +328,5 @@ def capture_antigen(
             raise RecordingError(
                 source, f"no stable window within {timeout_s:g} s: {explain_no_window(arr, config)}"
             )
-    why = explain_no_window(arr, config) if len(arr) else "no frames"
+    why = explain_no_window(np.array(rows), config) if rows else "no frames"
     raise RecordingError(source, f"the glove stream ended before a stable window: {why}")

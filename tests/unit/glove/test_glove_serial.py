@@ -171,6 +171,29 @@ def test_idle_timeout_when_no_port(tmp_path):
         next(glove.frames(idle_timeout_s=0.2))
 
 
+def test_time_the_caller_holds_a_frame_is_not_idle(tmp_path):
+    link = str(tmp_path / "ttyGLOVE")
+    arduino = FakeArduino(link)
+    glove = SerialGlove(link, reconnect_s=0.02)
+    frames = glove.frames(idle_timeout_s=0.2)
+
+    def plug_in_and_send():
+        wait_for(glove.connected.is_set)
+        arduino.frame(10, counts_for(1))
+        arduino.frame(20, counts_for(2))
+
+    threading.Thread(target=plug_in_and_send, daemon=True).start()
+    try:
+        assert next(frames).ms == 10
+        time.sleep(0.4)  # a person reading a prompt
+        assert next(frames).ms == 20
+        with pytest.raises(GloveTimeout, match="no valid frame for 0.2 s"):
+            next(frames)
+    finally:
+        frames.close()
+        arduino.unplug()
+
+
 def test_stop_while_waiting_for_the_port(tmp_path):
     glove = SerialGlove(str(tmp_path / "absent"), reconnect_s=0.02)
     stop = threading.Event()
@@ -226,3 +249,67 @@ def test_capture_reports_no_stable_window():
     )
     with pytest.raises(RecordingError, match="no stable window within 1 s"):
         capture_antigen(frames, source="glove0", timeout_s=1.0)
+
+
+def test_cli_calibrate_through_a_pty(tmp_path, monkeypatch, capsys):
+    """`coda glove calibrate` against a streaming fake glove that follows the prompts."""
+    import argparse
+
+    from coda.cli_glove import register
+
+    truth = Calibration(
+        flex_open=[180, 210, 195, 230, 170],
+        flex_closed=[640, 760, 700, 690, 610],
+        fist_angle_deg=[90] * 5,
+        fsr_a=[1.3, 0.9, 1.1, 1.0, 1.2],
+        fsr_b=[1.1, 0.95, 1.05, 1.2, 0.9],
+        fsr_x0=[0.01, 0.02, 0.0, 0.015, 0.01],
+    )
+    fingers = ("thumb", "index", "middle", "ring", "little")
+    pose = {"angles": np.zeros(5), "forces": np.zeros(5)}
+
+    def answer(text):
+        pose["angles"] = np.full(5, 90.0 if "fist" in text else 0.0)
+        pose["forces"] = np.zeros(5)
+        if "weight" in text:
+            finger = next(f for f in fingers if f" {f} " in text)
+            pose["forces"][fingers.index(finger)] = float(text.split("Rest the ")[1].split(" N")[0])
+        time.sleep(0.05)  # stale frames pile up while the person reads
+        return ""
+
+    link = str(tmp_path / "ttyGLOVE")
+    arduino = FakeArduino(link)
+    stop = threading.Event()
+
+    def stream():
+        ms = 0
+        while not stop.is_set():
+            ms += 10
+            counts = np.round(truth.counts_for(pose["angles"], pose["forces"])).astype(int)
+            try:
+                arduino.frame(ms, counts)
+            except OSError:
+                return
+            time.sleep(0.005)
+
+    writer = threading.Thread(target=stream, daemon=True)
+    writer.start()
+    monkeypatch.setattr("builtins.input", answer)
+    out = tmp_path / "cal.json"
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers(dest="command", required=True))
+    argv = ["glove", "calibrate", "--port", link, "--out", str(out), "--weights", "1,5"]
+    args = parser.parse_args([*argv, "--seconds", "0.15"])
+    try:
+        code = args.func(args)
+    finally:
+        stop.set()
+        writer.join(2)
+        arduino.unplug()
+    assert code == 0, capsys.readouterr().err
+    cal = Calibration.load(out)
+    angles = np.array([[10, 30, 50, 70, 85.0]])
+    forces = np.array([[0.5, 1.0, 2.0, 3.0, 4.0]])
+    a, f = cal.apply(np.round(truth.counts_for(angles, forces)))
+    assert np.abs(a - angles).max() < 1.0
+    assert np.all(np.abs(f - forces) < 0.1 + 0.1 * forces)
