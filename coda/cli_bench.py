@@ -60,7 +60,7 @@ def _sarsa(args: argparse.Namespace) -> tuple[str, dict, str]:
 
 
 def _grasp(args: argparse.Namespace) -> tuple[str, dict, str]:
-    from services.evaluator.grasp_bench import bench_grasp, grasp_markdown
+    from coda.bench_grasp import bench_grasp, grasp_markdown
 
     data = bench_grasp(seeds=args.seeds, quick=args.quick)
     return "Grasp quality against baselines (`coda bench grasp`)", data, grasp_markdown(data)

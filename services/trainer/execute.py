@@ -1,8 +1,9 @@
-"""Closed-loop execution of a grasp policy on a hand over the bus (appendix line 42).
+"""Closed-loop execution of a grasp policy on a hand (appendix line 42).
 
-Each step sends a servo command, waits for the state that answers it (by command sequence
-number), and asks the policy for the next command from the sensed flex and force. The bus
-side is a small object so that the same loop drives a simulator or a serial-bridged hand.
+Each step sends a servo command, waits for the state that answers it, and asks the policy for
+the next command from the sensed flex and force. The hand is a small object with `command` and
+`scene`: `HandLink` drives a hand over the bus (a simulator or a serial-bridged InMoov),
+`SimHand` an in-process simulator (benchmarks), through the very same loop.
 """
 
 from __future__ import annotations
@@ -90,6 +91,47 @@ class HandLink:
                 continue
             if state["cmd_seq"] == self.seq:
                 return state
+
+
+class SimHand:
+    """The HandLink interface on an in-process HandSim, for benchmarks without a bus."""
+
+    def __init__(self, sim, settle_s: float = 0.1, hand: str = "in-process"):
+        self.sim, self.settle_s, self.hand = sim, settle_s, hand
+
+    def scene(self, action: str, **fields) -> dict:
+        if action == "place":
+            return {"jitter": list(self.sim.place(fields["object"], seed=fields.get("seed", 0),
+                                                  jitter_m=fields.get("jitter_m", 0.0)))}
+        if action == "lift":
+            result = dict(self.sim.lift_test())
+            result["peak_force_n"] = np.asarray(self.sim.peak_force_n, float).tolist()
+            return result
+        self.sim.command(np.zeros(5))
+        self.sim.step(self.sim.params.steps(0.3))
+        return {}
+
+    def command(self, angles: np.ndarray, force_limit: np.ndarray | None = None) -> dict:
+        self.sim.command(np.asarray(angles, float), force_limit)
+        self.sim.step(self.sim.params.steps(self.settle_s))
+        r = self.sim.read()
+        return {"flex_deg": np.asarray(r.flex_deg, float), "fsr_n": np.asarray(r.fsr_n, float)}
+
+
+def grasp(policy: GraspPolicy, hand, obj: str, goal: np.ndarray, seed: int,
+          jitter_m: float) -> tuple[dict, Execution]:
+    """Place, drive to the goal closed-loop, hold with the goal's force limits, lift, open."""
+    hand.scene("place", object=obj, seed=seed, jitter_m=jitter_m)
+    run = execute(policy, hand)
+    hand.command(run.final_cmd, np.asarray(goal)[:, 1])
+    lifted = hand.scene("lift")
+    peak = np.maximum(run.peak_force_n, lifted.get("peak_force_n", 0.0))
+    trial = {"success": bool(lifted["success"]), "damage": bool(np.any(peak > DAMAGE_FORCE_N)),
+             "lift_m": lifted["lift_m"], "slip_m": lifted["slip_m"], "peak_force_n": peak.tolist(),
+             "flex_deg": run.final_flex_deg, "fsr_n": run.final_fsr_n, "hand": hand.hand,
+             "seed": int(seed), "object": obj}
+    hand.scene("open")
+    return trial, run
 
 
 def execute(policy: GraspPolicy, hand: HandLink, max_steps: int | None = None) -> Execution:

@@ -15,10 +15,10 @@ import zlib
 
 import numpy as np
 
-from services.trainer.execute import HandError, HandLink, execute
+from services.trainer.execute import HandError, HandLink
+from services.trainer.execute import grasp as run_grasp
 from services.trainer.grasp import GraspConfig, GraspPolicy, fit_hand_model, train_grasp_policy
 from shared import handclient, schemas
-from shared.ranges import DAMAGE_FORCE_N
 from shared.reward import RewardConfig, reward
 from shared.runner import Service, run_service
 
@@ -65,19 +65,8 @@ def build(args: argparse.Namespace, svc: Service):
         return links[hand]
 
     def grasp(policy: GraspPolicy, obj: str, antigen_id: str, goal: np.ndarray) -> tuple[dict, dict]:
-        hand = link()
         seed = zlib.crc32(antigen_id.encode()) % (2**31)
-        hand.scene("place", object=obj, seed=seed, jitter_m=args.jitter)
-        run = execute(policy, hand)
-        # hold the reached posture with the goal's force limits, then the lift test
-        hand.command(run.final_cmd, goal[:, 1])
-        lifted = hand.scene("lift")
-        peak = np.maximum(run.peak_force_n, lifted.get("peak_force_n", 0.0))
-        trial = {"success": bool(lifted["success"]), "damage": bool(np.any(peak > DAMAGE_FORCE_N)),
-                 "lift_m": lifted["lift_m"], "slip_m": lifted["slip_m"], "peak_force_n": peak.tolist(),
-                 "flex_deg": run.final_flex_deg, "fsr_n": run.final_fsr_n, "hand": hand.hand,
-                 "seed": seed, "object": obj}
-        hand.scene("open")
+        trial, run = run_grasp(policy, link(), obj, goal, seed, args.jitter)
         return trial, run.to_dict() | {"first_cmd_t": run.first_cmd_t}
 
     def on_repertoire(msg: dict, key: str) -> None:

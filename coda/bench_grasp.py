@@ -1,0 +1,195 @@
+"""`coda bench grasp`: grasp quality from one demonstration per object, against baselines run
+through the same grasp trial with the same trial budget (DESIGN §6).
+
+Per object and demonstration set (clean; noisy glove; another person's calibration):
+- raw: the demonstration itself commanded on the robot hand;
+- coda-no-sarsa: clonal selection, then the best antibody commanded directly;
+- coda: clonal selection, SARSA trained on the fitted hand model, closed-loop execution;
+- random: uniform random postures within the servo and force ranges, best one kept;
+- cma-es: CMA-ES (the `cma` package) started from the demonstration.
+Each method's chosen grasp is then executed over `seeds` fresh placement-jitter seeds.
+Everything runs in-process on pybullet (no bus), two worker processes in parallel.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import multiprocessing as mp
+import time
+
+import numpy as np
+
+from shared.affinity import UNITS
+from shared.ranges import LOWER, UPPER
+
+OBJECTS = ["cube:0.05", "cube:0.04", "hexprism:0.028x0.05", "hexprism:0.024x0.06",
+           "sphere:0.027", "sphere:0.032", "cylinder:0.025x0.06", "cylinder:0.02x0.07",
+           "mesh:duck_vhacd.obj@0.6", "mesh:teddy2_VHACD_CHs.obj@0.07"]
+QUICK_OBJECTS = ["cube:0.05", "sphere:0.027"]
+SETS = ("clean", "noisy", "other-person")
+METHODS = ("coda", "coda-no-sarsa", "raw", "random", "cma-es")
+EXEC_BASE_SEED = 10_000
+JITTER_M = 0.005
+
+
+def demonstration(obj: str, which: str, seed: int = 1) -> np.ndarray:
+    """The antigen of one synthetic demonstration of `obj` (services.glove.teacher)."""
+    from services.glove.recording import StableWindowConfig, extract_recording
+    from services.glove.teacher import Person, demonstrate
+    from shared.objects import parse_object_spec
+
+    spec = parse_object_spec(obj)
+    person = Person.from_seed(2 if which == "other-person" else 1)
+    if which == "noisy":
+        person = dataclasses.replace(person, noise_deg=person.noise_deg * 4 + 1.0,
+                                     noise_n=person.noise_n * 4 + 0.1,
+                                     spike_rate=person.spike_rate * 5 + 0.005,
+                                     tremor_deg=person.tremor_deg * 2)
+    rec = demonstrate(spec, person, seed=seed)
+    try:
+        return extract_recording(rec).antigen
+    except ValueError:
+        lenient = StableWindowConfig(angle_threshold_deg=4.0, force_threshold_n=0.8)
+        return extract_recording(rec, lenient).antigen
+
+
+def _trial_fn(sim, obj: str, counter: list):
+    def run(postures: np.ndarray) -> list[dict]:
+        seeds = counter[0] + np.arange(len(postures))
+        counter[0] += len(postures)
+        return [r.to_dict() for r in sim.trials(obj, postures, seeds, JITTER_M)]
+    return run
+
+
+def _measured_score(result: dict, antigen: np.ndarray) -> float:
+    """What a trial says of a posture: success first, then the reward of what was sensed."""
+    from shared.reward import reward
+
+    sensed = np.column_stack([result["flex_deg"], result["fsr_n"]])
+    return (float(result["success"]) - 2.0 * float(result["damage"])
+            + 0.5 * float(reward(np.clip(sensed, LOWER, UPPER), antigen)))
+
+
+def _execute(sim, obj: str, posture: np.ndarray, seeds: int) -> dict:
+    results = [sim.trial(obj, posture, EXEC_BASE_SEED + s, JITTER_M) for s in range(seeds)]
+    ok = [r.success and not r.damage for r in results]
+    return {"executed_success": float(np.mean(ok)), "damage": float(np.mean([r.damage for r in results]))}
+
+
+def _random_search(sim, obj, antigen, budget, rng) -> tuple[np.ndarray, int]:
+    run = _trial_fn(sim, obj, [0])
+    batch = rng.uniform(LOWER, UPPER, (budget, 5, 2))
+    results = run(batch)
+    scores = [_measured_score(r, antigen) for r in results]
+    return batch[int(np.argmax(scores))], budget
+
+
+def _cma_es(sim, obj, antigen, budget, seed) -> tuple[np.ndarray, int]:
+    import cma
+
+    run = _trial_fn(sim, obj, [0])
+    lo, hi = (LOWER / UNITS).ravel(), (UPPER / UNITS).ravel()
+    es = cma.CMAEvolutionStrategy((antigen / UNITS).ravel(), 1.0,
+                                  {"seed": seed + 1, "bounds": [lo, hi], "popsize": 8,
+                                   "verbose": -9, "maxfevals": budget})
+    best, best_score, used = antigen, -np.inf, 0
+    while used < budget and not es.stop():
+        xs = es.ask()[: budget - used]
+        postures = np.clip(np.array(xs).reshape(-1, 5, 2) * UNITS, LOWER, UPPER)
+        scores = [_measured_score(r, antigen) for r in run(postures)]
+        used += len(xs)
+        if len(xs) == es.popsize:
+            es.tell(xs, [-s for s in scores])
+        i = int(np.argmax(scores))
+        if scores[i] > best_score:
+            best, best_score = postures[i], scores[i]
+    return best, used
+
+
+def run_case(obj: str, which: str, seeds: int, seed: int = 0) -> list[dict]:
+    from services.cloner.cloning import CloneConfig, clone
+    from services.evaluator.selection import SelectionConfig, select
+    from services.hand.sim import HandSim
+    from services.trainer.execute import SimHand, grasp
+    from services.trainer.grasp import GraspConfig, fit_hand_model, train_grasp_policy
+    from services.trainer.service import _trial_rows
+    from shared.reward import reward
+
+    sim = HandSim()
+    antigen = demonstration(obj, which)
+    rng = np.random.default_rng(seed)
+    rows = []
+    sel_cfg = SelectionConfig()
+    t0 = time.perf_counter()
+    rep = select(antigen, clone(antigen, CloneConfig(), rng), _trial_fn(sim, obj, [0]), sel_cfg,
+                 None, np.random.default_rng(seed))
+    t_sel = time.perf_counter() - t0
+    budget = max(rep.trials_used, 1)
+    base = {"object": obj, "set": which, "antigen_angles": antigen[:, 0].round(1).tolist()}
+    if rep.best_index >= 0:
+        goal = rep.antibodies[rep.best_index]
+        rows.append(base | {"method": "coda-no-sarsa", "trials": rep.trials_used,
+                            "repertoire_success_rate": rep.success_rate, "select_s": t_sel}
+                    | _execute(sim, obj, goal, seeds))
+        model = fit_hand_model(_trial_rows(rep.trial_results), seed=seed)
+        policy, _ = train_grasp_policy(goal, model, GraspConfig(), "sarsa", seed,
+                                       task_reward=lambda p: reward(p, antigen))
+        hand = SimHand(sim)
+        outcomes = [grasp(policy, hand, obj, goal, EXEC_BASE_SEED + s, JITTER_M)[0]
+                    for s in range(seeds)]
+        rows.append(base | {"method": "coda", "trials": rep.trials_used,
+                            "repertoire_success_rate": rep.success_rate,
+                            "executed_success": float(np.mean([o["success"] and not o["damage"]
+                                                               for o in outcomes])),
+                            "damage": float(np.mean([o["damage"] for o in outcomes]))})
+    rows.append(base | {"method": "raw", "trials": 0} | _execute(sim, obj, antigen, seeds))
+    best, used = _random_search(sim, obj, antigen, budget, np.random.default_rng(seed + 7))
+    rows.append(base | {"method": "random", "trials": used} | _execute(sim, obj, best, seeds))
+    best, used = _cma_es(sim, obj, antigen, budget, seed)
+    rows.append(base | {"method": "cma-es", "trials": used} | _execute(sim, obj, best, seeds))
+    sim.close()
+    return rows
+
+
+def _case(args):
+    return run_case(*args)
+
+
+def bench_grasp(seeds: int = 20, quick: bool = False, workers: int = 2) -> dict:
+    objects = QUICK_OBJECTS if quick else OBJECTS
+    sets = SETS[:2] if quick else SETS
+    cases = [(o, s, seeds) for o in objects for s in sets]
+    t0 = time.perf_counter()
+    with mp.get_context("spawn").Pool(workers) as pool:
+        rows = [r for case in pool.map(_case, cases) for r in case]
+    return {"rows": rows, "seeds": seeds, "objects": objects, "sets": list(sets),
+            "wall_s": time.perf_counter() - t0, "jitter_m": JITTER_M}
+
+
+def grasp_markdown(data: dict) -> str:
+    from coda.results import markdown_table
+
+    table = []
+    for obj in data["objects"]:
+        for which in data["sets"]:
+            cell = {"object": obj, "set": which}
+            for r in data["rows"]:
+                if r["object"] == obj and r["set"] == which:
+                    cell[r["method"]] = f"{100 * r['executed_success']:.0f}%"
+                    if r["method"] == "coda":
+                        cell["rep"] = f"{100 * r['repertoire_success_rate']:.0f}%"
+                        cell["trials"] = r["trials"]
+            table.append(cell)
+    cols = [("object", "object"), ("set", "demonstration"), ("rep", "repertoire pass rate"),
+            ("trials", "trial budget")] + [(m, m) for m in METHODS]
+    summary = []
+    for m in METHODS:
+        vals = [r["executed_success"] for r in data["rows"] if r["method"] == m]
+        if vals:
+            summary.append({"method": m, "mean": f"{100 * np.mean(vals):.1f}%",
+                            "min": f"{100 * np.min(vals):.0f}%"})
+    return (f"Executed-grasp success over {data['seeds']} placement-jitter seeds "
+            f"({data['jitter_m'] * 1000:.0f} mm); every baseline gets the trial budget CODA used.\n\n"
+            + markdown_table(table, cols) + "\n\n" + markdown_table(
+                summary, [("method", "method"), ("mean", "mean executed success"),
+                          ("min", "worst case")]))
