@@ -60,15 +60,15 @@ class HandParams:
     phalanx_radius_m: tuple[float, ...] = _per_finger(0.008, 0.007)
     # Light printed phalanges; the minimum inertia keeps the explicit servo PD stable at 240 Hz.
     phalanx_mass_kg: float = 0.004
-    # (per finger: the thumb's stiffer servo needs 4x the inertia for the same step stability)
-    phalanx_min_inertia: tuple[float, ...] = _per_finger(6.0e-5, 6.0e-5)
+    # (per finger: the thumb's 5x stiffer servo needs 2x the inertia to keep the same margin)
+    phalanx_min_inertia: tuple[float, ...] = _per_finger(1.2e-4, 6.0e-5)
     joint_limit_deg: tuple[float, float] = (-5.0, 100.0)
     # Joint angle = servo flex * ratio (the tendon). All 1: the flex reading is the joint mean.
     coupling_ratio: tuple[float, float, float] = (1.0, 1.0, 1.0)
 
     # --- compliant (series-elastic) servo, per finger, torques per coupled joint
-    servo_stiffness_nm_per_rad: tuple[float, ...] = _per_finger(0.48, 0.12)
-    servo_damping_nms_per_rad: tuple[float, ...] = _per_finger(0.006, 0.0035)
+    servo_stiffness_nm_per_rad: tuple[float, ...] = _per_finger(0.6, 0.12)
+    servo_damping_nms_per_rad: tuple[float, ...] = _per_finger(0.0085, 0.0035)
     # The proximal joint swings the whole finger (about 3x the distal's inertia): more damping
     # there keeps every joint near critical damping. Scales proximal, middle, distal.
     servo_damping_scale: tuple[float, float, float] = (1.7, 1.4, 1.0)
@@ -93,10 +93,9 @@ class HandParams:
     stall_speed_deg_s: float = 10.0  # ... and "not moving": reading slower than this
 
     # --- the grasp trial protocol (DESIGN section 4)
-    approach_clearance_m: float = 0.050  # palm underside above the object's top when placed
+    approach_clearance_m: float = 0.045  # palm underside above the object's top when placed
     min_palm_height_m: float = 0.092  # ... but never so low that open fingertips touch the table
     yaw_jitter_deg: float = 10.0  # placement yaw jitter (uniform +-) whenever jitter_m > 0
-    place_settle_s: float = 0.05
     close_s: float = 0.55
     settle_s: float = 0.15
     read_window_steps: int = 24
@@ -106,8 +105,10 @@ class HandParams:
     shake_amplitude_m: float = 0.015
     shake_hz: float = 4.0
     shake_cycles: float = 1.5
-    arm_force_n: float = 200.0
-    # Success: the object rose at least this fraction of the lift and is still touching the hand.
+    arm_force_n: float = 200.0  # the arm (lift, shake) is a stiff position servo
+    arm_position_gain: float = 0.3
+    # Success: the object rose at least this fraction of the lift, still touches the hand, and
+    # moved less than max_slip_m relative to the palm over the shake.
     success_lift_fraction: float = 0.8
     max_slip_m: float = 0.015
 

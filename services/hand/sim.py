@@ -5,9 +5,9 @@ in several processes. Every pybullet call passes `physicsClientId`.
 
 Servo model: plain POSITION_CONTROL pins the contact force at the motor limit the moment a finger
 touches, so forces carry no information about the posture. Each coupled joint is instead driven
-by an explicit series-elastic PD torque, tau = clip(k (target - q) - d qdot, +-tau_max), after the
-default velocity motors are switched off. Past contact the fingertip force then grows smoothly
-with how far the command is past the contact angle, as with a real compliant tendon servo.
+by an explicit series-elastic PD torque, tau = clip(k (target - q) - d qdot + gravity, +-tau_max),
+after the default velocity motors are switched off. Past contact the fingertip force then grows
+smoothly with how far the command is past the contact angle, as with a compliant tendon servo.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from shared.ranges import ANGLE_MAX_DEG, ANGLE_MIN_DEG, DAMAGE_FORCE_N, N_FINGER
 from .model import ARM_JOINTS, HandParams, finger_joint_names, hand_urdf
 from .objects import aabb, as_spec, load_object
 
-PARK_X_M = 5.0  # idle cached objects wait this far away on the (infinite) table plane
+PARK_X_M = 5.0  # idle cached objects wait this far away, static and collision-free
 PARK_SPACING_M = 1.0
 
 
@@ -430,7 +430,7 @@ class HandSim:
             targetPositions=[self._lift, self._shake, math.radians(self._wrist)],
             targetVelocities=[self._lift_v, self._shake_v, 0.0],
             forces=[hp.arm_force_n, hp.arm_force_n, hp.wrist_force_nm],
-            positionGains=[0.3, 0.3, 0.3],
+            positionGains=[hp.arm_position_gain] * 3,
             velocityGains=[1.0, 1.0, 1.0],
             physicsClientId=c,
         )

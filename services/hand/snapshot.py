@@ -13,7 +13,7 @@ from .objects import as_spec
 from .sim import HandSim
 
 VIEWS = {
-    "side": (60.0, -20.0),
+    "side": (35.0, -18.0),
     "front": (0.0, -10.0),
     "below": (45.0, 15.0),
 }

@@ -19,12 +19,33 @@ def _run(argv: list[str]) -> int:
 
 
 def test_sim_trial_json_has_the_fields(capsys):
-    code = _run(["sim", "trial", "--object", "cube:0.05", "--posture",
-                 "50,50,50,50,50:4,4,4,4,4", "--seed", "1", "--json"])
+    code = _run(
+        [
+            "sim",
+            "trial",
+            "--object",
+            "cube:0.05",
+            "--posture",
+            "50,50,50,50,50:4,4,4,4,4",
+            "--seed",
+            "1",
+            "--json",
+        ]
+    )
     assert code == 0
     data = json.loads(capsys.readouterr().out)
-    for key in ("success", "damage", "flex_deg", "fsr_n", "peak_force_n", "lift_m", "slip_m",
-                "palm_force_n", "seed", "object"):
+    for key in (
+        "success",
+        "damage",
+        "flex_deg",
+        "fsr_n",
+        "peak_force_n",
+        "lift_m",
+        "slip_m",
+        "palm_force_n",
+        "seed",
+        "object",
+    ):
         assert key in data
     assert data["success"] is True and data["seed"] == 1 and data["object"] == "cube:0.05"
 
@@ -53,7 +74,17 @@ def test_parse_posture_shapes():
 
 def test_sim_snapshot_writes_a_png(tmp_path, capsys):
     png = tmp_path / "grasp.png"
-    code = _run(["sim", "snapshot", "--object", "sphere:0.027", "--posture",
-                 "50,50,50,50,50:4,4,4,4,4", "--png", str(png)])
+    code = _run(
+        [
+            "sim",
+            "snapshot",
+            "--object",
+            "sphere:0.027",
+            "--posture",
+            "50,50,50,50,50:4,4,4,4,4",
+            "--png",
+            str(png),
+        ]
+    )
     assert code == 0
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pybullet as p
 import pytest
-from conftest import DUCK, FIRM, OPEN
+from hand_cases import DUCK, FIRM, OPEN
 
 from services.hand.objects import hexprism_mesh, load_object
 from shared.objects import ObjectSpecError
@@ -18,9 +18,12 @@ def test_pybullet_data_mesh_loads_and_is_grasped(sim):
 
 def test_pybullet_data_urdf_loads(sim):
     sim.place("urdf:duck_vhacd.urdf@0.6", seed=0)
-    lo, hi = p.getAABB(sim.object_body, physicsClientId=sim.client)
-    assert 0.02 < hi[2] - lo[2] < 0.08  # duck_vhacd at 0.6 is hand-sized, resting on the table
-    assert lo[2] > -0.005
+    before = p.getBasePositionAndOrientation(sim.object_body, physicsClientId=sim.client)[0]
+    sim.step(60)
+    after = p.getBasePositionAndOrientation(sim.object_body, physicsClientId=sim.client)[0]
+    assert abs(after[2] - before[2]) < 1e-3  # resting on the table, not falling through it
+    _, top = sim._probe(sim.object_body)
+    assert 0.02 < top < 0.08  # duck_vhacd at 0.6 is hand-sized
 
 
 def test_hexprism_has_flat_faces_towards_the_fingers():

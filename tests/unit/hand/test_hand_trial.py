@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import CRUSH, FIRM, OPEN, SHAPES, SHORT, posture
+from hand_cases import CRUSH, FIRM, OPEN, SHAPES, SHORT, posture
 
 from services.hand.sim import HandSim, SensorNoise, TrialResult
 from shared.ranges import DAMAGE_FORCE_N
@@ -102,8 +102,18 @@ def test_to_dict_is_plain_json(sim):
     data = result.to_dict()
     text = json.dumps(data, allow_nan=False)
     assert json.loads(text) == data
-    for key in ("success", "damage", "flex_deg", "fsr_n", "peak_force_n", "lift_m", "slip_m",
-                "palm_force_n", "seed", "object"):
+    for key in (
+        "success",
+        "damage",
+        "flex_deg",
+        "fsr_n",
+        "peak_force_n",
+        "lift_m",
+        "slip_m",
+        "palm_force_n",
+        "seed",
+        "object",
+    ):
         assert key in data
     assert isinstance(data["success"], bool) and isinstance(data["damage"], bool)
     assert len(data["flex_deg"]) == 5 and all(isinstance(v, float) for v in data["fsr_n"])
