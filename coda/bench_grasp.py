@@ -24,7 +24,7 @@ from shared.ranges import LOWER, UPPER
 
 OBJECTS = ["cube:0.05", "cube:0.04", "hexprism:0.028x0.05", "hexprism:0.024x0.06",
            "sphere:0.027", "sphere:0.032", "cylinder:0.025x0.06", "cylinder:0.02x0.07",
-           "mesh:duck_vhacd.obj@0.6", "mesh:teddy2_VHACD_CHs.obj@0.07"]
+           "mesh:duck_vhacd.obj@0.035", "mesh:teddy2_VHACD_CHs.obj@0.06"]
 QUICK_OBJECTS = ["cube:0.05", "sphere:0.027"]
 SETS = ("clean", "noisy", "other-person")
 METHODS = ("coda", "coda-no-sarsa", "raw", "random", "cma-es")

@@ -80,7 +80,7 @@ class Launcher:
     def dead(self) -> list[Child]:
         return [c for c in self.children if c.proc.poll() is not None]
 
-    def stop(self, timeout: float = 5.0) -> dict[str, int]:
+    def stop(self, timeout: float = 10.0) -> dict[str, int]:
         """SIGINT to services (then the router), wait, SIGKILL stragglers; exit codes by name."""
         codes: dict[str, int] = {}
         services = [c for c in self.children if c.name != "router"]

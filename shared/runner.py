@@ -191,7 +191,9 @@ class Service:
                 except Exception:
                     pass
             worker.join(timeout=2.0)
-            if teardown:
+            if worker.is_alive():
+                log.warning("a handler is still running; exiting without teardown")
+            elif teardown:
                 teardown()
         finally:
             try:

@@ -14,8 +14,8 @@ import numpy as np
 from services.hand.sim import HandSim
 
 OBJECTS = ("cube:0.05", "hexprism:0.028x0.05", "sphere:0.027", "cylinder:0.025x0.06",
-           "mesh:duck_vhacd.obj@0.6")
-POSTURE = np.array([[55.0, 3.0]] + [[60.0, 2.0]] * 4)
+           "mesh:duck_vhacd.obj@0.035")
+POSTURE = np.array([[50.0, 4.0]] * 5)
 
 
 def postures(n: int, seed: int = 0) -> np.ndarray:
