@@ -22,9 +22,18 @@ import numpy as np
 from shared.affinity import UNITS
 from shared.ranges import LOWER, UPPER
 
-OBJECTS = ["cube:0.05", "cube:0.04", "hexprism:0.028x0.05", "hexprism:0.024x0.06",
-           "sphere:0.027", "sphere:0.032", "cylinder:0.025x0.06", "cylinder:0.02x0.07",
-           "mesh:duck_vhacd.obj@0.035", "mesh:teddy2_VHACD_CHs.obj@0.06"]
+OBJECTS = [
+    "cube:0.05",
+    "cube:0.04",
+    "hexprism:0.028x0.05",
+    "hexprism:0.024x0.06",
+    "sphere:0.027",
+    "sphere:0.032",
+    "cylinder:0.025x0.06",
+    "cylinder:0.02x0.07",
+    "mesh:duck_vhacd.obj@0.035",
+    "mesh:teddy2_VHACD_CHs.obj@0.06",
+]
 QUICK_OBJECTS = ["cube:0.05", "sphere:0.027"]
 SETS = ("clean", "noisy", "other-person")
 METHODS = ("coda", "coda-no-sarsa", "raw", "random", "cma-es")
@@ -41,10 +50,13 @@ def demonstration(obj: str, which: str, seed: int = 1) -> np.ndarray:
     spec = parse_object_spec(obj)
     person = Person.from_seed(2 if which == "other-person" else 1)
     if which == "noisy":
-        person = dataclasses.replace(person, noise_deg=person.noise_deg * 4 + 1.0,
-                                     noise_n=person.noise_n * 4 + 0.1,
-                                     spike_rate=person.spike_rate * 5 + 0.005,
-                                     tremor_deg=person.tremor_deg * 2)
+        person = dataclasses.replace(
+            person,
+            noise_deg=person.noise_deg * 4 + 1.0,
+            noise_n=person.noise_n * 4 + 0.1,
+            spike_rate=person.spike_rate * 5 + 0.005,
+            tremor_deg=person.tremor_deg * 2,
+        )
     rec = demonstrate(spec, person, seed=seed)
     try:
         return extract_recording(rec).antigen
@@ -58,6 +70,7 @@ def _trial_fn(sim, obj: str, counter: list):
         seeds = counter[0] + np.arange(len(postures))
         counter[0] += len(postures)
         return [r.to_dict() for r in sim.trials(obj, postures, seeds, JITTER_M)]
+
     return run
 
 
@@ -66,14 +79,20 @@ def _measured_score(result: dict, antigen: np.ndarray) -> float:
     from shared.reward import reward
 
     sensed = np.column_stack([result["flex_deg"], result["fsr_n"]])
-    return (float(result["success"]) - 2.0 * float(result["damage"])
-            + 0.5 * float(reward(np.clip(sensed, LOWER, UPPER), antigen)))
+    return (
+        float(result["success"])
+        - 2.0 * float(result["damage"])
+        + 0.5 * float(reward(np.clip(sensed, LOWER, UPPER), antigen))
+    )
 
 
 def _execute(sim, obj: str, posture: np.ndarray, seeds: int) -> dict:
     results = [sim.trial(obj, posture, EXEC_BASE_SEED + s, JITTER_M) for s in range(seeds)]
     ok = [r.success and not r.damage for r in results]
-    return {"executed_success": float(np.mean(ok)), "damage": float(np.mean([r.damage for r in results]))}
+    return {
+        "executed_success": float(np.mean(ok)),
+        "damage": float(np.mean([r.damage for r in results])),
+    }
 
 
 def _random_search(sim, obj, antigen, budget, rng) -> tuple[np.ndarray, int]:
@@ -89,9 +108,11 @@ def _cma_es(sim, obj, antigen, budget, seed) -> tuple[np.ndarray, int]:
 
     run = _trial_fn(sim, obj, [0])
     lo, hi = (LOWER / UNITS).ravel(), (UPPER / UNITS).ravel()
-    es = cma.CMAEvolutionStrategy((antigen / UNITS).ravel(), 1.0,
-                                  {"seed": seed + 1, "bounds": [lo, hi], "popsize": 8,
-                                   "verbose": -9, "maxfevals": budget})
+    es = cma.CMAEvolutionStrategy(
+        (antigen / UNITS).ravel(),
+        1.0,
+        {"seed": seed + 1, "bounds": [lo, hi], "popsize": 8, "verbose": -9, "maxfevals": budget},
+    )
     best, best_score, used = antigen, -np.inf, 0
     while used < budget and not es.stop():
         xs = es.ask()[: budget - used]
@@ -121,27 +142,49 @@ def run_case(obj: str, which: str, seeds: int, seed: int = 0) -> list[dict]:
     rows = []
     sel_cfg = SelectionConfig()
     t0 = time.perf_counter()
-    rep = select(antigen, clone(antigen, CloneConfig(), rng), _trial_fn(sim, obj, [0]), sel_cfg,
-                 None, np.random.default_rng(seed))
+    rep = select(
+        antigen,
+        clone(antigen, CloneConfig(), rng),
+        _trial_fn(sim, obj, [0]),
+        sel_cfg,
+        None,
+        np.random.default_rng(seed),
+    )
     t_sel = time.perf_counter() - t0
     budget = max(rep.trials_used, 1)
     base = {"object": obj, "set": which, "antigen_angles": antigen[:, 0].round(1).tolist()}
     if rep.best_index >= 0:
         goal = rep.antibodies[rep.best_index]
-        rows.append(base | {"method": "coda-no-sarsa", "trials": rep.trials_used,
-                            "repertoire_success_rate": rep.success_rate, "select_s": t_sel}
-                    | _execute(sim, obj, goal, seeds))
+        rows.append(
+            base
+            | {
+                "method": "coda-no-sarsa",
+                "trials": rep.trials_used,
+                "repertoire_success_rate": rep.success_rate,
+                "select_s": t_sel,
+            }
+            | _execute(sim, obj, goal, seeds)
+        )
         model = fit_hand_model(_trial_rows(rep.trial_results), seed=seed)
-        policy, _ = train_grasp_policy(goal, model, GraspConfig(), "sarsa", seed,
-                                       task_reward=lambda p: reward(p, antigen))
+        policy, _ = train_grasp_policy(
+            goal, model, GraspConfig(), "sarsa", seed, task_reward=lambda p: reward(p, antigen)
+        )
         hand = SimHand(sim)
-        outcomes = [grasp(policy, hand, obj, goal, EXEC_BASE_SEED + s, JITTER_M)[0]
-                    for s in range(seeds)]
-        rows.append(base | {"method": "coda", "trials": rep.trials_used,
-                            "repertoire_success_rate": rep.success_rate,
-                            "executed_success": float(np.mean([o["success"] and not o["damage"]
-                                                               for o in outcomes])),
-                            "damage": float(np.mean([o["damage"] for o in outcomes]))})
+        outcomes = [
+            grasp(policy, hand, obj, goal, EXEC_BASE_SEED + s, JITTER_M)[0] for s in range(seeds)
+        ]
+        rows.append(
+            base
+            | {
+                "method": "coda",
+                "trials": rep.trials_used,
+                "repertoire_success_rate": rep.success_rate,
+                "executed_success": float(
+                    np.mean([o["success"] and not o["damage"] for o in outcomes])
+                ),
+                "damage": float(np.mean([o["damage"] for o in outcomes])),
+            }
+        )
     rows.append(base | {"method": "raw", "trials": 0} | _execute(sim, obj, antigen, seeds))
     best, used = _random_search(sim, obj, antigen, budget, np.random.default_rng(seed + 7))
     rows.append(base | {"method": "random", "trials": used} | _execute(sim, obj, best, seeds))
@@ -162,8 +205,14 @@ def bench_grasp(seeds: int = 20, quick: bool = False, workers: int = 2) -> dict:
     t0 = time.perf_counter()
     with mp.get_context("spawn").Pool(workers) as pool:
         rows = [r for case in pool.map(_case, cases) for r in case]
-    return {"rows": rows, "seeds": seeds, "objects": objects, "sets": list(sets),
-            "wall_s": time.perf_counter() - t0, "jitter_m": JITTER_M}
+    return {
+        "rows": rows,
+        "seeds": seeds,
+        "objects": objects,
+        "sets": list(sets),
+        "wall_s": time.perf_counter() - t0,
+        "jitter_m": JITTER_M,
+    }
 
 
 def grasp_markdown(data: dict) -> str:
@@ -180,16 +229,30 @@ def grasp_markdown(data: dict) -> str:
                         cell["rep"] = f"{100 * r['repertoire_success_rate']:.0f}%"
                         cell["trials"] = r["trials"]
             table.append(cell)
-    cols = [("object", "object"), ("set", "demonstration"), ("rep", "repertoire pass rate"),
-            ("trials", "trial budget")] + [(m, m) for m in METHODS]
+    cols = [
+        ("object", "object"),
+        ("set", "demonstration"),
+        ("rep", "repertoire pass rate"),
+        ("trials", "trial budget"),
+    ] + [(m, m) for m in METHODS]
     summary = []
     for m in METHODS:
         vals = [r["executed_success"] for r in data["rows"] if r["method"] == m]
         if vals:
-            summary.append({"method": m, "mean": f"{100 * np.mean(vals):.1f}%",
-                            "min": f"{100 * np.min(vals):.0f}%"})
-    return (f"Executed-grasp success over {data['seeds']} placement-jitter seeds "
-            f"({data['jitter_m'] * 1000:.0f} mm); every baseline gets the trial budget CODA used.\n\n"
-            + markdown_table(table, cols) + "\n\n" + markdown_table(
-                summary, [("method", "method"), ("mean", "mean executed success"),
-                          ("min", "worst case")]))
+            summary.append(
+                {
+                    "method": m,
+                    "mean": f"{100 * np.mean(vals):.1f}%",
+                    "min": f"{100 * np.min(vals):.0f}%",
+                }
+            )
+    return (
+        f"Executed-grasp success over {data['seeds']} placement-jitter seeds "
+        f"({data['jitter_m'] * 1000:.0f} mm); every baseline gets the trial budget CODA used.\n\n"
+        + markdown_table(table, cols)
+        + "\n\n"
+        + markdown_table(
+            summary,
+            [("method", "method"), ("mean", "mean executed success"), ("min", "worst case")],
+        )
+    )

@@ -29,8 +29,11 @@ def _port() -> int:
 
 
 def _router(endpoint: str) -> subprocess.Popen:
-    proc = subprocess.Popen([sys.executable, "-m", "coda.cli", "router", "--listen", endpoint],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "coda.cli", "router", "--listen", endpoint],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     from coda.launcher import wait_port
 
     wait_port(endpoint, 10)
@@ -38,15 +41,30 @@ def _router(endpoint: str) -> subprocess.Popen:
 
 
 def _state_message(i: int) -> dict:
-    return schemas.make("hand_state", hand="h", seq=i, cmd_seq=i, t=time.time(),
-                        flex_deg=np.full(5, 40.0), fsr_n=np.full(5, 1.0), palm_force_n=0.0,
-                        stalled=np.zeros(5, bool))
+    return schemas.make(
+        "hand_state",
+        hand="h",
+        seq=i,
+        cmd_seq=i,
+        t=time.time(),
+        flex_deg=np.full(5, 40.0),
+        fsr_n=np.full(5, 1.0),
+        palm_force_n=0.0,
+        stalled=np.zeros(5, bool),
+    )
 
 
 def _batch_message(i: int, n: int = 500) -> dict:
     rng = np.random.default_rng(i)
-    return schemas.make("antibodies", antigen_id=f"a-{i}", class_id="c", antigen=np.full((5, 2), 2.0),
-                        antibodies=np.clip(rng.normal(10, 1, (n, 5, 2)), 0, 20), t_antigen=0.0, seed=0)
+    return schemas.make(
+        "antibodies",
+        antigen_id=f"a-{i}",
+        class_id="c",
+        antigen=np.full((5, 2), 2.0),
+        antibodies=np.clip(rng.normal(10, 1, (n, 5, 2)), 0, 20),
+        t_antigen=0.0,
+        seed=0,
+    )
 
 
 def pubsub(endpoint: str, prefix: str, kind: str, n: int) -> dict:
@@ -65,17 +83,21 @@ def pubsub(endpoint: str, prefix: str, kind: str, n: int) -> dict:
         rx.session = open_session(bus)
         tx = open_session(bus)
         if mode == "raw":
+
             def on_sample(sample: zenoh.Sample) -> None:
                 sample.payload.to_bytes()
                 count[0] += 1
                 if count[0] >= n:
                     got.set()
+
             sub = rx.session.declare_subscriber(key, on_sample)
         else:
+
             def handler(msg: dict, k: str) -> None:
                 count[0] += 1
                 if count[0] >= n:
                     got.set()
+
             rx.subscribe(key, schema, handler)
             worker = threading.Thread(target=rx._worker, daemon=True)
             worker.start()
@@ -99,8 +121,12 @@ def pubsub(endpoint: str, prefix: str, kind: str, n: int) -> dict:
         tx.close()
         rx.session.close()
         if mode not in out or dt < out[mode]["seconds"]:  # best of two, alternating
-            out[mode] = {"messages": count[0], "seconds": dt, "msgs_per_s": count[0] / dt,
-                         "bytes": len(payloads[0])}
+            out[mode] = {
+                "messages": count[0],
+                "seconds": dt,
+                "msgs_per_s": count[0] / dt,
+                "bytes": len(payloads[0]),
+            }
     out["overhead_ratio"] = out["coda"]["seconds"] / out["raw"]["seconds"]
     return out
 
@@ -117,7 +143,9 @@ def get_roundtrip(endpoint: str, prefix: str, n: int) -> dict:
         server.session = open_session(bus)
         client = open_session(bus)
         if mode == "raw":
-            q = server.session.declare_queryable(key, lambda query: query.reply(query.key_expr, reply_bytes))
+            q = server.session.declare_queryable(
+                key, lambda query: query.reply(query.key_expr, reply_bytes)
+            )
         else:
             server.queryable(key, lambda query: server.reply(query, reply_msg))
             threading.Thread(target=server._worker, daemon=True).start()
@@ -151,10 +179,27 @@ def latencies(demos: list[str], hands: int = 2, repeats: int = 1) -> dict:
 
     endpoint, prefix = f"tcp/127.0.0.1:{_port()}", f"speed-{os.getpid()}"
     data_dir = Path("/tmp") / f"coda-speed-{os.getpid()}"
-    up = subprocess.Popen([sys.executable, "-m", "coda.cli", "up", "--prefix", prefix, "--listen",
-                           endpoint, "--data-dir", str(data_dir), "--hands", str(hands)],
-                          cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                          start_new_session=True)
+    up = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "coda.cli",
+            "up",
+            "--prefix",
+            prefix,
+            "--listen",
+            endpoint,
+            "--data-dir",
+            str(data_dir),
+            "--hands",
+            str(hands),
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
     ready = threading.Event()
     lines: list[str] = []
 
@@ -174,14 +219,26 @@ def latencies(demos: list[str], hands: int = 2, repeats: int = 1) -> dict:
                 ex = extract(demo)
                 for attempt in range(1 + repeats):
                     t0 = time.perf_counter()
-                    msg = client.teach(ex.antigen, ex.object, timeout=300, person=ex.person,
-                                       source=os.path.basename(demo))
+                    msg = client.teach(
+                        ex.antigen,
+                        ex.object,
+                        timeout=300,
+                        person=ex.person,
+                        source=os.path.basename(demo),
+                    )
                     stages = msg.get("stages") or {}
-                    rows.append({"demo": os.path.basename(demo), "object": ex.object,
-                                 "response": msg["response"], "success": msg["success"],
-                                 "latency_s": msg["latency_s"], "round_trip_s": time.perf_counter() - t0,
-                                 "train_s": stages.get("train_s"),
-                                 "repertoire_success_rate": msg["repertoire_success_rate"]})
+                    rows.append(
+                        {
+                            "demo": os.path.basename(demo),
+                            "object": ex.object,
+                            "response": msg["response"],
+                            "success": msg["success"],
+                            "latency_s": msg["latency_s"],
+                            "round_trip_s": time.perf_counter() - t0,
+                            "train_s": stages.get("train_s"),
+                            "repertoire_success_rate": msg["repertoire_success_rate"],
+                        }
+                    )
     finally:
         up.send_signal(signal.SIGINT)
         try:
@@ -191,12 +248,16 @@ def latencies(demos: list[str], hands: int = 2, repeats: int = 1) -> dict:
     prim = [r["latency_s"] for r in rows if r["response"] == "primary"]
     sec = [r["latency_s"] for r in rows if r["response"] == "secondary"]
     prim_ok = [r["latency_s"] for r in rows if r["response"] == "primary" and r["success"]]
-    return {"rows": rows, "hands": hands,
-            "primary_median_s": float(np.median(prim)) if prim else None,
-            "primary_success_median_s": float(np.median(prim_ok)) if prim_ok else None,
-            "secondary_median_s": float(np.median(sec)) if sec else None,
-            "secondary_max_s": float(np.max(sec)) if sec else None,
-            "n_primary": len(prim), "n_secondary": len(sec)}
+    return {
+        "rows": rows,
+        "hands": hands,
+        "primary_median_s": float(np.median(prim)) if prim else None,
+        "primary_success_median_s": float(np.median(prim_ok)) if prim_ok else None,
+        "secondary_median_s": float(np.median(sec)) if sec else None,
+        "secondary_max_s": float(np.max(sec)) if sec else None,
+        "n_primary": len(prim),
+        "n_secondary": len(sec),
+    }
 
 
 def stage_throughput() -> dict:
@@ -217,17 +278,22 @@ def stage_throughput() -> dict:
         affinity(batch, antigen)
         reward(batch, antigen)
     eval_s = (time.perf_counter() - t0) / 50
-    return {"clone_batches_per_s": 1 / clone_s, "clones_per_s": 500 / clone_s,
-            "evaluations_per_s": 500 / eval_s}
+    return {
+        "clone_batches_per_s": 1 / clone_s,
+        "clones_per_s": 500 / clone_s,
+        "evaluations_per_s": 500 / eval_s,
+    }
 
 
 def bench_speed(demos: list[str], messages: int = 20000, gets: int = 500, repeats: int = 1) -> dict:
     endpoint, prefix = f"tcp/127.0.0.1:{_port()}", f"bus-{os.getpid()}"
     router = _router(endpoint)
     try:
-        bus = {"hand_state": pubsub(endpoint, prefix, "hand_state", messages),
-               "antibodies_500": pubsub(endpoint, prefix, "antibodies", max(200, messages // 50)),
-               "get": get_roundtrip(endpoint, prefix, gets)}
+        bus = {
+            "hand_state": pubsub(endpoint, prefix, "hand_state", messages),
+            "antibodies_500": pubsub(endpoint, prefix, "antibodies", max(200, messages // 50)),
+            "get": get_roundtrip(endpoint, prefix, gets),
+        }
     finally:
         router.send_signal(signal.SIGINT)
         router.wait(10)

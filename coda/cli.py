@@ -33,8 +33,14 @@ def _teach(args: argparse.Namespace) -> int:
 
     try:
         with Client(config_from_args(args)) as client:
-            msg = client.teach(ex.antigen, spec, timeout=args.timeout, on_event=on_event,
-                               person=ex.person, source=os.path.basename(args.demo))
+            msg = client.teach(
+                ex.antigen,
+                spec,
+                timeout=args.timeout,
+                on_event=on_event,
+                person=ex.person,
+                source=os.path.basename(args.demo),
+            )
     except (BusError, ClientError) as exc:
         print(f"coda teach: {exc}", file=sys.stderr)
         return 1
@@ -43,12 +49,19 @@ def _teach(args: argparse.Namespace) -> int:
         print(json.dumps(view, indent=2))
     else:
         best = view.get("best", {})
-        print(f"response {view['response']}  success {view['success']}  class {view['class_id']}  "
-              f"latency {view['latency_s']:.3f} s  repertoire {view['repertoire_size']} "
-              f"({100 * view['repertoire_success_rate']:.0f}% pass)")
+        print(
+            f"response {view['response']}  success {view['success']}  class {view['class_id']}  "
+            f"latency {view['latency_s']:.3f} s  repertoire {view['repertoire_size']} "
+            f"({100 * view['repertoire_success_rate']:.0f}% pass)"
+        )
         if best:
-            print("best angles " + ", ".join(f"{a:.1f}" for a in best["angles_deg"]) +
-                  " deg; forces " + ", ".join(f"{f:.2f}" for f in best["forces_n"]) + " N")
+            print(
+                "best angles "
+                + ", ".join(f"{a:.1f}" for a in best["angles_deg"])
+                + " deg; forces "
+                + ", ".join(f"{f:.2f}" for f in best["forces_n"])
+                + " N"
+            )
     return 0 if msg["success"] else 1
 
 
@@ -68,16 +81,26 @@ def _replay(args: argparse.Namespace) -> int:
             gloves = live_instances(client.session, client.keys, "glove")
             if not gloves:
                 raise ClientError("no live glove source; is `coda up` running with this --prefix?")
-            request = schemas.make("demo_request", posture=ex.antigen, object=args.object or ex.object,
-                                   source=os.path.basename(args.file))
-            reply = client.query(client.keys.glove_demo(gloves[0]), payload=codec.encode(request))[0]
+            request = schemas.make(
+                "demo_request",
+                posture=ex.antigen,
+                object=args.object or ex.object,
+                source=os.path.basename(args.file),
+            )
+            reply = client.query(client.keys.glove_demo(gloves[0]), payload=codec.encode(request))[
+                0
+            ]
     except (RecordingError, BusError, ClientError, schemas.MessageError) as exc:
         print(f"coda glove replay: {exc}", file=sys.stderr)
         return 1
     if not reply["ok"]:
         print(f"coda glove replay: refused: {reply['value'].get('reason')}", file=sys.stderr)
         return 1
-    print(json.dumps(reply["value"]) if args.json else f"published antigen {reply['value']['antigen_id']}")
+    print(
+        json.dumps(reply["value"])
+        if args.json
+        else f"published antigen {reply['value']['antigen_id']}"
+    )
     return 0
 
 
@@ -171,10 +194,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     add_bus_args(p)
     p.set_defaults(func=_replay)
-    p = glove.add_parser("serve", help="run a glove source: a serial glove, a file or the teacher",
-                         description="Runs the glove service in this process (python -m "
-                                     "services.glove); flags after -- go to it, e.g. "
-                                     "coda glove serve -- --port /dev/ttyACM0 --object cube:0.05")
+    p = glove.add_parser(
+        "serve",
+        help="run a glove source: a serial glove, a file or the teacher",
+        description="Runs the glove service in this process (python -m "
+        "services.glove); flags after -- go to it, e.g. "
+        "coda glove serve -- --port /dev/ttyACM0 --object cube:0.05",
+    )
     p.add_argument("service_args", nargs=argparse.REMAINDER)
     p.set_defaults(func=_serve_glove)
     return parser

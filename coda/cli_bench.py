@@ -15,16 +15,43 @@ def _sim(args: argparse.Namespace) -> tuple[str, dict, str]:
     from services.hand.bench import bench_sim
 
     data = bench_sim(n=args.trials)
-    md = ["### One process", markdown_table(data["one_process"], [
-        ("object", "object"), ("trials", "trials"), ("trials_per_s", "trials/s"),
-        ("cpu_s_per_trial", "CPU s/trial"), ("success_rate", "success (test posture)")]),
-        "", "### Two simulator processes side by side", markdown_table(data["two_processes"], [
-            ("object", "object"), ("trials", "trials"), ("trials_per_s", "trials/s (both)"),
-            ("speedup", "speed-up vs one")]),
-        "", "### Hand service over the bus vs the same trials in-process", markdown_table(
-            [data["service"]], [("object", "object"), ("trials", "trials"),
-                                ("in_process_s", "in-process s"), ("service_s", "service s"),
-                                ("overhead_ratio", "ratio"), ("identical_results", "identical")])]
+    md = [
+        "### One process",
+        markdown_table(
+            data["one_process"],
+            [
+                ("object", "object"),
+                ("trials", "trials"),
+                ("trials_per_s", "trials/s"),
+                ("cpu_s_per_trial", "CPU s/trial"),
+                ("success_rate", "success (test posture)"),
+            ],
+        ),
+        "",
+        "### Two simulator processes side by side",
+        markdown_table(
+            data["two_processes"],
+            [
+                ("object", "object"),
+                ("trials", "trials"),
+                ("trials_per_s", "trials/s (both)"),
+                ("speedup", "speed-up vs one"),
+            ],
+        ),
+        "",
+        "### Hand service over the bus vs the same trials in-process",
+        markdown_table(
+            [data["service"]],
+            [
+                ("object", "object"),
+                ("trials", "trials"),
+                ("in_process_s", "in-process s"),
+                ("service_s", "service s"),
+                ("overhead_ratio", "ratio"),
+                ("identical_results", "identical"),
+            ],
+        ),
+    ]
     return "Hand simulator (`coda bench sim`)", data, "\n".join(md)
 
 
@@ -32,17 +59,24 @@ def _immune(args: argparse.Namespace) -> tuple[str, dict, str]:
     from services.cloner.bench import bench_immune
 
     data = bench_immune(n_values=(500, 1_000_000))
-    md = markdown_table(data["results"], [("n", "N"), ("clones_per_s", "clones/s"),
-                                          ("evals_per_s", "affinity+reward evaluations/s")])
+    md = markdown_table(
+        data["results"],
+        [
+            ("n", "N"),
+            ("clones_per_s", "clones/s"),
+            ("evals_per_s", "affinity+reward evaluations/s"),
+        ],
+    )
     try:
         from services.hand.bench import service_overhead, trials_per_s, two_processes
 
         one = trials_per_s("cube:0.05", args.trials)
         two = two_processes("cube:0.05", args.trials)
         data["trials"] = {"one_simulator": one, "two_simulators": two}
-        md += "\n\n" + markdown_table([
-            {"sims": 1, "tps": one["trials_per_s"]}, {"sims": 2, "tps": two["trials_per_s"]}],
-            [("sims", "simulators"), ("tps", "grasp trials/s (cube)")])
+        md += "\n\n" + markdown_table(
+            [{"sims": 1, "tps": one["trials_per_s"]}, {"sims": 2, "tps": two["trials_per_s"]}],
+            [("sims", "simulators"), ("tps", "grasp trials/s (cube)")],
+        )
         _ = service_overhead
     except ImportError:
         pass
@@ -54,8 +88,11 @@ def _sarsa(args: argparse.Namespace) -> tuple[str, dict, str]:
 
     data = bench_sarsa(seed=args.seed)
     rows = data.get("rows") or data.get("results") or []
-    md = markdown_table(rows, [(k, k) for k in (rows[0].keys() if rows else [])]) if rows else (
-        "```json\n" + json.dumps(data, indent=2, default=str) + "\n```")
+    md = (
+        markdown_table(rows, [(k, k) for k in (rows[0].keys() if rows else [])])
+        if rows
+        else ("```json\n" + json.dumps(data, indent=2, default=str) + "\n```")
+    )
     return "SARSA trainer (`coda bench sarsa`)", data, md
 
 
@@ -72,31 +109,70 @@ def _speed(args: argparse.Namespace) -> tuple[str, dict, str]:
     demos = sorted(glob.glob(str(ROOT / "data" / "demos" / "*-p1.csv")))
     data = bench_speed(demos, messages=args.messages, repeats=args.repeats)
     lat, bus = data["latency"], data["bus"]
-    md = [markdown_table([{
-        "primary": lat["primary_median_s"], "primary_ok": lat["primary_success_median_s"],
-        "secondary": lat["secondary_median_s"], "secondary_max": lat["secondary_max_s"],
-        "n": f"{lat['n_primary']} / {lat['n_secondary']}"}], [
-        ("primary", "primary median s"), ("primary_ok", "primary (successful) median s"),
-        ("secondary", "secondary median s"), ("secondary_max", "secondary max s"),
-        ("n", "primary / secondary runs")]), "",
-        markdown_table(lat["rows"], [("demo", "demo"), ("response", "response"),
-                                     ("success", "success"), ("latency_s", "latency s"),
-                                     ("train_s", "SARSA train s")]), "",
+    md = [
+        markdown_table(
+            [
+                {
+                    "primary": lat["primary_median_s"],
+                    "primary_ok": lat["primary_success_median_s"],
+                    "secondary": lat["secondary_median_s"],
+                    "secondary_max": lat["secondary_max_s"],
+                    "n": f"{lat['n_primary']} / {lat['n_secondary']}",
+                }
+            ],
+            [
+                ("primary", "primary median s"),
+                ("primary_ok", "primary (successful) median s"),
+                ("secondary", "secondary median s"),
+                ("secondary_max", "secondary max s"),
+                ("n", "primary / secondary runs"),
+            ],
+        ),
+        "",
+        markdown_table(
+            lat["rows"],
+            [
+                ("demo", "demo"),
+                ("response", "response"),
+                ("success", "success"),
+                ("latency_s", "latency s"),
+                ("train_s", "SARSA train s"),
+            ],
+        ),
+        "",
         "### Bus cost against raw zenoh-python (same run)",
-        markdown_table([
-            {"what": f"pub/sub hand_state ({bus['hand_state']['raw']['bytes']} B)",
-             "raw": bus["hand_state"]["raw"]["msgs_per_s"], "coda": bus["hand_state"]["coda"]["msgs_per_s"],
-             "ratio": bus["hand_state"]["overhead_ratio"]},
-            {"what": f"pub/sub 500-antibody batch ({bus['antibodies_500']['raw']['bytes']} B)",
-             "raw": bus["antibodies_500"]["raw"]["msgs_per_s"],
-             "coda": bus["antibodies_500"]["coda"]["msgs_per_s"],
-             "ratio": bus["antibodies_500"]["overhead_ratio"]},
-            {"what": "get round trip (gets/s)", "raw": 1e3 / bus["get"]["raw"]["ms_per_get"],
-             "coda": 1e3 / bus["get"]["coda"]["ms_per_get"], "ratio": bus["get"]["overhead_ratio"]}],
-            [("what", "path"), ("raw", "raw zenoh-python /s"), ("coda", "CODA /s"),
-             ("ratio", "time ratio CODA/raw")]), "",
+        markdown_table(
+            [
+                {
+                    "what": f"pub/sub hand_state ({bus['hand_state']['raw']['bytes']} B)",
+                    "raw": bus["hand_state"]["raw"]["msgs_per_s"],
+                    "coda": bus["hand_state"]["coda"]["msgs_per_s"],
+                    "ratio": bus["hand_state"]["overhead_ratio"],
+                },
+                {
+                    "what": f"pub/sub 500-antibody batch ({bus['antibodies_500']['raw']['bytes']} B)",
+                    "raw": bus["antibodies_500"]["raw"]["msgs_per_s"],
+                    "coda": bus["antibodies_500"]["coda"]["msgs_per_s"],
+                    "ratio": bus["antibodies_500"]["overhead_ratio"],
+                },
+                {
+                    "what": "get round trip (gets/s)",
+                    "raw": 1e3 / bus["get"]["raw"]["ms_per_get"],
+                    "coda": 1e3 / bus["get"]["coda"]["ms_per_get"],
+                    "ratio": bus["get"]["overhead_ratio"],
+                },
+            ],
+            [
+                ("what", "path"),
+                ("raw", "raw zenoh-python /s"),
+                ("coda", "CODA /s"),
+                ("ratio", "time ratio CODA/raw"),
+            ],
+        ),
+        "",
         "### Per-stage throughput (pure logic, one process)",
-        markdown_table([data["stages"]], [(k, k) for k in data["stages"]])]
+        markdown_table([data["stages"]], [(k, k) for k in data["stages"]]),
+    ]
     return "Speed (`coda bench speed`)", data, "\n".join(md)
 
 
@@ -114,7 +190,9 @@ def _run(args: argparse.Namespace) -> int:
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("bench", help="benchmarks: JSON, a Markdown table, docs/RESULTS.md")
     p.add_argument("which", choices=sorted(BENCHES))
-    p.add_argument("--json", metavar="FILE", help="where the JSON goes (default docs/results/NAME.json)")
+    p.add_argument(
+        "--json", metavar="FILE", help="where the JSON goes (default docs/results/NAME.json)"
+    )
     p.add_argument("--trials", type=int, default=40, help="trials per measurement (sim, immune)")
     p.add_argument("--seeds", type=int, default=20, help="placement-jitter seeds per grasp (grasp)")
     p.add_argument("--quick", action="store_true", help="grasp: fewer objects and demo sets")

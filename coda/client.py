@@ -7,7 +7,8 @@ from __future__ import annotations
 import json
 import queue
 import time
-from typing import Any, Callable
+from typing import Any
+from collections.abc import Callable
 
 import numpy as np
 import zenoh
@@ -43,7 +44,7 @@ class Client:
     def close(self) -> None:
         self.session.close()
 
-    def __enter__(self) -> "Client":
+    def __enter__(self) -> Client:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -68,30 +69,53 @@ class Client:
             if not missing:
                 return found
             if time.monotonic() > deadline:
-                raise ClientError("services not live after %.0f s: %s" % (
-                    timeout, ", ".join(f"{s} ({counts.get(s, 0)}/{n})" for s, n in missing.items())))
+                raise ClientError(
+                    "services not live after %.0f s: %s"
+                    % (
+                        timeout,
+                        ", ".join(f"{s} ({counts.get(s, 0)}/{n})" for s, n in missing.items()),
+                    )
+                )
             time.sleep(0.2)
 
-    def query(self, selector: str, timeout: float = 5.0, payload: bytes | None = None) -> list[dict]:
+    def query(
+        self, selector: str, timeout: float = 5.0, payload: bytes | None = None
+    ) -> list[dict]:
         """Every reply to a get, decoded; ClientError when the reply set is empty."""
         out = []
         for reply in self.session.get(selector, timeout=timeout, payload=payload):
             if reply.ok is not None:
-                out.append({"key": str(reply.ok.key_expr), "ok": True,
-                            "value": decode_reply(reply.ok.payload.to_bytes())})
+                out.append(
+                    {
+                        "key": str(reply.ok.key_expr),
+                        "ok": True,
+                        "value": decode_reply(reply.ok.payload.to_bytes()),
+                    }
+                )
             else:
-                out.append({"key": None, "ok": False,
-                            "value": decode_reply(reply.err.payload.to_bytes())})
+                out.append(
+                    {"key": None, "ok": False, "value": decode_reply(reply.err.payload.to_bytes())}
+                )
         if not out:
             raise ClientError(f"no reply to {selector} within {timeout:g} s")
         return out
 
-    def teach(self, posture: np.ndarray, object_spec: str, timeout: float = 120.0,
-              on_event: Callable[[str, dict], None] | None = None, **meta: Any) -> dict:
+    def teach(
+        self,
+        posture: np.ndarray,
+        object_spec: str,
+        timeout: float = 120.0,
+        on_event: Callable[[str, dict], None] | None = None,
+        **meta: Any,
+    ) -> dict:
         """Hand a demonstration to a live glove source and wait for its outcome."""
         events: queue.Queue = queue.Queue()
-        watched = {"recall": "recall", "antibodies": "antibodies", "repertoire": "repertoire",
-                   "outcome": "outcome"}
+        watched = {
+            "recall": "recall",
+            "antibodies": "antibodies",
+            "repertoire": "repertoire",
+            "outcome": "outcome",
+        }
         subs = []
         for kind, schema in watched.items():
             key = getattr(self.keys, kind)(ANY)
@@ -106,14 +130,22 @@ class Client:
         try:
             gloves = live_instances(self.session, self.keys, "glove")
             if not gloves:
-                raise ClientError(f"no live glove source under {self.keys.alive_all('glove')}; "
-                                  "is `coda up` running with this --prefix?")
-            request = schemas.make("demo_request", posture=np.asarray(posture, float),
-                                   object=object_spec, **{k: v for k, v in meta.items() if v})
+                raise ClientError(
+                    f"no live glove source under {self.keys.alive_all('glove')}; "
+                    "is `coda up` running with this --prefix?"
+                )
+            request = schemas.make(
+                "demo_request",
+                posture=np.asarray(posture, float),
+                object=object_spec,
+                **{k: v for k, v in meta.items() if v},
+            )
             replies = self.query(self.keys.glove_demo(gloves[0]), payload=codec.encode(request))
             reply = replies[0]
             if not reply["ok"]:
-                raise ClientError(f"glove source refused the demonstration: {reply['value'].get('reason')}")
+                raise ClientError(
+                    f"glove source refused the demonstration: {reply['value'].get('reason')}"
+                )
             antigen_id = reply["value"]["antigen_id"]
             if on_event:
                 on_event("antigen", reply["value"])
@@ -139,7 +171,19 @@ class Client:
 
 def outcome_view(msg: dict) -> dict:
     """The outcome as printed by `coda teach --json` (DESIGN §5 fields first)."""
-    keep = ("response", "class_id", "antigen_id", "success", "latency_s", "best",
-            "repertoire_size", "repertoire_success_rate", "object", "trial", "execution", "stages")
+    keep = (
+        "response",
+        "class_id",
+        "antigen_id",
+        "success",
+        "latency_s",
+        "best",
+        "repertoire_size",
+        "repertoire_success_rate",
+        "object",
+        "trial",
+        "execution",
+        "stages",
+    )
     view = {k: msg[k] for k in keep if k in msg}
     return codec.to_jsonable(view)

@@ -35,10 +35,27 @@ def main(argv: list[str] | None = None) -> int:
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     prefix = f"demo-{os.getpid()}"
     up = subprocess.Popen(
-        [sys.executable, "-m", "coda.cli", "up", "--prefix", prefix, "--listen", endpoint,
-         "--data-dir", str(run_dir / "data"), "--hands", str(args.hands)],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1,
-        start_new_session=True)
+        [
+            sys.executable,
+            "-m",
+            "coda.cli",
+            "up",
+            "--prefix",
+            prefix,
+            "--listen",
+            endpoint,
+            "--data-dir",
+            str(run_dir / "data"),
+            "--hands",
+            str(args.hands),
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        bufsize=1,
+        start_new_session=True,
+    )
     ready = threading.Event()
     log_path = run_dir / "services.log"
 
@@ -72,8 +89,12 @@ def main(argv: list[str] | None = None) -> int:
         with Client(BusConfig(connect=[endpoint], prefix=prefix)) as client:
             for index, (demo, why) in enumerate(plan):
                 ex = extract(ROOT / "data" / "demos" / demo)
-                print(f"\n== teach {demo} ({why}): object {ex.object}, antigen angles "
-                      + ", ".join(f"{a:.0f}" for a in ex.antigen[:, 0]) + " deg", flush=True)
+                print(
+                    f"\n== teach {demo} ({why}): object {ex.object}, antigen angles "
+                    + ", ".join(f"{a:.0f}" for a in ex.antigen[:, 0])
+                    + " deg",
+                    flush=True,
+                )
 
                 events: dict = {}
 
@@ -81,14 +102,23 @@ def main(argv: list[str] | None = None) -> int:
                     events[kind] = msg
                     print("   " + describe(kind, msg), flush=True)
 
-                msg = client.teach(ex.antigen, ex.object, timeout=180, on_event=on_event,
-                                   person=ex.person, source=demo)
+                msg = client.teach(
+                    ex.antigen,
+                    ex.object,
+                    timeout=180,
+                    on_event=on_event,
+                    person=ex.person,
+                    source=demo,
+                )
                 view = outcome_view(msg) | {"demo": demo}
                 save_record(run_dir, index, demo, events, msg)
                 outcomes.append(view)
-                print(f"   => response {view['response']}, success {view['success']}, "
-                      f"latency {view['latency_s']:.3f} s, repertoire {view['repertoire_size']} "
-                      f"({100 * view['repertoire_success_rate']:.0f}% pass)", flush=True)
+                print(
+                    f"   => response {view['response']}, success {view['success']}, "
+                    f"latency {view['latency_s']:.3f} s, repertoire {view['repertoire_size']} "
+                    f"({100 * view['repertoire_success_rate']:.0f}% pass)",
+                    flush=True,
+                )
     except Exception as exc:  # report, then stop the services cleanly
         print(f"demo: {type(exc).__name__}: {exc}", file=sys.stderr)
         code = 1
@@ -99,14 +129,18 @@ def main(argv: list[str] | None = None) -> int:
         except subprocess.TimeoutExpired:
             os.killpg(up.pid, signal.SIGKILL)
     (run_dir / "outcomes.json").write_text(json.dumps(outcomes, indent=2))
-    print(f"\ndemo: {len(outcomes)} outcomes saved to {run_dir / 'outcomes.json'}; "
-          f"service logs in {log_path}")
+    print(
+        f"\ndemo: {len(outcomes)} outcomes saved to {run_dir / 'outcomes.json'}; "
+        f"service logs in {log_path}"
+    )
     if outcomes:
         print("\n| demo | response | success | latency s | repertoire | pass rate |")
         print("|---|---|---|---|---|---|")
         for o in outcomes:
-            print(f"| {o['demo']} | {o['response']} | {o['success']} | {o['latency_s']:.3f} | "
-                  f"{o['repertoire_size']} | {100 * o['repertoire_success_rate']:.0f}% |")
+            print(
+                f"| {o['demo']} | {o['response']} | {o['success']} | {o['latency_s']:.3f} | "
+                f"{o['repertoire_size']} | {100 * o['repertoire_success_rate']:.0f}% |"
+            )
     if outcomes:
         from coda.report import report
 
@@ -125,11 +159,14 @@ def describe(kind: str, msg: dict) -> str:
     if kind == "antibodies":
         return f"cloner    cloned {len(msg['antibodies'])} antibodies"
     if kind == "repertoire":
-        return (f"evaluator repertoire of {len(msg['antibodies'])}: "
-                f"{100 * msg['success_rate']:.0f}% pass the grasp trial "
-                f"({msg['trials_used']} trials, {msg['generations']} generations)")
-    return (f"trainer   {msg['response']} response, grasp "
-            f"{'succeeded' if msg['success'] else 'failed'}")
+        return (
+            f"evaluator repertoire of {len(msg['antibodies'])}: "
+            f"{100 * msg['success_rate']:.0f}% pass the grasp trial "
+            f"({msg['trials_used']} trials, {msg['generations']} generations)"
+        )
+    return (
+        f"trainer   {msg['response']} response, grasp {'succeeded' if msg['success'] else 'failed'}"
+    )
 
 
 if __name__ == "__main__":

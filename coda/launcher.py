@@ -69,8 +69,14 @@ class Launcher:
     def start(self, name: str, argv: list[str], env: dict | None = None) -> Child:
         child = Child(name, argv)
         child.proc = subprocess.Popen(
-            argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1,
-            start_new_session=True, env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})})
+            argv,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            bufsize=1,
+            start_new_session=True,
+            env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})},
+        )
         t = threading.Thread(target=_pump, args=(child.proc.stdout, name, self.out), daemon=True)
         t.start()
         child.threads.append(t)
@@ -103,9 +109,21 @@ class Launcher:
         return codes
 
 
-def service_argv(service: str, prefix: str, connect: str, instance: str, extra: list[str]) -> list[str]:
-    return [sys.executable, "-m", f"services.{service}", "--prefix", prefix, "--connect", connect,
-            "--id", instance, *extra]
+def service_argv(
+    service: str, prefix: str, connect: str, instance: str, extra: list[str]
+) -> list[str]:
+    return [
+        sys.executable,
+        "-m",
+        f"services.{service}",
+        "--prefix",
+        prefix,
+        "--connect",
+        connect,
+        "--id",
+        instance,
+        *extra,
+    ]
 
 
 def up(args: argparse.Namespace) -> int:
@@ -121,22 +139,41 @@ def up(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     if not args.no_router:
-        launcher.start("router", [sys.executable, "-m", "coda.cli", "router", "--listen", listen,
-                                  "--prefix", args.prefix])
+        launcher.start(
+            "router",
+            [
+                sys.executable,
+                "-m",
+                "coda.cli",
+                "router",
+                "--listen",
+                listen,
+                "--prefix",
+                args.prefix,
+            ],
+        )
         try:
             wait_port(listen, 10.0)
         except RuntimeError as exc:
             print(f"coda up: {exc}", file=sys.stderr)
             launcher.stop()
             return 3
-    wanted = {"memory": 1, "hand": args.hands, "cloner": 1, "evaluator": args.evaluators,
-              "trainer": 1, "glove": 1}
+    wanted = {
+        "memory": 1,
+        "hand": args.hands,
+        "cloner": 1,
+        "evaluator": args.evaluators,
+        "trainer": 1,
+        "glove": 1,
+    }
     for service in SERVICE_ORDER:
         for i in range(wanted[service]):
             extra = ["--data-dir", args.data_dir] if service == "memory" else []
             instance = f"{service}-{i + 1}" if wanted[service] > 1 else service
-            launcher.start(instance if wanted[service] > 1 else service,
-                           service_argv(service, args.prefix, listen, instance, extra))
+            launcher.start(
+                instance if wanted[service] > 1 else service,
+                service_argv(service, args.prefix, listen, instance, extra),
+            )
     bus = BusConfig(connect=[listen], prefix=args.prefix)
     session = None
     code = 0
@@ -152,11 +189,16 @@ def up(args: argparse.Namespace) -> int:
             code = 4
         else:
             names = ", ".join(f"{s}/{i}" for s, i in found)
-            print(f"coda up: ready, {len(found)} services live under {args.prefix}/alive/** "
-                  f"({names}); router {listen}; Ctrl-C stops", flush=True)
+            print(
+                f"coda up: ready, {len(found)} services live under {args.prefix}/alive/** "
+                f"({names}); router {listen}; Ctrl-C stops",
+                flush=True,
+            )
             while not stop.wait(0.5):
                 if launcher.dead():
-                    gone = ", ".join(f"{c.name} (exit {c.proc.returncode})" for c in launcher.dead())
+                    gone = ", ".join(
+                        f"{c.name} (exit {c.proc.returncode})" for c in launcher.dead()
+                    )
                     print(f"coda up: stopped because a process exited: {gone}", file=sys.stderr)
                     code = 5
                     break
@@ -176,8 +218,9 @@ def router(args: argparse.Namespace) -> int:
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    bus = BusConfig(mode="router", connect=list(args.connect or []), listen=[listen],
-                    prefix=args.prefix)
+    bus = BusConfig(
+        mode="router", connect=list(args.connect or []), listen=[listen], prefix=args.prefix
+    )
     session = open_session(bus)
     import logging
 

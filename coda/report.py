@@ -33,13 +33,20 @@ def save_record(run_dir: Path, index: int, demo: str, events: dict, outcome: dic
         rep = events["repertoire"]
         arrays["repertoire"] = np.asarray(rep["antibodies"])
         arrays["expected_reward"] = np.asarray(rep["expected_reward"])
-        arrays["trial_success"] = np.asarray(rep["trial_success"]) & ~np.asarray(rep["trial_damage"])
+        arrays["trial_success"] = np.asarray(rep["trial_success"]) & ~np.asarray(
+            rep["trial_damage"]
+        )
         arrays["best_index"] = np.array(rep["best_index"])
     curve = (outcome.get("stages") or {}).get("learning_curve")
     if curve:
         arrays["learning_curve"] = np.asarray(curve, float)
-    meta = {"demo": demo, "object": outcome.get("object"), "response": outcome.get("response"),
-            "success": outcome.get("success"), "best": outcome.get("best")}
+    meta = {
+        "demo": demo,
+        "object": outcome.get("object"),
+        "response": outcome.get("response"),
+        "success": outcome.get("success"),
+        "best": outcome.get("best"),
+    }
     path = run_dir / f"teach-{index:02d}.npz"
     np.savez_compressed(path, meta=json.dumps(meta), **arrays)
     return path
@@ -67,8 +74,14 @@ def figure_clones(rec: dict, path: Path) -> None:
         if "repertoire" in rec and len(rec["repertoire"]):
             r, ok = rec["repertoire"], rec["trial_success"].astype(bool)
             ax.scatter(r[ok, f, 0], r[ok, f, 1], s=16, c="tab:green", label="repertoire (passed)")
-            ax.scatter(r[~ok, f, 0], r[~ok, f, 1], s=16, facecolors="none", edgecolors="tab:orange",
-                       label="repertoire (failed)")
+            ax.scatter(
+                r[~ok, f, 0],
+                r[~ok, f, 1],
+                s=16,
+                facecolors="none",
+                edgecolors="tab:orange",
+                label="repertoire (failed)",
+            )
         a = rec["antigen"]
         ax.scatter([a[f, 0]], [a[f, 1]], marker="s", s=60, c="tab:red", label="antigen")
         ax.set_title(FINGERS[f])
@@ -141,7 +154,9 @@ def report(run_dir: str | Path, snapshots: bool = True) -> list[Path]:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("report", help="plots (Figures 7 and 10, rewards, learning, snapshots)")
+    p = subparsers.add_parser(
+        "report", help="plots (Figures 7 and 10, rewards, learning, snapshots)"
+    )
     p.add_argument("run_dir", metavar="RUN_DIR")
     p.add_argument("--no-snapshots", action="store_true")
 

@@ -36,8 +36,10 @@ def machine() -> str:
         mem = f", {kb / 1024 / 1024:.0f} GiB RAM"
     except (OSError, ValueError, IndexError):
         pass
-    return (f"{os.cpu_count()} cores ({cpu}){mem}, {platform.system()} {platform.release()}, "
-            f"Python {platform.python_version()}")
+    return (
+        f"{os.cpu_count()} cores ({cpu}){mem}, {platform.system()} {platform.release()}, "
+        f"Python {platform.python_version()}"
+    )
 
 
 def command_line() -> str:
@@ -47,6 +49,7 @@ def command_line() -> str:
 
 def markdown_table(rows: list[dict[str, Any]], columns: list[tuple[str, str]]) -> str:
     """columns: (key, header); floats shown with 3 significant digits."""
+
     def cell(v: Any) -> str:
         if isinstance(v, float):
             return f"{v:.3g}" if abs(v) < 1e4 else f"{v:,.0f}"
@@ -60,20 +63,37 @@ def markdown_table(rows: list[dict[str, Any]], columns: list[tuple[str, str]]) -
     return "\n".join([head, rule, *body])
 
 
-def write_section(name: str, title: str, markdown: str, data: dict, json_path: str | None = None,
-                  results: Path = RESULTS) -> Path:
+def write_section(
+    name: str,
+    title: str,
+    markdown: str,
+    data: dict,
+    json_path: str | None = None,
+    results: Path = RESULTS,
+) -> Path:
     """Replace (or append) the `name` section of RESULTS.md and save the JSON beside it."""
     stamp = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
-    section = (f"<!-- bench:{name} -->\n## {title}\n\n"
-               f"Command: `{command_line()}`  \nMachine: {machine()}  \nDate: {stamp}\n\n"
-               f"{markdown.strip()}\n<!-- /bench:{name} -->\n")
+    section = (
+        f"<!-- bench:{name} -->\n## {title}\n\n"
+        f"Command: `{command_line()}`  \nMachine: {machine()}  \nDate: {stamp}\n\n"
+        f"{markdown.strip()}\n<!-- /bench:{name} -->\n"
+    )
     results.parent.mkdir(parents=True, exist_ok=True)
     text = results.read_text() if results.exists() else HEADER
     pattern = re.compile(rf"<!-- bench:{name} -->.*?<!-- /bench:{name} -->\n", re.S)
-    text = pattern.sub(lambda _: section, text) if pattern.search(text) else text.rstrip() + "\n\n" + section
+    text = (
+        pattern.sub(lambda _: section, text)
+        if pattern.search(text)
+        else text.rstrip() + "\n\n" + section
+    )
     results.write_text(text)
     out = Path(json_path) if json_path else results.parent / "results" / f"{name}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"bench": name, "command": command_line(), "machine": machine(),
-                               "date": stamp, **data}, indent=2, default=str))
+    out.write_text(
+        json.dumps(
+            {"bench": name, "command": command_line(), "machine": machine(), "date": stamp, **data},
+            indent=2,
+            default=str,
+        )
+    )
     return out

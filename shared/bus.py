@@ -53,8 +53,11 @@ class BusConfig:
         if self.listen or self.mode != "client":
             conf.insert_json5("listen/endpoints", json.dumps(self.listen))
         conf.insert_json5("connect/timeout_ms", json.dumps(self.timeout_ms))
-        retry = {"period_init_ms": self.retry_ms, "period_max_ms": max(self.retry_ms, 500),
-                 "period_increase_factor": 1.5}
+        retry = {
+            "period_init_ms": self.retry_ms,
+            "period_max_ms": max(self.retry_ms, 500),
+            "period_increase_factor": 1.5,
+        }
         conf.insert_json5("connect/retry", json.dumps(retry))
         if self.mode == "router":
             conf.insert_json5("connect/exit_on_failure", "false")
@@ -64,17 +67,33 @@ class BusConfig:
 def add_bus_args(parser: argparse.ArgumentParser) -> None:
     """The shared flags of every program that talks to the bus."""
     env = os.environ
-    parser.add_argument("--prefix", default=env.get("CODA_PREFIX", DEFAULT_PREFIX),
-                        help="key prefix (env CODA_PREFIX, default %(default)s)")
-    parser.add_argument("--connect", action="append", default=None,
-                        help=f"endpoint to connect to, repeatable (env CODA_CONNECT, comma-separated; "
-                             f"default {DEFAULT_ENDPOINT})")
-    parser.add_argument("--listen", action="append", default=None,
-                        help="endpoint to listen on, repeatable (env CODA_LISTEN)")
-    parser.add_argument("--mode", default=env.get("CODA_MODE", "client"),
-                        choices=("client", "peer", "router"), help="Zenoh mode (default %(default)s)")
-    parser.add_argument("--multicast", action="store_true",
-                        help="enable multicast scouting (off by default)")
+    parser.add_argument(
+        "--prefix",
+        default=env.get("CODA_PREFIX", DEFAULT_PREFIX),
+        help="key prefix (env CODA_PREFIX, default %(default)s)",
+    )
+    parser.add_argument(
+        "--connect",
+        action="append",
+        default=None,
+        help=f"endpoint to connect to, repeatable (env CODA_CONNECT, comma-separated; "
+        f"default {DEFAULT_ENDPOINT})",
+    )
+    parser.add_argument(
+        "--listen",
+        action="append",
+        default=None,
+        help="endpoint to listen on, repeatable (env CODA_LISTEN)",
+    )
+    parser.add_argument(
+        "--mode",
+        default=env.get("CODA_MODE", "client"),
+        choices=("client", "peer", "router"),
+        help="Zenoh mode (default %(default)s)",
+    )
+    parser.add_argument(
+        "--multicast", action="store_true", help="enable multicast scouting (off by default)"
+    )
 
 
 def _split(values: list[str] | None, env_name: str, default: list[str]) -> list[str]:
@@ -89,7 +108,9 @@ def _split(values: list[str] | None, env_name: str, default: list[str]) -> list[
 def config_from_args(args: argparse.Namespace) -> BusConfig:
     return BusConfig(
         mode=args.mode,
-        connect=_split(args.connect, "CODA_CONNECT", [] if args.mode == "router" else [DEFAULT_ENDPOINT]),
+        connect=_split(
+            args.connect, "CODA_CONNECT", [] if args.mode == "router" else [DEFAULT_ENDPOINT]
+        ),
         listen=_split(args.listen, "CODA_LISTEN", []),
         prefix=args.prefix,
         multicast=args.multicast,
@@ -103,4 +124,6 @@ def open_session(config: BusConfig) -> zenoh.Session:
     except zenoh.ZError as exc:
         where = ", ".join(config.listen if config.mode == "router" else config.connect)
         verb = "listen on" if config.mode == "router" else "reach a Zenoh router at"
-        raise BusError(f"could not {verb} {where}: {exc}. Is `coda up` or `coda router` running?") from None
+        raise BusError(
+            f"could not {verb} {where}: {exc}. Is `coda up` or `coda router` running?"
+        ) from None

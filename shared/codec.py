@@ -45,8 +45,12 @@ def _hook(obj: dict) -> Any:
         raise CodecError(f"array dtype {dtype} is not allowed (numbers and booleans only)")
     if not isinstance(data, bytes):
         raise CodecError("array data must be bytes")
-    if any(s < 0 for s in shape) or int(np.prod(shape, dtype=np.int64)) * dtype.itemsize != len(data):
-        raise CodecError(f"array of shape {shape} and dtype {dtype} does not match {len(data)} bytes")
+    if any(s < 0 for s in shape) or int(np.prod(shape, dtype=np.int64)) * dtype.itemsize != len(
+        data
+    ):
+        raise CodecError(
+            f"array of shape {shape} and dtype {dtype} does not match {len(data)} bytes"
+        )
     return np.frombuffer(data, dtype=dtype).reshape(shape).copy()
 
 

@@ -23,7 +23,9 @@ class TrialError(RuntimeError):
     """No hand could run the trials."""
 
 
-def live_instances(session: zenoh.Session, keys: Keys, service: str, timeout: float = 2.0) -> list[str]:
+def live_instances(
+    session: zenoh.Session, keys: Keys, service: str, timeout: float = 2.0
+) -> list[str]:
     """Ids of live instances of a service, from their liveliness tokens, sorted."""
     ids = set()
     for reply in session.liveliness().get(keys.alive_all(service), timeout=timeout):
@@ -36,9 +38,16 @@ def _ask(session: zenoh.Session, keys: Keys, hand: str, request: dict, timeout: 
     return session.get(keys.hand_trial(hand), payload=codec.encode(request), timeout=timeout)
 
 
-def run_trials(session: zenoh.Session, keys: Keys, object_spec: str, postures: np.ndarray,
-               seeds: np.ndarray, jitter_m: float = 0.005, timeout: float = 120.0,
-               attempts: int = 3) -> list[dict]:
+def run_trials(
+    session: zenoh.Session,
+    keys: Keys,
+    object_spec: str,
+    postures: np.ndarray,
+    seeds: np.ndarray,
+    jitter_m: float = 0.005,
+    timeout: float = 120.0,
+    attempts: int = 3,
+) -> list[dict]:
     """One trial result dict per posture, in order; TrialError when no hand answers."""
     postures = np.asarray(postures, dtype=np.float64).reshape(-1, 5, 2)
     seeds = np.asarray(seeds, dtype=np.int64).reshape(-1)
@@ -54,8 +63,13 @@ def run_trials(session: zenoh.Session, keys: Keys, object_spec: str, postures: n
         chunks = [c for c in np.array_split(np.array(todo), len(hands)) if len(c)]
         pending = []
         for hand, idx in zip(hands, chunks):
-            request = schemas.make("trial_request", object=object_spec, postures=postures[idx],
-                                   seeds=seeds[idx], jitter_m=float(jitter_m))
+            request = schemas.make(
+                "trial_request",
+                object=object_spec,
+                postures=postures[idx],
+                seeds=seeds[idx],
+                jitter_m=float(jitter_m),
+            )
             pending.append((hand, idx, _ask(session, keys, hand, request, timeout)))
         failed: list[int] = []
         for hand, idx, replies in pending:
@@ -69,8 +83,12 @@ def run_trials(session: zenoh.Session, keys: Keys, object_spec: str, postures: n
                 except schemas.MessageError as exc:
                     log.warning("hand %s sent a bad trial reply: %s", hand, exc)
             if got is None or len(got) != len(idx):
-                log.warning("hand %s did not answer %d trials (attempt %d); retrying elsewhere",
-                            hand, len(idx), attempt + 1)
+                log.warning(
+                    "hand %s did not answer %d trials (attempt %d); retrying elsewhere",
+                    hand,
+                    len(idx),
+                    attempt + 1,
+                )
                 failed.extend(int(i) for i in idx)
                 continue
             for i, result in zip(idx, got):

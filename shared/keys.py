@@ -94,7 +94,7 @@ class Keys:
     def memory_path(self, key: str) -> str:
         """The part of a `<p>/memory/...` key after `memory/`."""
         head = self._k("memory") + "/"
-        return key[len(head):] if key.startswith(head) else ""
+        return key[len(head) :] if key.startswith(head) else ""
 
     # control
     def alive(self, service: str, instance: str) -> str:

@@ -17,7 +17,8 @@ import sys
 import threading
 import time
 import uuid
-from typing import Any, Callable
+from typing import Any
+from collections.abc import Callable
 
 import zenoh
 
@@ -68,7 +69,9 @@ class Service:
 
         self._declared.append(self.session.declare_subscriber(key, on_sample))
 
-    def queryable(self, key: str, handler: Callable[[zenoh.Query], None], inline: bool = False) -> None:
+    def queryable(
+        self, key: str, handler: Callable[[zenoh.Query], None], inline: bool = False
+    ) -> None:
         """Queries on `key`; handler replies. `inline` answers on the Zenoh thread (fast reads)."""
 
         def on_query(query: zenoh.Query) -> None:
@@ -87,8 +90,11 @@ class Service:
             alive = sample.kind == zenoh.SampleKind.PUT
             self.call_soon(lambda: on_change(inst, alive))
 
-        self._declared.append(self.session.liveliness().declare_subscriber(
-            self.keys.alive_all(service), on_sample, history=True))
+        self._declared.append(
+            self.session.liveliness().declare_subscriber(
+                self.keys.alive_all(service), on_sample, history=True
+            )
+        )
 
     def call_soon(self, fn: Callable[[], None]) -> None:
         """Run fn on the worker thread, after the work already queued."""
@@ -107,8 +113,9 @@ class Service:
         self.rejected += 1
         log.warning("rejected message on %s: %s", key or "?", reason)
         try:
-            msg = schemas.make("error", service=self.name, reason=reason[:2000], key=key or None,
-                               t=time.time())
+            msg = schemas.make(
+                "error", service=self.name, reason=reason[:2000], key=key or None, t=time.time()
+            )
             self.session.put(self.keys.errors(self.name), codec.encode(msg))
         except Exception:  # the report itself must never take the service down
             log.exception("could not publish rejection")
@@ -118,8 +125,17 @@ class Service:
 
     def reply_error(self, query: zenoh.Query, reason: str) -> None:
         self.reject(reason, str(query.key_expr))
-        query.reply_err(codec.encode(schemas.make("error", service=self.name, reason=reason,
-                                                  key=str(query.key_expr), t=time.time())))
+        query.reply_err(
+            codec.encode(
+                schemas.make(
+                    "error",
+                    service=self.name,
+                    reason=reason,
+                    key=str(query.key_expr),
+                    t=time.time(),
+                )
+            )
+        )
 
     # running -------------------------------------------------------------------
     def _enqueue(self, item: tuple) -> None:
@@ -165,7 +181,9 @@ class Service:
                     due[i] = now + period
                     self._safe(fn)
 
-    def run(self, setup: Callable[["Service"], None], teardown: Callable[[], None] | None = None) -> int:
+    def run(
+        self, setup: Callable[[Service], None], teardown: Callable[[], None] | None = None
+    ) -> int:
         """Open the session, call setup(self) to declare, then serve until SIGINT/SIGTERM."""
         signal.signal(signal.SIGINT, self._on_signal)
         signal.signal(signal.SIGTERM, self._on_signal)
@@ -178,9 +196,16 @@ class Service:
             setup(self)
             worker = threading.Thread(target=self._worker, name=f"{self.name}-worker", daemon=True)
             worker.start()
-            token = self.session.liveliness().declare_token(self.keys.alive(self.name, self.instance))
-            log.info("%s %s ready on %s (prefix %s)", self.name, self.instance,
-                     ",".join(self.bus.connect or self.bus.listen), self.bus.prefix)
+            token = self.session.liveliness().declare_token(
+                self.keys.alive(self.name, self.instance)
+            )
+            log.info(
+                "%s %s ready on %s (prefix %s)",
+                self.name,
+                self.instance,
+                ",".join(self.bus.connect or self.bus.listen),
+                self.bus.prefix,
+            )
             while not self.stop_event.wait(0.2):
                 pass
             log.info("stopping")
@@ -208,9 +233,13 @@ class Service:
         self.stop_event.set()
 
 
-def run_service(name: str, description: str, build: Callable[[argparse.Namespace, Service], Callable[[], None] | None],
-                add_args: Callable[[argparse.ArgumentParser], None] | None = None,
-                argv: list[str] | None = None) -> int:
+def run_service(
+    name: str,
+    description: str,
+    build: Callable[[argparse.Namespace, Service], Callable[[], None] | None],
+    add_args: Callable[[argparse.ArgumentParser], None] | None = None,
+    argv: list[str] | None = None,
+) -> int:
     """The main() of every service: parse flags, set up logging, run until stopped."""
     parser = service_parser(name, description)
     if add_args:
@@ -223,8 +252,9 @@ def run_service(name: str, description: str, build: Callable[[argparse.Namespace
         parser.error(str(exc))
     service = Service(name, bus, args.id or f"{name}-{uuid.uuid4().hex[:6]}")
     teardown: list[Callable[[], None] | None] = []
-    code = service.run(lambda s: teardown.append(build(args, s)),
-                       lambda: [fn() for fn in teardown if fn])
+    code = service.run(
+        lambda s: teardown.append(build(args, s)), lambda: [fn() for fn in teardown if fn]
+    )
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(code)

@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
+from collections.abc import Callable
 
 import numpy as np
 
@@ -59,62 +60,111 @@ OBJECT = F("str", required=False, check=_object_spec)
 
 SCHEMAS: dict[str, dict[str, F]] = {
     "antigen": {
-        "antigen_id": ID, "glove": ID, "seq": F("int", lo=0), "posture": POSTURE,
-        "t": F("float"), "object": OBJECT, "person": F("str", required=False),
-        "source": F("str", required=False), "window": F("map", required=False),
+        "antigen_id": ID,
+        "glove": ID,
+        "seq": F("int", lo=0),
+        "posture": POSTURE,
+        "t": F("float"),
+        "object": OBJECT,
+        "person": F("str", required=False),
+        "source": F("str", required=False),
+        "window": F("map", required=False),
     },
     "demo_request": {
-        "posture": POSTURE, "object": OBJECT, "person": F("str", required=False),
-        "source": F("str", required=False), "window": F("map", required=False),
+        "posture": POSTURE,
+        "object": OBJECT,
+        "person": F("str", required=False),
+        "source": F("str", required=False),
+        "window": F("map", required=False),
     },
     "recall": {
-        "antigen_id": ID, "hit": F("bool"), "class_id": ID, "affinity": F("float", lo=0.0),
-        "antigen": POSTURE, "t_antigen": F("float"), "object": OBJECT,
+        "antigen_id": ID,
+        "hit": F("bool"),
+        "class_id": ID,
+        "affinity": F("float", lo=0.0),
+        "antigen": POSTURE,
+        "t_antigen": F("float"),
+        "object": OBJECT,
         "best": F("array", required=False, shape=(5, 2)),
-        "best_reward": F("float", required=False), "policy": F("map", required=False),
+        "best_reward": F("float", required=False),
+        "policy": F("map", required=False),
         "summary": F("map", required=False),
     },
     "antibodies": {
-        "antigen_id": ID, "class_id": ID, "antigen": POSTURE, "antibodies": POSTURES,
-        "t_antigen": F("float"), "object": OBJECT, "seed": F("int", lo=0),
+        "antigen_id": ID,
+        "class_id": ID,
+        "antigen": POSTURE,
+        "antibodies": POSTURES,
+        "t_antigen": F("float"),
+        "object": OBJECT,
+        "seed": F("int", lo=0),
     },
     "repertoire": {
-        "antigen_id": ID, "class_id": ID, "antigen": POSTURE, "t_antigen": F("float"),
-        "object": OBJECT, "antibodies": F("array", shape=(None, 5, 2)),
-        "affinity": F("array", shape=(None,)), "expected_reward": F("array", shape=(None,)),
+        "antigen_id": ID,
+        "class_id": ID,
+        "antigen": POSTURE,
+        "t_antigen": F("float"),
+        "object": OBJECT,
+        "antibodies": F("array", shape=(None, 5, 2)),
+        "affinity": F("array", shape=(None,)),
+        "expected_reward": F("array", shape=(None,)),
         "trial_success": F("array", shape=(None,), dtype="b"),
         "trial_damage": F("array", shape=(None,), dtype="b"),
-        "trials": F("list"), "best_index": F("int", lo=-1), "success_rate": F("float", lo=0, hi=1),
-        "generations": F("int", lo=0), "trials_used": F("int", lo=0), "stats": F("map", required=False),
+        "trials": F("list"),
+        "best_index": F("int", lo=-1),
+        "success_rate": F("float", lo=0, hi=1),
+        "generations": F("int", lo=0),
+        "trials_used": F("int", lo=0),
+        "stats": F("map", required=False),
     },
     "outcome": {
-        "antigen_id": ID, "class_id": ID, "response": F("str", choices=("primary", "secondary")),
-        "success": F("bool"), "latency_s": F("float", lo=0.0), "best": F("map"),
-        "repertoire_size": F("int", lo=0), "repertoire_success_rate": F("float", lo=0, hi=1),
-        "trial": F("map"), "object": OBJECT, "t_antigen": F("float"),
-        "repertoire": F("map", required=False), "policy": F("map", required=False),
-        "execution": F("map", required=False), "stages": F("map", required=False),
+        "antigen_id": ID,
+        "class_id": ID,
+        "response": F("str", choices=("primary", "secondary")),
+        "success": F("bool"),
+        "latency_s": F("float", lo=0.0),
+        "best": F("map"),
+        "repertoire_size": F("int", lo=0),
+        "repertoire_success_rate": F("float", lo=0, hi=1),
+        "trial": F("map"),
+        "object": OBJECT,
+        "t_antigen": F("float"),
+        "repertoire": F("map", required=False),
+        "policy": F("map", required=False),
+        "execution": F("map", required=False),
+        "stages": F("map", required=False),
     },
     "hand_cmd": {
-        "seq": F("int", lo=0), "angles_deg": ANGLES5,
+        "seq": F("int", lo=0),
+        "angles_deg": ANGLES5,
         "force_limit_n": F("array", required=False, shape=(5,), lo=0.0, hi=ranges.FORCE_MAX_N),
         "wrist_deg": F("float", required=False, lo=-90.0, hi=90.0),
-        "settle_s": F("float", required=False, lo=0.0, hi=2.0), "sender": F("str", required=False),
+        "settle_s": F("float", required=False, lo=0.0, hi=2.0),
+        "sender": F("str", required=False),
     },
     "hand_state": {
-        "hand": ID, "seq": F("int", lo=0), "cmd_seq": F("int", lo=-1), "t": F("float"),
-        "flex_deg": F("array", shape=(5,)), "fsr_n": F("array", shape=(5,)),
-        "palm_force_n": F("float"), "stalled": F("array", shape=(5,), dtype="b"),
+        "hand": ID,
+        "seq": F("int", lo=0),
+        "cmd_seq": F("int", lo=-1),
+        "t": F("float"),
+        "flex_deg": F("array", shape=(5,)),
+        "fsr_n": F("array", shape=(5,)),
+        "palm_force_n": F("float"),
+        "stalled": F("array", shape=(5,), dtype="b"),
         "object": F("str", required=False),
     },
     "trial_request": {
-        "object": F("str", check=_object_spec), "postures": POSTURES,
-        "seeds": F("array", shape=(None,), dtype="iu"), "jitter_m": F("float", lo=0.0, hi=0.05),
+        "object": F("str", check=_object_spec),
+        "postures": POSTURES,
+        "seeds": F("array", shape=(None,), dtype="iu"),
+        "jitter_m": F("float", lo=0.0, hi=0.05),
     },
     "trial_reply": {"hand": ID, "results": F("list")},
     "scene": {
-        "action": F("str", choices=("place", "lift", "open")), "object": OBJECT,
-        "seed": F("int", required=False, lo=0), "jitter_m": F("float", required=False, lo=0, hi=0.05),
+        "action": F("str", choices=("place", "lift", "open")),
+        "object": OBJECT,
+        "seed": F("int", required=False, lo=0),
+        "jitter_m": F("float", required=False, lo=0, hi=0.05),
     },
     "scene_reply": {"hand": ID, "action": F("str"), "result": F("map")},
     "demo_reply": {"antigen_id": ID, "glove": ID, "seq": F("int", lo=0), "t": F("float")},
@@ -146,8 +196,12 @@ def _check_field(schema: str, name: str, spec: F, value: Any) -> Any:
         if kind == "float":
             ok = ok or isinstance(value, float)
         if not ok:
-            _fail(schema, name, f"expected {'an integer' if kind == 'int' else 'a number'}, "
-                                f"got {type(value).__name__}")
+            _fail(
+                schema,
+                name,
+                f"expected {'an integer' if kind == 'int' else 'a number'}, "
+                f"got {type(value).__name__}",
+            )
         if kind == "float":
             value = float(value)
             if not math.isfinite(value):
@@ -176,7 +230,11 @@ def _check_field(schema: str, name: str, spec: F, value: Any) -> Any:
 
 def _check_array(schema: str, name: str, spec: F, value: Any) -> np.ndarray:
     if not isinstance(value, np.ndarray):
-        _fail(schema, name, f"expected an array (bytes with dtype and shape), got {type(value).__name__}")
+        _fail(
+            schema,
+            name,
+            f"expected an array (bytes with dtype and shape), got {type(value).__name__}",
+        )
     if value.dtype.kind not in spec.dtype:
         _fail(schema, name, f"dtype {value.dtype} not allowed here")
     if spec.shape is not None:
@@ -206,8 +264,10 @@ def validate(message: Any, expected: str) -> dict:
     if name != expected:
         raise MessageError(f"schema: expected {expected!r}, got {name!r}")
     if message.get("v") != VERSIONS[expected]:
-        raise MessageError(f"{expected}.v: version {message.get('v')!r} is not supported "
-                           f"(this build speaks v{VERSIONS[expected]})")
+        raise MessageError(
+            f"{expected}.v: version {message.get('v')!r} is not supported "
+            f"(this build speaks v{VERSIONS[expected]})"
+        )
     fields = SCHEMAS[expected]
     out = {"schema": name, "v": message["v"]}
     for field, spec in fields.items():
@@ -221,7 +281,11 @@ def validate(message: Any, expected: str) -> dict:
 
 def make(name: str, **fields: Any) -> dict:
     """A message of schema `name`, validated so that nothing malformed is ever sent."""
-    message = {"schema": name, "v": VERSIONS[name], **{k: v for k, v in fields.items() if v is not None}}
+    message = {
+        "schema": name,
+        "v": VERSIONS[name],
+        **{k: v for k, v in fields.items() if v is not None},
+    }
     validate(message, name)
     return message
 

@@ -22,10 +22,18 @@ log = logging.getLogger("coda")
 
 def add_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--clones", type=int, default=500, help="N antibodies per antigen")
-    parser.add_argument("--angle-sigma", type=float, default=CloneConfig.angle_sigma_deg,
-                        help="Gaussian spread of angles, degrees")
-    parser.add_argument("--force-sigma", type=float, default=CloneConfig.force_sigma_n,
-                        help="Gaussian spread of forces, newtons")
+    parser.add_argument(
+        "--angle-sigma",
+        type=float,
+        default=CloneConfig.angle_sigma_deg,
+        help="Gaussian spread of angles, degrees",
+    )
+    parser.add_argument(
+        "--force-sigma",
+        type=float,
+        default=CloneConfig.force_sigma_n,
+        help="Gaussian spread of forces, newtons",
+    )
     parser.add_argument("--seed", type=int, default=0, help="base seed, mixed with the antigen id")
 
 
@@ -35,8 +43,12 @@ def antigen_seed(base: int, antigen_id: str) -> int:
 
 
 def build(args: argparse.Namespace, svc: Service):
-    config = CloneConfig(n=args.clones, angle_sigma_deg=args.angle_sigma,
-                         force_sigma_n=args.force_sigma, seed=args.seed)
+    config = CloneConfig(
+        n=args.clones,
+        angle_sigma_deg=args.angle_sigma,
+        force_sigma_n=args.force_sigma,
+        seed=args.seed,
+    )
 
     def on_recall(msg: dict, key: str) -> None:
         if msg["hit"]:
@@ -45,12 +57,22 @@ def build(args: argparse.Namespace, svc: Service):
         t0 = time.perf_counter()
         batch = clone(msg["antigen"], config, np.random.default_rng(seed))
         dt = time.perf_counter() - t0
-        log.info("antigen %s: cloned %d antibodies in %.1f ms", msg["antigen_id"], len(batch),
-                 dt * 1e3)
-        svc.publish(svc.keys.antibodies(msg["antigen_id"]), schemas.make(
-            "antibodies", antigen_id=msg["antigen_id"], class_id=msg["class_id"],
-            antigen=msg["antigen"], antibodies=batch, t_antigen=msg["t_antigen"],
-            object=msg.get("object"), seed=seed))
+        log.info(
+            "antigen %s: cloned %d antibodies in %.1f ms", msg["antigen_id"], len(batch), dt * 1e3
+        )
+        svc.publish(
+            svc.keys.antibodies(msg["antigen_id"]),
+            schemas.make(
+                "antibodies",
+                antigen_id=msg["antigen_id"],
+                class_id=msg["class_id"],
+                antigen=msg["antigen"],
+                antibodies=batch,
+                t_antigen=msg["t_antigen"],
+                object=msg.get("object"),
+                seed=seed,
+            ),
+        )
 
     svc.subscribe(svc.keys.recall("*"), "recall", on_recall)
 

@@ -33,8 +33,12 @@ def add_args(parser: argparse.ArgumentParser) -> None:
 
 
 def build(args: argparse.Namespace, svc: Service):
-    config = SelectionConfig(affinity_threshold=args.affinity_threshold, top_k=args.top_k,
-                             trial_budget=args.trial_budget, max_generations=args.generations)
+    config = SelectionConfig(
+        affinity_threshold=args.affinity_threshold,
+        top_k=args.top_k,
+        trial_budget=args.trial_budget,
+        max_generations=args.generations,
+    )
     reward_cfg = RewardConfig()
     pending: dict[str, dict] = {}
     live: set[str] = set()
@@ -42,36 +46,74 @@ def build(args: argparse.Namespace, svc: Service):
     def evaluate(msg: dict) -> None:
         antigen_id = msg["antigen_id"]
         if not msg.get("object"):
-            raise schemas.MessageError(f"antibodies.object: antigen {antigen_id} names no object, "
-                                       "so no grasp trial can confirm it")
+            raise schemas.MessageError(
+                f"antibodies.object: antigen {antigen_id} names no object, "
+                "so no grasp trial can confirm it"
+            )
         counter = [0]
         t0 = time.perf_counter()
 
         def run_trials(postures: np.ndarray) -> list[dict]:
             seeds = msg["seed"] + counter[0] + np.arange(len(postures))
             counter[0] += len(postures)
-            results = handclient.run_trials(svc.session, svc.keys, msg["object"], postures, seeds,
-                                            args.jitter, args.trial_timeout)
+            results = handclient.run_trials(
+                svc.session,
+                svc.keys,
+                msg["object"],
+                postures,
+                seeds,
+                args.jitter,
+                args.trial_timeout,
+            )
             ok = sum(r["success"] and not r["damage"] for r in results)
             log.info("antigen %s: %d trials, %d passed", antigen_id, len(results), ok)
             return results
 
-        rep = select(msg["antigen"], msg["antibodies"], run_trials, config, reward_cfg,
-                     np.random.default_rng(msg["seed"]))
+        rep = select(
+            msg["antigen"],
+            msg["antibodies"],
+            run_trials,
+            config,
+            reward_cfg,
+            np.random.default_rng(msg["seed"]),
+        )
         dt = time.perf_counter() - t0
-        log.info("antigen %s: repertoire of %d, success rate %.0f%%, %d generations, %d trials, %.2f s",
-                 antigen_id, len(rep.antibodies), 100 * rep.success_rate, rep.generations,
-                 rep.trials_used, dt)
-        svc.publish(svc.keys.repertoire(antigen_id), schemas.make(
-            "repertoire", antigen_id=antigen_id, class_id=msg["class_id"], antigen=msg["antigen"],
-            t_antigen=msg["t_antigen"], object=msg["object"], antibodies=rep.antibodies,
-            affinity=rep.affinity, expected_reward=rep.expected_reward,
-            trial_success=rep.trial_success, trial_damage=rep.trial_damage,
-            trials=[_plain(r) for r in rep.trial_results], best_index=int(rep.best_index),
-            success_rate=float(rep.success_rate), generations=int(rep.generations),
-            trials_used=int(rep.trials_used),
-            stats={"evaluator": svc.instance, "evaluate_s": dt, "history": rep.history,
-                   "clones": int(len(msg["antibodies"]))}))
+        log.info(
+            "antigen %s: repertoire of %d, success rate %.0f%%, %d generations, %d trials, %.2f s",
+            antigen_id,
+            len(rep.antibodies),
+            100 * rep.success_rate,
+            rep.generations,
+            rep.trials_used,
+            dt,
+        )
+        svc.publish(
+            svc.keys.repertoire(antigen_id),
+            schemas.make(
+                "repertoire",
+                antigen_id=antigen_id,
+                class_id=msg["class_id"],
+                antigen=msg["antigen"],
+                t_antigen=msg["t_antigen"],
+                object=msg["object"],
+                antibodies=rep.antibodies,
+                affinity=rep.affinity,
+                expected_reward=rep.expected_reward,
+                trial_success=rep.trial_success,
+                trial_damage=rep.trial_damage,
+                trials=[_plain(r) for r in rep.trial_results],
+                best_index=int(rep.best_index),
+                success_rate=float(rep.success_rate),
+                generations=int(rep.generations),
+                trials_used=int(rep.trials_used),
+                stats={
+                    "evaluator": svc.instance,
+                    "evaluate_s": dt,
+                    "history": rep.history,
+                    "clones": int(len(msg["antibodies"])),
+                },
+            ),
+        )
 
     def consider(antigen_id: str) -> None:
         msg = pending.get(antigen_id)
@@ -105,5 +147,6 @@ def _plain(result: dict) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_service("evaluator", "CODA evaluator: affinity, reward and trial selection",
-                       build, add_args, argv)
+    return run_service(
+        "evaluator", "CODA evaluator: affinity, reward and trial selection", build, add_args, argv
+    )

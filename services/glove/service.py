@@ -31,8 +31,12 @@ def add_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--object", help="object spec to attach to antigens from --port/--file")
     parser.add_argument("--calibration", help="calibration file for --port")
     parser.add_argument("--baud", type=int, default=115200)
-    parser.add_argument("--rearm", type=float, default=3.0,
-                        help="seconds after a serial antigen before the next grasp is captured")
+    parser.add_argument(
+        "--rearm",
+        type=float,
+        default=3.0,
+        help="seconds after a serial antigen before the next grasp is captured",
+    )
     parser.add_argument("--person", type=int, default=1, help="teacher's person seed")
 
 
@@ -48,9 +52,16 @@ class GloveSource:
             seq = self.seq
             self.seq += 1
         antigen_id = f"{self.glove}-{uuid.uuid4().hex[:8]}-{seq}"
-        msg = schemas.make("antigen", antigen_id=antigen_id, glove=self.glove, seq=seq,
-                           posture=np.asarray(posture, float), t=time.time(), object=object_spec,
-                           **{k: v for k, v in meta.items() if v is not None})
+        msg = schemas.make(
+            "antigen",
+            antigen_id=antigen_id,
+            glove=self.glove,
+            seq=seq,
+            posture=np.asarray(posture, float),
+            t=time.time(),
+            object=object_spec,
+            **{k: v for k, v in meta.items() if v is not None},
+        )
         self.svc.publish(self.svc.keys.antigen(self.glove, seq), msg)
         log.info("antigen %s published (object %s)", antigen_id, object_spec)
         return msg
@@ -67,10 +78,23 @@ def build(args: argparse.Namespace, svc: Service):
         except schemas.MessageError as exc:
             svc.reply_error(query, str(exc))
             return
-        msg = source.publish(req["posture"], req.get("object"), person=req.get("person"),
-                             source=req.get("source"), window=req.get("window"))
-        svc.reply(query, schemas.make("demo_reply", antigen_id=msg["antigen_id"],
-                                      glove=source.glove, seq=msg["seq"], t=msg["t"]))
+        msg = source.publish(
+            req["posture"],
+            req.get("object"),
+            person=req.get("person"),
+            source=req.get("source"),
+            window=req.get("window"),
+        )
+        svc.reply(
+            query,
+            schemas.make(
+                "demo_reply",
+                antigen_id=msg["antigen_id"],
+                glove=source.glove,
+                seq=msg["seq"],
+                t=msg["t"],
+            ),
+        )
 
     svc.queryable(svc.keys.glove_demo(source.glove), on_demo)
 
@@ -81,17 +105,25 @@ def build(args: argparse.Namespace, svc: Service):
             if not fired:
                 fired.append(True)
                 fn()
+
         return run
 
     if args.file:
+
         def replay() -> None:
             try:
                 ex = extract(args.file)
             except RecordingError as exc:
                 log.error("%s", exc)
                 return
-            source.publish(ex.antigen, args.object or ex.object, person=ex.person,
-                           source=ex.source, window=ex.window.to_dict() if ex.window else None)
+            source.publish(
+                ex.antigen,
+                args.object or ex.object,
+                person=ex.person,
+                source=ex.source,
+                window=ex.window.to_dict() if ex.window else None,
+            )
+
         svc.every(0.5, once(replay))
     elif args.teacher:
         from services.glove.teacher import Person, demonstrate
@@ -102,10 +134,12 @@ def build(args: argparse.Namespace, svc: Service):
             rec = demonstrate(spec, Person.from_seed(args.person), seed=args.person)
             ex = extract_recording(rec)
             source.publish(ex.antigen, str(spec), person=f"p{args.person}", source="teacher")
+
         svc.every(0.5, once(teach))
     elif args.port:
-        threading.Thread(target=serial_loop, args=(args, svc, source), daemon=True,
-                         name="serial-glove").start()
+        threading.Thread(
+            target=serial_loop, args=(args, svc, source), daemon=True, name="serial-glove"
+        ).start()
 
 
 def serial_loop(args: argparse.Namespace, svc: Service, source: GloveSource) -> None:
@@ -122,8 +156,12 @@ def serial_loop(args: argparse.Namespace, svc: Service, source: GloveSource) -> 
         except RecordingError as exc:
             log.warning("%s", exc)
             continue
-        source.publish(ex.antigen, args.object, source=args.port,
-                       window=ex.window.to_dict() if ex.window else None)
+        source.publish(
+            ex.antigen,
+            args.object,
+            source=args.port,
+            window=ex.window.to_dict() if ex.window else None,
+        )
         svc.stop_event.wait(args.rearm)
         glove.discard_pending()
 

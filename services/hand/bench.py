@@ -13,8 +13,13 @@ import numpy as np
 
 from services.hand.sim import HandSim
 
-OBJECTS = ("cube:0.05", "hexprism:0.028x0.05", "sphere:0.027", "cylinder:0.025x0.06",
-           "mesh:duck_vhacd.obj@0.035")
+OBJECTS = (
+    "cube:0.05",
+    "hexprism:0.028x0.05",
+    "sphere:0.027",
+    "cylinder:0.025x0.06",
+    "mesh:duck_vhacd.obj@0.035",
+)
 POSTURE = np.array([[50.0, 4.0]] * 5)
 
 
@@ -36,8 +41,14 @@ def trials_per_s(obj: str, n: int, sim: HandSim | None = None) -> dict:
     finally:
         if own:
             sim.close()
-    return {"object": obj, "trials": n, "wall_s": wall, "trials_per_s": n / wall,
-            "cpu_s_per_trial": cpu / n, "success_rate": float(np.mean([r.success for r in results]))}
+    return {
+        "object": obj,
+        "trials": n,
+        "wall_s": wall,
+        "trials_per_s": n / wall,
+        "cpu_s_per_trial": cpu / n,
+        "success_rate": float(np.mean([r.success for r in results])),
+    }
 
 
 def two_processes(obj: str, n: int) -> dict:
@@ -48,8 +59,13 @@ def two_processes(obj: str, n: int) -> dict:
     outs = [json.loads(p.communicate()[0]) for p in procs]
     wall = time.perf_counter() - t0
     inner = max(o["wall_s"] for o in outs)
-    return {"object": obj, "trials": 2 * n, "wall_s": inner, "trials_per_s": 2 * n / inner,
-            "wall_with_startup_s": wall}
+    return {
+        "object": obj,
+        "trials": 2 * n,
+        "wall_s": inner,
+        "trials_per_s": 2 * n / inner,
+        "wall_with_startup_s": wall,
+    }
 
 
 def service_overhead(n: int, obj: str = "cube:0.05") -> dict:
@@ -66,12 +82,29 @@ def service_overhead(n: int, obj: str = "cube:0.05") -> dict:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     endpoint, prefix = f"tcp/127.0.0.1:{port}", f"bench-{os.getpid()}"
-    router = subprocess.Popen([sys.executable, "-m", "coda.cli", "router", "--listen", endpoint],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    router = subprocess.Popen(
+        [sys.executable, "-m", "coda.cli", "router", "--listen", endpoint],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     time.sleep(1.0)
-    hand = subprocess.Popen([sys.executable, "-m", "services.hand", "--prefix", prefix,
-                             "--connect", endpoint, "--id", "bench-hand", "--rate", "1"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    hand = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "services.hand",
+            "--prefix",
+            prefix,
+            "--connect",
+            endpoint,
+            "--id",
+            "bench-hand",
+            "--rate",
+            "1",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     try:
         batch, seeds = postures(n), np.arange(n)
         local = HandSim()
@@ -86,14 +119,22 @@ def service_overhead(n: int, obj: str = "cube:0.05") -> dict:
             t0 = time.perf_counter()
             got = handclient.run_trials(client.session, client.keys, obj, batch, seeds)
             bus = time.perf_counter() - t0
-        same = all(g["success"] == e["success"] and np.allclose(g["fsr_n"], e["fsr_n"])
-                   for g, e in zip(got, expect))
+        same = all(
+            g["success"] == e["success"] and np.allclose(g["fsr_n"], e["fsr_n"])
+            for g, e in zip(got, expect)
+        )
     finally:
         for proc in (hand, router):
             proc.send_signal(signal.SIGINT)
             proc.wait(10)
-    return {"object": obj, "trials": n, "in_process_s": inproc, "service_s": bus,
-            "overhead_ratio": bus / inproc, "identical_results": bool(same)}
+    return {
+        "object": obj,
+        "trials": n,
+        "in_process_s": inproc,
+        "service_s": bus,
+        "overhead_ratio": bus / inproc,
+        "identical_results": bool(same),
+    }
 
 
 def bench_sim(n: int = 40, objects=OBJECTS) -> dict:

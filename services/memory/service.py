@@ -28,19 +28,33 @@ log = logging.getLogger("coda")
 
 
 def add_args(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--data-dir", default=os.environ.get("CODA_DATA_DIR", ".coda"),
-                        help="directory holding memory.sqlite (default %(default)s)")
-    parser.add_argument("--recall-threshold", type=float, default=None,
-                        help="Eq. 4 distance (normalised units) under which an antigen is recalled")
-    parser.add_argument("--forget-every", type=float, default=60.0,
-                        help="seconds between forgetting passes (default %(default)s)")
+    parser.add_argument(
+        "--data-dir",
+        default=os.environ.get("CODA_DATA_DIR", ".coda"),
+        help="directory holding memory.sqlite (default %(default)s)",
+    )
+    parser.add_argument(
+        "--recall-threshold",
+        type=float,
+        default=None,
+        help="Eq. 4 distance (normalised units) under which an antigen is recalled",
+    )
+    parser.add_argument(
+        "--forget-every",
+        type=float,
+        default=60.0,
+        help="seconds between forgetting passes (default %(default)s)",
+    )
 
 
 def build(args: argparse.Namespace, svc: Service):
     data_dir = Path(args.data_dir)
     data_dir.mkdir(parents=True, exist_ok=True)
-    config = MemoryConfig() if args.recall_threshold is None else MemoryConfig(
-        recall_threshold=args.recall_threshold)
+    config = (
+        MemoryConfig()
+        if args.recall_threshold is None
+        else MemoryConfig(recall_threshold=args.recall_threshold)
+    )
     try:
         book = MemoryBook.open(data_dir / "memory.sqlite", config)
     except MemoryFileError as exc:
@@ -54,16 +68,30 @@ def build(args: argparse.Namespace, svc: Service):
         meta["antigen_id"] = msg["antigen_id"]
         result = book.observe(msg["posture"], meta)
         stored = book.get_class(result.class_id) if result.hit and result.ready else None
-        fields = dict(antigen_id=msg["antigen_id"], hit=bool(stored is not None),
-                      class_id=result.class_id, affinity=float(min(result.affinity, 1e9)),
-                      antigen=msg["posture"], t_antigen=msg["t"], object=msg.get("object"))
+        fields = dict(
+            antigen_id=msg["antigen_id"],
+            hit=bool(stored is not None),
+            class_id=result.class_id,
+            affinity=float(min(result.affinity, 1e9)),
+            antigen=msg["posture"],
+            t_antigen=msg["t"],
+            object=msg.get("object"),
+        )
         if stored is not None:
-            fields.update(best=stored.get("best_antibody"), best_reward=stored.get("best_reward"),
-                          policy=stored.get("policy"), summary=_summary(stored))
+            fields.update(
+                best=stored.get("best_antibody"),
+                best_reward=stored.get("best_reward"),
+                policy=stored.get("policy"),
+                summary=_summary(stored),
+            )
             fields["object"] = fields["object"] or stored.get("object_spec")
-        log.info("antigen %s: %s class %s (affinity %.2f)", msg["antigen_id"],
-                 "recalled" if stored is not None else "new" if not result.hit else "pending",
-                 result.class_id, result.affinity if result.affinity < 1e9 else -1)
+        log.info(
+            "antigen %s: %s class %s (affinity %.2f)",
+            msg["antigen_id"],
+            "recalled" if stored is not None else "new" if not result.hit else "pending",
+            result.class_id,
+            result.affinity if result.affinity < 1e9 else -1,
+        )
         svc.publish(keys.recall(msg["antigen_id"]), schemas.make("recall", **fields))
 
     def on_outcome(msg: dict, key: str) -> None:
@@ -71,8 +99,12 @@ def build(args: argparse.Namespace, svc: Service):
         policy = msg.get("policy")
         summary = {k: v for k, v in msg.items() if k not in ("repertoire", "policy", "schema", "v")}
         book.store_outcome(msg["class_id"], repertoire, policy, summary)
-        log.info("stored outcome of %s in class %s (success=%s)", msg["antigen_id"],
-                 msg["class_id"], msg["success"])
+        log.info(
+            "stored outcome of %s in class %s (success=%s)",
+            msg["antigen_id"],
+            msg["class_id"],
+            msg["success"],
+        )
 
     def on_query(query: zenoh.Query) -> None:
         params = dict(query.parameters)
@@ -103,9 +135,14 @@ def build(args: argparse.Namespace, svc: Service):
 
 def _summary(stored: dict) -> dict:
     rep = stored.get("repertoire") or {}
-    ok = (np.asarray(rep.get("trial_success", []), float) == 1) & (np.asarray(rep.get("trial_damage", []), float) != 1)
-    return {"repertoire_size": int(len(ok)), "repertoire_success_rate": float(ok.mean()) if len(ok) else 0.0,
-            "recall_count": int(stored.get("recall_count", 0))}
+    ok = (np.asarray(rep.get("trial_success", []), float) == 1) & (
+        np.asarray(rep.get("trial_damage", []), float) != 1
+    )
+    return {
+        "repertoire_size": int(len(ok)),
+        "repertoire_success_rate": float(ok.mean()) if len(ok) else 0.0,
+        "recall_count": int(stored.get("recall_count", 0)),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -37,16 +37,22 @@ class Execution:
     final_cmd: np.ndarray = field(default_factory=lambda: np.zeros(5))
 
     def to_dict(self) -> dict:
-        return {"steps": self.steps, "reached": self.reached,
-                "peak_force_n": self.peak_force_n.tolist(), "crossed_damage": self.crossed_damage,
-                "final_flex_deg": self.final_flex_deg, "final_fsr_n": self.final_fsr_n}
+        return {
+            "steps": self.steps,
+            "reached": self.reached,
+            "peak_force_n": self.peak_force_n.tolist(),
+            "crossed_damage": self.crossed_damage,
+            "final_flex_deg": self.final_flex_deg,
+            "final_fsr_n": self.final_fsr_n,
+        }
 
 
 class HandLink:
     """Commands, states and scene queries for one hand id."""
 
-    def __init__(self, session: zenoh.Session, keys: Keys, hand: str, sender: str,
-                 timeout: float = 5.0):
+    def __init__(
+        self, session: zenoh.Session, keys: Keys, hand: str, sender: str, timeout: float = 5.0
+    ):
         self.session, self.keys, self.hand, self.sender = session, keys, hand, sender
         self.timeout = timeout
         self.states: queue.Queue = queue.Queue()
@@ -64,27 +70,39 @@ class HandLink:
 
     def scene(self, action: str, **fields) -> dict:
         request = schemas.make("scene", action=action, **fields)
-        for reply in self.session.get(self.keys.hand_scene(self.hand),
-                                      payload=codec.encode(request), timeout=self.timeout):
+        for reply in self.session.get(
+            self.keys.hand_scene(self.hand), payload=codec.encode(request), timeout=self.timeout
+        ):
             if reply.ok is not None:
                 return schemas.parse(reply.ok.payload.to_bytes(), "scene_reply")["result"]
-            raise HandError(f"hand {self.hand} refused {action}: "
-                            f"{codec.decode(reply.err.payload.to_bytes()).get('reason')}")
+            raise HandError(
+                f"hand {self.hand} refused {action}: "
+                f"{codec.decode(reply.err.payload.to_bytes()).get('reason')}"
+            )
         raise HandError(f"hand {self.hand} gave no reply to {action} within {self.timeout} s")
 
     def command(self, angles: np.ndarray, force_limit: np.ndarray | None = None) -> dict:
         """Send one command and return the state that answers it."""
         self.seq += 1
-        msg = schemas.make("hand_cmd", seq=self.seq, angles_deg=np.asarray(angles, float),
-                           force_limit_n=force_limit, sender=self.sender)
-        self.session.put(self.keys.hand_cmd(self.hand), codec.encode(msg),
-                         congestion_control=zenoh.CongestionControl.BLOCK)
+        msg = schemas.make(
+            "hand_cmd",
+            seq=self.seq,
+            angles_deg=np.asarray(angles, float),
+            force_limit_n=force_limit,
+            sender=self.sender,
+        )
+        self.session.put(
+            self.keys.hand_cmd(self.hand),
+            codec.encode(msg),
+            congestion_control=zenoh.CongestionControl.BLOCK,
+        )
         deadline = time.monotonic() + self.timeout
         while True:
             left = deadline - time.monotonic()
             if left <= 0:
-                raise HandError(f"hand {self.hand} sent no state for command {self.seq} "
-                                f"within {self.timeout} s")
+                raise HandError(
+                    f"hand {self.hand} sent no state for command {self.seq} within {self.timeout} s"
+                )
             try:
                 state = self.states.get(timeout=left)
             except queue.Empty:
@@ -101,8 +119,15 @@ class SimHand:
 
     def scene(self, action: str, **fields) -> dict:
         if action == "place":
-            return {"jitter": list(self.sim.place(fields["object"], seed=fields.get("seed", 0),
-                                                  jitter_m=fields.get("jitter_m", 0.0)))}
+            return {
+                "jitter": list(
+                    self.sim.place(
+                        fields["object"],
+                        seed=fields.get("seed", 0),
+                        jitter_m=fields.get("jitter_m", 0.0),
+                    )
+                )
+            }
         if action == "lift":
             result = dict(self.sim.lift_test())
             result["peak_force_n"] = np.asarray(self.sim.peak_force_n, float).tolist()
@@ -118,18 +143,27 @@ class SimHand:
         return {"flex_deg": np.asarray(r.flex_deg, float), "fsr_n": np.asarray(r.fsr_n, float)}
 
 
-def grasp(policy: GraspPolicy, hand, obj: str, goal: np.ndarray, seed: int,
-          jitter_m: float) -> tuple[dict, Execution]:
+def grasp(
+    policy: GraspPolicy, hand, obj: str, goal: np.ndarray, seed: int, jitter_m: float
+) -> tuple[dict, Execution]:
     """Place, drive to the goal closed-loop, hold with the goal's force limits, lift, open."""
     hand.scene("place", object=obj, seed=seed, jitter_m=jitter_m)
     run = execute(policy, hand)
     hand.command(run.final_cmd, np.asarray(goal)[:, 1])
     lifted = hand.scene("lift")
     peak = np.maximum(run.peak_force_n, lifted.get("peak_force_n", 0.0))
-    trial = {"success": bool(lifted["success"]), "damage": bool(np.any(peak > DAMAGE_FORCE_N)),
-             "lift_m": lifted["lift_m"], "slip_m": lifted["slip_m"], "peak_force_n": peak.tolist(),
-             "flex_deg": run.final_flex_deg, "fsr_n": run.final_fsr_n, "hand": hand.hand,
-             "seed": int(seed), "object": obj}
+    trial = {
+        "success": bool(lifted["success"]),
+        "damage": bool(np.any(peak > DAMAGE_FORCE_N)),
+        "lift_m": lifted["lift_m"],
+        "slip_m": lifted["slip_m"],
+        "peak_force_n": peak.tolist(),
+        "flex_deg": run.final_flex_deg,
+        "fsr_n": run.final_fsr_n,
+        "hand": hand.hand,
+        "seed": int(seed),
+        "object": obj,
+    }
     hand.scene("open")
     return trial, run
 

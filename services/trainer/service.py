@@ -37,8 +37,13 @@ def _trial_rows(trials: list[dict]) -> list[dict]:
         if not t or "flex_deg" not in t:
             continue
         posture = np.array([[np.nan if v is None else v for v in row] for row in t["posture"]])
-        rows.append({"posture": posture, "flex_deg": np.asarray(t["flex_deg"], float),
-                     "fsr_n": np.asarray(t["fsr_n"], float)})
+        rows.append(
+            {
+                "posture": posture,
+                "flex_deg": np.asarray(t["flex_deg"], float),
+                "fsr_n": np.asarray(t["fsr_n"], float),
+            }
+        )
     return rows
 
 
@@ -64,7 +69,9 @@ def build(args: argparse.Namespace, svc: Service):
             links[hand] = HandLink(svc.session, keys, hand, svc.instance)
         return links[hand]
 
-    def grasp(policy: GraspPolicy, obj: str, antigen_id: str, goal: np.ndarray) -> tuple[dict, dict]:
+    def grasp(
+        policy: GraspPolicy, obj: str, antigen_id: str, goal: np.ndarray
+    ) -> tuple[dict, dict]:
         seed = zlib.crc32(antigen_id.encode()) % (2**31)
         trial, run = run_grasp(policy, link(), obj, goal, seed, args.jitter)
         return trial, run.to_dict() | {"first_cmd_t": run.first_cmd_t}
@@ -73,39 +80,91 @@ def build(args: argparse.Namespace, svc: Service):
         t0 = time.perf_counter()
         antigen_id = msg["antigen_id"]
         best_index = msg["best_index"]
-        base = dict(antigen_id=antigen_id, class_id=msg["class_id"], response="primary",
-                    object=msg.get("object"), t_antigen=msg["t_antigen"],
-                    repertoire_size=len(msg["antibodies"]),
-                    repertoire_success_rate=msg["success_rate"])
-        repertoire = {k: msg[k] for k in ("antibodies", "affinity", "expected_reward",
-                                          "trial_success", "trial_damage", "best_index")}
+        base = dict(
+            antigen_id=antigen_id,
+            class_id=msg["class_id"],
+            response="primary",
+            object=msg.get("object"),
+            t_antigen=msg["t_antigen"],
+            repertoire_size=len(msg["antibodies"]),
+            repertoire_success_rate=msg["success_rate"],
+        )
+        repertoire = {
+            k: msg[k]
+            for k in (
+                "antibodies",
+                "affinity",
+                "expected_reward",
+                "trial_success",
+                "trial_damage",
+                "best_index",
+            )
+        }
         if best_index < 0:
-            publish(base | dict(success=False, latency_s=time.time() - msg["t_antigen"], best={},
-                                trial={"error": "empty repertoire"}, repertoire=repertoire))
+            publish(
+                base
+                | dict(
+                    success=False,
+                    latency_s=time.time() - msg["t_antigen"],
+                    best={},
+                    trial={"error": "empty repertoire"},
+                    repertoire=repertoire,
+                )
+            )
             return
         goal = msg["antibodies"][best_index]
         model = fit_hand_model(_trial_rows(msg["trials"]), seed=args.seed)
         antigen = msg["antigen"]
         policy, tlog = train_grasp_policy(
-            goal, model, GraspConfig(), args.algorithm, args.seed,
-            task_reward=lambda postures: reward(postures, antigen, reward_cfg))
+            goal,
+            model,
+            GraspConfig(),
+            args.algorithm,
+            args.seed,
+            task_reward=lambda postures: reward(postures, antigen, reward_cfg),
+        )
         t_train = time.perf_counter() - t0
-        log.info("antigen %s: %s trained in %.2f s (%d TD updates)", antigen_id, args.algorithm,
-                 t_train, tlog.td_updates)
+        log.info(
+            "antigen %s: %s trained in %.2f s (%d TD updates)",
+            antigen_id,
+            args.algorithm,
+            t_train,
+            tlog.td_updates,
+        )
         trial, execution = grasp(policy, msg["object"], antigen_id, goal)
         latency = time.time() - msg["t_antigen"]
-        log.info("antigen %s: grasp %s after %d steps (%.2f s from demonstration)", antigen_id,
-                 "succeeded" if trial["success"] else "failed", execution["steps"], latency)
-        best = {"angles_deg": goal[:, 0].tolist(), "forces_n": goal[:, 1].tolist(),
-                "reward": float(msg["expected_reward"][best_index]),
-                "affinity": float(msg["affinity"][best_index])}
+        log.info(
+            "antigen %s: grasp %s after %d steps (%.2f s from demonstration)",
+            antigen_id,
+            "succeeded" if trial["success"] else "failed",
+            execution["steps"],
+            latency,
+        )
+        best = {
+            "angles_deg": goal[:, 0].tolist(),
+            "forces_n": goal[:, 1].tolist(),
+            "reward": float(msg["expected_reward"][best_index]),
+            "affinity": float(msg["affinity"][best_index]),
+        }
         repertoire["best_reward"] = best["reward"]
-        publish(base | dict(success=trial["success"] and not trial["damage"], latency_s=latency,
-                            best=best, trial=trial, repertoire=repertoire,
-                            policy=policy.to_message(), execution=execution,
-                            stages={"train_s": t_train, "td_updates": tlog.td_updates,
-                                    "model": model.to_dict(),
-                                    "learning_curve": learning_curve(tlog.returns)}))
+        publish(
+            base
+            | dict(
+                success=trial["success"] and not trial["damage"],
+                latency_s=latency,
+                best=best,
+                trial=trial,
+                repertoire=repertoire,
+                policy=policy.to_message(),
+                execution=execution,
+                stages={
+                    "train_s": t_train,
+                    "td_updates": tlog.td_updates,
+                    "model": model.to_dict(),
+                    "learning_curve": learning_curve(tlog.returns),
+                },
+            )
+        )
 
     def on_recall(msg: dict, key: str) -> None:
         if not msg["hit"] or not msg.get("policy"):
@@ -115,16 +174,34 @@ def build(args: argparse.Namespace, svc: Service):
         trial, execution = grasp(policy, msg["object"], msg["antigen_id"], goal)
         latency = execution["first_cmd_t"] - msg["t_antigen"]
         summary = msg.get("summary") or {}
-        log.info("antigen %s: secondary response from class %s, first command after %.1f ms",
-                 msg["antigen_id"], msg["class_id"], latency * 1e3)
-        best = {"angles_deg": goal[:, 0].tolist(), "forces_n": goal[:, 1].tolist(),
-                "reward": float(msg.get("best_reward") or 0.0), "affinity": float(msg["affinity"])}
-        publish(dict(antigen_id=msg["antigen_id"], class_id=msg["class_id"], response="secondary",
-                     object=msg.get("object"), t_antigen=msg["t_antigen"],
-                     repertoire_size=int(summary.get("repertoire_size", 0)),
-                     repertoire_success_rate=float(summary.get("repertoire_success_rate", 0.0)),
-                     success=trial["success"] and not trial["damage"], latency_s=max(latency, 0.0),
-                     best=best, trial=trial, execution=execution))
+        log.info(
+            "antigen %s: secondary response from class %s, first command after %.1f ms",
+            msg["antigen_id"],
+            msg["class_id"],
+            latency * 1e3,
+        )
+        best = {
+            "angles_deg": goal[:, 0].tolist(),
+            "forces_n": goal[:, 1].tolist(),
+            "reward": float(msg.get("best_reward") or 0.0),
+            "affinity": float(msg["affinity"]),
+        }
+        publish(
+            dict(
+                antigen_id=msg["antigen_id"],
+                class_id=msg["class_id"],
+                response="secondary",
+                object=msg.get("object"),
+                t_antigen=msg["t_antigen"],
+                repertoire_size=int(summary.get("repertoire_size", 0)),
+                repertoire_success_rate=float(summary.get("repertoire_success_rate", 0.0)),
+                success=trial["success"] and not trial["damage"],
+                latency_s=max(latency, 0.0),
+                best=best,
+                trial=trial,
+                execution=execution,
+            )
+        )
 
     def publish(fields: dict) -> None:
         svc.publish(keys.outcome(fields["antigen_id"]), schemas.make("outcome", **fields))
@@ -140,5 +217,6 @@ def build(args: argparse.Namespace, svc: Service):
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_service("trainer", "CODA trainer: SARSA and closed-loop grasping", build,
-                       add_args, argv)
+    return run_service(
+        "trainer", "CODA trainer: SARSA and closed-loop grasping", build, add_args, argv
+    )

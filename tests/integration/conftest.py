@@ -35,15 +35,35 @@ class System:
         self.data_dir = tmp / "data"
         self.lines: list[str] = []
         self.ready = threading.Event()
-        self.argv = [sys.executable, "-m", "coda.cli", "up", "--prefix", self.prefix, "--listen",
-                     self.endpoint, "--data-dir", str(self.data_dir), "--hands", str(hands),
-                     "--evaluators", str(evaluators), *extra]
+        self.argv = [
+            sys.executable,
+            "-m",
+            "coda.cli",
+            "up",
+            "--prefix",
+            self.prefix,
+            "--listen",
+            self.endpoint,
+            "--data-dir",
+            str(self.data_dir),
+            "--hands",
+            str(hands),
+            "--evaluators",
+            str(evaluators),
+            *extra,
+        ]
         self.proc: subprocess.Popen | None = None
 
-    def start(self, timeout: float = 60.0) -> "System":
-        self.proc = subprocess.Popen(self.argv, cwd=ROOT, stdout=subprocess.PIPE,
-                                     stderr=subprocess.STDOUT, text=True, bufsize=1,
-                                     start_new_session=True)
+    def start(self, timeout: float = 60.0) -> System:
+        self.proc = subprocess.Popen(
+            self.argv,
+            cwd=ROOT,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            bufsize=1,
+            start_new_session=True,
+        )
         threading.Thread(target=self._read, daemon=True).start()
         if not self.ready.wait(timeout):
             self.stop()
@@ -73,8 +93,14 @@ class System:
     def coda(self, *args: str, timeout: float = 180.0) -> subprocess.CompletedProcess:
         """Run a `coda` command against this system."""
         env = {**os.environ, "CODA_PREFIX": self.prefix, "CODA_CONNECT": self.endpoint}
-        return subprocess.run([sys.executable, "-m", "coda.cli", *args], cwd=ROOT, env=env,
-                              capture_output=True, text=True, timeout=timeout)
+        return subprocess.run(
+            [sys.executable, "-m", "coda.cli", *args],
+            cwd=ROOT,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+        )
 
     def teach(self, demo: str, *extra: str) -> dict:
         done = self.coda("teach", demo, "--json", *extra)
@@ -82,7 +108,9 @@ class System:
         try:
             return json.loads(done.stdout)
         except ValueError:
-            raise AssertionError(f"teach printed no JSON:\n{done.stdout}\n{done.stderr}\n{self.log()}")
+            raise AssertionError(
+                f"teach printed no JSON:\n{done.stdout}\n{done.stderr}\n{self.log()}"
+            )
 
     def bus(self):
         """A BusConfig for an independent client of this system (the test process)."""
@@ -127,23 +155,37 @@ class Procs:
     def start(self, name: str, argv: list[str]) -> subprocess.Popen:
         log = self.tmp / f"{name}.log"
         self.logs[name] = log
-        proc = subprocess.Popen(argv, cwd=ROOT, stdout=open(log, "a"), stderr=subprocess.STDOUT,
-                                start_new_session=True)
+        proc = subprocess.Popen(
+            argv, cwd=ROOT, stdout=open(log, "a"), stderr=subprocess.STDOUT, start_new_session=True
+        )
         self.procs[name] = proc
         return proc
 
     def router(self) -> subprocess.Popen:
-        proc = self.start("router", [sys.executable, "-m", "coda.cli", "router", "--listen",
-                                     self.endpoint])
+        proc = self.start(
+            "router", [sys.executable, "-m", "coda.cli", "router", "--listen", self.endpoint]
+        )
         from coda.launcher import wait_port
 
         wait_port(self.endpoint, 15)
         return proc
 
     def service(self, service: str, instance: str, *extra: str) -> subprocess.Popen:
-        return self.start(instance, [sys.executable, "-m", f"services.{service}", "--prefix",
-                                     self.prefix, "--connect", self.endpoint, "--id", instance,
-                                     *extra])
+        return self.start(
+            instance,
+            [
+                sys.executable,
+                "-m",
+                f"services.{service}",
+                "--prefix",
+                self.prefix,
+                "--connect",
+                self.endpoint,
+                "--id",
+                instance,
+                *extra,
+            ],
+        )
 
     def stop(self, name: str, sig: int = signal.SIGINT, timeout: float = 10.0) -> int:
         proc = self.procs[name]

@@ -15,8 +15,16 @@ from shared.keys import SERVICES
 
 
 def malformed(i: int) -> bytes:
-    good = dict(schema="antigen", v=1, antigen_id=f"bad-{i}", glove="fuzz", seq=i, t=1.0,
-                posture=np.array([[30.0, 2.0]] * 5), object="cube:0.05")
+    good = dict(
+        schema="antigen",
+        v=1,
+        antigen_id=f"bad-{i}",
+        glove="fuzz",
+        seq=i,
+        t=1.0,
+        posture=np.array([[30.0, 2.0]] * 5),
+        object="cube:0.05",
+    )
     kind = i % 8
     if kind == 0:
         return bytes(np.random.default_rng(i).integers(0, 256, 64, dtype=np.uint8))
@@ -47,8 +55,9 @@ def test_a_thousand_malformed_payloads(system, wait_for):
 
     with zenoh.open(system.bus().zenoh_config()) as session:
         sub = session.declare_subscriber(f"{system.prefix}/errors/memory", on_error)
-        pub = session.declare_publisher(f"{system.prefix}/antigen/fuzz/0",
-                                        congestion_control=zenoh.CongestionControl.BLOCK)
+        pub = session.declare_publisher(
+            f"{system.prefix}/antigen/fuzz/0", congestion_control=zenoh.CongestionControl.BLOCK
+        )
         for payload in payloads:
             pub.put(payload)
         wait_for(lambda: len(errors) >= len(payloads), 60, "1000 rejections on the errors key")

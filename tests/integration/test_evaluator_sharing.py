@@ -24,7 +24,9 @@ def test_stop_one_evaluator_and_one_hand_mid_batch(procs, wait_for):
         procs.service("evaluator", ev, "--trial-budget", "48", "--top-k", "16")
     bus = procs.bus()
     ex = extract("data/demos/cube-p1.csv")
-    antigen_id = next(f"share-{i}" for i in range(100) if owner(f"share-{i}", ["ev-a", "ev-b"]) == "ev-a")
+    antigen_id = next(
+        f"share-{i}" for i in range(100) if owner(f"share-{i}", ["ev-a", "ev-b"]) == "ev-a"
+    )
     batch = clone(ex.antigen, CloneConfig(n=500), np.random.default_rng(0))
     repertoires: queue.Queue = queue.Queue()
     with Client(bus) as client:
@@ -32,15 +34,31 @@ def test_stop_one_evaluator_and_one_hand_mid_batch(procs, wait_for):
         time.sleep(1.0)  # let each evaluator see the other's token
         client.session.declare_subscriber(
             bus.keys.repertoire("*"),
-            lambda s: repertoires.put(schemas.parse(s.payload.to_bytes(), "repertoire")))
-        client.session.put(bus.keys.antibodies(antigen_id), codec.encode(schemas.make(
-            "antibodies", antigen_id=antigen_id, class_id="c-x", antigen=ex.antigen,
-            antibodies=batch, t_antigen=time.time(), object="cube:0.05", seed=1)),
-            congestion_control=zenoh.CongestionControl.BLOCK)
-        wait_for(lambda: "trials on" in procs.log("hand-a") or "trials on" in procs.log("hand-b"),
-                 30, "the first trials")
-        assert procs.stop("ev-a") == 0           # the owner stops mid-batch
-        procs.stop("hand-b", signal.SIGKILL)      # and a simulator dies
+            lambda s: repertoires.put(schemas.parse(s.payload.to_bytes(), "repertoire")),
+        )
+        client.session.put(
+            bus.keys.antibodies(antigen_id),
+            codec.encode(
+                schemas.make(
+                    "antibodies",
+                    antigen_id=antigen_id,
+                    class_id="c-x",
+                    antigen=ex.antigen,
+                    antibodies=batch,
+                    t_antigen=time.time(),
+                    object="cube:0.05",
+                    seed=1,
+                )
+            ),
+            congestion_control=zenoh.CongestionControl.BLOCK,
+        )
+        wait_for(
+            lambda: "trials on" in procs.log("hand-a") or "trials on" in procs.log("hand-b"),
+            30,
+            "the first trials",
+        )
+        assert procs.stop("ev-a") == 0  # the owner stops mid-batch
+        procs.stop("hand-b", signal.SIGKILL)  # and a simulator dies
         rep = repertoires.get(timeout=120)
         assert rep["antigen_id"] == antigen_id
         assert rep["stats"]["evaluator"] == "ev-b"

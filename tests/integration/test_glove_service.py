@@ -40,10 +40,19 @@ def test_serial_glove_on_a_pty_publishes_one_antigen(procs):
     got: queue.Queue = queue.Queue()
     stop = threading.Event()
     with zenoh.open(bus.zenoh_config()) as session:
-        session.declare_subscriber(bus.keys.antigens(),
-                                   lambda s: got.put(schemas.parse(s.payload.to_bytes(), "antigen")))
-        procs.service("glove", "glove-serial", "--port", os.ttyname(slave), "--object",
-                      "cube:0.05", "--rearm", "30")
+        session.declare_subscriber(
+            bus.keys.antigens(), lambda s: got.put(schemas.parse(s.payload.to_bytes(), "antigen"))
+        )
+        procs.service(
+            "glove",
+            "glove-serial",
+            "--port",
+            os.ttyname(slave),
+            "--object",
+            "cube:0.05",
+            "--rearm",
+            "30",
+        )
         deadline = time.monotonic() + 30
         while not list(session.liveliness().get(bus.keys.alive_all("glove"), timeout=1)):
             assert time.monotonic() < deadline, procs.log("glove-serial")
@@ -65,8 +74,9 @@ def test_glove_replay_into_a_running_system(procs):
     bus = procs.bus()
     got: queue.Queue = queue.Queue()
     with zenoh.open(bus.zenoh_config()) as session:
-        session.declare_subscriber(bus.keys.antigens(),
-                                   lambda s: got.put(schemas.parse(s.payload.to_bytes(), "antigen")))
+        session.declare_subscriber(
+            bus.keys.antigens(), lambda s: got.put(schemas.parse(s.payload.to_bytes(), "antigen"))
+        )
         deadline = time.monotonic() + 30
         while not list(session.liveliness().get(bus.keys.alive_all("glove"), timeout=1)):
             assert time.monotonic() < deadline
@@ -74,13 +84,21 @@ def test_glove_replay_into_a_running_system(procs):
         import sys
 
         env = {**os.environ, "CODA_PREFIX": bus.prefix, "CODA_CONNECT": bus.connect[0]}
-        done = subprocess.run([sys.executable, "-m", "coda.cli", "glove", "replay",
-                               "data/demos/sphere-p2.csv"], env=env, capture_output=True,
-                              text=True, timeout=60)
+        done = subprocess.run(
+            [sys.executable, "-m", "coda.cli", "glove", "replay", "data/demos/sphere-p2.csv"],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert done.returncode == 0, done.stderr
         msg = got.get(timeout=10)
         assert msg["antigen_id"] in done.stdout and msg["object"] == "sphere:0.027"
-        bad = subprocess.run([sys.executable, "-m", "coda.cli", "glove", "replay",
-                              "data/demos/README.md"], env=env, capture_output=True, text=True,
-                             timeout=60)
+        bad = subprocess.run(
+            [sys.executable, "-m", "coda.cli", "glove", "replay", "data/demos/README.md"],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert bad.returncode != 0 and "README.md" in bad.stderr

@@ -20,21 +20,32 @@ def test_commands_states_trials_and_rejections(procs):
     with Client(procs.bus()) as client:
         client.wait_alive({"hand": 1}, 30)
         s = client.session
-        s.declare_subscriber(keys.hand_state("hand-a"),
-                             lambda x: states.put(schemas.parse(x.payload.to_bytes(), "hand_state")))
-        s.declare_subscriber(keys.errors("hand"),
-                             lambda x: errors.put(codec.decode(x.payload.to_bytes())))
+        s.declare_subscriber(
+            keys.hand_state("hand-a"),
+            lambda x: states.put(schemas.parse(x.payload.to_bytes(), "hand_state")),
+        )
+        s.declare_subscriber(
+            keys.errors("hand"), lambda x: errors.put(codec.decode(x.payload.to_bytes()))
+        )
 
         # steady-rate state, without any command
         first = states.get(timeout=5)
         assert first["hand"] == "hand-a" and first["flex_deg"].shape == (5,)
 
         # a scene, then a command answered by a state carrying its sequence number
-        reply = client.query(keys.hand_scene("hand-a"), payload=codec.encode(
-            schemas.make("scene", action="place", object="cube:0.05", seed=1, jitter_m=0.0)))
+        reply = client.query(
+            keys.hand_scene("hand-a"),
+            payload=codec.encode(
+                schemas.make("scene", action="place", object="cube:0.05", seed=1, jitter_m=0.0)
+            ),
+        )
         assert reply[0]["ok"], reply
-        s.put(keys.hand_cmd("hand-a"), codec.encode(schemas.make(
-            "hand_cmd", seq=7, angles_deg=np.full(5, 45.0), settle_s=0.5)))
+        s.put(
+            keys.hand_cmd("hand-a"),
+            codec.encode(
+                schemas.make("hand_cmd", seq=7, angles_deg=np.full(5, 45.0), settle_s=0.5)
+            ),
+        )
         deadline = time.monotonic() + 10
         while True:
             st = states.get(timeout=max(0.1, deadline - time.monotonic()))
@@ -44,8 +55,13 @@ def test_commands_states_trials_and_rejections(procs):
 
         # a trial batch in one query
         postures = np.array([[[5.0, 2.0]] * 5, [[60.0, 3.0]] * 5])
-        request = schemas.make("trial_request", object="cube:0.05", postures=postures,
-                               seeds=np.array([0, 1]), jitter_m=0.005)
+        request = schemas.make(
+            "trial_request",
+            object="cube:0.05",
+            postures=postures,
+            seeds=np.array([0, 1]),
+            jitter_m=0.005,
+        )
         reply = client.query(keys.hand_trial("hand-a"), payload=codec.encode(request), timeout=60)
         results = reply[0]["value"]["results"]
         assert len(results) == 2 and results[0]["success"] is False
@@ -54,25 +70,39 @@ def test_commands_states_trials_and_rejections(procs):
 
         # bad commands: rejected on the errors key, the simulator keeps running
         bad = [
-            codec.encode(dict(schemas.make("hand_cmd", seq=8, angles_deg=np.zeros(5)),
-                              angles_deg=np.array([0, 0, 0, 0, np.nan]))),
-            codec.encode(dict(schemas.make("hand_cmd", seq=9, angles_deg=np.zeros(5)),
-                              angles_deg=np.full(5, 500.0))),
-            codec.encode(dict(schemas.make("hand_cmd", seq=10, angles_deg=np.zeros(5)),
-                              angles_deg=np.zeros(4))),
+            codec.encode(
+                dict(
+                    schemas.make("hand_cmd", seq=8, angles_deg=np.zeros(5)),
+                    angles_deg=np.array([0, 0, 0, 0, np.nan]),
+                )
+            ),
+            codec.encode(
+                dict(
+                    schemas.make("hand_cmd", seq=9, angles_deg=np.zeros(5)),
+                    angles_deg=np.full(5, 500.0),
+                )
+            ),
+            codec.encode(
+                dict(
+                    schemas.make("hand_cmd", seq=10, angles_deg=np.zeros(5)), angles_deg=np.zeros(4)
+                )
+            ),
             b"not a message",
         ]
         for payload in bad:
-            s.put(keys.hand_cmd("hand-a"), payload,
-                  congestion_control=zenoh.CongestionControl.BLOCK)
+            s.put(
+                keys.hand_cmd("hand-a"), payload, congestion_control=zenoh.CongestionControl.BLOCK
+            )
         reasons = [errors.get(timeout=5)["reason"] for _ in bad]
         assert any("NaN" in r for r in reasons) and any("above" in r for r in reasons)
         assert any("shape" in r for r in reasons) and any("msgpack" in r for r in reasons)
         bad_trial = client.query(keys.hand_trial("hand-a"), payload=b"junk")
         assert bad_trial[0]["ok"] is False
         assert client.alive("hand") == [("hand", "hand-a")]
-        s.put(keys.hand_cmd("hand-a"), codec.encode(schemas.make(
-            "hand_cmd", seq=11, angles_deg=np.zeros(5))))
+        s.put(
+            keys.hand_cmd("hand-a"),
+            codec.encode(schemas.make("hand_cmd", seq=11, angles_deg=np.zeros(5))),
+        )
         while states.get(timeout=5)["cmd_seq"] != 11:
             pass
     assert procs.stop("hand-a") == 0

@@ -16,8 +16,17 @@ from shared import codec, schemas
 
 def _antigen(i: int) -> bytes:
     posture = np.column_stack([np.full(5, 5.0 + 7.0 * i), np.full(5, 0.5 + 0.1 * i)])
-    return codec.encode(schemas.make("antigen", antigen_id=f"g-{i}", glove="g", seq=i, t=time.time(),
-                                     posture=posture, object="cube:0.05"))
+    return codec.encode(
+        schemas.make(
+            "antigen",
+            antigen_id=f"g-{i}",
+            glove="g",
+            seq=i,
+            t=time.time(),
+            posture=posture,
+            object="cube:0.05",
+        )
+    )
 
 
 def _classes(bus) -> list[dict]:
@@ -33,14 +42,21 @@ def test_kill_9_and_restart_keep_every_acknowledged_class(procs, tmp_path, wait_
     bus = procs.bus()
     recalls: queue.Queue = queue.Queue()
     with zenoh.open(bus.zenoh_config()) as session:
-        session.declare_subscriber(bus.keys.recall("*"),
-                                   lambda s: recalls.put(codec.decode(s.payload.to_bytes())))
-        wait_for(lambda: list(session.liveliness().get(bus.keys.alive_all("memory"), timeout=1)),
-                 30, "memory to be live")
+        session.declare_subscriber(
+            bus.keys.recall("*"), lambda s: recalls.put(codec.decode(s.payload.to_bytes()))
+        )
+        wait_for(
+            lambda: list(session.liveliness().get(bus.keys.alive_all("memory"), timeout=1)),
+            30,
+            "memory to be live",
+        )
         acked = {}
         for i in range(8):
-            session.put(bus.keys.antigen("g", i), _antigen(i),
-                        congestion_control=zenoh.CongestionControl.BLOCK)
+            session.put(
+                bus.keys.antigen("g", i),
+                _antigen(i),
+                congestion_control=zenoh.CongestionControl.BLOCK,
+            )
             recall = recalls.get(timeout=10)  # the recall is the acknowledgement
             acked[recall["antigen_id"]] = recall["class_id"]
         assert len(set(acked.values())) == 8
@@ -53,8 +69,9 @@ def test_kill_9_and_restart_keep_every_acknowledged_class(procs, tmp_path, wait_
     # a repeat of a stored antigen is recognised after the restart
     with zenoh.open(bus.zenoh_config()) as session:
         got: queue.Queue = queue.Queue()
-        session.declare_subscriber(bus.keys.recall("*"),
-                                   lambda s: got.put(codec.decode(s.payload.to_bytes())))
+        session.declare_subscriber(
+            bus.keys.recall("*"), lambda s: got.put(codec.decode(s.payload.to_bytes()))
+        )
         time.sleep(0.3)
         session.put(bus.keys.antigen("g", 99), _antigen(3))
         again = got.get(timeout=10)

@@ -17,8 +17,13 @@ SERVICES = {"memory", "hand", "cloner", "evaluator", "trainer", "glove"}
 
 def run_compose(*args: str) -> subprocess.CompletedProcess:
     assert BINARY.is_file(), f"compose binary missing at {BINARY}"
-    return subprocess.run([str(BINARY), "-f", str(ROOT / "docker-compose.yml"), *args],
-                          capture_output=True, text=True, cwd=ROOT, timeout=60)
+    return subprocess.run(
+        [str(BINARY), "-f", str(ROOT / "docker-compose.yml"), *args],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=60,
+    )
 
 
 def test_compose_file_is_valid():
@@ -29,8 +34,9 @@ def test_compose_file_is_valid():
 def test_compose_rejects_a_broken_file(tmp_path):
     bad = tmp_path / "docker-compose.yml"
     bad.write_text("services:\n  x:\n    image: 3\n    ports: {nope\n")
-    done = subprocess.run([str(BINARY), "-f", str(bad), "config", "-q"], capture_output=True,
-                          text=True, timeout=60)
+    done = subprocess.run(
+        [str(BINARY), "-f", str(bad), "config", "-q"], capture_output=True, text=True, timeout=60
+    )
     assert done.returncode != 0
 
 

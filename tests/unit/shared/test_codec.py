@@ -24,8 +24,18 @@ def test_arrays_round_trip_with_dtype_and_shape(data):
         np.testing.assert_array_equal(got, arr)
 
 
-@given(st.dictionaries(st.text(max_size=8), st.one_of(st.integers(-(2**63), 2**64 - 1), st.floats(allow_nan=False),
-                                                      st.text(), st.booleans(), st.none())))
+@given(
+    st.dictionaries(
+        st.text(max_size=8),
+        st.one_of(
+            st.integers(-(2**63), 2**64 - 1),
+            st.floats(allow_nan=False),
+            st.text(),
+            st.booleans(),
+            st.none(),
+        ),
+    )
+)
 def test_plain_maps_round_trip(message):
     assert codec.decode(codec.encode(message)) == message
 
@@ -36,15 +46,22 @@ def test_arrays_travel_as_bytes_not_lists():
     assert isinstance(raw["a"]["data"], bytes) and len(raw["a"]["data"]) == 8000
 
 
-@pytest.mark.parametrize("payload, reason", [
-    (b"\xc1\xc1garbage", "not msgpack"),
-    (msgpack.packb([1, 2, 3]), "must be a map"),
-    (msgpack.packb({"a": {"__nd__": True, "dtype": "<f8", "shape": [3], "data": b"\0" * 7}}),
-     "does not match"),
-    (msgpack.packb({"a": {"__nd__": True, "dtype": "|O", "shape": [1], "data": b"\0" * 8}}),
-     "not allowed"),
-    (b"\x80" + b"\0" * 20, "not msgpack"),
-])
+@pytest.mark.parametrize(
+    "payload, reason",
+    [
+        (b"\xc1\xc1garbage", "not msgpack"),
+        (msgpack.packb([1, 2, 3]), "must be a map"),
+        (
+            msgpack.packb({"a": {"__nd__": True, "dtype": "<f8", "shape": [3], "data": b"\0" * 7}}),
+            "does not match",
+        ),
+        (
+            msgpack.packb({"a": {"__nd__": True, "dtype": "|O", "shape": [1], "data": b"\0" * 8}}),
+            "not allowed",
+        ),
+        (b"\x80" + b"\0" * 20, "not msgpack"),
+    ],
+)
 def test_garbage_is_refused_with_a_reason(payload, reason):
     with pytest.raises(codec.CodecError, match=reason):
         codec.decode(payload)

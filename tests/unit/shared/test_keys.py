@@ -10,11 +10,24 @@ IDS = ["glove-1", "a/b", "we*ird?$#id", "ünï", "x y", "hand.2"]
 
 def every_key(keys: Keys, ident: str) -> list[str]:
     return [
-        keys.antigen(ident, 3), keys.antigens(), keys.glove_demo(ident), keys.glove_demos(),
-        keys.hand_cmd(ident), keys.hand_state(ident), keys.hand_trial(ident),
-        keys.hand_scene(ident), keys.antibodies(ident), keys.repertoire(ident),
-        keys.recall(ident), keys.outcome(ident), keys.memory("classes"), keys.memory("**"),
-        keys.alive(ident, ident), keys.alive_all(), keys.alive_all(ident), keys.errors(ident),
+        keys.antigen(ident, 3),
+        keys.antigens(),
+        keys.glove_demo(ident),
+        keys.glove_demos(),
+        keys.hand_cmd(ident),
+        keys.hand_state(ident),
+        keys.hand_trial(ident),
+        keys.hand_scene(ident),
+        keys.antibodies(ident),
+        keys.repertoire(ident),
+        keys.recall(ident),
+        keys.outcome(ident),
+        keys.memory("classes"),
+        keys.memory("**"),
+        keys.alive(ident, ident),
+        keys.alive_all(),
+        keys.alive_all(ident),
+        keys.errors(ident),
         keys.errors_all(),
     ]
 

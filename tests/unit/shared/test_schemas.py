@@ -8,34 +8,51 @@ from shared.schemas import MessageError
 
 
 def antigen(**over):
-    msg = dict(schema="antigen", v=1, antigen_id="g-1", glove="g", seq=0, t=1.0,
-               posture=np.array([[40.0, 2.0]] * 5), object="cube:0.05")
+    msg = dict(
+        schema="antigen",
+        v=1,
+        antigen_id="g-1",
+        glove="g",
+        seq=0,
+        t=1.0,
+        posture=np.array([[40.0, 2.0]] * 5),
+        object="cube:0.05",
+    )
     msg.update(over)
     return msg
 
 
 def test_a_valid_message_passes_and_round_trips():
-    back = schemas.parse(codec.encode(schemas.make("antigen", **{
-        k: v for k, v in antigen().items() if k not in ("schema", "v")})), "antigen")
+    back = schemas.parse(
+        codec.encode(
+            schemas.make(
+                "antigen", **{k: v for k, v in antigen().items() if k not in ("schema", "v")}
+            )
+        ),
+        "antigen",
+    )
     np.testing.assert_array_equal(back["posture"], antigen()["posture"])
 
 
-@pytest.mark.parametrize("over, field, why", [
-    ({"posture": np.full((5, 2), np.nan)}, "antigen.posture", "NaN"),
-    ({"posture": np.zeros((4, 2))}, "antigen.posture", "shape"),
-    ({"posture": np.zeros(10)}, "antigen.posture", "shape"),
-    ({"posture": [[0, 0]] * 5}, "antigen.posture", "expected an array"),
-    ({"posture": np.array([[400.0, 1.0]] * 5)}, "antigen.posture", "above"),
-    ({"posture": np.array([[40.0, -1.0]] * 5)}, "antigen.posture", "below"),
-    ({"posture": np.zeros((5, 2), dtype=bool)}, "antigen.posture", "dtype"),
-    ({"seq": -1}, "antigen.seq", "below"),
-    ({"seq": "3"}, "antigen.seq", "integer"),
-    ({"t": float("inf")}, "antigen.t", "finite"),
-    ({"antigen_id": ""}, "antigen.antigen_id", "empty"),
-    ({"antigen_id": 5}, "antigen.antigen_id", "text"),
-    ({"object": "blob:1"}, "antigen.object", "unknown shape"),
-    ({"glove": "x" * 1000}, "antigen.glove", "longer"),
-])
+@pytest.mark.parametrize(
+    "over, field, why",
+    [
+        ({"posture": np.full((5, 2), np.nan)}, "antigen.posture", "NaN"),
+        ({"posture": np.zeros((4, 2))}, "antigen.posture", "shape"),
+        ({"posture": np.zeros(10)}, "antigen.posture", "shape"),
+        ({"posture": [[0, 0]] * 5}, "antigen.posture", "expected an array"),
+        ({"posture": np.array([[400.0, 1.0]] * 5)}, "antigen.posture", "above"),
+        ({"posture": np.array([[40.0, -1.0]] * 5)}, "antigen.posture", "below"),
+        ({"posture": np.zeros((5, 2), dtype=bool)}, "antigen.posture", "dtype"),
+        ({"seq": -1}, "antigen.seq", "below"),
+        ({"seq": "3"}, "antigen.seq", "integer"),
+        ({"t": float("inf")}, "antigen.t", "finite"),
+        ({"antigen_id": ""}, "antigen.antigen_id", "empty"),
+        ({"antigen_id": 5}, "antigen.antigen_id", "text"),
+        ({"object": "blob:1"}, "antigen.object", "unknown shape"),
+        ({"glove": "x" * 1000}, "antigen.glove", "longer"),
+    ],
+)
 def test_each_fault_names_the_field(over, field, why):
     with pytest.raises(MessageError, match=f"{field}.*{why}"):
         schemas.validate(antigen(**over), "antigen")
@@ -65,9 +82,19 @@ def test_garbage_and_oversize_payloads():
 def test_batches_have_a_row_limit():
     batch = np.zeros((schemas.MAX_BATCH + 1, 5, 2))
     with pytest.raises(MessageError, match="exceed the limit"):
-        schemas.validate(dict(schema="antibodies", v=1, antigen_id="a", class_id="c",
-                              antigen=np.zeros((5, 2)), antibodies=batch, t_antigen=0.0,
-                              seed=0), "antibodies")
+        schemas.validate(
+            dict(
+                schema="antibodies",
+                v=1,
+                antigen_id="a",
+                class_id="c",
+                antigen=np.zeros((5, 2)),
+                antibodies=batch,
+                t_antigen=0.0,
+                seed=0,
+            ),
+            "antibodies",
+        )
 
 
 def test_make_refuses_to_build_a_bad_message():
@@ -80,4 +107,5 @@ def test_every_schema_requires_its_fields(name):
     required = [f for f, spec in schemas.SCHEMAS[name].items() if spec.required]
     with pytest.raises(MessageError, match="missing"):
         schemas.validate({"schema": name, "v": 1}, name) if required else (_ for _ in ()).throw(
-            MessageError("missing"))
+            MessageError("missing")
+        )
