@@ -171,7 +171,7 @@ def run_case(obj: str, which: str, seeds: int, seed: int = 0) -> list[dict]:
         )
         hand = SimHand(sim)
         outcomes = [
-            grasp(policy, hand, obj, goal, EXEC_BASE_SEED + s, JITTER_M)[0] for s in range(seeds)
+            grasp(policy, hand, obj, EXEC_BASE_SEED + s, JITTER_M)[0] for s in range(seeds)
         ]
         rows.append(
             base

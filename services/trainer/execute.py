@@ -143,13 +143,11 @@ class SimHand:
         return {"flex_deg": np.asarray(r.flex_deg, float), "fsr_n": np.asarray(r.fsr_n, float)}
 
 
-def grasp(
-    policy: GraspPolicy, hand, obj: str, goal: np.ndarray, seed: int, jitter_m: float
-) -> tuple[dict, Execution]:
-    """Place, drive to the goal closed-loop, hold with the goal's force limits, lift, open."""
+def grasp(policy: GraspPolicy, hand, obj: str, seed: int, jitter_m: float) -> tuple[dict, Execution]:
+    """Place, drive to the goal closed-loop, hold with the target forces as limits, lift, open."""
     hand.scene("place", object=obj, seed=seed, jitter_m=jitter_m)
     run = execute(policy, hand)
-    hand.command(run.final_cmd, np.asarray(goal)[:, 1])
+    hand.command(run.final_cmd, np.asarray(policy.target)[:, 1])
     lifted = hand.scene("lift")
     peak = np.maximum(run.peak_force_n, lifted.get("peak_force_n", 0.0))
     trial = {

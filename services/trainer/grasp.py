@@ -3,32 +3,34 @@
 Chapter section 3 (Figure 3): the hand's sensors define the state, the actions move its
 actuators, and the reward is the similarity between the desired (goal) and the present
 readings. Appendix lines 25-38 train SARSA (Eq. 2) on it from random start states (line 27);
-`algorithm="qlearning"` swaps in Eq. 1 for comparison.
+`algorithm="qlearning"` swaps in Eq. 1 for comparison. docs/sarsa.md has the reasoning and
+the measured figures.
 
-Design (docs/sarsa.md has the reasoning and measured figures):
-
-* Factorised table. Each finger has its own small table; its state is that finger's
-  (flex bin, force bin), both binned relative to the finger's goal, and its actions are servo
-  moves {open big, open fine, hold, close fine, close big}. With the default bins that is
-  8 flex x 7 force = 56 states x 5 actions per finger, Q of shape (5, 56, 5) = 1400 values,
-  against 56**5 states for a joint table. The fingers of the simulated and the modelled hand
-  do not interact, so nothing is lost by factorising.
-* The trainer does not run on the pybullet hand: `fit_hand_model` fits per finger a contact
-  angle c and a series-elastic stiffness k (force = k * max(0, cmd - c)) to the grasp trials
-  the evaluator already ran, and SARSA trains on that model with the contact angle and the
-  stiffness jittered every episode, so the table copes with a real hand that differs.
-* A contact finger's goal is its fingertip force (past contact the flex stays at the
-  object's contact angle whatever is commanded); a free finger's goal is its flex angle.
-* A shield in `GraspPolicy.act` caps every closing move so that, under the fitted model with
-  the stiffness inflated by a margin, one step cannot push the fingertip force past
-  `safe_fraction` of the damage threshold (shared.ranges.DAMAGE_FORCE_N).
+* Factorised table. Each finger has its own table; its state is (flex bin, force bin,
+  touched-since-reset), flex binned around the finger's goal flex (or, once it has touched,
+  around the angle where it touched), force binned around its goal force, and its actions
+  are six servo moves (open/close by a big, a mid and a fine step). Default bins: 10 flex x
+  10 force x 2 = 200 states x 6 actions per finger, Q of shape (5, 200, 6) = 6000 values;
+  a joint table would need 200**5 states. Fingers are coupled only through the object,
+  which the per-finger goal forces already encode.
+* `fit_hand_model` fits per finger a contact angle c, a series-elastic stiffness k
+  (force = k * max(0, cmd - c)) and a compliance to the grasp trials the evaluator already
+  ran; SARSA trains on that model in a fraction of a second, with c and k jittered every
+  episode so the table copes with a real hand that differs from the fit.
+* A contact finger's goal is its fingertip force (past contact the flex is set by the
+  object); a free finger's goal is its flex angle, kept short of the contact angle.
+* A shield caps every closing move so that, under the fitted model with the stiffness
+  inflated by a margin, one step cannot push the fingertip force past `safe_fraction` of
+  the damage threshold (shared.ranges.DAMAGE_FORCE_N). It is on while the policy acts and,
+  by default, during training too (safe exploration).
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -46,6 +48,9 @@ DEFAULT_CONTACT_DEG = ANGLE_MAX_DEG  # no contact seen: assume the finger closes
 DEFAULT_STIFFNESS_N_PER_DEG = np.array([0.17, 0.045, 0.045, 0.045, 0.045])
 DEFAULT_COMPLIANCE = 0.3
 ACTION_NAMES = ("open_big", "open_mid", "open_fine", "close_fine", "close_mid", "close_big")
+_N_DIR = 3  # moves per direction
+_LEVEL = np.array([2, 1, 0, 0, 1, 2])  # size of each move: fine 0, mid 1, big 2
+_MAX_LEVEL = 2
 
 TaskReward = Callable[[np.ndarray], np.ndarray]
 
@@ -80,7 +85,7 @@ class FingerModel:
     """
 
     contact_deg: float = DEFAULT_CONTACT_DEG
-    stiffness_n_per_deg: float = DEFAULT_STIFFNESS_N_PER_DEG
+    stiffness_n_per_deg: float = float(DEFAULT_STIFFNESS_N_PER_DEG[1])
     compliance: float = DEFAULT_COMPLIANCE
 
     def predict(self, cmd_deg: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -112,6 +117,7 @@ class HandModel:
         self.flex_noise_deg = float(flex_noise_deg)
         self.force_noise_n = float(force_noise_n)
         self.n_trials = int(n_trials)
+        self.fit_rms = (0.0, 0.0)  # (flex deg, force N) residual of fit_hand_model
         self.rng = np.random.default_rng(seed)
 
     @property
@@ -148,7 +154,7 @@ class HandModel:
         return {"contact_deg": self.contact_deg.copy(), "stiffness_n_per_deg":
                 self.stiffness.copy(), "compliance": self.compliance.copy(),
                 "flex_noise_deg": self.flex_noise_deg, "force_noise_n": self.force_noise_n,
-                "n_trials": self.n_trials}
+                "n_trials": self.n_trials, "fit_rms": [float(x) for x in self.fit_rms]}
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], seed: int = 0) -> HandModel:
@@ -170,23 +176,31 @@ def _vec5(x, name: str) -> np.ndarray:
 def fit_hand_model(trials: list[dict[str, Any]], touch_force_n: float = 0.3,
                    default_stiffness: np.ndarray | float = DEFAULT_STIFFNESS_N_PER_DEG,
                    default_compliance: float = DEFAULT_COMPLIANCE,
-                   min_noise: tuple[float, float] = (0.5, 0.05), seed: int = 0) -> HandModel:
+                   noise: tuple[float, float] = (0.5, 0.05), seed: int = 0) -> HandModel:
     """Fit per finger the contact angle c, stiffness k and compliance from grasp trials.
 
     Each trial is {"posture": (5, 2) commanded angles and force limits (NaN = none),
-    "flex_deg": (5,), "fsr_n": (5,)}; malformed or non-finite trials are skipped. The hand's
-    servo stops advancing once the FSR reaches the posture's force limit, so a finger that
-    read at least 90 % of its limit is censored: its command says nothing about k. Per finger:
-    * two or more uncensored contact trials (force >= touch_force_n) with commands >= 2 deg
-      apart: least-squares hinge fit force = k * max(0, cmd - c) over the uncensored trials
-      (grid over c, k in closed form), and compliance from the flex rise past c;
-    * otherwise, with contact: k from the one uncensored contact trial if any (else the
-      default), and c from the flex reading, which past contact is c + compliance * force / k;
+    "flex_deg": (5,), "fsr_n": (5,)}; malformed or non-finite trials are skipped. Past contact
+    the model reads flex = c + compliance * (cmd - c) and force = k * (cmd - c). Trials on a
+    loose object are noisy (it shifts as the other fingers push) and evaluator trials span a
+    narrow range of commands, where a least-squares hinge on force alone trades c against k
+    freely; so the fit is robust and uses both sensors, per finger:
+    * the hand's servo stops advancing once the FSR reaches the posture's force limit, so a
+      finger that read >= 90 % of its limit is censored (its command says nothing about k);
+    * compliance: Theil-Sen slope of flex against command over uncensored contact trials
+      (force >= touch_force_n), shrunk toward the default by its standard error (prior sd
+      0.1), since a narrow spread of commands pins the slope down poorly;
+    * c: median of (flex - compliance * cmd) / (1 - compliance) over uncensored contact
+      trials (of flex - compliance * force / k over censored ones), kept below every contact
+      command and above every free (no-force, unblocked) one;
+    * k: median force / (cmd - c) over uncensored contact trials at least 2 deg past c
+      (the hinge force = k * max(0, cmd - c) through the data), else the default;
     * no contact but the finger stopped short of its command (flex < cmd - 3 deg): c = that
       flex (the object blocks a phalanx without a fingertip reading);
     * nothing: c = 90 (closes freely in range) and the defaults.
-    The residual spread sets the model's noise (at least `min_noise`). Few or no trials give
-    the defaults, never an error.
+    The model's step noise is `noise` (flex deg, force N): trial-to-trial scatter is placement
+    and object motion, which the trainer covers by jittering c and k, not sensor noise. The
+    residual RMS of the fit is kept in `fit_rms`. Few or no trials give the defaults.
     """
     c = np.full(N_FINGERS, DEFAULT_CONTACT_DEG)
     k = _vec5(default_stiffness, "default_stiffness")
@@ -196,37 +210,55 @@ def fit_hand_model(trials: list[dict[str, Any]], touch_force_n: float = 0.3,
         cmd, limit, flex, force = (np.array([r[j] for r in rows]) for j in range(4))
     else:
         cmd = limit = flex = force = np.zeros((0, N_FINGERS))
-    flex_res, force_res = [], []
+    res_flex, res_force = [], []
     for i in range(N_FINGERS):
         ci, fi, xi, li = cmd[:, i], force[:, i], flex[:, i], limit[:, i]
         touch = fi >= touch_force_n
         free = ~(np.isfinite(li) & (fi >= 0.9 * li - 0.05))
         fit = touch & free
-        if fit.sum() >= 2 and np.ptp(ci[fit]) >= 2.0:
-            c[i], k[i] = _hinge_fit(ci[free], fi[free])
-            past = ci[fit] - c[i]
-            if np.ptp(past) > 1.0:
-                comp[i] = float(np.clip(np.polyfit(past, xi[fit] - c[i], 1)[0], 0.0, 0.6))
-        elif touch.any():
-            if fit.any():
-                j = np.flatnonzero(fit)[0]
-                gap = ci[j] - xi[j]  # = (1 - comp) * (cmd - c) past contact
-                if gap > 0.5:
-                    k[i] = fi[j] * (1.0 - comp[i]) / gap
-            c[i] = float(np.median(xi[touch] - comp[i] * fi[touch] / k[i]))
-        else:
-            blocked = xi < ci - 3.0
+        if not touch.any():
+            blocked = free & (xi < ci - 3.0)
             if blocked.any():
                 c[i] = float(np.median(xi[blocked]))
             continue
-        c[i] = float(np.clip(c[i], ANGLE_MIN_DEG, ANGLE_MAX_DEG - 1.0))
-        pf, pfor = _hinge(ci[free], c[i], k[i], comp[i])
-        flex_res.append(xi[free] - pf)
-        force_res.append(fi[free] - pfor)
-    k = np.clip(k, 0.01, 5.0)
-    flex_noise = max(min_noise[0], _rms(flex_res))
-    force_noise = max(min_noise[1], _rms(force_res))
-    return HandModel(c, k, comp, min(flex_noise, 3.0), min(force_noise, 0.5), seed, len(rows))
+        if fit.sum() >= 3 and np.ptp(ci[fit]) >= 2.0:
+            comp[i] = _shrunk_slope(ci[fit], xi[fit], comp[i], prior_sd=0.1)
+        m = comp[i]
+        if fit.any():
+            c[i] = float(np.median((xi[fit] - m * ci[fit]) / (1.0 - m)))
+        else:
+            c[i] = float(np.median(xi[touch] - m * fi[touch] / k[i]))
+        # Contact lies below every command that met force and above every free closure; a
+        # finger that slid past the object can contradict the rest, and then loses the vote.
+        hi = ci[fit].min() - 0.5 if fit.any() else ANGLE_MAX_DEG - 1.0
+        lo = ci[free & ~touch & (xi >= ci - 3.0)]
+        lo = lo[lo < hi]
+        c[i] = float(np.clip(c[i], lo.max() if lo.size else ANGLE_MIN_DEG, hi))
+        past = ci[fit] - c[i]
+        if (past >= 2.0).any():
+            k[i] = float(np.median(fi[fit][past >= 2.0] / past[past >= 2.0]))
+        pf, pfor = _hinge(ci[fit], c[i], k[i], m)
+        res_flex.append(xi[fit] - pf)
+        res_force.append(fi[fit] - pfor)
+    model = HandModel(c, np.clip(k, 0.01, 5.0), comp, noise[0], noise[1], seed, len(rows))
+    model.fit_rms = (_rms(res_flex), _rms(res_force))
+    return model
+
+
+def _shrunk_slope(x: np.ndarray, y: np.ndarray, prior: float, prior_sd: float) -> float:
+    """Theil-Sen slope of y on x (median of pairwise slopes, robust to a slipped finger),
+    pulled toward `prior` by precision weighting with its standard error; within [0, 0.6]."""
+    dx = x[None, :] - x[:, None]
+    dy = y[None, :] - y[:, None]
+    ok = np.triu(np.abs(dx) > 1e-9, 1)
+    if not ok.any():
+        return prior
+    slope = float(np.median(dy[ok] / dx[ok]))
+    res = y - np.median(y - slope * x) - slope * x
+    sxx = float(np.sum((x - x.mean()) ** 2))
+    se2 = float(np.sum(res * res)) / max(len(x) - 2, 1) / max(sxx, 1e-9)
+    w = prior_sd**2 / (prior_sd**2 + se2)
+    return float(np.clip(prior + w * (slope - prior), 0.0, 0.6))
 
 
 def _trial_row(t: dict[str, Any]):
@@ -254,18 +286,6 @@ def _rms(parts: list[np.ndarray]) -> float:
     return float(np.sqrt(np.mean(r * r))) if r.size else 0.0
 
 
-def _hinge_fit(cmd: np.ndarray, force: np.ndarray) -> tuple[float, float]:
-    """Least squares force = k * max(0, cmd - c): grid over c (0.1 deg), k closed form."""
-    grid = np.arange(ANGLE_MIN_DEG, cmd.max(), 0.1)
-    h = np.maximum(0.0, cmd[None, :] - grid[:, None])
-    hh = (h * h).sum(1)
-    kk = np.where(hh > 0, (h * force[None, :]).sum(1) / np.maximum(hh, 1e-12), 0.0)
-    kk = np.maximum(kk, 1e-6)
-    sse = ((force[None, :] - kk[:, None] * h) ** 2).sum(1)
-    j = int(np.argmin(sse))
-    return float(grid[j]), float(kk[j])
-
-
 # ---------------------------------------------------------------------------------------
 # Configuration, goal and discretisation
 # ---------------------------------------------------------------------------------------
@@ -277,12 +297,17 @@ class GraspConfig:
 
     Goal tolerance: a contact finger is at its goal when it touches (force >= touch_force_n)
     and |force - goal force| <= tol_force_n; a free finger when it does not touch and
-    |flex - goal angle| <= tol_angle_deg. Flex bins are edges relative to the finger's goal
-    angle (degrees); force bins are fixed in meaning: free, far below, below, in band, above,
-    far above the goal force, and near damage (>= safe_fraction * D).
+    |flex - goal angle| <= tol_angle_deg. State bins per finger: flex at `flex_edges_deg`
+    around the goal flex (around the first-touch angle once a force-goal finger has touched);
+    force: free (< touch_force_n), then at `force_edges_n` around the goal force (a free
+    finger's goal uses 1, 2, 3.5 N instead), and near damage (>= safe_fraction * D); and
+    whether the finger has touched since reset. Moves: +-big_step_deg, +-mid (the step that
+    adds mid_force_n, at most mid_force_fraction of the goal force, on the model), +-fine
+    (adds fine_force_n, within fine_step_bounds_deg; the upper bound for angle goals).
     Reward per finger and step: w_sim * (similarity - 1) + w_task * (task - task at goal)
-    - step_cost, + goal_bonus on reaching the goal, - damage_penalty (and episode end) when
-    the force reaches the damage threshold; similarity = exp(-(ea/sigma_a)^2/2 - (ef/sigma_f)^2/2).
+    - step_cost, + goal_bonus on reaching the goal (episode end), - damage_penalty (episode
+    end) when the force reaches the damage threshold, with
+    similarity = exp(-((flex - goal flex)/sigma_a)^2/2 - ((force - goal force)/sigma_f)^2/2).
     """
 
     tol_angle_deg: float = 3.0
@@ -291,6 +316,7 @@ class GraspConfig:
     flex_edges_deg: tuple[float, ...] = (-30.0, -16.0, -8.0, -4.0, -1.5, 1.5, 4.0, 8.0, 16.0)
     force_edges_n: tuple[float, ...] = (-4.0, -2.0, -1.0, -0.5, 0.5, 1.0, 2.0)
     big_step_deg: float = 8.0
+    mid_force_n: float = 1.2
     mid_force_fraction: float = 0.5
     fine_force_n: float = 0.4
     fine_step_bounds_deg: tuple[float, float] = (0.25, 2.0)
@@ -309,13 +335,15 @@ class GraspConfig:
     stiffness_jitter: float = 0.35
     parallel: int = 16
     exec_max_steps: int = 100
+    damp_cycles: bool = True
     td: TDConfig = field(default_factory=lambda: TDConfig(
-        mu=0.2, gamma=0.95, epsilon=0.2, epsilon_decay=0.99923, epsilon_min=0.02,
-        episodes=3000, max_steps=60))
+        mu=0.3, mu_decay=0.9997, mu_min=0.05, gamma=0.95, epsilon=0.2,
+        epsilon_decay=0.99962, epsilon_min=0.02, episodes=6000, max_steps=60))
 
     def __post_init__(self) -> None:
         positive = ("tol_angle_deg", "tol_force_n", "touch_force_n", "big_step_deg",
-                    "mid_force_fraction", "fine_force_n", "sigma_angle_deg", "sigma_force_n")
+                    "mid_force_n", "mid_force_fraction", "fine_force_n", "sigma_angle_deg",
+                    "sigma_force_n")
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ValueError(f"GraspConfig.{name} must be > 0")
@@ -385,6 +413,7 @@ class GoalSpec:
     shield_k: np.ndarray  # (5,) N/deg assumed by the shield
     safe_n: np.ndarray  # (5,) force the shield keeps below
     contact_deg: np.ndarray  # (5,) the model's contact angles the flex bins assume
+    flex_per_n: np.ndarray  # (5,) model flex creep past contact per newton (compliance / k)
 
 
 def make_goal_spec(goal: np.ndarray, model: HandModel, cfg: GraspConfig) -> GoalSpec:
@@ -401,10 +430,11 @@ def make_goal_spec(goal: np.ndarray, model: HandModel, cfg: GraspConfig) -> Goal
     c, k, comp = model.contact_deg, model.stiffness, model.compliance
     safe = cfg.safe_fraction * DAMAGE_FORCE_N
     f_goal = np.clip(g[:, 1], 0.0, np.maximum(safe - 1.0, cfg.touch_force_n))
-    # What the servo range can produce even on the softest, latest-touching hand trained on.
-    k_lo = k * (1.0 - cfg.stiffness_jitter)
-    c_hi = c + cfg.contact_jitter_deg
-    f_goal = np.minimum(f_goal, k_lo * np.maximum(0.0, ANGLE_MAX_DEG - c_hi) - cfg.tol_force_n)
+    # What the servo range can produce on most of the hands trained on (the model softened
+    # and its contact delayed by half the training jitter); a softer hand may stop short.
+    k_q = k * (1.0 - 0.5 * cfg.stiffness_jitter)
+    c_q = c + 0.5 * cfg.contact_jitter_deg
+    f_goal = np.minimum(f_goal, k_q * np.maximum(0.0, ANGLE_MAX_DEG - c_q) - cfg.tol_force_n)
     contact = (f_goal >= cfg.touch_force_n) & (c < ANGLE_MAX_DEG)
     flex_contact = c + comp * f_goal / k
     flex_free = np.clip(np.minimum(g[:, 0], c - cfg.free_margin_deg), ANGLE_MIN_DEG,
@@ -426,22 +456,24 @@ def make_goal_spec(goal: np.ndarray, model: HandModel, cfg: GraspConfig) -> Goal
     lo, hi = cfg.fine_step_bounds_deg
     fine = np.where(contact, np.clip(cfg.fine_force_n / k, lo, hi), hi)
     big = np.full(N_FINGERS, cfg.big_step_deg)
-    mid = np.clip(cfg.mid_force_fraction * target[:, 1] / k, fine, big)
+    mid_n = np.minimum(cfg.mid_force_n, cfg.mid_force_fraction * target[:, 1])
+    mid = np.clip(mid_n / k, fine, big)
     deltas = np.stack([-big, -mid, -fine, fine, mid, big], axis=1)
     shield_k = k * (1.0 + cfg.shield_stiffness_margin)
     return GoalSpec(g.copy(), target, contact, flex_edges, force_edges, deltas, shield_k, safe,
-                    c.copy())
+                    c.copy(), comp / k)
 
 
-def _remember(touched, shift, flex, force, contact, contact_deg, touch_n):
+def _remember(touched, shift, flex, force, contact, contact_deg, flex_per_n, touch_n):
     """Update the per-finger memory: touched since reset, and where it first touched.
 
     For a force goal the flex bins are then read relative to the observed contact angle
-    (shift = first-touch flex - model contact angle), so a finger that backed off knows how
+    (shift = contact angle seen at first touch - model contact angle; the angle seen is the
+    flex less the model's creep for the force read), so a finger that backed off knows how
     far the object is instead of trusting the model's contact angle.
     """
     new = ~touched & (force >= touch_n)
-    shift = np.where(new & contact, flex - contact_deg, shift)
+    shift = np.where(new & contact, flex - flex_per_n * force - contact_deg, shift)
     return touched | new, shift
 
 
@@ -502,9 +534,29 @@ class GraspPolicy:
         self.reset()
 
     def reset(self) -> None:
-        """Forget which fingers have touched and where; call before each new grasp."""
+        """Forget the grasp so far (touches, visited states); call before each new grasp."""
         self._touched = np.zeros(N_FINGERS, dtype=bool)
         self._shift = np.zeros(N_FINGERS)
+        self._visited = np.zeros((N_FINGERS, self.config.n_states), dtype=bool)
+        self._last_state = np.full(N_FINGERS, -1)
+        self._ceiling = np.full(N_FINGERS, _MAX_LEVEL)
+
+    def _damp(self, states: np.ndarray, a: np.ndarray) -> np.ndarray:
+        """Cycle damping: a finger that re-enters a state it left earlier in this grasp moves
+        by one size smaller from then on (big -> mid -> fine), same direction.
+
+        The table is a memoryless policy trained on a family of hands; on one particular hand
+        the move it picks can overshoot and come back (close big, open big, ...). A fine move
+        cannot jump the force band (fine_force_n is below its width), so damping ends cycles.
+        """
+        f = np.arange(N_FINGERS)
+        entered = states != self._last_state
+        again = entered & self._visited[f, states]
+        self._ceiling = np.where(again, np.maximum(self._ceiling - 1, 0), self._ceiling)
+        self._visited[f, states] = True
+        self._last_state = states
+        level = np.minimum(_LEVEL[a], self._ceiling)
+        return np.where(a < _N_DIR, _N_DIR - 1 - level, _N_DIR + level)
 
     @property
     def goal(self) -> np.ndarray:
@@ -519,7 +571,7 @@ class GraspPolicy:
         s = self.spec
         flex, force = _as5(flex_deg), _as5(fsr_n)
         touched, shift = _remember(self._touched, self._shift, flex, force, s.contact,
-                                   s.contact_deg, self.config.touch_force_n)
+                                   s.contact_deg, s.flex_per_n, self.config.touch_force_n)
         return _discretise(flex, force, touched, shift, s.flex_edges, s.force_edges)
 
     def reached(self, flex_deg: np.ndarray, fsr_n: np.ndarray) -> np.ndarray:
@@ -537,11 +589,13 @@ class GraspPolicy:
         flex, force, cmd = _as5(flex_deg), _as5(fsr_n), _as5(current_cmd)
         s = self.spec
         self._touched, self._shift = _remember(self._touched, self._shift, flex, force,
-                                               s.contact, s.contact_deg,
+                                               s.contact, s.contact_deg, s.flex_per_n,
                                                self.config.touch_force_n)
         states = _discretise(flex, force, self._touched, self._shift, s.flex_edges,
                              s.force_edges)
         a = np.argmax(self.q[np.arange(N_FINGERS), states], axis=1)
+        if self.config.damp_cycles:
+            a = self._damp(states, a)
         delta = s.deltas[np.arange(N_FINGERS), a]
         at_goal = _reached(flex, force, s.target, s.contact, self.config)
         delta = np.where(at_goal, 0.0, delta)
@@ -559,6 +613,7 @@ class GraspPolicy:
             "q": self.q, "goal": s.goal, "target": s.target, "contact": s.contact,
             "flex_edges": s.flex_edges, "force_edges": s.force_edges, "deltas": s.deltas,
             "shield_k": s.shield_k, "safe_n": s.safe_n, "contact_deg": s.contact_deg,
+            "flex_per_n": s.flex_per_n,
             "shield": self.shield,
             "action_names": list(ACTION_NAMES), "config": self.config.to_dict(),
         }
@@ -573,19 +628,20 @@ class GraspPolicy:
         cfg = GraspConfig.from_dict(d["config"])
         arr = {k: np.asarray(d[k], dtype=np.float64) for k in
                ("goal", "target", "flex_edges", "force_edges", "deltas", "shield_k", "safe_n",
-                "contact_deg")}
+                "contact_deg", "flex_per_n")}
         shapes = {"goal": (N_FINGERS, 2), "target": (N_FINGERS, 2),
                   "flex_edges": (N_FINGERS, cfg.n_flex_bins - 1),
                   "force_edges": (N_FINGERS, cfg.n_force_bins - 1),
                   "deltas": (N_FINGERS, cfg.n_actions), "shield_k": (N_FINGERS,),
-                  "safe_n": (N_FINGERS,), "contact_deg": (N_FINGERS,)}
+                  "safe_n": (N_FINGERS,), "contact_deg": (N_FINGERS,),
+                  "flex_per_n": (N_FINGERS,)}
         for k, shape in shapes.items():
             if arr[k].shape != shape or not np.all(np.isfinite(arr[k])):
                 raise ValueError(f"{k} must be finite with shape {shape}")
         contact = np.asarray(d["contact"], dtype=bool).reshape(N_FINGERS)
         spec = GoalSpec(arr["goal"], arr["target"], contact, arr["flex_edges"],
                         arr["force_edges"], arr["deltas"], arr["shield_k"], arr["safe_n"],
-                        arr["contact_deg"])
+                        arr["contact_deg"], arr["flex_per_n"])
         model = d.get("model")
         return cls(np.asarray(d["q"], dtype=np.float32), spec, cfg, str(d["algorithm"]),
                    dict(model) if model is not None else None, bool(d.get("shield", True)))
@@ -616,7 +672,9 @@ def train_grasp_policy(goal: np.ndarray, model: HandModel, config: GraspConfig |
     posture with that finger's row replaced by its reading.
     """
     cfg = config if config is not None else GraspConfig()
-    td = cfg.td if seed is None else replace(cfg.td, seed=int(seed))
+    if seed is not None:
+        cfg = replace(cfg, td=replace(cfg.td, seed=int(seed)))  # the message records it
+    td = cfg.td
     task = task_reward if task_reward is not None else default_task_reward
     rng = np.random.default_rng(td.seed)
     spec = make_goal_spec(goal, model, cfg)
@@ -662,7 +720,9 @@ def train_grasp_policy(goal: np.ndarray, model: HandModel, config: GraspConfig |
     shift = np.zeros(lanes)
     reset(rows)
     flex, force = sense(cmd)
-    touched, shift = _remember(touched, shift, flex, force, contact, c_nom, cfg.touch_force_n)
+    fpn = spec.flex_per_n[finger]
+    touched, shift = _remember(touched, shift, flex, force, contact, c_nom, fpn,
+                               cfg.touch_force_n)
     s = finger * n_s + _discretise(flex, force, touched, shift, fe, te)
     ep_done = np.zeros(N_FINGERS, dtype=np.int64)
     a = agent.act_batch(s, td.epsilon_at(ep_done[finger]))
@@ -680,7 +740,7 @@ def train_grasp_policy(goal: np.ndarray, model: HandModel, config: GraspConfig |
                             cfg.touch_force_n)
         cmd = np.clip(cmd + delta, ANGLE_MIN_DEG, ANGLE_MAX_DEG)
         flex, force = sense(cmd)
-        touched, shift = _remember(touched, shift, flex, force, contact, c_nom,
+        touched, shift = _remember(touched, shift, flex, force, contact, c_nom, fpn,
                                    cfg.touch_force_n)
         damaged = force >= damage
         at_goal = _reached(flex, force, target, contact, cfg) & ~damaged
@@ -698,6 +758,7 @@ def train_grasp_policy(goal: np.ndarray, model: HandModel, config: GraspConfig |
         terminal = damaged | at_goal
         ended = terminal | (steps >= td.max_steps)
         a2 = agent.act_batch(s2, td.epsilon_at(ep_done[finger]))
+        agent.mu = td.mu_at(ep_done.mean())
         agent.update_batch(s, a, r, s2, a2, terminal)
         if ended.any():
             idx = np.flatnonzero(ended)
@@ -710,7 +771,8 @@ def train_grasp_policy(goal: np.ndarray, model: HandModel, config: GraspConfig |
             fl, fo = sense(cmd[idx], idx)
             flex[idx], force[idx] = fl, fo
             touched[idx] = fo >= cfg.touch_force_n
-            shift[idx] = np.where(touched[idx] & contact[idx], fl - c_nom[idx], 0.0)
+            shift[idx] = np.where(touched[idx] & contact[idx],
+                                  fl - fpn[idx] * fo - c_nom[idx], 0.0)
             s2[idx] = finger[idx] * n_s + _discretise(fl, fo, touched[idx], shift[idx],
                                                       fe[idx], te[idx])
             a2[idx] = agent.act_batch(s2[idx], td.epsilon_at(ep_done[finger[idx]]))
@@ -732,7 +794,7 @@ def train_grasp_policy(goal: np.ndarray, model: HandModel, config: GraspConfig |
         "table_entries": int(q.size),
     }
     log = TrainingLog(agent.name, returns, ep_steps, agent.updates - start_updates,
-                      int(len(goal_hit)), wall, counters, extra, agent)
+                      len(goal_hit), wall, counters, extra, agent)
     return policy, log
 
 

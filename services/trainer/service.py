@@ -69,11 +69,9 @@ def build(args: argparse.Namespace, svc: Service):
             links[hand] = HandLink(svc.session, keys, hand, svc.instance)
         return links[hand]
 
-    def grasp(
-        policy: GraspPolicy, obj: str, antigen_id: str, goal: np.ndarray
-    ) -> tuple[dict, dict]:
+    def grasp(policy: GraspPolicy, obj: str, antigen_id: str) -> tuple[dict, dict]:
         seed = zlib.crc32(antigen_id.encode()) % (2**31)
-        trial, run = run_grasp(policy, link(), obj, goal, seed, args.jitter)
+        trial, run = run_grasp(policy, link(), obj, seed, args.jitter)
         return trial, run.to_dict() | {"first_cmd_t": run.first_cmd_t}
 
     def on_repertoire(msg: dict, key: str) -> None:
@@ -131,7 +129,7 @@ def build(args: argparse.Namespace, svc: Service):
             t_train,
             tlog.td_updates,
         )
-        trial, execution = grasp(policy, msg["object"], antigen_id, goal)
+        trial, execution = grasp(policy, msg["object"], antigen_id)
         latency = time.time() - msg["t_antigen"]
         log.info(
             "antigen %s: grasp %s after %d steps (%.2f s from demonstration)",
@@ -171,7 +169,7 @@ def build(args: argparse.Namespace, svc: Service):
             return
         policy = GraspPolicy.from_message(msg["policy"])
         goal = np.asarray(msg["best"])
-        trial, execution = grasp(policy, msg["object"], msg["antigen_id"], goal)
+        trial, execution = grasp(policy, msg["object"], msg["antigen_id"])
         latency = execution["first_cmd_t"] - msg["t_antigen"]
         summary = msg.get("summary") or {}
         log.info(

@@ -27,8 +27,10 @@ ALGORITHMS = ("sarsa", "qlearning")
 class TDConfig:
     """Learning parameters of appendix lines 2-4 plus the loop bounds of lines 26 and 29.
 
-    mu: step size (0, 1]; gamma: discount [0, 1]; epsilon: exploration rate [0, 1], multiplied
-    by `epsilon_decay` after every episode and floored at `epsilon_min`; episodes: training
+    mu: step size (0, 1], multiplied by `mu_decay` after every episode and floored at `mu_min`
+    (a decaying step lets the table settle where noisy or aliased states keep moving it);
+    gamma: discount [0, 1]; epsilon: exploration rate [0, 1], multiplied by `epsilon_decay`
+    after every episode and floored at `epsilon_min`; episodes: training
     scenarios m (line 26); max_steps: cap on one episode (the chapter loops until the goal,
     line 29, which an untrained policy may never reach); q_init: half-width of the "small random
     values" Q starts from (line 25).
@@ -43,6 +45,8 @@ class TDConfig:
     max_steps: int = 1000
     seed: int = 0
     q_init: float = 1e-3
+    mu_decay: float = 1.0
+    mu_min: float = 0.0
 
     def __post_init__(self) -> None:
         checks = {
@@ -55,6 +59,8 @@ class TDConfig:
             "max_steps": isinstance(self.max_steps, int) and self.max_steps >= 1,
             "seed": isinstance(self.seed, int) and self.seed >= 0,
             "q_init": self.q_init >= 0.0 and np.isfinite(self.q_init),
+            "mu_decay": 0.0 < self.mu_decay <= 1.0,
+            "mu_min": 0.0 <= self.mu_min <= 1.0,
         }
         for name, ok in checks.items():
             value = getattr(self, name)
@@ -64,6 +70,10 @@ class TDConfig:
     def epsilon_at(self, episode: int | np.ndarray) -> float | np.ndarray:
         """Exploration rate for a 0-based episode index (decayed, floored)."""
         return np.maximum(self.epsilon_min, self.epsilon * self.epsilon_decay ** episode)
+
+    def mu_at(self, episode: float) -> float:
+        """Step size for a 0-based episode index (decayed, floored)."""
+        return float(max(self.mu_min, self.mu * self.mu_decay ** episode))
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -89,6 +99,7 @@ class TabularAgent:
         self.rng = rng if rng is not None else np.random.default_rng(config.seed)
         # Appendix line 25: Q <- small random values (also breaks greedy ties at random).
         self.q = self.rng.uniform(-config.q_init, config.q_init, (self.n_states, self.n_actions))
+        self.mu = config.mu  # the training loop lowers it as config.mu_at says
         self.updates = 0
 
     # -- action selection (appendix lines 28 and 32) -------------------------------------
@@ -116,7 +127,7 @@ class TabularAgent:
         """One TD step; a terminal s' has value 0. Returns the TD error."""
         boot = 0.0 if terminal else self.config.gamma * float(self.target(s2, a2))
         delta = r + boot - self.q[s, a]
-        self.q[s, a] += self.config.mu * delta
+        self.q[s, a] += self.mu * delta
         self.updates += 1
         return float(delta)
 
@@ -135,8 +146,8 @@ class TabularAgent:
         count = np.bincount(cell, minlength=size)
         hit = count > 0
         flat = self.q.reshape(-1)
-        flat[hit] += self.config.mu * total[hit] / count[hit]
-        self.updates += int(len(cell))
+        flat[hit] += self.mu * total[hit] / count[hit]
+        self.updates += len(cell)
 
 
 class SarsaAgent(TabularAgent):
@@ -228,6 +239,7 @@ def train(env: Any, config: TDConfig, algorithm: str = "sarsa",
     t0 = time.perf_counter()
     for ep in range(config.episodes):
         eps = float(config.epsilon_at(ep))
+        agent.mu = config.mu_at(ep)
         s, _ = env.reset(seed=config.seed if ep == 0 else None)
         a = agent.act(int(s), eps)  # line 28
         total, n = 0.0, 0

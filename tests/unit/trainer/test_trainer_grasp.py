@@ -1,0 +1,303 @@
+"""The grasp MDP: hand-model fit, SARSA on the model, closed-loop execution, policy messages.
+
+Closed-loop runs use hands that differ from the model the policy was trained on (contact
+angles +-5 deg, stiffness +-30 %) and start from random commands, as the appendix's random
+start states (line 27) do. Goal tolerance: force within +-0.5 N for a finger that touches,
+flex within +-3 deg for a free finger (GraspConfig.tol_force_n, tol_angle_deg).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from services.trainer.grasp import (
+    DEFAULT_STIFFNESS_N_PER_DEG,
+    GraspConfig,
+    GraspPolicy,
+    HandModel,
+    _shield,
+    fit_hand_model,
+    make_goal_spec,
+    run_closed_loop,
+    train_grasp_policy,
+)
+from shared.ranges import DAMAGE_FORCE_N
+
+# A stiff hand (N/deg a few tenths) and one like services/hand's simulator (fingers ~0.045).
+STIFF = HandModel([35, 45, 48, 47, 44], [0.3, 0.25, 0.22, 0.25, 0.2], 0.05, 0.5, 0.05, seed=1)
+SOFT = HandModel([25, 28, 28, 28, 26], [0.17, 0.045, 0.04, 0.045, 0.05], 0.3, 0.5, 0.05, seed=2)
+GOALS = {
+    # every finger pressing; the little finger left free (force 0) in the second
+    "stiff-power": (STIFF, np.array([[40, 3.0], [55, 2.0], [58, 2.5], [50, 1.5], [30, 1.0]])),
+    "stiff-free-little": (STIFF, np.array([[40, 5.0], [70, 3.5], [60, 1.0], [65, 1.0],
+                                           [20, 0.0]])),
+    "soft-power": (SOFT, np.array([[60, 4.0], [55, 1.2], [55, 1.2], [55, 1.2], [55, 1.0]])),
+}
+RUNS = 200
+
+
+@pytest.fixture(scope="module")
+def policies():
+    return {name: train_grasp_policy(goal, model, seed=7) for name, (model, goal) in
+            GOALS.items()}
+
+
+def _closed_loop(policy, model, runs=RUNS, seed=11, from_open=False):
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(runs):
+        hand = model.perturbed(rng, contact_jitter_deg=5.0, stiffness_jitter=0.3)
+        limit = np.minimum(90.0, hand.contact_deg + 0.8 * DAMAGE_FORCE_N / hand.stiffness)
+        start = np.zeros(5) if from_open else rng.uniform(0.0, limit)
+        out.append((hand, run_closed_loop(policy, hand.step, start)))
+    return out
+
+
+def _reachable(policy, hand):
+    """The goal is physically there on this hand: the servo range can make the force."""
+    t = policy.target
+    force_ok = hand.stiffness * (90.0 - hand.contact_deg) >= t[:, 1]
+    angle_ok = hand.contact_deg > t[:, 0] + 1.0
+    return bool(np.all(np.where(policy.spec.contact, force_ok, angle_ok)))
+
+
+@pytest.mark.parametrize("name", sorted(GOALS))
+def test_policy_reaches_goal_on_varied_hands_without_damage(policies, name):
+    model, _ = GOALS[name]
+    policy, _ = policies[name]
+    runs = _closed_loop(policy, model)
+    assert all(_reachable(policy, hand) for hand, _ in runs)
+    reached = np.mean([r["reached"] for _, r in runs])
+    assert reached >= 0.99, f"{name}: reached goal in {reached:.1%} of runs"
+    assert not any(r["damage"] for _, r in runs)
+    peak = np.max([r["peak_force_n"] / DAMAGE_FORCE_N for _, r in runs])
+    assert peak < 1.0
+    assert np.median([r["steps"] for _, r in runs if r["reached"]]) <= 15
+
+
+def test_policy_reaches_goal_from_the_open_hand(policies):
+    policy, _ = policies["soft-power"]
+    runs = _closed_loop(policy, SOFT, runs=50, from_open=True)
+    assert all(r["reached"] and not r["damage"] for _, r in runs)
+
+
+def test_final_state_is_within_tolerance(policies):
+    policy, _ = policies["stiff-free-little"]
+    cfg = policy.config
+    for _, r in _closed_loop(policy, STIFF, runs=50, seed=3):
+        assert r["reached"]
+        t = policy.target
+        contact = policy.spec.contact
+        force_err = np.abs(r["fsr_n"] - t[:, 1])
+        angle_err = np.abs(r["flex_deg"] - t[:, 0])
+        assert np.all(force_err[contact] <= cfg.tol_force_n)
+        assert np.all(angle_err[~contact] <= cfg.tol_angle_deg)
+        assert np.all(r["fsr_n"][~contact] < cfg.touch_force_n)
+
+
+def test_training_log_counts(policies):
+    _, log = policies["stiff-power"]
+    cfg = GraspConfig()
+    assert log.algorithm == "sarsa"
+    assert log.episodes >= 5 * cfg.td.episodes
+    assert log.td_updates >= int(log.steps.sum())  # + episodes still running at the end
+    assert log.counters["goal"] + log.counters["damage"] + log.counters["truncated"] \
+        == log.episodes
+    assert log.counters["damage"] == 0  # the shield is on during training by default
+    assert log.extra["table_entries"] == 5 * cfg.n_states * cfg.n_actions
+    assert 0 < log.extra["mean_steps_to_goal"] < cfg.td.max_steps
+    assert log.wall_time_s > 0
+
+
+def test_unshielded_training_counts_damage_and_still_learns():
+    model, goal = GOALS["stiff-power"]
+    cfg = GraspConfig(shield_in_training=False)
+    for algorithm in ("sarsa", "qlearning"):
+        policy, log = train_grasp_policy(goal, model, cfg, algorithm=algorithm, seed=1)
+        assert policy.algorithm == algorithm
+        assert log.counters["damage"] > 0  # exploration meets the threshold and learns from it
+        runs = _closed_loop(policy, model, runs=100)
+        assert np.mean([r["reached"] for _, r in runs]) >= 0.95
+        assert not any(r["damage"] for _, r in runs)
+
+
+def test_training_is_deterministic():
+    model, goal = GOALS["soft-power"]
+    a, _ = train_grasp_policy(goal, model, seed=5)
+    b, _ = train_grasp_policy(goal, model, seed=5)
+    c, _ = train_grasp_policy(goal, model, seed=6)
+    np.testing.assert_array_equal(a.q, b.q)
+    assert not np.array_equal(a.q, c.q)
+
+
+def test_custom_task_reward_is_used():
+    model, goal = GOALS["stiff-power"]
+    seen = []
+
+    def task(postures):
+        seen.append(postures.shape)
+        return postures[..., 1].sum(-1) * 0.0
+
+    train_grasp_policy(goal, model, task_reward=task, seed=0)
+    assert seen[0] == (1, 5, 2) and len(seen[1]) == 3 and seen[1][1:] == (5, 2)
+
+
+# -- messages ------------------------------------------------------------------------------
+
+
+def test_message_round_trip_is_exact(policies):
+    policy, _ = policies["stiff-free-little"]
+    msg = policy.to_message()
+    assert msg["q"].dtype == np.float32 and msg["q"].shape == (5, 200, 6)
+    for key, value in msg.items():
+        assert isinstance(value, (np.ndarray, str, int, float, bool, list, dict)), key
+    back = GraspPolicy.from_message(msg)
+    np.testing.assert_array_equal(back.q, policy.q)
+    for field in ("goal", "target", "contact", "flex_edges", "force_edges", "deltas",
+                  "shield_k", "safe_n", "contact_deg"):
+        np.testing.assert_array_equal(getattr(back.spec, field), getattr(policy.spec, field))
+    assert back.config == policy.config and back.algorithm == policy.algorithm
+    again = back.to_message()
+    assert again.keys() == msg.keys()
+    # the same closed loop, step for step
+    rng = np.random.default_rng(0)
+    hand = STIFF.perturbed(rng, seed=9)
+    twin = STIFF.perturbed(np.random.default_rng(0), seed=9)
+    a = run_closed_loop(policy, hand.step, np.full(5, 10.0))
+    b = run_closed_loop(back, twin.step, np.full(5, 10.0))
+    np.testing.assert_array_equal(a["cmd"], b["cmd"])
+    assert a["steps"] == b["steps"]
+
+
+def test_message_survives_plain_lists(policies):
+    """What a codec that turned arrays into lists would hand back still parses."""
+    policy, _ = policies["stiff-power"]
+    msg = {k: (v.tolist() if isinstance(v, np.ndarray) else v)
+           for k, v in policy.to_message().items()}
+    back = GraspPolicy.from_message(msg)
+    np.testing.assert_array_equal(back.q, policy.q)
+
+
+@pytest.mark.parametrize("change", [
+    {"schema": "other"}, {"v": 99}, {"q": np.zeros((5, 3, 6), np.float32)},
+    {"goal": np.zeros((4, 2))}, {"q": np.full((5, 200, 6), np.nan, np.float32)},
+])
+def test_bad_message_is_rejected(policies, change):
+    policy, _ = policies["stiff-power"]
+    with pytest.raises(ValueError):
+        GraspPolicy.from_message(policy.to_message() | change)
+
+
+# -- hand model ----------------------------------------------------------------------------
+
+
+def _trials(truth: HandModel, n: int, rng, limits: bool = False):
+    out = []
+    for _ in range(n):
+        cmd = np.clip(np.array([45, 55, 58, 55, 40]) + rng.normal(0, 8, 5), 0, 90)
+        flex, force = truth.step(cmd)
+        limit = np.full(5, 0.8) if limits else np.full(5, np.nan)
+        out.append({"posture": np.stack([cmd, limit], 1), "flex_deg": flex, "fsr_n": force})
+    return out
+
+
+def test_fit_recovers_contact_and_stiffness():
+    truth = HandModel([35, 45, 48, 47, 90], [0.3, 0.25, 0.22, 0.25, 0.2], 0.04, 0.3, 0.05,
+                      seed=1)
+    model = fit_hand_model(_trials(truth, 20, np.random.default_rng(0)))
+    np.testing.assert_allclose(model.contact_deg[:4], truth.contact_deg[:4], atol=1.5)
+    np.testing.assert_allclose(model.stiffness[:4], truth.stiffness[:4], rtol=0.1)
+    assert model.contact_deg[4] == 90.0  # the little finger never touched: closes freely
+    assert model.n_trials == 20 and model.fit_rms[1] < 0.3
+
+
+def test_fit_with_few_or_no_trials_gives_defaults():
+    empty = fit_hand_model([])
+    np.testing.assert_array_equal(empty.contact_deg, np.full(5, 90.0))
+    np.testing.assert_array_equal(empty.stiffness, DEFAULT_STIFFNESS_N_PER_DEG)
+    truth = HandModel([35, 45, 48, 47, 44], 0.25, 0.3, 0.0, 0.0)
+    trial = _trials(truth, 1, np.random.default_rng(1))
+    one = fit_hand_model(trial)
+    assert np.all(np.isfinite(one.contact_deg)) and np.all(one.stiffness > 0)
+    touched = trial[0]["fsr_n"] >= 0.3
+    assert touched.sum() >= 2
+    assert np.all(np.abs(one.contact_deg - truth.contact_deg)[touched] < 5.0)
+    assert np.all(one.contact_deg[~touched] == 90.0)
+
+
+def test_fit_skips_malformed_trials_and_censors_force_limits():
+    truth = HandModel([35, 45, 48, 47, 44], 0.25, 0.05, 0.0, 0.0)
+    rng = np.random.default_rng(2)
+    good = _trials(truth, 12, rng)
+    bad = [{"posture": np.zeros((4, 2)), "flex_deg": np.zeros(5), "fsr_n": np.zeros(5)},
+           {"posture": np.full((5, 2), np.nan), "flex_deg": np.zeros(5), "fsr_n": np.zeros(5)},
+           {"flex_deg": np.zeros(5)}]
+    model = fit_hand_model(good + bad)
+    assert model.n_trials == 12
+    # Trials stopped by a 0.8 N force limit read about the limit whatever was commanded; they
+    # must not drag the stiffness down (the hand stopped advancing, the command overstates).
+    limited = []
+    for t in _trials(truth, 12, rng, limits=True):
+        t["fsr_n"] = np.minimum(t["fsr_n"], 0.8)
+        limited.append(t)
+    mixed = fit_hand_model(good + limited)
+    np.testing.assert_allclose(mixed.stiffness[:4], 0.25, rtol=0.15)
+
+
+def test_hand_model_physics_and_noise():
+    model = HandModel([40, 40, 40, 40, 40], 0.2, 0.1, 0.0, 0.0)
+    flex, force = model.predict(np.array([30, 40, 50, 60, 90]))
+    np.testing.assert_allclose(flex, [30, 40, 41, 42, 45])
+    np.testing.assert_allclose(force, [0, 0, 2, 4, 10])
+    noisy_a = HandModel([40] * 5, 0.2, 0.1, 0.5, 0.05, seed=3)
+    noisy_b = HandModel([40] * 5, 0.2, 0.1, 0.5, 0.05, seed=3)
+    np.testing.assert_array_equal(noisy_a.step(np.full(5, 50.0))[1],
+                                  noisy_b.step(np.full(5, 50.0))[1])
+    assert np.all(model.step(np.full(5, 10.0))[1] >= 0)
+    assert HandModel.from_dict(STIFF.to_dict()).to_dict().keys() == STIFF.to_dict().keys()
+
+
+# -- goal and shield -----------------------------------------------------------------------
+
+
+def test_goal_spec_reconciles_goal_with_model():
+    cfg = GraspConfig()
+    goal = np.array([[40, 12.0], [55, 2.0], [30, 0.0], [80, 0.1], [60, 1.0]])
+    spec = make_goal_spec(goal, STIFF, cfg)
+    assert spec.contact.tolist() == [True, True, False, False, True]
+    assert spec.target[0, 1] == pytest.approx(0.9 * DAMAGE_FORCE_N[0] - 1.0)  # capped
+    assert spec.target[2, 0] == 30.0  # free and short of contact: as asked
+    assert spec.target[3, 0] == STIFF.contact_deg[3] - cfg.free_margin_deg  # kept off it
+    assert np.all(np.diff(spec.force_edges, axis=1) >= 0)
+    with pytest.raises(ValueError):
+        make_goal_spec(np.zeros((5, 3)), STIFF, cfg)
+
+
+def test_shield_caps_closing_moves():
+    k = np.full(5, 0.5)
+    safe = np.full(5, 5.0)
+    flex = np.full(5, 40.0)
+    force = np.array([0.0, 2.0, 4.9, 6.0, 0.0])
+    cmd = np.array([40.0, 46.0, 50.0, 52.0, 45.0])
+    capped = _shield(np.full(5, 8.0), flex, force, cmd, k, safe, 0.3)
+    assert capped[0] == 8.0  # free and settled: a big step cannot reach 5 N at 0.5 N/deg
+    assert capped[1] == pytest.approx(6.0)  # (5 - 2) / 0.5
+    assert capped[2] == pytest.approx(0.2)
+    assert capped[3] < 0  # past the safe force: open
+    assert capped[4] == pytest.approx(5.0)  # free but 5 deg behind its command already
+    assert np.all(_shield(np.full(5, -2.0), flex, force, cmd, k, safe, 0.3) <= -2.0)
+
+
+@pytest.mark.parametrize("bad", [
+    {"tol_force_n": 0.0}, {"safe_fraction": 1.5}, {"flex_edges_deg": (1.0, 0.0)},
+    {"fine_step_bounds_deg": (3.0, 1.0)}, {"stiffness_jitter": 1.0}, {"parallel": 0},
+])
+def test_grasp_config_is_validated(bad):
+    with pytest.raises(ValueError):
+        GraspConfig(**bad)
+
+
+def test_config_round_trips():
+    cfg = GraspConfig(contact_jitter_deg=3.0)
+    assert GraspConfig.from_dict(cfg.to_dict()) == cfg
