@@ -87,12 +87,7 @@ def _sarsa(args: argparse.Namespace) -> tuple[str, dict, str]:
     from services.trainer.bench import bench_sarsa
 
     data = bench_sarsa(seed=args.seed)
-    rows = data.get("rows") or data.get("results") or []
-    md = (
-        markdown_table(rows, [(k, k) for k in (rows[0].keys() if rows else [])])
-        if rows
-        else ("```json\n" + json.dumps(data, indent=2, default=str) + "\n```")
-    )
+    md = data.pop("markdown", None) or "```json\n" + json.dumps(data, indent=2, default=str) + "\n```"
     return "SARSA trainer (`coda bench sarsa`)", data, md
 
 
