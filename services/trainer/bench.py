@@ -9,7 +9,8 @@ Three parts, all seeded:
   training, the default, and unshielded, where Eq. 1 and Eq. 2 differ), steps to goal, and
   closed-loop reach rate on hands that differ from the fit (contact +-5 deg, stiffness +-30 %).
 * sim (optional, pybullet): models fitted from real grasp trials on the project's simulated
-  hand around a demonstration, then the policy run closed-loop on that hand and lifted.
+  hand around a demonstration, then the policy run closed-loop on that hand from random
+  start commands (the acceptance protocol) and, from the open hand, grasped and lifted.
 Pure logic, no bus. Wall times are time.perf_counter.
 """
 
@@ -38,7 +39,7 @@ HANDS = {
     "soft": (HandModel([25, 28, 28, 28, 26], [0.17, 0.045, 0.04, 0.045, 0.05], 0.3),
              np.array([[60, 4.0], [55, 1.2], [55, 1.2], [55, 1.2], [55, 1.0]])),
 }
-SIM_OBJECTS = ("cube:0.05", "cylinder:0.025x0.06")
+SIM_OBJECTS = ("cube:0.05", "cylinder:0.025x0.06", "sphere:0.027", "hexprism:0.028x0.05")
 SIM_DEMO = np.array([[60, 4.0], [55, 1.2], [55, 1.2], [55, 1.2], [55, 1.0]])
 
 
@@ -135,16 +136,24 @@ def bench_models(seed: int = 0, runs: int = 200, trials: int = 16) -> list[dict[
     return rows
 
 
-def bench_sim(seed: int = 0, trials: int = 16, runs: int = 6,
-              settle_s: float = 0.12) -> list[dict[str, Any]]:
-    """Fit from pybullet grasp trials around SIM_DEMO, then grasp closed-loop and lift."""
+def bench_sim(seed: int = 0, trials: int = 16, runs: int = 50, lifts: int = 6,
+              settle_s: float = 0.1, objects=SIM_OBJECTS) -> list[dict[str, Any]]:
+    """Fit from pybullet grasp trials around SIM_DEMO, then run the policy on that hand.
+
+    Per object and algorithm: `runs` closed-loop executions (`execute` on a `SimHand`) from
+    seeded random start commands (0-25 deg, short of contact) on placements jittered by 5 mm,
+    the trainer issue's acceptance protocol; and `lifts` full grasps from the open hand
+    (`grasp`: execute, hold at the target forces, lift and shake).
+    """
     from services.hand.sim import HandSim
+    from services.trainer.execute import SimHand, execute, grasp
     from shared.reward import RewardConfig, reward
 
     rng = np.random.default_rng(seed)
     rows = []
     with HandSim() as sim:
-        for obj in SIM_OBJECTS:
+        hand = SimHand(sim, settle_s=settle_s)
+        for obj in objects:
             t0 = time.perf_counter()
             results = []
             for j in range(trials):
@@ -161,30 +170,26 @@ def bench_sim(seed: int = 0, trials: int = 16, runs: int = 6,
             goal = pool[int(np.argmax(scores))].posture
             for algorithm in ALGORITHMS:
                 row, policy = _train_row(f"sim {obj}", model, goal, algorithm, seed, 200)
-                runs_out = []
+                starts = np.random.default_rng(seed + 11)
+                execs = []
                 for r in range(runs):
                     sim.place(obj, seed=seed + 100 + r, jitter_m=0.005)
-
-                    def step(cmd):
-                        sim.command(cmd)
-                        sim.step(sim.params.steps(settle_s))
-                        reading = sim.read()
-                        return reading.flex_deg, reading.fsr_n
-
-                    out = run_closed_loop(policy, step, np.zeros(5))
-                    lift = sim.lift_test()
-                    runs_out.append((out, bool(lift["success"])))
+                    execs.append(execute(policy, hand, start_cmd=starts.uniform(0, 25, 5)))
+                grasps = [grasp(policy, hand, obj, seed + 500 + r, 0.005) for r in range(lifts)]
+                steps = [e.steps for e in execs if e.reached]
                 row.update({
                     "object": obj, "trials": trials, "trial_s": trial_s,
                     "trial_success_rate": float(np.mean([r.success for r in results])),
-                    "goal": goal.round(2).tolist(),
+                    "goal": goal.round(2).tolist(), "target": policy.target.round(2).tolist(),
                     "sim_runs": runs,
-                    "sim_reach_rate": float(np.mean([o["reached"] for o, _ in runs_out])),
-                    "sim_lift_rate": float(np.mean([lifted for _, lifted in runs_out])),
-                    "sim_mean_steps": float(np.mean([o["steps"] for o, _ in runs_out])),
-                    "sim_damage_runs": int(sum(o["damage"] for o, _ in runs_out)),
-                    "sim_peak_force_n": float(max(o["peak_force_n"].max()
-                                                  for o, _ in runs_out)),
+                    "sim_reach_rate": float(np.mean([e.reached for e in execs])),
+                    "sim_median_steps": float(np.median(steps)) if steps else None,
+                    "sim_damage_runs": int(sum(e.crossed_damage for e in execs)),
+                    "sim_peak_force_n": float(max(e.peak_force_n.max() for e in execs)),
+                    "sim_lifts": lifts,
+                    "sim_lift_rate": float(np.mean([t["success"] for t, _ in grasps])),
+                    "sim_lift_reach_rate": float(np.mean([e.reached for _, e in grasps])),
+                    "sim_lift_damage": int(sum(t["damage"] for t, _ in grasps)),
                 })
                 rows.append(row)
     return rows
@@ -243,11 +248,13 @@ def bench_markdown(result: dict[str, Any]) -> str:
                      f"{cl['reach_rate']:.1%} | {steps} | {cl['damage_runs']} |")
     sim_rows = result["sim"] if isinstance(result.get("sim"), list) else []
     if sim_rows:
-        lines += ["", ("| pybullet hand | algorithm | trial success | reach | lift | steps | "
-                       "peak N | damage runs |"), "|---|---|---|---|---|---|---|---|"]
+        lines += ["", ("| pybullet hand | algorithm | trial success | runs | reach | median "
+                       "steps | peak N | damage runs | lifted (from open) |"),
+                  "|---|---|---|---|---|---|---|---|---|"]
         for r in sim_rows:
+            steps = f"{r['sim_median_steps']:.0f}" if r["sim_median_steps"] else "-"
             lines.append(f"| {r['object']} | {r['algorithm']} | {r['trial_success_rate']:.0%} | "
-                         f"{r['sim_reach_rate']:.0%} | {r['sim_lift_rate']:.0%} | "
-                         f"{r['sim_mean_steps']:.1f} | {r['sim_peak_force_n']:.2f} | "
-                         f"{r['sim_damage_runs']} |")
+                         f"{r['sim_runs']} | {r['sim_reach_rate']:.1%} | {steps} | "
+                         f"{r['sim_peak_force_n']:.2f} | {r['sim_damage_runs']} | "
+                         f"{r['sim_lift_rate']:.0%} of {r['sim_lifts']} |")
     return "\n".join(lines)

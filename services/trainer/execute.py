@@ -3,26 +3,19 @@
 Each step sends a servo command, waits for the state that answers it, and asks the policy for
 the next command from the sensed flex and force. The hand is a small object with `command` and
 `scene`: `HandLink` drives a hand over the bus (a simulator or a serial-bridged InMoov),
-`SimHand` an in-process simulator (benchmarks), through the very same loop.
+`SimHand` an in-process simulator (benchmarks), through the very same loop. This module
+has no bus import; `services.trainer.handlink` is the bus side.
 """
 
 from __future__ import annotations
 
-import queue
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
-import zenoh
 
 from services.trainer.grasp import GraspPolicy
-from shared import codec, schemas
-from shared.keys import Keys
 from shared.ranges import DAMAGE_FORCE_N
-
-
-class HandError(RuntimeError):
-    """The hand did not answer in time."""
 
 
 @dataclass
@@ -45,70 +38,6 @@ class Execution:
             "final_flex_deg": self.final_flex_deg,
             "final_fsr_n": self.final_fsr_n,
         }
-
-
-class HandLink:
-    """Commands, states and scene queries for one hand id."""
-
-    def __init__(
-        self, session: zenoh.Session, keys: Keys, hand: str, sender: str, timeout: float = 5.0
-    ):
-        self.session, self.keys, self.hand, self.sender = session, keys, hand, sender
-        self.timeout = timeout
-        self.states: queue.Queue = queue.Queue()
-        self.seq = int(time.time() * 1000) % 1_000_000_000
-        self._sub = session.declare_subscriber(keys.hand_state(hand), self._on_state)
-
-    def _on_state(self, sample: zenoh.Sample) -> None:
-        try:
-            self.states.put_nowait(schemas.parse(sample.payload.to_bytes(), "hand_state"))
-        except schemas.MessageError:
-            pass
-
-    def close(self) -> None:
-        self._sub.undeclare()
-
-    def scene(self, action: str, **fields) -> dict:
-        request = schemas.make("scene", action=action, **fields)
-        for reply in self.session.get(
-            self.keys.hand_scene(self.hand), payload=codec.encode(request), timeout=self.timeout
-        ):
-            if reply.ok is not None:
-                return schemas.parse(reply.ok.payload.to_bytes(), "scene_reply")["result"]
-            raise HandError(
-                f"hand {self.hand} refused {action}: "
-                f"{codec.decode(reply.err.payload.to_bytes()).get('reason')}"
-            )
-        raise HandError(f"hand {self.hand} gave no reply to {action} within {self.timeout} s")
-
-    def command(self, angles: np.ndarray, force_limit: np.ndarray | None = None) -> dict:
-        """Send one command and return the state that answers it."""
-        self.seq += 1
-        msg = schemas.make(
-            "hand_cmd",
-            seq=self.seq,
-            angles_deg=np.asarray(angles, float),
-            force_limit_n=force_limit,
-            sender=self.sender,
-        )
-        self.session.put(
-            self.keys.hand_cmd(self.hand),
-            codec.encode(msg),
-            congestion_control=zenoh.CongestionControl.BLOCK,
-        )
-        deadline = time.monotonic() + self.timeout
-        while True:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                raise HandError(
-                    f"hand {self.hand} sent no state for command {self.seq} within {self.timeout} s"
-                )
-            try:
-                state = self.states.get(timeout=left)
-            except queue.Empty:
-                continue
-            if state["cmd_seq"] == self.seq:
-                return state
 
 
 class SimHand:
@@ -143,7 +72,9 @@ class SimHand:
         return {"flex_deg": np.asarray(r.flex_deg, float), "fsr_n": np.asarray(r.fsr_n, float)}
 
 
-def grasp(policy: GraspPolicy, hand, obj: str, seed: int, jitter_m: float) -> tuple[dict, Execution]:
+def grasp(
+    policy: GraspPolicy, hand, obj: str, seed: int, jitter_m: float
+) -> tuple[dict, Execution]:
     """Place, drive to the goal closed-loop, hold with the target forces as limits, lift, open."""
     hand.scene("place", object=obj, seed=seed, jitter_m=jitter_m)
     run = execute(policy, hand)
@@ -166,12 +97,18 @@ def grasp(policy: GraspPolicy, hand, obj: str, seed: int, jitter_m: float) -> tu
     return trial, run
 
 
-def execute(policy: GraspPolicy, hand: HandLink, max_steps: int | None = None) -> Execution:
-    """Drive the hand from open to the policy's goal, one sensed step at a time."""
+def execute(
+    policy: GraspPolicy,
+    hand,
+    max_steps: int | None = None,
+    start_cmd: np.ndarray | None = None,
+) -> Execution:
+    """Drive the hand from `start_cmd` (open by default) to the policy's goal, one sensed step
+    at a time."""
     policy.reset()
     limit = max_steps or policy.config.exec_max_steps
     run = Execution()
-    cmd = np.zeros(5)
+    cmd = np.zeros(5) if start_cmd is None else np.asarray(start_cmd, float)
     run.first_cmd_t = time.time()
     state = hand.command(cmd)
     for _ in range(limit):

@@ -7,8 +7,10 @@ readings. Appendix lines 25-38 train SARSA (Eq. 2) on it from random start state
 the measured figures.
 
 * Factorised table. Each finger has its own table; its state is (flex bin, force bin,
-  touched-since-reset), flex binned around the finger's goal flex (or, once it has touched,
-  around the angle where it touched), force binned around its goal force, and its actions
+  touched-since-reset), flex binned around the finger's goal flex read relative to where
+  the sensors place the object (a contact estimate that follows the touching finger and is
+  pushed ahead by a free one, so the state is one the model can produce even when the real
+  contact angle is not the fitted one), force binned around its goal force, and its actions
   are six servo moves (open/close by a big, a mid and a fine step). Default bins: 10 flex x
   10 force x 2 = 200 states x 6 actions per finger, Q of shape (5, 200, 6) = 6000 values;
   a joint table would need 200**5 states. Fingers are coupled only through the object,
@@ -298,7 +300,8 @@ class GraspConfig:
     Goal tolerance: a contact finger is at its goal when it touches (force >= touch_force_n)
     and |force - goal force| <= tol_force_n; a free finger when it does not touch and
     |flex - goal angle| <= tol_angle_deg. State bins per finger: flex at `flex_edges_deg`
-    around the goal flex (around the first-touch angle once a force-goal finger has touched);
+    around the goal flex, for a force goal read relative to the sensed contact estimate
+    (`_remember`: the touching flex less its creep, never below a free finger's flex);
     force: free (< touch_force_n), then at `force_edges_n` around the goal force (a free
     finger's goal uses 1, 2, 3.5 N instead), and near damage (>= safe_fraction * D); and
     whether the finger has touched since reset. Moves: +-big_step_deg, +-mid (the step that
@@ -465,16 +468,23 @@ def make_goal_spec(goal: np.ndarray, model: HandModel, cfg: GraspConfig) -> Goal
 
 
 def _remember(touched, shift, flex, force, contact, contact_deg, flex_per_n, touch_n):
-    """Update the per-finger memory: touched since reset, and where it first touched.
+    """Update the per-finger memory: touched since reset, and where the object is believed to be.
 
-    For a force goal the flex bins are then read relative to the observed contact angle
-    (shift = contact angle seen at first touch - model contact angle; the angle seen is the
-    flex less the model's creep for the force read), so a finger that backed off knows how
-    far the object is instead of trusting the model's contact angle.
+    A force goal's flex bins are read relative to a contact estimate (shift = estimated
+    contact angle - model contact angle) that starts at the model's contact angle and is then
+    kept from the sensors, not from the fit. While the finger touches, the estimate is the
+    flex less the model's creep for the force read (the object can move as the other fingers
+    push, so it is re-read at every touching step); while it is free, the object lies beyond
+    the flex the finger has reached, so the estimate is never below that flex. The state is
+    therefore always one the hinge model can produce (free below contact, or touching at
+    contact plus creep), whatever the real contact angle is: a finger that has not touched
+    at the fitted angle reads "just short of contact" and keeps closing, one that backed off
+    knows how far the object is.
     """
-    new = ~touched & (force >= touch_n)
-    shift = np.where(new & contact, flex - flex_per_n * force - contact_deg, shift)
-    return touched | new, shift
+    touching = force >= touch_n
+    seen = np.where(touching, flex - flex_per_n * force, np.maximum(contact_deg + shift, flex))
+    shift = np.where(contact, seen - contact_deg, shift)
+    return touched | touching, shift
 
 
 def _discretise(flex, force, touched, shift, flex_edges, force_edges) -> np.ndarray:
@@ -770,9 +780,9 @@ def train_grasp_policy(goal: np.ndarray, model: HandModel, config: GraspConfig |
             reset(idx)
             fl, fo = sense(cmd[idx], idx)
             flex[idx], force[idx] = fl, fo
-            touched[idx] = fo >= cfg.touch_force_n
-            shift[idx] = np.where(touched[idx] & contact[idx],
-                                  fl - fpn[idx] * fo - c_nom[idx], 0.0)
+            touched[idx], shift[idx] = _remember(
+                np.zeros(len(idx), dtype=bool), np.zeros(len(idx)), fl, fo, contact[idx],
+                c_nom[idx], fpn[idx], cfg.touch_force_n)
             s2[idx] = finger[idx] * n_s + _discretise(fl, fo, touched[idx], shift[idx],
                                                       fe[idx], te[idx])
             a2[idx] = agent.act_batch(s2[idx], td.epsilon_at(ep_done[finger[idx]]))

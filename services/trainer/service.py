@@ -15,7 +15,7 @@ import zlib
 
 import numpy as np
 
-from services.trainer.execute import HandError, HandLink
+from services.trainer.handlink import HandError, HandLink
 from services.trainer.execute import grasp as run_grasp
 from services.trainer.grasp import GraspConfig, GraspPolicy, fit_hand_model, train_grasp_policy
 from shared import handclient, schemas

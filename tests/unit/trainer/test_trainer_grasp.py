@@ -16,6 +16,7 @@ from services.trainer.grasp import (
     GraspConfig,
     GraspPolicy,
     HandModel,
+    _remember,
     _shield,
     fit_hand_model,
     make_goal_spec,
@@ -80,6 +81,49 @@ def test_policy_reaches_goal_from_the_open_hand(policies):
     policy, _ = policies["soft-power"]
     runs = _closed_loop(policy, SOFT, runs=50, from_open=True)
     assert all(r["reached"] and not r["damage"] for _, r in runs)
+
+
+@pytest.mark.parametrize("late", [8.0, 14.0])
+def test_policy_copes_with_contact_far_from_the_fit(late):
+    """The object lies well beyond (or short of) the fitted contact angle, further than the
+    training jitter (+-6 deg): a finger that has not touched keeps closing in full steps
+    until it does, whatever the fit said, and the force goal is still reached."""
+    model = HandModel([24, 22, 27, 27, 25], [0.135, 0.03, 0.034, 0.034, 0.03], 0.25, 0.5,
+                      0.05, seed=4)  # what 16 trials around a cube grasp fit on the simulator
+    goal = np.array([[45, 3.0], [45, 1.0], [45, 1.0], [45, 1.0], [45, 1.0]])
+    policy, _ = train_grasp_policy(goal, model, seed=7)
+    rng = np.random.default_rng(5)
+    steps = []
+    for i in range(60):
+        sign = 1.0 if i % 3 else -1.0  # two thirds later than the fit, one third earlier
+        c = model.contact_deg + sign * late * rng.uniform(0.7, 1.0, 5)
+        hand = HandModel(c, model.stiffness * rng.uniform(0.8, 1.2, 5), model.compliance,
+                         0.5, 0.05, seed=i)
+        r = run_closed_loop(policy, hand.step, rng.uniform(0.0, np.minimum(25.0, c - 2.0)))
+        assert r["reached"] and not r["damage"], (i, c.round(1), r["fsr_n"].round(2))
+        steps.append(r["steps"])
+    assert np.median(steps) <= 10
+
+
+def test_contact_estimate_follows_the_sensors():
+    c_model, fpn = np.full(5, 25.0), np.full(5, 6.0)
+    contact = np.array([True, True, True, True, False])
+    touched, shift = np.zeros(5, bool), np.zeros(5)
+    # free, past the fitted contact angle (fingers 0 and 4): the object is further on
+    flex = np.array([30.0, 20.0, 26.0, 25.0, 40.0])
+    force = np.array([0.0, 0.0, 0.5, 0.0, 0.0])
+    touched, shift = _remember(touched, shift, flex, force, contact, c_model, fpn, 0.3)
+    assert touched.tolist() == [False, False, True, False, False]
+    np.testing.assert_allclose(shift, [5.0, 0.0, 26.0 - 3.0 - 25.0, 0.0, 0.0])
+    # the touching finger is pushed back by the object: the estimate follows it; the one
+    # that backed off keeps the estimate where the object was
+    touched, shift = _remember(touched, shift, np.array([33.0, 20.0, 22.0, 25.0, 40.0]),
+                               np.array([0.5, 0.0, 1.0, 0.0, 0.0]), contact, c_model, fpn, 0.3)
+    np.testing.assert_allclose(shift, [33.0 - 3.0 - 25.0, 0.0, 22.0 - 6.0 - 25.0, 0.0, 0.0])
+    touched, shift = _remember(touched, shift, np.array([20.0, 20.0, 10.0, 25.0, 40.0]),
+                               np.zeros(5), contact, c_model, fpn, 0.3)
+    np.testing.assert_allclose(shift, [5.0, 0.0, -9.0, 0.0, 0.0])
+    assert touched.tolist() == [True, False, True, False, False]
 
 
 def test_final_state_is_within_tolerance(policies):
