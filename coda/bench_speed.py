@@ -15,17 +15,12 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
+from coda.launcher import free_port
 from shared import codec, schemas
 from shared.bus import BusConfig, open_session
 from shared.runner import Service
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def _port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _router(endpoint: str) -> subprocess.Popen:
@@ -177,47 +172,16 @@ def latencies(demos: list[str], hands: int = 2, repeats: int = 1) -> dict:
     from coda.client import Client
     from services.glove.recording import extract
 
-    endpoint, prefix = f"tcp/127.0.0.1:{_port()}", f"speed-{os.getpid()}"
-    data_dir = Path("/tmp") / f"coda-speed-{os.getpid()}"
-    up = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "coda.cli",
-            "up",
-            "--prefix",
-            prefix,
-            "--listen",
-            endpoint,
-            "--data-dir",
-            str(data_dir),
-            "--hands",
-            str(hands),
-        ],
-        cwd=ROOT,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        start_new_session=True,
-    )
-    ready = threading.Event()
-    lines: list[str] = []
+    from coda.launcher import UpProcess  # noqa: PLC0415
 
-    def pump() -> None:
-        for line in iter(up.stdout.readline, ""):
-            lines.append(line)
-            if line.startswith("coda up: ready"):
-                ready.set()
-
-    threading.Thread(target=pump, daemon=True).start()
+    up = UpProcess(f"speed-{os.getpid()}", Path("/tmp") / f"coda-speed-{os.getpid()}", hands)
     rows = []
     try:
-        if not ready.wait(90):
-            raise RuntimeError("coda up did not become ready:\n" + "".join(lines[-50:]))
-        with Client(BusConfig(connect=[endpoint], prefix=prefix)) as client:
+        up.wait_ready(90)
+        with Client(up.bus()) as client:
             for demo in demos:
                 ex = extract(demo)
-                for attempt in range(1 + repeats):
+                for _ in range(1 + repeats):
                     t0 = time.perf_counter()
                     msg = client.teach(
                         ex.antigen,
@@ -240,11 +204,7 @@ def latencies(demos: list[str], hands: int = 2, repeats: int = 1) -> dict:
                         }
                     )
     finally:
-        up.send_signal(signal.SIGINT)
-        try:
-            up.wait(30)
-        except subprocess.TimeoutExpired:
-            os.killpg(up.pid, signal.SIGKILL)
+        up.stop()
     prim = [r["latency_s"] for r in rows if r["response"] == "primary"]
     sec = [r["latency_s"] for r in rows if r["response"] == "secondary"]
     prim_ok = [r["latency_s"] for r in rows if r["response"] == "primary" and r["success"]]
@@ -286,7 +246,7 @@ def stage_throughput() -> dict:
 
 
 def bench_speed(demos: list[str], messages: int = 20000, gets: int = 500, repeats: int = 1) -> dict:
-    endpoint, prefix = f"tcp/127.0.0.1:{_port()}", f"bus-{os.getpid()}"
+    endpoint, prefix = f"tcp/127.0.0.1:{free_port()}", f"bus-{os.getpid()}"
     router = _router(endpoint)
     try:
         bus = {

@@ -6,22 +6,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
-import socket
-import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
+from coda.launcher import UpProcess
+
 ROOT = Path(__file__).resolve().parents[1]
 DEMOS = ["cube-p1.csv", "hexprism-p1.csv", "sphere-p1.csv", "cylinder-p1.csv"]
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -32,61 +24,31 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     run_dir = Path(args.run_dir or ROOT / "runs" / time.strftime("demo-%Y%m%d-%H%M%S"))
     run_dir.mkdir(parents=True, exist_ok=True)
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    prefix = f"demo-{os.getpid()}"
-    up = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "coda.cli",
-            "up",
-            "--prefix",
-            prefix,
-            "--listen",
-            endpoint,
-            "--data-dir",
-            str(run_dir / "data"),
-            "--hands",
-            str(args.hands),
-        ],
-        cwd=ROOT,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        bufsize=1,
-        start_new_session=True,
-    )
-    ready = threading.Event()
     log_path = run_dir / "services.log"
 
-    def pump() -> None:
-        with open(log_path, "w") as log:
-            for line in iter(up.stdout.readline, ""):
-                log.write(line)
-                log.flush()
-                if line.startswith("coda up:"):
-                    ready.set() if "ready" in line else None
-                    print(line.rstrip(), flush=True)
-                elif args.verbose:
-                    print(line.rstrip(), flush=True)
+    def echo(line: str) -> None:
+        if line.startswith("coda up:") or args.verbose:
+            print(line.rstrip(), flush=True)
 
-    threading.Thread(target=pump, daemon=True).start()
-    print(f"demo: starting router and six services on {endpoint} (prefix {prefix})", flush=True)
-    if not ready.wait(90):
+    up = UpProcess(f"demo-{os.getpid()}", run_dir / "data", args.hands, log_path, echo)
+    print(
+        f"demo: starting router and six services on {up.endpoint} (prefix {up.prefix})", flush=True
+    )
+    try:
+        up.wait_ready(90)
+    except RuntimeError:
         print(f"demo: services did not come up; see {log_path}", file=sys.stderr)
-        up.send_signal(signal.SIGINT)
         return 1
 
     from coda.client import Client, outcome_view
     from coda.report import save_record
     from services.glove.recording import extract
-    from shared.bus import BusConfig
 
     outcomes = []
     plan = [(d, "first demonstration") for d in DEMOS] + [(DEMOS[0], "repeat of the cube")]
     code = 0
     try:
-        with Client(BusConfig(connect=[endpoint], prefix=prefix)) as client:
+        with Client(up.bus()) as client:
             for index, (demo, why) in enumerate(plan):
                 ex = extract(ROOT / "data" / "demos" / demo)
                 print(
@@ -123,11 +85,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"demo: {type(exc).__name__}: {exc}", file=sys.stderr)
         code = 1
     finally:
-        up.send_signal(signal.SIGINT)
-        try:
-            up.wait(30)
-        except subprocess.TimeoutExpired:
-            os.killpg(up.pid, signal.SIGKILL)
+        up.stop()
     (run_dir / "outcomes.json").write_text(json.dumps(outcomes, indent=2))
     print(
         f"\ndemo: {len(outcomes)} outcomes saved to {run_dir / 'outcomes.json'}; "

@@ -17,6 +17,8 @@ import threading
 import time
 from dataclasses import dataclass, field
 
+from pathlib import Path
+
 from shared.bus import BusConfig, open_session
 from shared.runner import setup_logging
 
@@ -229,3 +231,87 @@ def router(args: argparse.Namespace) -> int:
     session.close()
     sys.stdout.flush()
     os._exit(0)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class UpProcess:
+    """`coda up` started in the background on a free loopback port (the demo, the benchmarks):
+    its output copied to `log_path` and to `echo` for lines it selects, ready when it says so."""
+
+    def __init__(
+        self,
+        prefix: str,
+        data_dir: Path | str,
+        hands: int = 1,
+        log_path: Path | str | None = None,
+        echo=None,
+    ):
+        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
+        self.prefix = prefix
+        self.lines: list[str] = []
+        self.ready = threading.Event()
+        self.log_path = Path(log_path) if log_path else None
+        self.echo = echo
+        root = Path(__file__).resolve().parents[1]
+        self.proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "coda.cli",
+                "up",
+                "--prefix",
+                prefix,
+                "--listen",
+                self.endpoint,
+                "--data-dir",
+                str(data_dir),
+                "--hands",
+                str(hands),
+            ],
+            cwd=root,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            bufsize=1,
+            start_new_session=True,
+        )
+        threading.Thread(target=self._pump, daemon=True).start()
+
+    def _pump(self) -> None:
+        log = open(self.log_path, "w") if self.log_path else None
+        try:
+            for line in iter(self.proc.stdout.readline, ""):
+                self.lines.append(line)
+                if log:
+                    log.write(line)
+                    log.flush()
+                if line.startswith("coda up: ready"):
+                    self.ready.set()
+                if self.echo:
+                    self.echo(line)
+        finally:
+            if log:
+                log.close()
+
+    def wait_ready(self, timeout: float = 90.0) -> None:
+        if not self.ready.wait(timeout):
+            self.stop()
+            raise RuntimeError("coda up did not become ready:\n" + "".join(self.lines[-50:]))
+
+    def bus(self) -> BusConfig:
+        return BusConfig(connect=[self.endpoint], prefix=self.prefix)
+
+    def stop(self, timeout: float = 30.0) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+                self.proc.wait()
+        return self.proc.returncode
