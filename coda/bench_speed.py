@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -172,7 +171,7 @@ def latencies(demos: list[str], hands: int = 2, repeats: int = 1) -> dict:
     from coda.client import Client
     from services.glove.recording import extract
 
-    from coda.launcher import UpProcess  # noqa: PLC0415
+    from coda.launcher import UpProcess
 
     up = UpProcess(f"speed-{os.getpid()}", Path("/tmp") / f"coda-speed-{os.getpid()}", hands)
     rows = []

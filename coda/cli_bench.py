@@ -87,7 +87,9 @@ def _sarsa(args: argparse.Namespace) -> tuple[str, dict, str]:
     from services.trainer.bench import bench_sarsa
 
     data = bench_sarsa(seed=args.seed)
-    md = data.pop("markdown", None) or "```json\n" + json.dumps(data, indent=2, default=str) + "\n```"
+    md = data.pop("markdown", None)
+    if not md:
+        md = "```json\n" + json.dumps(data, indent=2, default=str) + "\n```"
     return "SARSA trainer (`coda bench sarsa`)", data, md
 
 
@@ -145,7 +147,8 @@ def _speed(args: argparse.Namespace) -> tuple[str, dict, str]:
                     "ratio": bus["hand_state"]["overhead_ratio"],
                 },
                 {
-                    "what": f"pub/sub 500-antibody batch ({bus['antibodies_500']['raw']['bytes']} B)",
+                    "what": "pub/sub 500-antibody batch "
+                    f"({bus['antibodies_500']['raw']['bytes']} B)",
                     "raw": bus["antibodies_500"]["raw"]["msgs_per_s"],
                     "coda": bus["antibodies_500"]["coda"]["msgs_per_s"],
                     "ratio": bus["antibodies_500"]["overhead_ratio"],
