@@ -89,14 +89,18 @@ def parse_object_spec(text: str) -> ObjectSpec:
     shape, rest = spec.split(":", 1)
     shape = shape.strip().lower()
     if shape not in SHAPES:
-        raise ObjectSpecError(f"object spec {text!r}: unknown shape {shape!r}; use one of {', '.join(SHAPES)}")
+        raise ObjectSpecError(
+            f"object spec {text!r}: unknown shape {shape!r}; use one of {', '.join(SHAPES)}"
+        )
     body, *options = rest.split(",")
     extras: dict[str, float] = {}
     for option in options:
         key, sep, value = option.partition("=")
         key = key.strip().lower()
         if not sep or key not in ("mass", "friction"):
-            raise ObjectSpecError(f"object spec {text!r}: unknown option {option!r}; use mass=KG or friction=MU")
+            raise ObjectSpecError(
+                f"object spec {text!r}: unknown option {option!r}; use mass=KG or friction=MU"
+            )
         extras[key] = _number(value.strip(), key, text)
     if shape in ("mesh", "urdf"):
         path, sep, scale_text = body.rpartition("@")

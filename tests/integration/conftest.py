@@ -88,7 +88,9 @@ class System:
         except subprocess.TimeoutExpired:
             os.killpg(self.proc.pid, signal.SIGKILL)
             self.proc.wait()
-            raise AssertionError("coda up did not stop within %.0f s:\n%s" % (timeout, self.log()))
+            raise AssertionError(
+                "coda up did not stop within %.0f s:\n%s" % (timeout, self.log())
+            ) from None
 
     def coda(self, *args: str, timeout: float = 180.0) -> subprocess.CompletedProcess:
         """Run a `coda` command against this system."""
@@ -110,7 +112,7 @@ class System:
         except ValueError:
             raise AssertionError(
                 f"teach printed no JSON:\n{done.stdout}\n{done.stderr}\n{self.log()}"
-            )
+            ) from None
 
     def bus(self):
         """A BusConfig for an independent client of this system (the test process)."""
@@ -196,7 +198,9 @@ class Procs:
             except subprocess.TimeoutExpired:
                 os.killpg(proc.pid, signal.SIGKILL)
                 proc.wait()
-                raise AssertionError(f"{name} did not stop within {timeout} s:\n{self.log(name)}")
+                raise AssertionError(
+                    f"{name} did not stop within {timeout} s:\n{self.log(name)}"
+                ) from None
         return proc.returncode
 
     def log(self, name: str) -> str:
