@@ -12,6 +12,7 @@ from pathlib import Path
 
 from services.glove.recording import extract
 from services.glove.teacher import Person, demonstrate, write_csv
+from shared.affinity import affinity
 from shared.ranges import FINGERS
 
 OBJECTS = ("cube:0.05", "hexprism:0.028x0.05", "sphere:0.027", "cylinder:0.025x0.06")
@@ -75,7 +76,7 @@ def _readme(rows, antigens) -> str:
         + " |",
         "|---|---|---|---|---|---|" + "---|" * len(FINGERS),
     ]
-    for name, spec, person, recording, ex in rows:
+    for name, spec, person, _recording, ex in rows:
         w = ex.window
         cells = [f"{a:.1f} / {f:.2f}" for a, f in ex.antigen]
         lines.append(
@@ -95,11 +96,36 @@ def _readme(rows, antigens) -> str:
         lines.append(f"| `{name}` | `{antigen['object']}` | {angles} | {forces} |")
     lines += [
         "",
-        "People (seeds 1..3) differ in hand size, habits, grip, tremor, drift, sample rate and",
-        "their glove's per-finger calibration gain and offset; see `docs/glove.md`.",
+        "## How far apart (Eq. 4, angles / 10 deg, forces / 1 N; recall threshold 1.5)",
+        "",
+        "| person | "
+        + " | ".join(f"{_shape(a)} vs {_shape(b)}" for a, b in _pairs(OBJECTS))
+        + " |",
+        "|---|" + "---|" * len(_pairs(OBJECTS)),
+    ]
+    for k in PEOPLE:
+        by_spec = {spec: ex.antigen for _, spec, person, _rec, ex in rows if person.seed == k}
+        cells = [f"{affinity(by_spec[a], by_spec[b]):.2f}" for a, b in _pairs(OBJECTS)]
+        lines.append(f"| p{k} | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "Each shape has its own pattern across the fingers (cube on its flats with the little",
+        "finger hooked under, hexagonal prism stepped, sphere curling away from the middle",
+        "finger, cylinder wrapped evenly), so one person's four objects lie well beyond the",
+        "recall threshold. People (seeds 1..3) differ in hand size, habits, grip, tremor, drift,",
+        "sample rate, how much their repeated grasps vary, and their glove's per-finger",
+        "calibration residual; see `docs/glove.md`.",
         "",
     ]
     return "\n".join(lines)
+
+
+def _shape(spec: str) -> str:
+    return spec.split(":", 1)[0]
+
+
+def _pairs(specs):
+    return [(a, b) for i, a in enumerate(specs) for b in specs[i + 1 :]]
 
 
 if __name__ == "__main__":

@@ -2,19 +2,28 @@
 
 A demonstration follows the chapter's protocol (section 6): the person reaches with the hand
 open, closes on the object, holds it still (the stable window that becomes the antigen), and
-may let go. What the glove reports is shaped by three things, all seeded:
+may let go. What the glove reports is shaped by four things, all seeded:
 
-- the object (`hold_posture`): the fingertip sweeps an arc of about L * flex to cover the gap
-  between the open fingertip and the object's surface, `REACH_GAP_M - half_width`; so the flex
-  is `FLEX_PER_SWEEP * gap / L`. A human finger (L = 1.3..1.5 x the robot's 9 cm) needs less
-  flex than the robot's for the same object, and a smaller object needs more. A 5 cm object
-  gives a person about 25..45 deg; fingers beyond the object's height do not touch it and
-  curl further without force. The shape bends the pattern: a sphere evens the fingers out, a
-  cube keeps them flatter. Forces: the fingers share the grip force needed to hold the mass
-  with a human safety margin (0.5..3 N each), and the thumb opposes them all (the largest).
+- the object's size (`sweep_flex_deg`): the fingertip sweeps an arc of about L * flex to cover
+  the gap between the open fingertip and the object's surface, `REACH_GAP_M - half_width`; so
+  the flex is `FLEX_PER_SWEEP * gap / L`. A human finger (L = 1.3..1.5 x the robot's 9 cm)
+  needs less flex than the robot's for the same object, and a smaller object needs more. Size
+  moves all the fingers together.
+- the object's shape (`GRASPS`, `hold_posture`): how a hand wraps it, which sets the pattern
+  across the fingers. A cube is held on its flats with the fingers straight at the distal
+  joints, the thumb flat on the opposite face and the little finger hooked over the bottom
+  edge; a cylinder is wrapped by all four fingers at one flex, the little finger included; a
+  sphere narrows above and below the equator, so the index, ring and little fingers curl much
+  further than the middle; a hexagonal prism is wrapped like a cylinder but its flats make the
+  flex step-like (index and middle on one flat, ring and little one corner further round).
+  Forces: the grip needed to hold the mass with a human safety margin, shared across the
+  fingers that touch as that grasp loads them (0.5..3 N each), the thumb opposing them all
+  (the largest).
 - the person (`Person`): hand size, finger habits, grip strength, tremor (8..12 Hz), drift,
-  speed, and their glove's calibration error (gain and offset per finger) and sensor noise.
-- the demonstration seed: timing, phases and noise draws.
+  speed, how much their repeated grasps vary, and the residual error of their glove's
+  calibration (gain and offset per finger) and its sensor noise.
+- the demonstration seed: this grasp's hand placement (a few degrees per finger and a few
+  tenths of a newton off the person's typical posture), timing, phases and noise draws.
 """
 
 from __future__ import annotations
@@ -34,28 +43,126 @@ from shared.ranges import (
     N_FINGERS,
 )
 
-__all__ = ["Person", "Recording", "demonstrate", "hold_posture", "sweep_flex_deg", "write_csv"]
+__all__ = [
+    "GRASPS",
+    "Grasp",
+    "Person",
+    "Recording",
+    "demonstrate",
+    "hold_posture",
+    "sweep_flex_deg",
+    "trial_posture",
+    "write_csv",
+]
 
 ROBOT_FINGER_M = 0.09
 REACH_GAP_M = 0.0566  # open fingertip to the object's centre plane, for an object in the hand
 FLEX_PER_SWEEP = 151.5  # deg of mean joint flex per (gap / finger length)
 # Relative to the middle finger: length, and the share of the gap (the thumb starts closer).
 FINGER_LENGTH = np.array([0.80, 0.92, 1.00, 0.95, 0.78])
-FINGER_GAP = np.array([0.70, 1.00, 1.00, 0.95, 0.85])
-# Lateral place of each finger's pad relative to the middle finger, in finger pitches; the
-# thumb opposes at the centre.
-FINGER_PLACE = np.array([0.0, -1.0, 0.0, 1.0, 2.0])
-FINGER_PITCH_M = 0.02
-FREE_CURL_DEG = 8.0  # a finger past the object's edge curls this much further, unloaded
-# Share of the fingers' grip force per finger (index..little), before contact weighting.
-FORCE_SHARE = np.array([0.35, 0.33, 0.20, 0.12])
-SHAPE_FLEX = {"cube": 0.90, "hexprism": 0.95, "cylinder": 1.0, "sphere": 1.05}
-SHAPE_EVEN = {"sphere": 0.5}  # how far the fingers' flex is pulled to their mean
+FINGER_GAP = np.array([0.85, 1.00, 1.00, 0.95, 0.85])
+# Fingertip pads of index..little, adducted, relative to the middle of the four: in pitches of
+# FINGER_PITCH_M (at hand scale 1.4; it scales with the hand). The hand centres them on the
+# object's height; the thumb opposes at the centre.
+FINGER_PLACE = np.array([-1.5, -0.5, 0.5, 1.5])
+FINGER_PITCH_M = 0.016
+FREE_CURL_DEG = 8.0  # a finger that misses the object curls this much further, unloaded
+FULL_CONTACT = 0.25  # a pad this much on the object (at an edge) presses as if fully on it
 GRAVITY = 9.81
+MIN_FINGER_FORCE_N = 0.5
+MAX_FINGER_FORCE_N = 3.0
+MAX_THUMB_FORCE_N = 4.5
 # The glove a person wears sets the sample rate; seeds cycle through them so that any three
 # consecutive people cover 50, 60 and 100 Hz.
 GLOVE_RATES_HZ = (50.0, 100.0, 60.0)
 FLEX_RANGE_DEG = (5.0, 85.0)
+
+
+@dataclass(frozen=True)
+class Grasp:
+    """How a hand wraps one kind of object: the pattern across the fingers (thumb..little).
+
+    flex = wrap[i] * the finger's sweep flex (after `pair`/`even`); forces: the grip force
+    `grip` x (1.5 N + 1.5 m g / mu) shared as `share` (index..little) over the fingers that
+    touch, the thumb pressing `thumb_ratio` x their sum.
+    """
+
+    name: str
+    wrap: tuple[float, float, float, float, float]
+    share: tuple[float, float, float, float]
+    thumb_ratio: float
+    grip: float = 1.0
+    even: float = 0.0  # pull index..little towards their mean flex (one radius wraps them all)
+    pair: bool = False  # index+middle and ring+little settle on one flat each: equal flex
+    latitude_deg: tuple[float, float, float, float] | None = None  # sphere: where each touches
+
+
+# The person's typical grasp of each primitive shape. Size enters through the sweep flex (all
+# the fingers together); the shape through these factors (the pattern across the fingers).
+# Typical true flex deg / force N of an average person, thumb..little, at the shipped sizes:
+#   cube:0.05            10/3.6  30/1.3  29/1.2  30/0.7  47/0.5
+#   hexprism:0.028x0.05  16/2.8  33/0.8  33/0.8  55/1.0  55/0.8
+#   sphere:0.027         18/3.0  57/0.7  32/1.3  54/0.8  62/0.5
+#   cylinder:0.025x0.06  19/2.1  54/0.9  54/0.9  53/0.8  53/0.7
+# In every grasp the thumb, short and opposing with its pad, flexes least (8..25 deg): the
+# robot's thumb must close to 30..40 deg to reach the same objects, so a raw demonstration is
+# too open for the robot hand.
+GRASPS: dict[str, Grasp] = {
+    # Prismatic grasp on the flats: pads on one face, the thumb on the opposite one. Flat faces
+    # keep index..ring straight at the distal joints (0.72..0.80 of the sweep: the knuckle bends,
+    # the pad lies flat) and the thumb nearly straight (0.30); the little finger, below the
+    # face, hooks over the bottom edge and corner (1.30), lightly loaded. Fingertips only, no
+    # palm: a firmer grip (1.1), the thumb opposing all of it (1.0).
+    "cube": Grasp(
+        "prismatic on flats",
+        wrap=(0.30, 0.72, 0.76, 0.80, 1.30),
+        share=(0.36, 0.34, 0.20, 0.10),
+        thumb_ratio=1.0,
+        grip=1.1,
+    ),
+    # Medium wrap from the side (6 cm tall): palm contact, all four fingers wrap the same
+    # radius, so they flex alike (pulled 0.8 of the way to their mean) and much further than
+    # on flats (1.40); the little finger touches and pushes (share 0.21). The thumb wraps round
+    # the far side (0.55); the palm takes part of the load, so the thumb presses least (0.65).
+    "cylinder": Grasp(
+        "medium wrap",
+        wrap=(0.55, 1.40, 1.40, 1.40, 1.40),
+        share=(0.27, 0.27, 0.25, 0.21),
+        thumb_ratio=0.65,
+        even=0.8,
+    ),
+    # Power sphere: the middle finger on the equator, the index 45 deg above it, the ring 50
+    # deg and the little 60 deg below, each reaching the narrower circle R cos(latitude) there,
+    # so index, ring and little curl much further than the middle (1.15 of their sweep: the
+    # surface curves both ways), and the middle, along the widest circle, less (0.90). The
+    # middle presses hardest (share 0.40); the little finger cups the ball from below. The thumb
+    # wraps over the top (0.58, more than on a flat).
+    "sphere": Grasp(
+        "power sphere",
+        wrap=(0.58, 1.15, 0.90, 1.15, 1.15),
+        share=(0.22, 0.40, 0.24, 0.14),
+        thumb_ratio=0.9,
+        grip=1.05,
+        latitude_deg=(45.0, 0.0, -50.0, -60.0),
+    ),
+    # Wrapped like a cylinder, but the flats make the flex step-like: a phalanx lies flat on a
+    # face and the finger bends at the corners, so the index and middle settle together on one
+    # flat (equal flex, 0.80: straight like the cube's) and the ring and little together on the
+    # next flat, one 60-degree corner further round (1.45). The thumb lies on a flat (0.45). The
+    # corners press into the ring and little fingers (shares 0.30, 0.22).
+    "hexprism": Grasp(
+        "wrap on flats",
+        wrap=(0.45, 0.80, 0.80, 1.45, 1.45),
+        share=(0.24, 0.24, 0.30, 0.22),
+        thumb_ratio=0.8,
+        grip=1.1,
+        pair=True,
+    ),
+}
+# Meshes and URDFs: a plain reach with the thumb 0.7 of a wrap, forces shared by contact.
+DEFAULT_GRASP = Grasp(
+    "reach", wrap=(0.70, 1.0, 1.0, 1.0, 1.0), share=(0.35, 0.33, 0.20, 0.12), thumb_ratio=0.8
+)
 
 
 def sweep_flex_deg(half_width_m: float, finger_length_m: float, gap_share: float = 1.0) -> float:
@@ -75,7 +182,7 @@ class Person:
     finger_length: np.ndarray  # (5,) m
     flex_habit_deg: np.ndarray  # (5,) personal posture bias
     grip: float  # grip strength factor
-    angle_gain: np.ndarray  # (5,) glove calibration error: reading = gain * angle + offset
+    angle_gain: np.ndarray  # (5,) calibration residual: reading = gain * angle + offset
     angle_offset_deg: np.ndarray  # (5,)
     force_gain: np.ndarray  # (5,)
     noise_deg: float  # white sensor noise std
@@ -88,6 +195,8 @@ class Person:
     spike_rate: float  # glitches per sample per channel
     rate_hz: float
     close_s: float  # time to close the hand
+    repeat_deg: float = 0.0  # trial-to-trial variation of the hold, std per finger (deg)
+    repeat_n: float = 0.0  # ... and of each loaded fingertip's force (N)
 
     @classmethod
     def from_seed(cls, seed: int) -> Person:
@@ -102,9 +211,13 @@ class Person:
             finger_length=lengths,
             flex_habit_deg=rng.uniform(-3.0, 3.0, N_FINGERS),
             grip=float(rng.uniform(0.8, 1.25)),
-            angle_gain=rng.uniform(0.85, 1.15, N_FINGERS),
-            angle_offset_deg=rng.uniform(-8.0, 6.0, N_FINGERS),
-            force_gain=rng.uniform(0.7, 1.3, N_FINGERS),
+            # What the glove source's per-person calibration (open hand = 0 deg, fist = 90 deg,
+            # known weights on each FSR) leaves: the open hand is flat only to a few degrees,
+            # the fist's mean flex is 90 deg to a few percent, the fingertip meets the FSR a
+            # little off centre.
+            angle_gain=rng.uniform(0.94, 1.06, N_FINGERS),
+            angle_offset_deg=rng.uniform(-3.0, 3.0, N_FINGERS),
+            force_gain=rng.uniform(0.88, 1.12, N_FINGERS),
             noise_deg=float(rng.uniform(0.15, 0.5)),
             noise_n=float(rng.uniform(0.01, 0.05)),
             tremor_deg=float(rng.uniform(0.2, 0.6)),
@@ -115,6 +228,10 @@ class Person:
             spike_rate=float(rng.uniform(0.0, 0.002)),
             rate_hz=GLOVE_RATES_HZ[int(seed) % len(GLOVE_RATES_HZ)],
             close_s=float(rng.uniform(0.4, 0.8)),
+            # Trial to trial (demonstrate's seed): where the hand lands on the object moves
+            # each finger's flex by about 2 deg and its force by a tenth or two of a newton.
+            repeat_deg=float(rng.uniform(1.5, 2.2)),
+            repeat_n=float(rng.uniform(0.1, 0.2)),
         )
 
     def glove_reading(
@@ -128,33 +245,72 @@ class Person:
         return read_angles, read_forces
 
 
-def _contact(obj: ObjectSpec) -> np.ndarray:
-    """Per finger 0..1: how much of its pad lands on the object, from the object's height."""
-    reach = obj.height / 2 + FINGER_PITCH_M / 2
-    return np.clip((reach - np.abs(FINGER_PLACE) * FINGER_PITCH_M) / (FINGER_PITCH_M / 2), 0.0, 1.0)
+def _contact(obj: ObjectSpec, person: Person) -> np.ndarray:
+    """Per finger index..little, 0..1: how much of its pad lands on the object's height (the
+    hand centres the four pads on it). On a sphere every finger wraps the ball."""
+    if obj.shape == "sphere":
+        return np.ones(N_FINGERS - 1)
+    pitch = FINGER_PITCH_M * person.hand_scale / 1.4
+    reach = obj.height / 2 + pitch / 2
+    return np.clip((reach - np.abs(FINGER_PLACE) * pitch) / pitch, 0.0, 1.0)
 
 
 def hold_posture(obj: ObjectSpec, person: Person) -> np.ndarray:
-    """The true (5, 2) posture this person holds the object with: flex deg, force N."""
-    r = obj.half_width
+    """The (5, 2) posture, flex deg and force N, this person typically holds the object with.
+
+    One demonstration varies around it by the person's `repeat_deg`/`repeat_n` (`demonstrate`).
+    """
+    grasp = GRASPS.get(obj.shape, DEFAULT_GRASP)
+    half_width = np.full(N_FINGERS, obj.half_width)
+    if grasp.latitude_deg is not None:
+        half_width[1:] = obj.size[0] * np.cos(np.radians(grasp.latitude_deg))
     flex = np.array(
-        [sweep_flex_deg(r, person.finger_length[i], FINGER_GAP[i]) for i in range(N_FINGERS)]
+        [
+            sweep_flex_deg(half_width[i], person.finger_length[i], FINGER_GAP[i])
+            for i in range(N_FINGERS)
+        ]
     )
-    flex *= SHAPE_FLEX.get(obj.shape, 1.0)
-    even = SHAPE_EVEN.get(obj.shape, 0.0)
-    flex[1:] = (1 - even) * flex[1:] + even * flex[1:].mean()
-    contact = _contact(obj)
-    flex += (1 - contact) * FREE_CURL_DEG + person.flex_habit_deg
-    share = FORCE_SHARE * contact[1:]
-    share = share / share.sum() if share.sum() > 0 else FORCE_SHARE
+    if grasp.pair:
+        flex[1:3] = flex[1:3].mean()
+        flex[3:5] = flex[3:5].mean()
+    flex[1:] = (1 - grasp.even) * flex[1:] + grasp.even * flex[1:].mean()
+    flex *= np.array(grasp.wrap)
+    # A pad a quarter on the object (at an edge) grips as well as one fully on it; a finger
+    # past the edge curls further, unloaded.
+    hold = np.clip(_contact(obj, person) / FULL_CONTACT, 0.0, 1.0)
+    flex[1:] += (1 - hold) * FREE_CURL_DEG
+    flex = np.clip(flex + person.flex_habit_deg, *FLEX_RANGE_DEG)
+
+    touch = hold > 0
+    share = np.array(grasp.share) * hold
+    share = share / share.sum() if share.sum() > 0 else np.array(grasp.share)
     friction = max(obj.friction, 0.2)
-    grip_total = person.grip * (1.5 + 1.5 * obj.mass * GRAVITY / friction)
+    grip_total = person.grip * grasp.grip * (1.5 + 1.5 * obj.mass * GRAVITY / friction)
     forces = np.zeros(N_FINGERS)
-    forces[1:] = np.where(contact[1:] > 0, np.clip(grip_total * share, 0.5, 3.0), 0.0)
-    forces[1:] *= contact[1:]
-    forces[0] = np.clip(0.8 * forces[1:].sum(), 0.5, 6.0)
-    flex = np.clip(flex, *FLEX_RANGE_DEG)
+    forces[1:] = np.where(
+        touch, np.clip(grip_total * share, MIN_FINGER_FORCE_N, MAX_FINGER_FORCE_N), 0.0
+    )
+    forces[0] = np.clip(grasp.thumb_ratio * forces[1:].sum(), MIN_FINGER_FORCE_N, MAX_THUMB_FORCE_N)
     return np.column_stack([flex, forces])
+
+
+def _bounded_normal(rng: np.random.Generator) -> np.ndarray:
+    """Five standard normal draws clipped at +-2.5: a hand lands within a few degrees."""
+    return np.clip(rng.normal(0.0, 1.0, N_FINGERS), -2.5, 2.5)
+
+
+def trial_posture(obj: ObjectSpec, person: Person, seed: int) -> np.ndarray:
+    """This demonstration's hold: the person's typical posture moved by where the hand lands on
+    the object this time, seeded by the demonstration seed: each finger's flex by N(0,
+    `repeat_deg`) and each loaded fingertip's force by N(0, `repeat_n`), both clipped at 2.5
+    standard deviations."""
+    typical = hold_posture(obj, person)
+    rng = np.random.default_rng([int(seed), person.seed, 0x706C6163])
+    flex = typical[:, 0] + person.repeat_deg * _bounded_normal(rng)
+    loaded = typical[:, 1] > 0
+    forces = typical[:, 1] + person.repeat_n * _bounded_normal(rng) * loaded
+    forces = np.where(loaded, np.maximum(forces, 0.3), 0.0)
+    return np.column_stack([np.clip(flex, *FLEX_RANGE_DEG), forces])
 
 
 def _min_jerk(s: np.ndarray) -> np.ndarray:
@@ -170,12 +326,14 @@ def demonstrate(
     Phases: rest, open (pre-shape), close (minimum jerk, fingers slightly staggered), squeeze
     (force builds), hold (tremor, drift, creep), and unless `release` is False (None: seeded,
     three times in four) release and rest. `meta` carries the phase times, the true hold
-    posture and the noise-free glove reading of it (`hold_glove`: what the antigen should be).
+    posture (`hold_typical`: the person's usual one; `hold_true`: this demonstration's, moved by
+    the hand's placement) and the noise-free glove reading of it (`hold_glove`: what the antigen
+    should be).
     """
     if isinstance(obj, str):
         obj = parse_object_spec(obj)
     rng = np.random.default_rng([int(seed), person.seed, 0x64656D6F])
-    target = hold_posture(obj, person)
+    target = trial_posture(obj, person, seed)
     flex_hold, force_hold = target[:, 0], target[:, 1]
     relaxed = rng.uniform(12.0, 18.0, N_FINGERS)
     opened = rng.uniform(2.0, 6.0, N_FINGERS)
@@ -235,6 +393,7 @@ def demonstrate(
             "end": float(frames[-1, 0]),
         },
         "held_frames": int(held.sum()),
+        "hold_typical": hold_posture(obj, person),
         "hold_true": target,
         "hold_glove": np.column_stack([hold_angles, hold_forces]),
     }

@@ -2,14 +2,24 @@
 similar postures, suggesting which of those postures correspond to similar shaped objects but
 with different dimensions"; Table 1: self-organised memory).
 
-Postures are flattened to 10 numbers in the units of Eq. 4 (`shared.affinity.normalise`), so
-cluster geometry is recall geometry. The number of clusters is chosen by the data:
+What is clustered is the posture's *shape*, not its size (`features`): a larger or smaller object
+of the same shape moves all the fingers' flex together (the fingers close further on a smaller
+one) and changes the grip's overall force with its weight, while the shape sets the pattern
+across the fingers (which curl further than the others, which press hardest). So each posture
+becomes 10 size-normalised numbers: its five flex angles minus their mean, in Eq. 4 units
+(10 degrees), and its five fingertip forces as shares of their total, times FORCE_SHARE_UNITS.
+On raw Eq. 4 coordinates the clusters partly follow size and grip instead: adjusted Rand index
+against shape on the teacher's demonstrations 0.82 on average (0.53 when the mass grows with the
+size), against 1.00 on these features (docs/memory.md).
+
+The number of clusters is chosen by the data:
 
 * n = 0 or 1: no clustering to do (labels [] or [0]);
-* all pairwise affinities <= `cluster_single_diameter`: one cluster (this also settles n = 2);
-* otherwise k in 2..min(k_max, n - 1) by the best silhouette score (KMeans with fixed n_init
-  and random_state, or Ward agglomerative); a best score below `cluster_min_silhouette`
-  means no real structure, reported as one cluster.
+* all pairwise Eq. 4 affinities <= `cluster_single_diameter`: one cluster (this also settles
+  n = 2);
+* otherwise k in 2..min(k_max, n - 1) by the best silhouette score in the feature space
+  (KMeans with fixed n_init and random_state, or Ward agglomerative); a best score below
+  `cluster_min_silhouette` means no real structure, reported as one cluster.
 
 Labels are renumbered in order of first appearance, so the oldest class is always in cluster 0
 and labels do not shuffle between runs on the same data.
@@ -24,16 +34,29 @@ from typing import Any
 import numpy as np
 
 from services.memory.recall import MemoryConfig
-from shared.affinity import normalise, pairwise_affinity
+from shared.affinity import ANGLE_UNIT_DEG, pairwise_affinity
 from shared.ranges import POSTURE_SHAPE
 
 SILHOUETTE_SAMPLE = 2000  # silhouette is O(n^2); past this many classes it is estimated
+# Feature units per unit of force share: a tenth of the grip moving from one finger to another
+# weighs as much as 10 degrees of flex (one Eq. 4 unit). On the glove teacher's demonstrations
+# (4 shapes x 3 sizes x 3 people; 8 sets of people, with fixed mass and with mass growing with
+# volume) any weight from 0 to 15 gives ARI 1.00; on the noisier synthetic stand-in (10 seeds)
+# 0 gives mean 0.99, 5 and 10 give 1.00, 15 gives 0.95.
+FORCE_SHARE_UNITS = 10.0
+MIN_TOTAL_FORCE_N = 1e-6  # below this a posture presses nothing: its shares are all zero
 
 
 def features(postures: np.ndarray) -> np.ndarray:
-    """(n, 5, 2) postures in degrees/newtons to (n, 10) in Eq. 4 units."""
+    """(n, 5, 2) postures in degrees/newtons to (n, 10) size-normalised shape features:
+    angle minus the posture's mean angle, in units of 10 degrees (five numbers), then each
+    finger's share of the total fingertip force times FORCE_SHARE_UNITS (five numbers)."""
     postures = np.asarray(postures, dtype=np.float64).reshape((-1, *POSTURE_SHAPE))
-    return normalise(postures).reshape(len(postures), int(np.prod(POSTURE_SHAPE)))
+    angles, forces = postures[:, :, 0], postures[:, :, 1]
+    pattern = (angles - angles.mean(axis=1, keepdims=True)) / ANGLE_UNIT_DEG
+    total = forces.sum(axis=1, keepdims=True)
+    shares = np.divide(forces, total, out=np.zeros_like(forces), where=total > MIN_TOTAL_FORCE_N)
+    return np.hstack([pattern, FORCE_SHARE_UNITS * shares])
 
 
 def _canonical(labels: np.ndarray) -> np.ndarray:
@@ -68,6 +91,7 @@ def cluster(
     info: dict[str, Any] = {
         "n": n,
         "method": config.cluster_method,
+        "features": "shape",
         "silhouette": None,
         "scores": {},
     }

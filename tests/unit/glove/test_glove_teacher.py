@@ -1,4 +1,5 @@
-"""The synthetic teacher: deterministic per seed, people differ, the hand model's trends."""
+"""The synthetic teacher: deterministic per seed, people differ, the hand model's trends, the
+shape of each object in the pattern across the fingers, and realistic repeats."""
 
 from __future__ import annotations
 
@@ -12,7 +13,9 @@ from services.glove.teacher import (
     demonstrate,
     hold_posture,
     sweep_flex_deg,
+    trial_posture,
 )
+from shared.affinity import pairwise_affinity
 from shared.objects import parse_object_spec
 
 OBJECTS = ("cube:0.05", "hexprism:0.028x0.05", "sphere:0.027", "cylinder:0.025x0.06")
@@ -35,11 +38,12 @@ def test_people_differ():
     gains = np.array([p.angle_gain for p in people])
     offsets = np.array([p.angle_offset_deg for p in people])
     forces = np.array([p.force_gain for p in people])
-    assert gains.min() >= 0.85 and gains.max() <= 1.15
-    assert offsets.min() >= -8 and offsets.max() <= 6
-    assert forces.min() >= 0.7 and forces.max() <= 1.3
+    assert gains.min() >= 0.94 and gains.max() <= 1.06  # what the calibration leaves
+    assert offsets.min() >= -3 and offsets.max() <= 3
+    assert forces.min() >= 0.88 and forces.max() <= 1.12
     scales = [p.hand_scale for p in people]
     assert min(scales) >= 1.3 and max(scales) <= 1.5
+    assert all(1.5 <= p.repeat_deg <= 2.2 and 0.1 <= p.repeat_n <= 0.2 for p in people)
     antigens = [extract_recording(demonstrate("cube:0.05", p, seed=1)).antigen for p in people]
     for i in range(len(antigens)):
         for j in range(i):
@@ -55,11 +59,13 @@ def test_recordings_are_realistic(spec):
     duration = rec.t[-1]
     assert 3.0 <= duration <= 5.0
     np.testing.assert_allclose(np.diff(rec.t), 1 / person.rate_hz, atol=1e-9)
-    true = rec.meta["hold_true"]
-    assert np.all((true[:, 0] >= 15) & (true[:, 0] <= 55)), true
+    true = rec.meta["hold_typical"]
+    assert np.all((true[:, 0] >= 5) & (true[:, 0] <= 75)), true
+    assert 20 <= true[:, 0].mean() <= 50, true  # a person needs 20..60 deg, the robot more
     fingers = true[1:, 1][true[1:, 1] > 0]
     assert np.all((fingers >= 0.5) & (fingers <= 3.0))
-    assert true[0, 1] == true[:, 1].max()  # the thumb opposes them all
+    assert 1.5 <= true[0, 1] <= 4.5 and true[0, 1] == true[:, 1].max()  # the thumb opposes all
+    assert np.all(np.abs(rec.meta["hold_true"] - true) <= [[5.6, 0.5]])  # this grasp's placement
     assert rec.forces[0].max() == 0  # nothing touched before the reach
     ex = extract_recording(rec)
     assert ex.window.start_s >= rec.meta["phases_s"]["close"]
@@ -78,13 +84,80 @@ def test_human_needs_less_flex_than_the_robot_and_small_objects_more():
 
 
 def test_shapes_change_the_pattern():
-    person = Person.from_seed(2)
-    sphere = hold_posture(parse_object_spec("sphere:0.025"), person)
-    cylinder = hold_posture(parse_object_spec("cylinder:0.025x0.05"), person)
-    cube = hold_posture(parse_object_spec("cube:0.05"), person)
-    contact = slice(1, 4)  # index..ring, all on the object
-    assert np.ptp(sphere[contact, 0]) < np.ptp(cylinder[contact, 0])
-    assert cube[contact, 0].mean() < cylinder[contact, 0].mean()
+    """The documented grasp of each shape (docs/glove.md, GRASPS), for several people."""
+    for k in (1, 2, 3, 4):
+        person = Person.from_seed(k)
+        postures = [hold_posture(parse_object_spec(s), person) for s in OBJECTS]
+        cube, hexprism, sphere, cylinder = postures
+        names = ("cube", "hexprism", "sphere", "cylinder")
+        flex = {n: p[:, 0] - person.flex_habit_deg for n, p in zip(names, postures, strict=True)}
+        # sphere: narrower above and below the equator, so index, ring and little curl further
+        assert min(flex["sphere"][[1, 3, 4]]) > flex["sphere"][2] + 12
+        # cylinder: all four fingers wrap one radius at similar flex; the little finger touches
+        assert np.ptp(flex["cylinder"][1:]) < 4 and cylinder[4, 1] >= 0.5
+        # cube: flats keep index..ring straighter than any wrap; the little finger hooks the edge
+        assert flex["cube"][1:4].max() < flex["cylinder"][1:4].min() - 15
+        assert flex["cube"][4] > flex["cube"][1:4].max() + 10 and cube[4, 1] > 0
+        # hexagonal prism: step-like, index+middle on one flat, ring+little one corner further
+        assert abs(flex["hexprism"][1] - flex["hexprism"][2]) < 2
+        assert abs(flex["hexprism"][3] - flex["hexprism"][4]) < 2
+        assert flex["hexprism"][3:].min() > flex["hexprism"][1:3].max() + 15
+        # the thumb: straightest on the cube's flat face, always the least flexed digit
+        assert flex["cube"][0] < min(flex["hexprism"][0], flex["sphere"][0], flex["cylinder"][0])
+        for p in postures:
+            assert p[0, 0] < p[1:, 0].min() and p[0, 1] == p[:, 1].max()
+        # the palm shares a wrap's load: the cylinder's thumb presses least, the cube's most
+        thumbs = [p[0, 1] for p in postures]
+        assert thumbs[3] == min(thumbs) and thumbs[0] == max(thumbs)
+
+
+def _glove_antigens(person, posture_of):
+    out = []
+    for spec in OBJECTS:
+        posture = posture_of(parse_object_spec(spec))
+        out.append(np.column_stack(person.glove_reading(posture[:, 0], posture[:, 1])))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("k", [1, 2, 3])
+def test_shapes_are_told_apart_beyond_recall(k):
+    """For one person the four shipped objects lie >= 2.5 apart in Eq. 4 units (the recall
+    threshold is 1.5), typically and in recorded demonstrations."""
+    person = Person.from_seed(k)
+    typical = _glove_antigens(person, lambda obj: hold_posture(obj, person))
+    d = pairwise_affinity(typical, typical)[np.triu_indices(len(OBJECTS), 1)]
+    assert d.min() >= 2.5, d
+    recorded = np.array(
+        [
+            extract_recording(demonstrate(s, person, seed=100 + i)).antigen
+            for i, s in enumerate(OBJECTS)
+        ]
+    )
+    d = pairwise_affinity(recorded, recorded)[np.triu_indices(len(OBJECTS), 1)]
+    assert d.min() >= 2.2, d
+
+
+def test_repeats_vary_like_a_person_and_still_hit():
+    """Two demonstrations of one object by one person (different seeds) differ by a few degrees
+    and tenths of a newton: about 0.5..1.2 apart, within the recall threshold 1.5."""
+    distances = []
+    for k in (1, 2, 3):
+        person = Person.from_seed(k)
+        for spec in OBJECTS:
+            antigens = np.array(
+                [extract_recording(demonstrate(spec, person, seed=s)).antigen for s in range(5)]
+            )
+            distances += list(pairwise_affinity(antigens, antigens)[np.triu_indices(5, 1)])
+    distances = np.array(distances)
+    assert 0.5 <= np.median(distances) <= 1.0, np.median(distances)
+    assert distances.max() <= 1.5 and np.percentile(distances, 5) >= 0.3
+    obj = parse_object_spec("cube:0.05")
+    person = Person.from_seed(1)
+    postures = np.array([trial_posture(obj, person, s) for s in range(400)])
+    spread = (postures - hold_posture(obj, person)).std(axis=0)
+    assert np.all((spread[:, 0] > 1.3) & (spread[:, 0] < 2.5)), spread
+    assert np.all((spread[:, 1] > 0.08) & (spread[:, 1] < 0.25)), spread
+    np.testing.assert_array_equal(trial_posture(obj, person, 7), trial_posture(obj, person, 7))
 
 
 def test_meshes_and_any_size():

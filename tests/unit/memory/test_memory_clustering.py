@@ -1,5 +1,6 @@
 """Self-organised memory (appendix line 43, section 6): classes of the same shape group together
-whatever their size or who demonstrated them."""
+whatever their size or who demonstrated them: on the synthetic stand-in and on the glove
+teacher's recorded demonstrations."""
 
 from __future__ import annotations
 
@@ -8,9 +9,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.memory.bench import bench_clustering, bench_recall, synthetic_demos, synthetic_posture
+from services.memory.bench import (
+    bench_clustering,
+    bench_recall,
+    bench_teacher_recall,
+    synthetic_demos,
+    synthetic_posture,
+    teacher_demos,
+)
 from services.memory.book import MemoryBook
-from services.memory.clustering import cluster, clustering_agreement
+from services.memory.clustering import FORCE_SHARE_UNITS, cluster, clustering_agreement, features
 from services.memory.recall import MemoryConfig
 
 
@@ -103,3 +111,44 @@ def test_book_stores_labels_and_reclusters_on_change(tmp_path: Path) -> None:
         assert book.clusters()["digest"] != digest
     with MemoryBook.open(tmp_path, config) as book:  # survives restart without re-running
         assert book.store.cluster_info()["n"] == len(ids) - 1
+
+
+@pytest.fixture(scope="module")
+def teacher() -> list[tuple[str, np.ndarray]]:
+    return teacher_demos()  # 4 shapes x 3 sizes x 3 people, recorded and extracted
+
+
+@pytest.mark.parametrize("method", ["kmeans", "agglomerative"])
+def test_teacher_demonstrations_cluster_by_shape(teacher, method: str) -> None:
+    """The chapter's claim on the glove teacher's recordings: cube 4/5/6 cm, hexagonal prism,
+    sphere and cylinder at three radii each, from people 1..3, cluster by shape."""
+    assert len(teacher) == 36 and {s for s, _ in teacher} == {
+        "cube",
+        "hexprism",
+        "sphere",
+        "cylinder",
+    }
+    result = bench_clustering(teacher, MemoryConfig(cluster_method=method))
+    assert result["ari"] >= 0.8, result
+    assert result["n_clusters"] == 4 and result["silhouette"] > 0.3
+
+
+def test_features_ignore_size_and_grip_strength() -> None:
+    posture = np.array([[10.0, 4.0], [30.0, 1.5], [28.0, 1.4], [31.0, 0.8], [48.0, 0.5]])
+    bigger = posture - [[7.0, 0.0]] * 5  # a larger object: every finger opens by 7 degrees
+    firmer = posture * ([[1.0, 1.3]] * 5)  # a heavier one, or a stronger person: 30 % more force
+    x = features(np.stack([posture, bigger, firmer]))
+    np.testing.assert_allclose(x[1], x[0])
+    np.testing.assert_allclose(x[2], x[0])
+    assert x.shape == (3, 10) and x[0, 5:].sum() == pytest.approx(FORCE_SHARE_UNITS)
+    assert np.all(features(np.zeros((1, 5, 2)))[0, 5:] == 0)  # no force: no shares, no NaN
+
+
+def test_recall_on_teacher_repeats() -> None:
+    """A repeat (same object and person, another demonstration) hits at the default threshold;
+    another shape does not."""
+    result = bench_teacher_recall(repeats=3)
+    assert result["threshold"] == 1.5 and result["n_demos"] == 108
+    assert result["repeat_hit_rate"] >= 0.97
+    assert 0.4 <= result["repeat_affinity_mean_max"][0] <= 1.2
+    assert result["other_shape_false_hit_rate"] <= 0.01
