@@ -68,7 +68,7 @@ def _immune(args: argparse.Namespace) -> tuple[str, dict, str]:
         ],
     )
     try:
-        from services.hand.bench import service_overhead, trials_per_s, two_processes
+        from services.hand.bench import trials_per_s, two_processes
 
         one = trials_per_s("cube:0.05", args.trials)
         two = two_processes("cube:0.05", args.trials)
@@ -77,7 +77,6 @@ def _immune(args: argparse.Namespace) -> tuple[str, dict, str]:
             [{"sims": 1, "tps": one["trials_per_s"]}, {"sims": 2, "tps": two["trials_per_s"]}],
             [("sims", "simulators"), ("tps", "grasp trials/s (cube)")],
         )
-        _ = service_overhead
     except ImportError:
         pass
     return "Immune stages (`coda bench immune`)", data, md
