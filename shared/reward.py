@@ -59,6 +59,8 @@ class RewardConfig:
     closure_full_deg (A_full): angle at which the closure term saturates.
     target_low_n, target_high_n: force band [lo, hi] per finger when no demonstration is given.
     demo_tolerance (tol): relative half-width of the band around the demonstrated force.
+    demo_headroom (tol_up): relative width of the band above the demonstrated force; None
+        means tol (a symmetric band).
     min_target_n: lower bound of lo, so a demonstration without force still asks for contact.
     damage_margin: a demonstrated band never reaches past margin * d.
     over_target_value (v): force term reached at the damage threshold, from 1 at hi.
@@ -74,6 +76,7 @@ class RewardConfig:
     target_low_n: float | Sequence[float] = (1.5, 1.0, 1.0, 1.0, 1.0)
     target_high_n: float | Sequence[float] = (4.5, 3.0, 3.0, 3.0, 3.0)
     demo_tolerance: float = 0.25
+    demo_headroom: float | None = None
     min_target_n: float = 0.5
     damage_margin: float = 0.8
     over_target_value: float = 0.8
@@ -110,6 +113,14 @@ class RewardConfig:
             ):
                 rng = f"[{lo}, {hi}]" if hi is not None else f">= {lo}"
                 raise ValueError(f"{name} must be a finite number {rng}, got {v!r}")
+        if self.demo_headroom is not None and not (
+            isinstance(self.demo_headroom, (int, float))
+            and math.isfinite(self.demo_headroom)
+            and self.demo_headroom >= 0
+        ):
+            raise ValueError(
+                f"demo_headroom must be None or a finite number >= 0, got {self.demo_headroom!r}"
+            )
         for name in ("closure_full_deg", "min_target_n", "damage_margin", "contact_force_n"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
@@ -152,7 +163,8 @@ class RewardConfig:
         f = demo[:, FORCE]
         cap = self.damage_margin * dmg
         lo = np.minimum(np.maximum(f * (1 - self.demo_tolerance), self.min_target_n), cap)
-        hi = np.minimum(np.maximum(f * (1 + self.demo_tolerance), lo), cap)
+        up = self.demo_tolerance if self.demo_headroom is None else self.demo_headroom
+        hi = np.minimum(np.maximum(f * (1 + up), lo), cap)
         return lo, hi
 
 

@@ -11,7 +11,10 @@ The mutation pipeline, applied to a batch (N, 5, 2) of parents in this order:
    multi-point mutation on (``mutation_threshold > 0``) an element is mutated only if a uniform
    draw is above the threshold (section 4, multi-point mutation); with it off, every element is.
    With hypermutation on, each parent's sigma is scaled by exp(-rho * f) (CLONALG), f its
-   fitness rescaled to [0, 1] over the batch, so fitter parents mutate less.
+   fitness rescaled to [0, 1] over the batch, so fitter parents mutate less. The normal
+   distribution's mean may be shifted towards closure (``angle_shift_deg`` > 0 per finger): a
+   robot hand smaller than the teacher's must close further than the glove read, and the task
+   reward (section 7) rewards closing, so the user may skew the spread that way.
 2. Substring regeneration (section 4): with probability ``p_substring`` per antibody, two random
    points on the paratope are drawn and every element between them (inclusive) is replaced by a
    random value: uniform within the servo and force ranges (``regeneration="uniform"``, the
@@ -45,7 +48,9 @@ REGENERATION_MODES = ("uniform", "local")
 Fitness = np.ndarray | Callable[[np.ndarray], np.ndarray] | None
 
 
-def _per_finger(name: str, value: float | Sequence[float]) -> tuple[float, ...]:
+def _per_finger(
+    name: str, value: float | Sequence[float], signed: bool = False
+) -> tuple[float, ...]:
     arr = np.asarray(value, dtype=np.float64)
     if arr.ndim == 0:
         arr = np.full(N_FINGERS, float(arr))
@@ -53,8 +58,10 @@ def _per_finger(name: str, value: float | Sequence[float]) -> tuple[float, ...]:
         raise ValueError(
             f"{name} must be a number or {N_FINGERS} numbers (thumb..little), got shape {arr.shape}"
         )
-    if not np.all(np.isfinite(arr)) or np.any(arr < 0):
-        raise ValueError(f"{name} must be finite and >= 0, got {arr.tolist()}")
+    if not np.all(np.isfinite(arr)) or (not signed and np.any(arr < 0)):
+        raise ValueError(
+            f"{name} must be finite{'' if signed else ' and >= 0'}, got {arr.tolist()}"
+        )
     return tuple(float(v) for v in arr)
 
 
@@ -73,6 +80,8 @@ class CloneConfig:
 
     n: clones per antigen (chapter: 500 for the cube test).
     angle_sigma_deg, force_sigma_n: Gaussian spread, one number or one per finger.
+    angle_shift_deg: mean of the Gaussian angle step (closure bias), one number or per finger;
+        0 is the plain zero-mean mutation. Only mutated elements are shifted.
     mutation_threshold: multi-point mutation; an element mutates only if U(0,1) > threshold.
         0 switches the operator off (every element gets Gaussian noise).
     p_substring: probability per antibody of substring regeneration.
@@ -87,6 +96,7 @@ class CloneConfig:
     n: int = 500
     angle_sigma_deg: float | Sequence[float] = 5.0
     force_sigma_n: float | Sequence[float] = 0.5
+    angle_shift_deg: float | Sequence[float] = 0.0
     mutation_threshold: float = 0.2
     p_substring: float = 0.05
     regeneration: str = "uniform"
@@ -105,6 +115,9 @@ class CloneConfig:
             self, "angle_sigma_deg", _per_finger("angle_sigma_deg", self.angle_sigma_deg)
         )
         object.__setattr__(self, "force_sigma_n", _per_finger("force_sigma_n", self.force_sigma_n))
+        object.__setattr__(
+            self, "angle_shift_deg", _per_finger("angle_shift_deg", self.angle_shift_deg, True)
+        )
         object.__setattr__(
             self,
             "mutation_threshold",
@@ -131,6 +144,11 @@ class CloneConfig:
     def sigma(self) -> np.ndarray:
         """The (5, 2) Gaussian spread: column 0 degrees, column 1 newtons."""
         return np.stack([self.angle_sigma_deg, self.force_sigma_n], axis=1)
+
+    @property
+    def shift(self) -> np.ndarray:
+        """The (5, 2) mean of the Gaussian step: the closure bias on angles, 0 on forces."""
+        return np.stack([self.angle_shift_deg, np.zeros(N_FINGERS)], axis=1)
 
 
 def _check_batch(batch: np.ndarray, name: str = "batch") -> np.ndarray:
@@ -180,13 +198,17 @@ def hypermutation_scale(fitness: np.ndarray | None, rho: float) -> np.ndarray | 
 
 
 def multi_point_mutation(
-    batch: np.ndarray, sigma: np.ndarray, threshold: float, rng: np.random.Generator
+    batch: np.ndarray,
+    sigma: np.ndarray,
+    threshold: float,
+    rng: np.random.Generator,
+    shift: np.ndarray | float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Gaussian mutation of the elements whose U(0,1) draw is above `threshold` (section 4).
 
-    `sigma` broadcasts against (N, 5, 2). Draws: the uniforms (N, 5, 2) first, only when
-    threshold > 0; then the normals (N, 5, 2). Returns the mutated batch and the mask of
-    elements chosen for mutation.
+    `sigma` and `shift` (the step's mean) broadcast against (N, 5, 2). Draws: the uniforms
+    (N, 5, 2) first, only when threshold > 0; then the normals (N, 5, 2). Returns the mutated
+    batch and the mask of elements chosen for mutation.
     """
     shape = batch.shape
     if threshold > 0:
@@ -195,6 +217,7 @@ def multi_point_mutation(
         mask = np.ones(shape, dtype=bool)
     out = rng.standard_normal(shape)
     out *= sigma
+    out += shift
     if threshold > 0:
         out *= mask
     out += batch
@@ -321,7 +344,7 @@ def mutate(
     if config.hypermutation:
         scale = hypermutation_scale(parent_fitness, config.hypermutation_rho)
         sigma = sigma * np.reshape(scale, (-1, 1, 1))
-    out, _ = multi_point_mutation(parents, sigma, config.mutation_threshold, rng)
+    out, _ = multi_point_mutation(parents, sigma, config.mutation_threshold, rng, config.shift)
     if config.p_substring > 0:
         out, _, _ = substring_regeneration(
             out, config.p_substring, rng, config.regeneration, config.regen_scale * sigma

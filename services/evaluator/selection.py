@@ -6,14 +6,25 @@ measure the reward of every kept antibody, obtain the maximum reward-antibody pa
 adds that the expected reward is computed "before actually using this configuration in the
 hardware"; here the best candidates are then confirmed with grasp trials (DESIGN section 1.3).
 
+What a trial senses feeds back (section 7: "if bad antibodies are being produced, actions would
+alter the clonal/mutation procedure"). The task reward is evaluated once more on the hand's
+measured flex and fingertip force (the *sensed reward*): a finger that never touched scores no
+force however far it was commanded. A trialled antibody is ranked by its sensed reward instead
+of its expected one (affinity maturation driven by what the hand measured), the best are
+cloned into the next generation, and each parent is first moved along its sensed deficit: a
+finger that pressed less than the target band closes by up to `closure_step_deg` more, one
+that pressed past the band opens (`closure_drift`).
+
 Repertoire: every antibody that was trialled during the run lies within the affinity threshold;
-the repertoire is the top M of them by the ranking score (expected reward, ties and near-ties
-broken towards the antigen, see `score`), each with its own trial outcome, whether it passed or
-not. Its success rate is therefore the chapter's measure (cube 100 %, hexagonal prism 83 %):
-how many of the antibodies the reward selects actually grasp. Further generations clone the
-best survivors and can push better antibodies into the top M; they stop when the repertoire's
-success rate has not improved for `patience` generations, when it is 100 % with a full
-repertoire, at the generation limit, or when the trial budget is spent.
+the repertoire is the top M of them by the ranking score, each with its own first trial
+outcome, whether it passed or not. Its success rate is therefore the chapter's measure (cube
+100 %, hexagonal prism 83 %): how many of the antibodies the reward selects actually grasp.
+Further generations stop when the repertoire's success rate has not improved for `patience`
+generations, when it is 100 % with a full repertoire, at the generation limit, or when the
+trial budget (less the confirmation reserve) is spent. Finally the best few antibodies that
+passed are confirmed on `confirm_seeds` more placements each, and the maximum reward-antibody
+pair (appendix line 24) is the one that passed the most of its trials — a posture that held on
+several placements, not one lucky seed.
 """
 
 from __future__ import annotations
@@ -26,7 +37,7 @@ import numpy as np
 
 from services.cloner.cloning import CloneConfig, expand
 from shared.affinity import affinity, pairwise_affinity
-from shared.ranges import POSTURE_SHAPE, clamp
+from shared.ranges import ANGLE, FORCE, POSTURE_SHAPE, clamp
 from shared.reward import RewardConfig, reward
 
 RunTrials = Callable[[np.ndarray], Sequence[Mapping]]
@@ -39,20 +50,22 @@ def _int_at_least(name: str, value: object, low: int) -> int:
     return int(value)
 
 
-def _number_at_least(name: str, value: object, low: float) -> float:
+def _number_at_least(name: str, value: object, low: float, high: float = math.inf) -> float:
     if (
         isinstance(value, bool)
-        or not isinstance(value, (int, float, np.floating))
+        or not isinstance(value, (int, float, np.integer, np.floating))
         or not math.isfinite(value)
         or value < low
+        or value > high
     ):
-        raise ValueError(f"{name} must be a finite number >= {low}, got {value!r}")
+        bound = f">= {low}" if high == math.inf else f"in [{low}, {high}]"
+        raise ValueError(f"{name} must be a finite number {bound}, got {value!r}")
     return float(value)
 
 
 @dataclass(frozen=True)
 class SelectionConfig:
-    """Selection parameters (appendix lines 16-24, plus trials and generations).
+    """Selection parameters (appendix lines 16-24, plus trials, sensing and generations).
 
     affinity_threshold: keep an antibody iff its Eq. 4 distance to the antigen (normalised
         units, shared.affinity) is <= this.
@@ -61,37 +74,75 @@ class SelectionConfig:
     suppression_radius: candidates closer than this (normalised units) to a better candidate or
         to an antibody already trialled are not trialled (diversity, as in opt-aiNet).
     max_generations: generation limit, the first included.
-    trial_budget: total grasp trials allowed over the run.
-    patience: stop after this many generations without a better repertoire success rate.
+    trial_budget: total grasp trials allowed over the run, confirmation included.
+    patience: stop after this many generations without progress: a better repertoire success
+        rate, or the same rate and a mean sensed reward of the repertoire better by more than
+        min_gain.
+    stop_when_all_pass: also stop as soon as the repertoire is full and every antibody in it
+        passed (fewer trials; off by default, as later generations still firm the grasps up).
     n_parents: survivors cloned into the next generation.
-    affinity_weight: lambda in score = expected reward - lambda * affinity.
+    affinity_weight: lambda in score = reward - lambda * affinity.
     min_expected_reward: if set, candidates expected below it are never trialled.
+    sensed_weight: w in a trialled antibody's reward (1 - w) expected + w sensed; 0 ranks
+        by the expected reward alone (no feedback from the trials' sensors).
+    closure_step_deg: the largest angle step of `closure_drift`; 0 switches the drift off.
+    drift_levels: each parent is cloned from these multiples of its drift (a line search
+        along the sensed direction; 0 keeps a copy where it is).
+    confirm_rounds: the confirmation at the end, as (candidates, placements) per round: each
+        round retrials that many of the repertoire's passing antibodies, the most robust so far
+        first (`_Pool.robustness`), on that many fresh placements each; successive rounds
+        narrow down (successive halving). Its trials are reserved out of the budget once an
+        antibody has passed; () switches confirmation off.
     seed: seed for the generator used when the caller passes none.
     """
 
-    affinity_threshold: float = 3.0
-    top_k: int = 16
+    affinity_threshold: float = 4.5
+    top_k: int = 12
     repertoire_size: int | None = None
     suppression_radius: float = 0.5
-    max_generations: int = 8
-    trial_budget: int = 128
-    patience: int = 3
+    max_generations: int = 4
+    trial_budget: int = 48
+    patience: int = 2
+    min_gain: float = 0.005
+    stop_when_all_pass: bool = False
     n_parents: int = 4
     affinity_weight: float = 0.01
     min_expected_reward: float | None = None
+    sensed_weight: float = 1.0
+    closure_step_deg: float = 10.0
+    drift_levels: tuple[float, ...] = (0.0, 1.0, 2.0)
+    confirm_rounds: tuple[tuple[int, int], ...] = ((6, 1), (3, 2))
+    robust_radius: float = 1.0
     seed: int | None = 0
 
     def __post_init__(self) -> None:
         _number_at_least("affinity_threshold", self.affinity_threshold, 0.0)
         _number_at_least("suppression_radius", self.suppression_radius, 0.0)
         _number_at_least("affinity_weight", self.affinity_weight, 0.0)
+        _number_at_least("sensed_weight", self.sensed_weight, 0.0, 1.0)
+        _number_at_least("closure_step_deg", self.closure_step_deg, 0.0)
+        _number_at_least("robust_radius", self.robust_radius, 0.0)
+        levels = tuple(self.drift_levels)
+        if not levels:
+            raise ValueError("drift_levels must hold at least one multiple")
+        for v in levels:
+            _number_at_least("drift_levels", v, 0.0)
+        object.__setattr__(self, "drift_levels", tuple(float(v) for v in levels))
         _int_at_least("top_k", self.top_k, 1)
         if self.repertoire_size is not None:
             _int_at_least("repertoire_size", self.repertoire_size, 1)
         _int_at_least("max_generations", self.max_generations, 1)
         _int_at_least("trial_budget", self.trial_budget, 1)
         _int_at_least("patience", self.patience, 1)
+        _number_at_least("min_gain", self.min_gain, 0.0)
         _int_at_least("n_parents", self.n_parents, 1)
+        rounds = tuple(tuple(r) for r in self.confirm_rounds)
+        for r in rounds:
+            if len(r) != 2:
+                raise ValueError(f"confirm_rounds must hold (candidates, placements), got {r}")
+            _int_at_least("confirm_rounds candidates", r[0], 1)
+            _int_at_least("confirm_rounds placements", r[1], 1)
+        object.__setattr__(self, "confirm_rounds", tuple((int(k), int(n)) for k, n in rounds))
         if self.min_expected_reward is not None:
             _number_at_least("min_expected_reward", self.min_expected_reward, -math.inf)
         if self.seed is not None:
@@ -204,12 +255,87 @@ def best_pair_index(expected_reward: np.ndarray, success: np.ndarray, damage: np
     return int(np.argmax(r))
 
 
+def sensed_postures(results: Sequence[Mapping]) -> np.ndarray:
+    """(K, 5, 2) what each trial measured: flex (deg) and fingertip force (N) per finger.
+
+    Rows are NaN for a result without finite `flex_deg` and `fsr_n` of five values (a hand
+    that senses nothing, such as a test double).
+    """
+    out = np.full((len(results), *POSTURE_SHAPE), np.nan)
+    for k, res in enumerate(results):
+        try:
+            flex = np.asarray(res.get("flex_deg"), dtype=np.float64)
+            fsr = np.asarray(res.get("fsr_n"), dtype=np.float64)
+        except (TypeError, ValueError):
+            continue
+        if flex.shape == (5,) and fsr.shape == (5,) and np.all(np.isfinite(flex + fsr)):
+            out[k, :, ANGLE], out[k, :, FORCE] = flex, fsr
+    return out
+
+
+def sensed_reward(
+    sensed: np.ndarray,
+    damage: np.ndarray,
+    antigen: np.ndarray,
+    reward_cfg: RewardConfig | None = None,
+) -> np.ndarray:
+    """The task reward of what the hand measured (K,); NaN where nothing was sensed.
+
+    The reward (section 7) of the measured flex and force, minus the damage penalty where the
+    trial flagged damage (a peak can pass the threshold between the sensor windows).
+    """
+    cfg = RewardConfig() if reward_cfg is None else reward_cfg
+    arr = np.asarray(sensed, dtype=np.float64)
+    out = np.full(len(arr), np.nan)
+    ok = np.all(np.isfinite(arr), axis=(1, 2))
+    if ok.any():
+        out[ok] = reward(np.maximum(arr[ok], 0.0), antigen, cfg)
+        out[ok] -= cfg.damage_penalty * np.asarray(damage, dtype=bool)[ok]
+    return out
+
+
+def closure_drift(
+    sensed: np.ndarray,
+    antigen: np.ndarray,
+    step_deg: float,
+    reward_cfg: RewardConfig | None = None,
+) -> np.ndarray:
+    """(K, 5, 2) the angle step each trialled antibody's sensing asks for; 0 where unsensed.
+
+    Per finger, read against the reward (section 7): its target force band [lo, hi] (around the
+    demonstration's forces), the damage threshold d, and its notion of closing on nothing (no
+    contact force, F < F_c, while curled past A_e):
+
+    - pressed less than lo: close by step * (1 - f / lo) — the full step if it never touched —
+      unless it curled past A_e without touching: then it closed on nothing (it missed the
+      object, or went past it) and opens by the full step;
+    - pressed past hi: open by step * (f - hi) / (d - hi), at most the full step;
+    - in the band: stay.
+
+    Forces are left to the mutation and the reward.
+    """
+    cfg = RewardConfig() if reward_cfg is None else reward_cfg
+    lo, hi = cfg.band(antigen)
+    dmg = np.asarray(cfg.damage_force_n)
+    arr = np.asarray(sensed, dtype=np.float64)
+    a, f = arr[..., ANGLE], arr[..., FORCE]
+    deficit = np.clip(1.0 - f / lo, 0.0, 1.0)
+    excess = np.clip((f - hi) / (dmg - hi), 0.0, 1.0)
+    empty = (f < cfg.contact_force_n) & (a >= cfg.empty_angle_deg)
+    out = np.zeros(arr.shape)
+    out[..., ANGLE] = np.nan_to_num(step_deg * np.where(empty, -1.0, deficit - excess), nan=0.0)
+    return out
+
+
 @dataclass(eq=False)
 class Repertoire:
     """The selected antibodies of one antigen with their scores and trial outcomes.
 
     Arrays are aligned and ordered best first by the ranking score. `best_index` defaults to
     `best_pair_index` (appendix line 24). `history` holds one summary dict per generation.
+    `sensed_reward` is the reward of what each antibody's trials measured (mean over them; NaN
+    if the hand sensed nothing); `confirm_trials`/`confirm_passed` count the extra placements
+    each was confirmed on and how many of them passed (0 if not confirmed).
     """
 
     antigen: np.ndarray
@@ -223,6 +349,9 @@ class Repertoire:
     generations: int = 0
     trials_used: int = 0
     history: list[dict] = field(default_factory=list)
+    sensed_reward: np.ndarray | None = None
+    confirm_trials: np.ndarray | None = None
+    confirm_passed: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.antigen = _check_antigen(self.antigen)
@@ -232,7 +361,21 @@ class Repertoire:
         self.expected_reward = np.asarray(self.expected_reward, dtype=np.float64)
         self.trial_success = np.asarray(self.trial_success, dtype=bool)
         self.trial_damage = np.asarray(self.trial_damage, dtype=bool)
-        for name in ("affinity", "expected_reward", "trial_success", "trial_damage"):
+        if self.sensed_reward is None:
+            self.sensed_reward = np.full(m, np.nan)
+        self.sensed_reward = np.asarray(self.sensed_reward, dtype=np.float64)
+        for name in ("confirm_trials", "confirm_passed"):
+            value = getattr(self, name)
+            setattr(self, name, np.zeros(m, np.int64) if value is None else np.asarray(value))
+        for name in (
+            "affinity",
+            "expected_reward",
+            "trial_success",
+            "trial_damage",
+            "sensed_reward",
+            "confirm_trials",
+            "confirm_passed",
+        ):
             if getattr(self, name).shape != (m,):
                 raise ValueError(f"{name} must have shape ({m},), got {getattr(self, name).shape}")
         if not self.trial_results:
@@ -291,6 +434,96 @@ def _run_trials(
     return [dict(r) for r in results], success, damage
 
 
+class _Pool:
+    """Every antibody trialled in one run, with its scores, outcomes and sensing."""
+
+    def __init__(self, cfg: SelectionConfig) -> None:
+        self.cfg = cfg
+        self.x = np.empty((0, *POSTURE_SHAPE))
+        self.sensed = np.empty((0, *POSTURE_SHAPE))
+        self.aff = self.expected = self.sensed_sum = np.empty(0)
+        self.ok = self.dmg = np.empty(0, dtype=bool)
+        self.n_sensed = self.confirm_trials = self.confirm_passed = np.empty(0, dtype=np.int64)
+        self.results: list[dict] = []
+
+    def __len__(self) -> int:
+        return len(self.x)
+
+    def add(self, x, aff, expected, results, ok, dmg, antigen, rcfg) -> None:
+        sensed = sensed_postures(results)
+        sr = sensed_reward(sensed, dmg, antigen, rcfg)
+        has = np.isfinite(sr)
+        self.x = np.concatenate([self.x, x])
+        self.sensed = np.concatenate([self.sensed, sensed])
+        self.aff = np.concatenate([self.aff, aff])
+        self.expected = np.concatenate([self.expected, expected])
+        self.sensed_sum = np.concatenate([self.sensed_sum, np.where(has, sr, 0.0)])
+        self.n_sensed = np.concatenate([self.n_sensed, has.astype(np.int64)])
+        self.ok = np.concatenate([self.ok, ok])
+        self.dmg = np.concatenate([self.dmg, dmg])
+        zeros = np.zeros(len(x), dtype=np.int64)
+        self.confirm_trials = np.concatenate([self.confirm_trials, zeros])
+        self.confirm_passed = np.concatenate([self.confirm_passed, zeros])
+        for res, s in zip(results, sr, strict=True):
+            res["sensed_reward"] = None if math.isnan(s) else float(s)
+        self.results.extend(results)
+
+    def confirm(self, rows, results, ok, dmg) -> None:
+        """Count confirmation trials of rows already in the pool (their scores stay those of
+        the first trial, so the repertoire order does not move)."""
+        np.add.at(self.confirm_trials, rows, 1)
+        np.add.at(self.confirm_passed, rows, (ok & ~dmg).astype(np.int64))
+        for i in np.unique(rows):
+            self.results[i]["confirm_trials"] = int(self.confirm_trials[i])
+            self.results[i]["confirm_passed"] = int(self.confirm_passed[i])
+
+    @property
+    def passed(self) -> np.ndarray:
+        return self.ok & ~self.dmg
+
+    @property
+    def sensed_mean(self) -> np.ndarray:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(self.n_sensed > 0, self.sensed_sum / self.n_sensed, np.nan)
+
+    def robustness(self, radius: float) -> np.ndarray:
+        """(P,) each antibody's estimated chance to pass on a new placement.
+
+        Its own trials (first and confirmation) plus its neighbours' first trials weighted by
+        exp(-(d / radius)^2), d the Eq. 4 distance: a posture whose neighbours pass too lies
+        inside the region of grasps that work, so the shifts a placement jitter causes are
+        less likely to take it out. radius 0 counts its own trials only.
+        """
+        own_pass = self.passed + self.confirm_passed
+        own_n = 1 + self.confirm_trials
+        if radius <= 0 or len(self) < 2:
+            return own_pass / own_n
+        w = np.exp(-((pairwise_affinity(self.x, self.x) / radius) ** 2))
+        np.fill_diagonal(w, 0.0)
+        return (w @ self.passed + own_pass) / (w.sum(axis=1) + own_n)
+
+    @property
+    def score(self) -> np.ndarray:
+        """(1 - w) expected + w sensed - lambda affinity; the expected alone where unsensed."""
+        w = self.cfg.sensed_weight
+        sensed = self.sensed_mean
+        rew = np.where(np.isfinite(sensed), (1 - w) * self.expected + w * sensed, self.expected)
+        return rew - self.cfg.affinity_weight * self.aff
+
+    def order(self) -> np.ndarray:
+        """All rows best first by score; exact ties to the lower affinity."""
+        return np.lexsort((self.aff, -self.score))
+
+    def repertoire_rows(self) -> np.ndarray:
+        return self.order()[: self.cfg.m]
+
+
+def _reserve(pool: _Pool, cfg: SelectionConfig) -> int:
+    """Trials kept back for the confirmation: only once something has passed."""
+    passed = int(pool.passed.sum())
+    return sum(min(k, passed) * n for k, n in cfg.confirm_rounds)
+
+
 def select(
     antigen: np.ndarray,
     batch: np.ndarray,
@@ -303,10 +536,13 @@ def select(
     """The whole selection, with further generations (module docstring); returns the repertoire.
 
     `batch` (N, 5, 2) is the first generation (the cloner's output). `run_trials(postures
-    (K, 5, 2)) -> list of K dicts` with at least `success` and `damage`; fewer or more results
-    raise. `mutate_fn(parents (P, 5, 2), fitness (P,), rng) -> (N', 5, 2)` makes the next
-    generation; by default `services.cloner.cloning.expand` with CloneConfig(n=N).
-    The antigen is the demonstration whose forces set the reward's target band.
+    (K, 5, 2)) -> list of K dicts` with at least `success` and `damage`, and, for the sensed
+    reward and the closure drift, the measured `flex_deg` and `fsr_n` (five numbers each);
+    fewer or more results raise. Every call must place the object afresh (new seeds): the
+    confirmation retrials the same postures. `mutate_fn(parents (P, 5, 2), fitness (P,), rng)
+    -> (N', 5, 2)` makes the next generation from the drifted parents; by default
+    `services.cloner.cloning.expand` with CloneConfig(n=N). The antigen is the demonstration
+    whose forces set the reward's target band.
     """
     cfg = SelectionConfig() if config is None else config
     rcfg = RewardConfig() if reward_cfg is None else reward_cfg
@@ -319,26 +555,17 @@ def select(
         def mutate_fn(parents, fitness, r):
             return expand(parents, clone_cfg, r, fitness)
 
-    pool = np.empty((0, *POSTURE_SHAPE))
-    pool_aff = pool_rew = pool_score = np.empty(0)
-    pool_ok = pool_dmg = np.empty(0, dtype=bool)
-    pool_results: list[dict] = []
+    pool = _Pool(cfg)
     history: list[dict] = []
     trials_used = 0
-    best_rate, stall = -1.0, 0
+    best_rate, best_score, stall = -1.0, -math.inf, 0
     last_kept = np.empty((0, *POSTURE_SHAPE))
     last_kept_score = np.empty(0)
-
-    def repertoire_rows() -> np.ndarray:
-        order = np.lexsort((pool_aff, -pool_score))
-        return order[: cfg.m]
 
     generation = 0
     for generation in range(1, cfg.max_generations + 1):
         if generation > 1:
-            parents, fitness = _parents(
-                pool, pool_score, pool_ok & ~pool_dmg, last_kept, last_kept_score, ag, cfg.n_parents
-            )
+            parents, fitness = _parents(pool, last_kept, last_kept_score, ag, cfg, rcfg)
             candidates = clamp(_check_batch(mutate_fn(parents, fitness, rng), "mutate_fn output"))
         kept, aff, _ = filter_by_affinity(candidates, ag, cfg.affinity_threshold)
         rew = reward(kept, ag, rcfg)
@@ -348,23 +575,20 @@ def select(
             kept, aff, rew, sc = kept[ok], aff[ok], rew[ok], sc[ok]
         order = np.lexsort((aff, -sc))
         last_kept, last_kept_score = kept[order], sc[order]
-        limit = min(cfg.top_k, cfg.trial_budget - trials_used)
-        pick = order[suppress(kept[order], cfg.suppression_radius, limit, taken=pool)]
-        passed_now = 0
+        available = cfg.trial_budget - trials_used - _reserve(pool, cfg)
+        limit = max(min(cfg.top_k, available), 0)
+        pick = order[suppress(kept[order], cfg.suppression_radius, limit, taken=pool.x)]
+        passed_now, first_pass = 0, None
         if len(pick):
             results, ok, dmg = _run_trials(run_trials, kept[pick])
             trials_used += len(pick)
-            passed_now = int((ok & ~dmg).sum())
-            pool = np.concatenate([pool, kept[pick]])
-            pool_aff = np.concatenate([pool_aff, aff[pick]])
-            pool_rew = np.concatenate([pool_rew, rew[pick]])
-            pool_score = np.concatenate([pool_score, sc[pick]])
-            pool_ok = np.concatenate([pool_ok, ok])
-            pool_dmg = np.concatenate([pool_dmg, dmg])
-            pool_results.extend(results)
-        rows = repertoire_rows()
-        passed = pool_ok[rows] & ~pool_dmg[rows]
-        rate = float(passed.mean()) if len(rows) else 0.0
+            passed = ok & ~dmg
+            passed_now = int(passed.sum())
+            first_pass = int(np.argmax(passed)) if passed_now else None
+            pool.add(kept[pick], aff[pick], rew[pick], results, ok, dmg, ag, rcfg)
+        rows = pool.repertoire_rows()
+        rate = float(pool.passed[rows].mean()) if len(rows) else 0.0
+        sensed = pool.sensed_mean[-len(pick) :] if len(pick) else np.empty(0)
         history.append(
             {
                 "generation": generation,
@@ -372,55 +596,127 @@ def select(
                 "kept": len(kept),
                 "trialled": len(pick),
                 "passed": passed_now,
+                "first_pass": first_pass,
+                "sensed_reward_max": _nanmax(sensed),
                 "trials_used": trials_used,
                 "repertoire_size": len(rows),
                 "repertoire_success_rate": rate,
             }
         )
-        if rate > best_rate:
-            best_rate, stall = rate, 0
+        mean_score = _nanmean(pool.sensed_mean[rows])
+        if rate > best_rate or (rate == best_rate and mean_score > best_score + cfg.min_gain):
+            best_rate, best_score, stall = rate, max(mean_score, best_score), 0
         else:
             stall += 1
         if (
-            (rate >= 1.0 and len(rows) >= cfg.m)
-            or trials_used >= cfg.trial_budget
+            (cfg.stop_when_all_pass and rate >= 1.0 and len(rows) >= cfg.m)
+            or cfg.trial_budget - trials_used - _reserve(pool, cfg) <= 0
             or stall >= cfg.patience
         ):
             break
 
-    rows = repertoire_rows()
+    rows = pool.repertoire_rows()
+    trials_used += _confirm(pool, rows, run_trials, cfg, cfg.trial_budget - trials_used, ag, rcfg)
     return Repertoire(
         antigen=ag,
-        antibodies=pool[rows],
-        affinity=pool_aff[rows],
-        expected_reward=pool_rew[rows],
-        trial_success=pool_ok[rows],
-        trial_damage=pool_dmg[rows],
-        trial_results=[pool_results[i] for i in rows],
+        antibodies=pool.x[rows],
+        affinity=pool.aff[rows],
+        expected_reward=pool.expected[rows],
+        trial_success=pool.ok[rows],
+        trial_damage=pool.dmg[rows],
+        trial_results=[pool.results[i] for i in rows],
+        best_index=_best_index(pool, rows),
         generations=generation,
         trials_used=trials_used,
         history=history,
+        sensed_reward=pool.sensed_mean[rows],
+        confirm_trials=pool.confirm_trials[rows],
+        confirm_passed=pool.confirm_passed[rows],
     )
 
 
+def _nanmean(values: np.ndarray) -> float:
+    finite = values[np.isfinite(values)]
+    return float(finite.mean()) if finite.size else -math.inf
+
+
+def _nanmax(values: np.ndarray) -> float | None:
+    finite = values[np.isfinite(values)]
+    return float(finite.max()) if finite.size else None
+
+
+def _confirm(
+    pool: _Pool,
+    rows: np.ndarray,
+    run_trials: RunTrials,
+    cfg: SelectionConfig,
+    budget: int,
+    antigen: np.ndarray,
+    rcfg: RewardConfig,
+) -> int:
+    """Retrial the repertoire's passing antibodies on fresh placements, round by round, the
+    most robust first (`confirm_rounds`); returns the trials used. One batch per round."""
+    used = 0
+    for k, n in cfg.confirm_rounds:
+        passed = rows[pool.passed[rows]]
+        if not len(passed) or used >= budget:
+            break
+        rob = pool.robustness(cfg.robust_radius)[passed]
+        top = passed[np.argsort(-rob, kind="stable")][:k]
+        again = np.tile(top, n)[: budget - used]
+        results, ok, dmg = _run_trials(run_trials, pool.x[again])
+        pool.confirm(again, results, ok, dmg)
+        used += len(again)
+    return used
+
+
+def _best_index(pool: _Pool, rows: np.ndarray) -> int:
+    """Appendix line 24 with confirmation, as an index into the repertoire `rows`.
+
+    Among the repertoire antibodies that passed, the most robust (`_Pool.robustness`: its own
+    trials, confirmation included, and its neighbours'), then the best score. If none passed,
+    the highest reward (expected, or sensed where measured); -1 for an empty repertoire.
+    """
+    if not len(rows):
+        return -1
+    passed = pool.passed[rows]
+    if not passed.any():
+        return int(np.argmax(pool.score[rows] + pool.cfg.affinity_weight * pool.aff[rows]))
+    rob = np.where(passed, pool.robustness(pool.cfg.robust_radius)[rows], -1.0)
+    # rows are in score order: among equal robustness the first is the best scored
+    return int(np.argmax(rob))
+
+
 def _parents(
-    pool: np.ndarray,
-    pool_score: np.ndarray,
-    pool_passed: np.ndarray,
+    pool: _Pool,
     last_kept: np.ndarray,
     last_kept_score: np.ndarray,
     antigen: np.ndarray,
-    n_parents: int,
+    cfg: SelectionConfig,
+    rcfg: RewardConfig,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Who is cloned next: the best survivors; if none passed, the best trialled antibodies;
-    if nothing was trialled, the best kept candidates; failing all, the antigen itself."""
-    if pool_passed.any():
-        x, s = pool[pool_passed], pool_score[pool_passed]
-    elif len(pool):
-        x, s = pool, pool_score
+    """Who is cloned next, moved along their sensed drift at each of `drift_levels`.
+
+    The best survivors by score; if none passed, the best trialled antibodies; if nothing was
+    trialled, the best kept candidates; failing all, the antigen itself. Returns (P * L, 5, 2)
+    parents (level-major) and their fitness (the parent's score, repeated).
+    """
+    if len(pool):
+        score = pool.score
+        if pool.passed.any():
+            rows = np.flatnonzero(pool.passed)
+            rows = rows[np.argsort(-score[rows], kind="stable")[: cfg.n_parents]]
+        else:
+            rows = np.argsort(-score, kind="stable")[: cfg.n_parents]
+        x, s = pool.x[rows], score[rows]
+        drift = closure_drift(pool.sensed[rows], antigen, cfg.closure_step_deg, rcfg)
     elif len(last_kept):
-        x, s = last_kept, last_kept_score
+        x, s = last_kept[: cfg.n_parents], last_kept_score[: cfg.n_parents]
+        drift = np.zeros_like(x)
     else:
         return antigen[None].copy(), np.zeros(1)
-    top = np.argsort(-s, kind="stable")[:n_parents]
-    return x[top], s[top]
+    if not np.any(drift):
+        return x, s
+    levels = np.asarray(cfg.drift_levels)[:, None, None, None]
+    moved = clamp(x[None] + levels * drift[None]).reshape(-1, *POSTURE_SHAPE)
+    return moved, np.tile(s, len(cfg.drift_levels))

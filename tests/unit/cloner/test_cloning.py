@@ -52,6 +52,21 @@ def test_gaussian_clones_have_antigen_mean_and_set_spread_per_dimension():
             assert abs(z.std() - 1.0) < 0.03
 
 
+def test_closure_bias_shifts_the_angle_mean_only():
+    shift = (10.0, 2.0, -3.0, 0.0, 5.0)
+    cfg = CloneConfig(n=20_000, angle_shift_deg=shift, **PLAIN)
+    clones = clone(ANTIGEN, cfg, np.random.default_rng(4))
+    mean_step = (clones - ANTIGEN).mean(axis=0)
+    np.testing.assert_allclose(mean_step[:, 0], shift, atol=0.15)
+    np.testing.assert_allclose(mean_step[:, 1], 0.0, atol=0.02)
+    np.testing.assert_allclose((clones - ANTIGEN).std(axis=0), cfg.sigma, rtol=0.03)
+    # multi-point mutation: elements left alone are not shifted either
+    masked = CloneConfig(n=20_000, angle_shift_deg=10.0, mutation_threshold=0.5)
+    step = clone(ANTIGEN, masked, np.random.default_rng(5))[:, :, 0] - ANTIGEN[:, 0]
+    assert abs(np.mean(step == 0.0) - 0.5) < 0.05
+    assert np.mean(step[step != 0.0]) == pytest.approx(10.0, abs=0.5)
+
+
 @FAST
 @given(seed=st.integers(0, 2**31), threshold=st.floats(0.01, 0.99))
 def test_multi_point_mutates_exactly_the_elements_drawn_past_the_threshold(seed, threshold):
@@ -209,6 +224,7 @@ def test_default_operators_keep_most_clones_near_the_antigen():
         ({"n": 2.5}, "n "),
         ({"angle_sigma_deg": -1.0}, "angle_sigma_deg"),
         ({"force_sigma_n": (1.0, 2.0)}, "force_sigma_n"),
+        ({"angle_shift_deg": float("inf")}, "angle_shift_deg"),
         ({"mutation_threshold": 1.0}, "mutation_threshold"),
         ({"p_substring": 1.5}, "p_substring"),
         ({"p_substitution": -0.1}, "p_substitution"),

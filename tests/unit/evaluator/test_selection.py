@@ -10,13 +10,16 @@ from services.evaluator.selection import (
     Repertoire,
     SelectionConfig,
     best_pair_index,
+    closure_drift,
     filter_by_affinity,
     rank,
     select,
+    sensed_postures,
+    sensed_reward,
     suppress,
 )
 from shared.affinity import ANGLE_UNIT_DEG, FORCE_UNIT_N, affinity
-from shared.reward import RewardConfig, damaged
+from shared.reward import RewardConfig, damaged, reward
 
 CONTACT_DEG = 35.0
 # The raw demonstration fails: every finger stops 10 deg short of contact.
@@ -113,15 +116,23 @@ def test_selection_finds_passing_postures_from_a_failing_demonstration():
 
     assert rep.trials_used == sum(hand.calls) <= cfg.trial_budget
     assert all(k <= cfg.top_k for k in hand.calls)
-    assert rep.generations == len(hand.calls) == len(rep.history) <= cfg.max_generations
+    assert rep.generations == len(rep.history) <= cfg.max_generations
+    # one call per generation, then one per confirmation round, all on repertoire antibodies
+    generation_calls = hand.calls[: rep.generations]
+    assert generation_calls == [h["trialled"] for h in rep.history]
+    assert sum(hand.calls[rep.generations :]) == rep.confirm_trials.sum() > 0
+    assert len(hand.calls) - rep.generations <= len(cfg.confirm_rounds)
     assert len(rep) == cfg.m
     assert rep.passed.any() and rep.success_rate > 0
     assert rep.passed[rep.best_index]
+    assert rep.confirm_passed[rep.best_index] == rep.confirm_trials[rep.best_index] > 0
     assert np.all(rep.best[:, 0] >= CONTACT_DEG)
     assert rep.trial_results[rep.best_index]["success"]
     np.testing.assert_array_equal(rep.trial_success, [r["success"] for r in rep.trial_results])
     assert np.all(affinity(rep.antibodies, ANTIGEN) <= cfg.affinity_threshold + 1e-12)
     np.testing.assert_allclose(rep.affinity, affinity(rep.antibodies, ANTIGEN))
+    # the fake hand senses nothing: the ranking is the expected reward's
+    assert np.all(np.isnan(rep.sensed_reward))
     scores = rep.expected_reward - cfg.affinity_weight * rep.affinity
     assert np.all(np.diff(scores) <= 1e-12)
     assert rep.history[-1]["repertoire_success_rate"] == pytest.approx(rep.success_rate)
@@ -129,20 +140,39 @@ def test_selection_finds_passing_postures_from_a_failing_demonstration():
 
 def test_selection_respects_a_small_budget():
     hand = FakeHand()
-    cfg = SelectionConfig(top_k=8, trial_budget=20, max_generations=10, patience=10)
+    cfg = SelectionConfig(
+        top_k=8, trial_budget=20, max_generations=10, patience=10, confirm_rounds=()
+    )
     rng = np.random.default_rng(1)
     rep = select(ANTIGEN, clone(ANTIGEN, CloneConfig(n=200), rng), hand, cfg, rng=rng)
     assert hand.calls == [8, 8, 4]
     assert rep.trials_used == 20
 
 
-def test_selection_stops_at_once_when_every_repertoire_antibody_passes():
+def test_confirmation_is_reserved_out_of_the_budget():
+    hand = FakeHand()
+    easy = ANTIGEN.copy()
+    easy[:, 0] = 60.0
+    cfg = SelectionConfig(
+        top_k=8, trial_budget=20, max_generations=10, patience=10, confirm_rounds=((2, 2),)
+    )
+    rng = np.random.default_rng(1)
+    rep = select(easy, clone(easy, CloneConfig(n=200), rng), hand, cfg, rng=rng)
+    # once something passed, 2 x 2 trials are kept back for the confirmation
+    assert hand.calls == [8, 8, 4]
+    assert rep.trials_used == 20 and rep.generations == 2
+    assert sorted(rep.confirm_trials[rep.confirm_trials > 0]) == [2, 2]
+
+
+def test_selection_can_stop_at_once_when_every_repertoire_antibody_passes():
     hand = FakeHand()
     easy = ANTIGEN.copy()
     easy[:, 0] = 60.0
     rng = np.random.default_rng(2)
-    rep = select(easy, clone(easy, CloneConfig(n=300), rng), hand, SelectionConfig(), rng=rng)
+    cfg = SelectionConfig(stop_when_all_pass=True)
+    rep = select(easy, clone(easy, CloneConfig(n=300), rng), hand, cfg, rng=rng)
     assert rep.generations == 1 and rep.success_rate == 1.0
+    assert rep.trials_used == cfg.top_k + rep.confirm_trials.sum() <= cfg.trial_budget
 
 
 def test_selection_gives_up_after_patience_generations_without_progress():
@@ -207,10 +237,142 @@ def test_nothing_within_the_threshold_gives_an_empty_repertoire():
     assert len(rep) == 0 and rep.best is None and hand.calls == []
 
 
+class SensingHand(FakeHand):
+    """A fake hand that also senses: a finger stops at CONTACT_DEG and presses 0.1 N per degree
+    commanded past it (capped at its force limit); short of contact it reads its command and
+    no force. Success iff every finger presses at least 0.5 N and nothing is crushed."""
+
+    def __call__(self, postures: np.ndarray) -> list[dict]:
+        self.calls.append(len(postures))
+        out = []
+        for p in postures:
+            past = p[:, 0] - CONTACT_DEG
+            fsr = np.where(past > 0, np.minimum(0.1 * past, np.maximum(p[:, 1], 0.1)), 0.0)
+            flex = np.minimum(p[:, 0], CONTACT_DEG)
+            crush = bool(damaged(p))
+            ok = bool(np.all(fsr >= 0.5)) and not crush
+            out.append({"success": ok, "damage": crush, "flex_deg": flex, "fsr_n": fsr})
+        return out
+
+
+def test_sensed_postures_read_flex_and_force_and_mark_the_unsensed():
+    results = [
+        {"flex_deg": [1, 2, 3, 4, 5], "fsr_n": [0.1, 0.2, 0.3, 0.4, 0.5]},
+        {"success": True},
+        {"flex_deg": [1, 2, 3], "fsr_n": [0, 0, 0]},
+        {"flex_deg": [1, 2, 3, 4, float("nan")], "fsr_n": [0] * 5},
+    ]
+    sensed = sensed_postures(results)
+    np.testing.assert_array_equal(sensed[0, :, 0], [1, 2, 3, 4, 5])
+    np.testing.assert_allclose(sensed[0, :, 1], [0.1, 0.2, 0.3, 0.4, 0.5])
+    assert np.all(np.isnan(sensed[1:]))
+
+
+def test_sensed_reward_is_the_task_reward_of_what_was_measured_less_damage():
+    measured = np.stack([ANTIGEN, ANTIGEN * [1.0, 0.0], np.full((5, 2), np.nan)])
+    r = sensed_reward(measured, [False, True, False], ANTIGEN, RewardConfig())
+    assert r[0] == pytest.approx(reward(ANTIGEN, ANTIGEN))
+    no_force = reward(ANTIGEN * [1.0, 0.0], ANTIGEN)
+    assert r[1] == pytest.approx(no_force - RewardConfig().damage_penalty)
+    assert np.isnan(r[2])
+
+
+def test_closure_drift_closes_fingers_short_of_the_band_and_opens_those_past_it():
+    cfg = RewardConfig()
+    lo, hi = cfg.band(ANTIGEN)
+    dmg = np.asarray(cfg.damage_force_n)
+    sensed = np.zeros((1, 5, 2))
+    sensed[0, :, 0] = [30.0, 30.0, 30.0, 30.0, 75.0]
+    sensed[0, :, 1] = [0.0, lo[1] / 2, (lo[2] + hi[2]) / 2, (hi[3] + dmg[3]) / 2, 0.0]
+    drift = closure_drift(sensed, ANTIGEN, 10.0, cfg)[0]
+    np.testing.assert_allclose(drift[:, 0], [10.0, 5.0, 0.0, -5.0, -10.0])
+    assert np.all(drift[:, 1] == 0)
+    unsensed = closure_drift(np.full((1, 5, 2), np.nan), ANTIGEN, 10.0, cfg)
+    assert np.all(unsensed == 0)
+
+
+def test_sensing_ranks_the_repertoire_and_drives_closure():
+    hand = SensingHand()
+    cfg = SelectionConfig(top_k=8, trial_budget=40, max_generations=6, patience=6)
+    rng = np.random.default_rng(7)
+    first = clone(ANTIGEN, CloneConfig(n=300), rng)
+    rep = select(ANTIGEN, first, hand, cfg, RewardConfig(), rng)
+    assert rep.passed.any() and rep.passed[rep.best_index]
+    assert np.all(np.isfinite(rep.sensed_reward))
+    # the repertoire is ordered by what the hand measured, not by what was expected
+    scores = rep.sensed_reward - cfg.affinity_weight * rep.affinity
+    assert np.all(np.diff(scores) <= 1e-12)
+    assert [r["sensed_reward"] for r in rep.trial_results] == pytest.approx(rep.sensed_reward)
+    # the first generation never touched (every finger short of contact); later ones closed in
+    assert rep.history[0]["passed"] == 0 and rep.history[-1]["passed"] > 0
+    assert np.all(rep.best[:, 0] > CONTACT_DEG)
+
+
+def test_without_sensing_feedback_no_posture_reaches_contact():
+    hand = SensingHand()
+    cfg = SelectionConfig(
+        top_k=8, trial_budget=40, max_generations=6, patience=6, closure_step_deg=0.0
+    )
+    rng = np.random.default_rng(7)
+    rep = select(ANTIGEN, clone(ANTIGEN, CloneConfig(n=300), rng), hand, cfg, RewardConfig(), rng)
+    with_drift = select(
+        ANTIGEN,
+        clone(ANTIGEN, CloneConfig(n=300), np.random.default_rng(7)),
+        SensingHand(),
+        SelectionConfig(top_k=8, trial_budget=40, max_generations=6, patience=6),
+        RewardConfig(),
+        np.random.default_rng(7),
+    )
+    assert with_drift.passed.sum() > rep.passed.sum()
+
+
+class FlakyHand(FakeHand):
+    """Postures whose middle finger's force limit is past FLAKY_N pass only the first time they
+    are tried (the band around the demonstrated 1.5 N makes the reward indifferent to it)."""
+
+    FLAKY_N = 1.5
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.seen: set[tuple] = set()
+
+    def __call__(self, postures: np.ndarray) -> list[dict]:
+        results = super().__call__(postures)
+        for p, res in zip(postures, results):
+            key = tuple(np.round(p, 9).ravel())
+            if p[2, 1] > self.FLAKY_N and key in self.seen:
+                res["success"] = False
+            self.seen.add(key)
+        return results
+
+
+def test_confirmation_picks_a_best_that_holds_on_more_placements():
+    easy = ANTIGEN.copy()
+    easy[:, 0] = 44.0
+    cfg = SelectionConfig(top_k=12, trial_budget=40, max_generations=2, robust_radius=0.0)
+    rng = np.random.default_rng(11)
+    batch = clone(easy, CloneConfig(n=300), rng)
+    rep = select(easy, batch, FlakyHand(), cfg, RewardConfig(), rng)
+    flaky = rep.antibodies[:, 2, 1] > FlakyHand.FLAKY_N
+    # the first trial cannot tell them apart: flaky and reliable ones both passed it
+    assert (flaky & rep.passed).any() and (~flaky & rep.passed).any()
+    assert not flaky[rep.best_index]
+    assert rep.confirm_passed[rep.best_index] == rep.confirm_trials[rep.best_index] > 0
+    assert np.all(rep.confirm_passed[flaky] == 0)
+
+
 @pytest.mark.parametrize(
     "kwargs, word",
     [
         ({"affinity_threshold": -1.0}, "affinity_threshold"),
+        ({"sensed_weight": 1.5}, "sensed_weight"),
+        ({"closure_step_deg": -1.0}, "closure_step_deg"),
+        ({"drift_levels": ()}, "drift_levels"),
+        ({"drift_levels": (0.0, -1.0)}, "drift_levels"),
+        ({"confirm_rounds": ((2,),)}, "confirm_rounds"),
+        ({"confirm_rounds": ((0, 1),)}, "confirm_rounds"),
+        ({"robust_radius": -0.5}, "robust_radius"),
+        ({"min_gain": float("inf")}, "min_gain"),
         ({"top_k": 0}, "top_k"),
         ({"trial_budget": 1.5}, "trial_budget"),
         ({"patience": 0}, "patience"),
@@ -222,3 +384,9 @@ def test_nothing_within_the_threshold_gives_an_empty_repertoire():
 def test_config_rejects_bad_values(kwargs, word):
     with pytest.raises(ValueError, match=word):
         SelectionConfig(**kwargs)
+
+
+def test_default_budget_fits_the_primary_response():
+    cfg = SelectionConfig()
+    reserve = sum(k * n for k, n in cfg.confirm_rounds)
+    assert cfg.trial_budget <= 48 and reserve < cfg.trial_budget
