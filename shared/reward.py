@@ -22,7 +22,11 @@ configured band. d_i is the damage threshold (shared.ranges.DAMAGE_FORCE_N: the 
 own). A non-damaging posture scores in [-P_e, alpha + beta] (1 with the defaults); every finger
 past its threshold costs at least P_d more, unaveraged, so one crushing finger drops the
 reward below any gentle grasp ("falls sharply"). e_i penalises a finger curled past A_e with
-no contact force: the hand closed on nothing.
+no contact force: the hand closed on nothing. The closure term saturates at A_full = 50 deg by
+default, well short of the 90 deg servo range: the angles' own "threshold" of section 7. A
+finger is rewarded for closing onto an object, not for curling on past it; with the term
+running to 90 deg the selection drove already-touching fingers as far as the affinity filter
+allowed, which made grasps that slipped or missed under small placement changes.
 """
 
 from __future__ import annotations
@@ -56,11 +60,9 @@ class RewardConfig:
     """Parameters of the reward (symbols as in the module docstring).
 
     angle_weight (alpha), force_weight (beta): weights of closure and force terms.
-    closure_full_deg (A_full): angle at which the closure term saturates.
+    closure_full_deg (A_full): angle at which the closure term saturates (50 deg: see above).
     target_low_n, target_high_n: force band [lo, hi] per finger when no demonstration is given.
     demo_tolerance (tol): relative half-width of the band around the demonstrated force.
-    demo_headroom (tol_up): relative width of the band above the demonstrated force; None
-        means tol (a symmetric band).
     min_target_n: lower bound of lo, so a demonstration without force still asks for contact.
     damage_margin: a demonstrated band never reaches past margin * d.
     over_target_value (v): force term reached at the damage threshold, from 1 at hi.
@@ -72,11 +74,10 @@ class RewardConfig:
 
     angle_weight: float = 0.3
     force_weight: float = 0.7
-    closure_full_deg: float = ANGLE_MAX_DEG
+    closure_full_deg: float = 50.0
     target_low_n: float | Sequence[float] = (1.5, 1.0, 1.0, 1.0, 1.0)
     target_high_n: float | Sequence[float] = (4.5, 3.0, 3.0, 3.0, 3.0)
     demo_tolerance: float = 0.25
-    demo_headroom: float | None = None
     min_target_n: float = 0.5
     damage_margin: float = 0.8
     over_target_value: float = 0.8
@@ -113,14 +114,6 @@ class RewardConfig:
             ):
                 rng = f"[{lo}, {hi}]" if hi is not None else f">= {lo}"
                 raise ValueError(f"{name} must be a finite number {rng}, got {v!r}")
-        if self.demo_headroom is not None and not (
-            isinstance(self.demo_headroom, (int, float))
-            and math.isfinite(self.demo_headroom)
-            and self.demo_headroom >= 0
-        ):
-            raise ValueError(
-                f"demo_headroom must be None or a finite number >= 0, got {self.demo_headroom!r}"
-            )
         for name in ("closure_full_deg", "min_target_n", "damage_margin", "contact_force_n"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
@@ -163,8 +156,7 @@ class RewardConfig:
         f = demo[:, FORCE]
         cap = self.damage_margin * dmg
         lo = np.minimum(np.maximum(f * (1 - self.demo_tolerance), self.min_target_n), cap)
-        up = self.demo_tolerance if self.demo_headroom is None else self.demo_headroom
-        hi = np.minimum(np.maximum(f * (1 + up), lo), cap)
+        hi = np.minimum(np.maximum(f * (1 + self.demo_tolerance), lo), cap)
         return lo, hi
 
 

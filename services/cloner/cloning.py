@@ -94,7 +94,7 @@ class CloneConfig:
     """
 
     n: int = 500
-    angle_sigma_deg: float | Sequence[float] = 5.0
+    angle_sigma_deg: float | Sequence[float] = 8.0
     force_sigma_n: float | Sequence[float] = 0.5
     angle_shift_deg: float | Sequence[float] = 0.0
     mutation_threshold: float = 0.2

@@ -19,12 +19,15 @@ Repertoire: every antibody that was trialled during the run lies within the affi
 the repertoire is the top M of them by the ranking score, each with its own first trial
 outcome, whether it passed or not. Its success rate is therefore the chapter's measure (cube
 100 %, hexagonal prism 83 %): how many of the antibodies the reward selects actually grasp.
-Further generations stop when the repertoire's success rate has not improved for `patience`
-generations, when it is 100 % with a full repertoire, at the generation limit, or when the
-trial budget (less the confirmation reserve) is spent. Finally the best few antibodies that
-passed are confirmed on `confirm_seeds` more placements each, and the maximum reward-antibody
-pair (appendix line 24) is the one that passed the most of its trials — a posture that held on
-several placements, not one lucky seed.
+Further generations stop when the repertoire has made no progress (a better success rate, or
+a better mean sensed reward) for `patience` generations, at the generation limit, or when the
+trial budget less the confirmation reserve is spent.
+
+Finally the confirmation (`confirm_rounds`, successive halving): the antibodies that passed are
+retrialled on fresh placements, the most robust so far first (`_Pool.robustness`: own trials
+and neighbours' in Eq. 4 distance, Laplace-smoothed), and the maximum reward-antibody pair
+(appendix line 24) is the most robust of them — a posture that held on several placements and
+whose neighbourhood holds too, not one lucky seed. The repertoire always contains it.
 """
 
 from __future__ import annotations
@@ -89,15 +92,18 @@ class SelectionConfig:
     drift_levels: each parent is cloned from these multiples of its drift (a line search
         along the sensed direction; 0 keeps a copy where it is).
     confirm_rounds: the confirmation at the end, as (candidates, placements) per round: each
-        round retrials that many of the repertoire's passing antibodies, the most robust so far
-        first (`_Pool.robustness`), on that many fresh placements each; successive rounds
-        narrow down (successive halving). Its trials are reserved out of the budget once an
-        antibody has passed; () switches confirmation off.
+        round retrials that many of the passing antibodies, the most robust so far first
+        (`_Pool.robustness`), on that many fresh placements each; successive rounds narrow
+        down (successive halving). Its trials are reserved out of the budget once an antibody
+        has passed; () switches confirmation off.
+    robust_radius: kernel radius (Eq. 4 units) of the robustness estimate; 0: own trials only.
+    best_from_pool: the best may be any antibody trialled in the run (it then takes the M-th
+        place of the repertoire); False: only the top M by score are candidates.
     seed: seed for the generator used when the caller passes none.
     """
 
     affinity_threshold: float = 4.5
-    top_k: int = 12
+    top_k: int = 10
     repertoire_size: int | None = None
     suppression_radius: float = 0.5
     max_generations: int = 4
@@ -111,8 +117,9 @@ class SelectionConfig:
     sensed_weight: float = 1.0
     closure_step_deg: float = 10.0
     drift_levels: tuple[float, ...] = (0.0, 1.0, 2.0)
-    confirm_rounds: tuple[tuple[int, int], ...] = ((6, 1), (3, 2))
+    confirm_rounds: tuple[tuple[int, int], ...] = ((8, 1), (4, 2), (2, 3))
     robust_radius: float = 1.0
+    best_from_pool: bool = True
     seed: int | None = 0
 
     def __post_init__(self) -> None:
@@ -333,9 +340,9 @@ class Repertoire:
 
     Arrays are aligned and ordered best first by the ranking score. `best_index` defaults to
     `best_pair_index` (appendix line 24). `history` holds one summary dict per generation.
-    `sensed_reward` is the reward of what each antibody's trials measured (mean over them; NaN
-    if the hand sensed nothing); `confirm_trials`/`confirm_passed` count the extra placements
-    each was confirmed on and how many of them passed (0 if not confirmed).
+    `sensed_reward` is the reward of what each antibody's first trial measured (NaN if the hand
+    sensed nothing); `confirm_trials`/`confirm_passed` count the extra placements each was
+    confirmed on and how many of them passed (0 if not confirmed).
     """
 
     antigen: np.ndarray
@@ -441,9 +448,9 @@ class _Pool:
         self.cfg = cfg
         self.x = np.empty((0, *POSTURE_SHAPE))
         self.sensed = np.empty((0, *POSTURE_SHAPE))
-        self.aff = self.expected = self.sensed_sum = np.empty(0)
+        self.aff = self.expected = self.sensed_r = np.empty(0)
         self.ok = self.dmg = np.empty(0, dtype=bool)
-        self.n_sensed = self.confirm_trials = self.confirm_passed = np.empty(0, dtype=np.int64)
+        self.confirm_trials = self.confirm_passed = np.empty(0, dtype=np.int64)
         self.results: list[dict] = []
 
     def __len__(self) -> int:
@@ -452,13 +459,11 @@ class _Pool:
     def add(self, x, aff, expected, results, ok, dmg, antigen, rcfg) -> None:
         sensed = sensed_postures(results)
         sr = sensed_reward(sensed, dmg, antigen, rcfg)
-        has = np.isfinite(sr)
         self.x = np.concatenate([self.x, x])
         self.sensed = np.concatenate([self.sensed, sensed])
         self.aff = np.concatenate([self.aff, aff])
         self.expected = np.concatenate([self.expected, expected])
-        self.sensed_sum = np.concatenate([self.sensed_sum, np.where(has, sr, 0.0)])
-        self.n_sensed = np.concatenate([self.n_sensed, has.astype(np.int64)])
+        self.sensed_r = np.concatenate([self.sensed_r, sr])
         self.ok = np.concatenate([self.ok, ok])
         self.dmg = np.concatenate([self.dmg, dmg])
         zeros = np.zeros(len(x), dtype=np.int64)
@@ -481,32 +486,30 @@ class _Pool:
     def passed(self) -> np.ndarray:
         return self.ok & ~self.dmg
 
-    @property
-    def sensed_mean(self) -> np.ndarray:
-        with np.errstate(invalid="ignore", divide="ignore"):
-            return np.where(self.n_sensed > 0, self.sensed_sum / self.n_sensed, np.nan)
-
     def robustness(self, radius: float) -> np.ndarray:
         """(P,) each antibody's estimated chance to pass on a new placement.
 
         Its own trials (first and confirmation) plus its neighbours' first trials weighted by
-        exp(-(d / radius)^2), d the Eq. 4 distance: a posture whose neighbours pass too lies
+        exp(-(d / radius)^2), d the Eq. 4 distance — a posture whose neighbours pass too lies
         inside the region of grasps that work, so the shifts a placement jitter causes are
-        less likely to take it out. radius 0 counts its own trials only.
+        less likely to take it out —, with one pass and one failure added (Laplace), so more
+        evidence beats less: one lucky pass scores 2/3, four passes out of four 5/6. radius 0
+        counts its own trials only.
         """
         own_pass = self.passed + self.confirm_passed
         own_n = 1 + self.confirm_trials
-        if radius <= 0 or len(self) < 2:
-            return own_pass / own_n
-        w = np.exp(-((pairwise_affinity(self.x, self.x) / radius) ** 2))
-        np.fill_diagonal(w, 0.0)
-        return (w @ self.passed + own_pass) / (w.sum(axis=1) + own_n)
+        if radius > 0 and len(self) > 1:
+            w = np.exp(-((pairwise_affinity(self.x, self.x) / radius) ** 2))
+            np.fill_diagonal(w, 0.0)
+            own_pass = own_pass + w @ self.passed
+            own_n = own_n + w.sum(axis=1)
+        return (own_pass + 1.0) / (own_n + 2.0)
 
     @property
     def score(self) -> np.ndarray:
         """(1 - w) expected + w sensed - lambda affinity; the expected alone where unsensed."""
         w = self.cfg.sensed_weight
-        sensed = self.sensed_mean
+        sensed = self.sensed_r
         rew = np.where(np.isfinite(sensed), (1 - w) * self.expected + w * sensed, self.expected)
         return rew - self.cfg.affinity_weight * self.aff
 
@@ -588,7 +591,7 @@ def select(
             pool.add(kept[pick], aff[pick], rew[pick], results, ok, dmg, ag, rcfg)
         rows = pool.repertoire_rows()
         rate = float(pool.passed[rows].mean()) if len(rows) else 0.0
-        sensed = pool.sensed_mean[-len(pick) :] if len(pick) else np.empty(0)
+        sensed = pool.sensed_r[-len(pick) :] if len(pick) else np.empty(0)
         history.append(
             {
                 "generation": generation,
@@ -603,7 +606,7 @@ def select(
                 "repertoire_success_rate": rate,
             }
         )
-        mean_score = _nanmean(pool.sensed_mean[rows])
+        mean_score = _nanmean(pool.sensed_r[rows])
         if rate > best_rate or (rate == best_rate and mean_score > best_score + cfg.min_gain):
             best_rate, best_score, stall = rate, max(mean_score, best_score), 0
         else:
@@ -616,7 +619,11 @@ def select(
             break
 
     rows = pool.repertoire_rows()
-    trials_used += _confirm(pool, rows, run_trials, cfg, cfg.trial_budget - trials_used, ag, rcfg)
+    candidates = np.arange(len(pool)) if cfg.best_from_pool else rows
+    trials_used += _confirm(
+        pool, candidates, run_trials, cfg, cfg.trial_budget - trials_used, ag, rcfg
+    )
+    rows, best_index = _with_best(pool, rows, candidates)
     return Repertoire(
         antigen=ag,
         antibodies=pool.x[rows],
@@ -625,11 +632,11 @@ def select(
         trial_success=pool.ok[rows],
         trial_damage=pool.dmg[rows],
         trial_results=[pool.results[i] for i in rows],
-        best_index=_best_index(pool, rows),
+        best_index=best_index,
         generations=generation,
         trials_used=trials_used,
         history=history,
-        sensed_reward=pool.sensed_mean[rows],
+        sensed_reward=pool.sensed_r[rows],
         confirm_trials=pool.confirm_trials[rows],
         confirm_passed=pool.confirm_passed[rows],
     )
@@ -654,7 +661,7 @@ def _confirm(
     antigen: np.ndarray,
     rcfg: RewardConfig,
 ) -> int:
-    """Retrial the repertoire's passing antibodies on fresh placements, round by round, the
+    """Retrial the passing antibodies among `rows` on fresh placements, round by round, the
     most robust first (`confirm_rounds`); returns the trials used. One batch per round."""
     used = 0
     for k, n in cfg.confirm_rounds:
@@ -662,7 +669,7 @@ def _confirm(
         if not len(passed) or used >= budget:
             break
         rob = pool.robustness(cfg.robust_radius)[passed]
-        top = passed[np.argsort(-rob, kind="stable")][:k]
+        top = passed[np.lexsort((-pool.score[passed], -rob))][:k]
         again = np.tile(top, n)[: budget - used]
         results, ok, dmg = _run_trials(run_trials, pool.x[again])
         pool.confirm(again, results, ok, dmg)
@@ -670,21 +677,29 @@ def _confirm(
     return used
 
 
-def _best_index(pool: _Pool, rows: np.ndarray) -> int:
-    """Appendix line 24 with confirmation, as an index into the repertoire `rows`.
+def _with_best(pool: _Pool, rows: np.ndarray, candidates: np.ndarray) -> tuple[np.ndarray, int]:
+    """Appendix line 24 with confirmation: the repertoire rows and the best's index in them.
 
-    Among the repertoire antibodies that passed, the most robust (`_Pool.robustness`: its own
-    trials, confirmation included, and its neighbours'), then the best score. If none passed,
-    the highest reward (expected, or sensed where measured); -1 for an empty repertoire.
+    The best is the most robust antibody that passed among `candidates` (`_Pool.robustness`:
+    its own trials, confirmation included, and its neighbours'), the better scored among
+    equals; if it is not in the top M it takes the place of the M-th (the repertoire always
+    holds its best). If none passed, the highest reward in the repertoire (expected, or sensed
+    where measured); -1 for an empty repertoire.
     """
     if not len(rows):
-        return -1
-    passed = pool.passed[rows]
-    if not passed.any():
-        return int(np.argmax(pool.score[rows] + pool.cfg.affinity_weight * pool.aff[rows]))
-    rob = np.where(passed, pool.robustness(pool.cfg.robust_radius)[rows], -1.0)
-    # rows are in score order: among equal robustness the first is the best scored
-    return int(np.argmax(rob))
+        return rows, -1
+    passed = candidates[pool.passed[candidates]]
+    if not len(passed):
+        reward_only = pool.score[rows] + pool.cfg.affinity_weight * pool.aff[rows]
+        return rows, int(np.argmax(reward_only))
+    rob = pool.robustness(pool.cfg.robust_radius)[passed]
+    # among equal robustness the better score (lexsort: last key first)
+    best = int(passed[np.lexsort((-pool.score[passed], -rob))[0]])
+    if best not in rows:
+        keep = rows[: pool.cfg.m - 1]
+        order = pool.order()
+        rows = order[np.isin(order, np.append(keep, best))]
+    return rows, int(np.flatnonzero(rows == best)[0])
 
 
 def _parents(

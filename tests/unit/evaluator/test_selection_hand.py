@@ -49,12 +49,19 @@ def _run(sim: HandSim, obj: str, seed: int):
     return run_trials, counter
 
 
-def _teach(sim: HandSim, demo: str, seed: int = 0):
+_TAUGHT: dict[tuple[str, int], tuple] = {}
+
+
+def _teach(sim: HandSim, demo: str, seed: int = 0, cached: bool = True):
+    """(extraction, repertoire, trials run) of clone + select with the defaults on `sim`."""
+    if cached and (demo, seed) in _TAUGHT:
+        return _TAUGHT[demo, seed]
     ex = extract(DEMOS / demo)
     run_trials, counter = _run(sim, ex.object, seed)
     rng = np.random.default_rng(seed)
     rep = select(ex.antigen, clone(ex.antigen, CloneConfig(), rng), run_trials, rng=rng)
-    return ex, rep, counter[0]
+    _TAUGHT[demo, seed] = (ex, rep, counter[0])
+    return _TAUGHT[demo, seed]
 
 
 @pytest.mark.parametrize("demo", ["cube-p1.csv", "sphere-p1.csv"])
@@ -100,7 +107,20 @@ def test_the_sensing_of_an_open_grasp_asks_the_fingers_to_close(sim):
 
 
 def test_selection_on_the_simulator_is_seeded(sim):
-    _, a, _ = _teach(sim, "cube-p1.csv", seed=3)
-    _, b, _ = _teach(sim, "cube-p1.csv", seed=3)
+    _, a, _ = _teach(sim, "cube-p1.csv")
+    _, b, _ = _teach(sim, "cube-p1.csv", cached=False)
     np.testing.assert_array_equal(a.antibodies, b.antibodies)
     assert a.best_index == b.best_index and a.trials_used == b.trials_used
+
+
+def test_bench_evaluates_a_demonstration_end_to_end(sim):
+    from services.evaluator.bench import evaluate_demo, markdown
+
+    cfg = SelectionConfig(top_k=4, trial_budget=6, confirm_rounds=((1, 2),))
+    row = evaluate_demo(DEMOS / "cube-p1.csv", None, CloneConfig(n=100), cfg, None, 0, sim, 3)
+    assert row["object"] == "cube:0.05" and row["raw_demo_passed"] is False
+    assert row["trials_used"] <= 6 and row["repertoire_size"] == 4
+    assert 0.0 <= row["repertoire_success_rate"] <= 1.0
+    assert row["executed_success_rate"] in (0.0, 1 / 3, 2 / 3, 1.0)
+    assert np.asarray(row["best"]).shape == (5, 2) and row["wall_s"] > 0
+    assert "cube-p1.csv" in markdown({"rows": [row]})

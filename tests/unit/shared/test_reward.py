@@ -23,11 +23,17 @@ def test_damage_thresholds_default_to_the_shared_ranges():
     np.testing.assert_array_equal(CFG.damage_force_n, DAMAGE_FORCE_N)
 
 
-def test_reward_rises_as_the_fingers_close():
+def test_reward_rises_as_the_fingers_close_until_closure_saturates():
     angles = np.linspace(0.0, 90.0, 31)
     batch = np.stack([posture(a, DEMO[:, 1]) for a in angles])
     r = reward(batch, DEMO, CFG)
-    assert np.all(np.diff(r) > 0)
+    closing = angles <= CFG.closure_full_deg
+    assert np.all(np.diff(r[closing]) > 0)
+    # section 7: closing further is not rewarded ("they may not ... completely close the hand")
+    np.testing.assert_allclose(r[~closing], r[~closing][0])
+    assert r[~closing][0] > r[closing][-1]
+    full = RewardConfig(closure_full_deg=90.0)
+    assert np.all(np.diff(reward(batch, DEMO, full)) > 0)
 
 
 def test_reward_rises_as_force_builds_toward_the_demonstration_and_peaks_there():
