@@ -39,15 +39,16 @@ def _run_and_kill(path: Path, start: int, writes: int, rng: random.Random) -> li
             assert time.monotonic() < deadline, "child too slow"
             line = proc.stdout.readline()
             assert line, f"child ended early: {proc.stderr.read()}"
-            if line.startswith(("new", "out")):
+            if line.endswith("\n") and line.startswith(("new", "out")):
                 lines.append(line.split())
         time.sleep(rng.uniform(0, 0.02))  # land somewhere inside a later write
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=10)
         # lines printed before the kill took effect are acknowledged too
+        # a line cut short by the kill was never acknowledged: only whole lines count
         lines += [
             line.split()
-            for line in proc.stdout.read().splitlines()
+            for line in proc.stdout.read().split("\n")[:-1]
             if line.startswith(("new", "out"))
         ]
     finally:
