@@ -31,3 +31,23 @@ UPPER = np.array([[ANGLE_MAX_DEG, FORCE_MAX_N]] * N_FINGERS)
 def clamp(postures: np.ndarray) -> np.ndarray:
     """Clamp postures of shape (..., 5, 2) to the servo and force ranges."""
     return np.clip(postures, LOWER, UPPER)
+
+
+def check_postures(batch: np.ndarray, name: str = "batch") -> np.ndarray:
+    """A finite (N, 5, 2) float array, or ValueError naming `name`."""
+    arr = np.asarray(batch, dtype=np.float64)
+    if arr.ndim != 3 or arr.shape[1:] != POSTURE_SHAPE:
+        raise ValueError(f"{name} must have shape (N, 5, 2), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} contains non-finite values")
+    return arr
+
+
+def check_posture(posture: np.ndarray, name: str = "antigen") -> np.ndarray:
+    """A finite (5, 2) float array, or ValueError naming `name`."""
+    arr = np.asarray(posture, dtype=np.float64)
+    if arr.shape != POSTURE_SHAPE:
+        raise ValueError(f"{name} must have shape (5, 2), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} contains non-finite values")
+    return arr

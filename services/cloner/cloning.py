@@ -40,7 +40,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from shared.affinity import affinity
-from shared.ranges import LOWER, N_FINGERS, POSTURE_SHAPE, UPPER, clamp
+from shared.ranges import (
+    LOWER,
+    N_FINGERS,
+    POSTURE_SHAPE,
+    UPPER,
+    check_posture,
+    check_postures,
+    clamp,
+)
 
 PARATOPE = N_FINGERS * 2
 REGENERATION_MODES = ("uniform", "local")
@@ -149,24 +157,6 @@ class CloneConfig:
     def shift(self) -> np.ndarray:
         """The (5, 2) mean of the Gaussian step: the closure bias on angles, 0 on forces."""
         return np.stack([self.angle_shift_deg, np.zeros(N_FINGERS)], axis=1)
-
-
-def _check_batch(batch: np.ndarray, name: str = "batch") -> np.ndarray:
-    arr = np.asarray(batch, dtype=np.float64)
-    if arr.ndim != 3 or arr.shape[1:] != POSTURE_SHAPE:
-        raise ValueError(f"{name} must have shape (N, 5, 2), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} contains non-finite values")
-    return arr
-
-
-def _check_antigen(antigen: np.ndarray) -> np.ndarray:
-    arr = np.asarray(antigen, dtype=np.float64)
-    if arr.shape != POSTURE_SHAPE:
-        raise ValueError(f"antigen must have shape (5, 2), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError("antigen contains non-finite values")
-    return arr
 
 
 def _fitness_values(fitness: Fitness, batch: np.ndarray) -> np.ndarray | None:
@@ -337,7 +327,7 @@ def mutate(
     their mutants). None: no hypermutation ranking, uniform roulette.
     """
     rng = np.random.default_rng(config.seed) if rng is None else rng
-    parents = _check_batch(batch)
+    parents = check_postures(batch)
     needed = config.hypermutation or not callable(fitness)
     parent_fitness = _fitness_values(fitness, parents) if needed else None
     sigma = config.sigma
@@ -359,7 +349,7 @@ def mutate(
 
 def closeness(antigen: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
     """Affinity-based fitness 1 / (1 + Eq. 4 distance to the antigen): closer is fitter."""
-    ag = _check_antigen(antigen)
+    ag = check_posture(antigen)
     return lambda batch: 1.0 / (1.0 + affinity(batch, ag))
 
 
@@ -375,7 +365,7 @@ def clone(
     so donors near the demonstration are favoured. Hypermutation ranks parents, and here every
     parent is the antigen, so it only acts in later generations (see `expand`).
     """
-    ag = _check_antigen(antigen)
+    ag = check_posture(antigen)
     parents = np.broadcast_to(ag, (config.n, *POSTURE_SHAPE))
     return mutate(parents, config, rng, closeness(ag) if fitness is None else fitness)
 
@@ -391,7 +381,7 @@ def expand(
     Parent k gets clones k, k+P, k+2P, ... so every parent is represented; `fitness` (P,) is
     inherited by its clones for hypermutation and the substitution roulette.
     """
-    pa = _check_batch(parents, "parents")
+    pa = check_postures(parents, "parents")
     if len(pa) == 0:
         raise ValueError("expand needs at least one parent")
     which = np.arange(config.n) % len(pa)

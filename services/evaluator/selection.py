@@ -40,7 +40,7 @@ import numpy as np
 
 from services.cloner.cloning import CloneConfig, expand
 from shared.affinity import affinity, pairwise_affinity
-from shared.ranges import ANGLE, FORCE, POSTURE_SHAPE, clamp
+from shared.ranges import ANGLE, FORCE, POSTURE_SHAPE, check_posture, check_postures, clamp
 from shared.reward import RewardConfig, reward
 
 RunTrials = Callable[[np.ndarray], Sequence[Mapping]]
@@ -161,22 +161,6 @@ class SelectionConfig:
         return self.top_k if self.repertoire_size is None else self.repertoire_size
 
 
-def _check_batch(batch: np.ndarray, name: str = "batch") -> np.ndarray:
-    arr = np.asarray(batch, dtype=np.float64)
-    if arr.ndim != 3 or arr.shape[1:] != POSTURE_SHAPE:
-        raise ValueError(f"{name} must have shape (N, 5, 2), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} contains non-finite values")
-    return arr
-
-
-def _check_antigen(antigen: np.ndarray) -> np.ndarray:
-    arr = np.asarray(antigen, dtype=np.float64)
-    if arr.shape != POSTURE_SHAPE or not np.all(np.isfinite(arr)):
-        raise ValueError(f"antigen must be a finite (5, 2) posture, got shape {arr.shape}")
-    return arr
-
-
 def filter_by_affinity(
     batch: np.ndarray, antigen: np.ndarray, threshold: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -184,8 +168,8 @@ def filter_by_affinity(
 
     Returns (kept (K, 5, 2), affinities of the kept (K,), mask over the input (N,) bool).
     """
-    arr = _check_batch(batch)
-    aff = affinity(arr, _check_antigen(antigen))
+    arr = check_postures(batch)
+    aff = affinity(arr, check_posture(antigen))
     mask = aff <= threshold
     return arr[mask], aff[mask], mask
 
@@ -202,8 +186,8 @@ def score(
     The reward decides (appendix lines 21-24); the small affinity term prefers, between nearly
     equal rewards, the antibody closer to what the person showed.
     """
-    arr = _check_batch(batch)
-    aff = affinity(arr, _check_antigen(antigen))
+    arr = check_postures(batch)
+    aff = affinity(arr, check_posture(antigen))
     rew = reward(arr, demonstrated, reward_cfg)
     return rew - affinity_weight * aff, rew, aff
 
@@ -233,10 +217,10 @@ def suppress(
     after `limit` kept. Returns the kept indices in order. One vectorised pass per kept
     antibody, never per candidate.
     """
-    arr = _check_batch(batch)
+    arr = check_postures(batch)
     remaining = np.arange(len(arr))
     if taken is not None and len(taken) and len(arr):
-        near = pairwise_affinity(arr, _check_batch(taken, "taken")) <= radius
+        near = pairwise_affinity(arr, check_postures(taken, "taken")) <= radius
         remaining = remaining[~near.any(axis=1)]
     kept: list[int] = []
     while remaining.size and (limit is None or len(kept) < limit):
@@ -361,7 +345,7 @@ class Repertoire:
     confirm_passed: np.ndarray | None = None
 
     def __post_init__(self) -> None:
-        self.antigen = _check_antigen(self.antigen)
+        self.antigen = check_posture(self.antigen)
         self.antibodies = np.asarray(self.antibodies, dtype=np.float64).reshape(-1, *POSTURE_SHAPE)
         m = len(self.antibodies)
         self.affinity = np.asarray(self.affinity, dtype=np.float64)
@@ -550,8 +534,8 @@ def select(
     cfg = SelectionConfig() if config is None else config
     rcfg = RewardConfig() if reward_cfg is None else reward_cfg
     rng = np.random.default_rng(cfg.seed) if rng is None else rng
-    ag = _check_antigen(antigen)
-    candidates = clamp(_check_batch(batch))
+    ag = check_posture(antigen)
+    candidates = clamp(check_postures(batch))
     if mutate_fn is None:
         clone_cfg = CloneConfig(n=max(len(candidates), 1))
 
@@ -569,7 +553,7 @@ def select(
     for generation in range(1, cfg.max_generations + 1):
         if generation > 1:
             parents, fitness = _parents(pool, last_kept, last_kept_score, ag, cfg, rcfg)
-            candidates = clamp(_check_batch(mutate_fn(parents, fitness, rng), "mutate_fn output"))
+            candidates = clamp(check_postures(mutate_fn(parents, fitness, rng), "mutate_fn output"))
         kept, aff, _ = filter_by_affinity(candidates, ag, cfg.affinity_threshold)
         rew = reward(kept, ag, rcfg)
         sc = rew - cfg.affinity_weight * aff
