@@ -132,7 +132,12 @@ def run_case(obj: str, which: str, seeds: int, seed: int = 0) -> list[dict]:
     from services.evaluator.selection import SelectionConfig, select
     from services.hand.sim import HandSim
     from services.trainer.execute import SimHand, grasp
-    from services.trainer.grasp import GraspConfig, fit_hand_model, train_grasp_policy
+    from services.trainer.grasp import (
+        GraspConfig,
+        fit_hand_model,
+        sensed_goal,
+        train_grasp_policy,
+    )
     from services.trainer.service import _trial_rows
     from shared.reward import reward
 
@@ -167,7 +172,12 @@ def run_case(obj: str, which: str, seeds: int, seed: int = 0) -> list[dict]:
         )
         model = fit_hand_model(_trial_rows(rep.trial_results), seed=seed)
         policy, _ = train_grasp_policy(
-            goal, model, GraspConfig(), "sarsa", seed, task_reward=lambda p: reward(p, antigen)
+            sensed_goal(goal, rep.trial_results[rep.best_index]),
+            model,
+            GraspConfig(),
+            "sarsa",
+            seed,
+            task_reward=lambda p: reward(p, antigen),
         )
         hand = SimHand(sim)
         outcomes = [

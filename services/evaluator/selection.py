@@ -326,7 +326,8 @@ class Repertoire:
     `best_pair_index` (appendix line 24). `history` holds one summary dict per generation.
     `sensed_reward` is the reward of what each antibody's first trial measured (NaN if the hand
     sensed nothing); `confirm_trials`/`confirm_passed` count the extra placements each was
-    confirmed on and how many of them passed (0 if not confirmed).
+    confirmed on and how many of them passed (0 if not confirmed); an antibody's trial result
+    also lists, under `confirm_readings`, what the hand sensed on each confirmation it passed.
     """
 
     antigen: np.ndarray
@@ -425,6 +426,10 @@ def _run_trials(
     return [dict(r) for r in results], success, damage
 
 
+def _floats(values) -> list[float]:
+    return [float(v) for v in np.asarray(values, dtype=np.float64).reshape(-1)]
+
+
 class _Pool:
     """Every antibody trialled in one run, with its scores, outcomes and sensing."""
 
@@ -462,6 +467,11 @@ class _Pool:
         the first trial, so the repertoire order does not move)."""
         np.add.at(self.confirm_trials, rows, 1)
         np.add.at(self.confirm_passed, rows, (ok & ~dmg).astype(np.int64))
+        for i, res, good in zip(rows, results, ok & ~dmg, strict=True):
+            if good and "flex_deg" in res and "fsr_n" in res:  # the trainer's sensed goal
+                self.results[i].setdefault("confirm_readings", []).append(
+                    {"flex_deg": _floats(res["flex_deg"]), "fsr_n": _floats(res["fsr_n"])}
+                )
         for i in np.unique(rows):
             self.results[i]["confirm_trials"] = int(self.confirm_trials[i])
             self.results[i]["confirm_passed"] = int(self.confirm_passed[i])

@@ -174,7 +174,7 @@ def _joint(
 
 
 def hand_urdf(params: HandParams) -> str:
-    """The hand as URDF text: mount -> lift (z) -> shake (x) -> wrist (z) -> palm -> 5 x 3 phalanges.
+    """The hand as URDF text: mount -> lift (z) -> shake (x) -> wrist (z) -> palm -> 5x3 phalanges.
 
     The world frame of the mount is the table point under the palm centre; `lift` is the height
     of the wrist frame above the table.

@@ -126,7 +126,9 @@ def _shapes(spec: ObjectSpec, client: int) -> tuple[int, int]:
                 physicsClientId=client,
             )
         except p.error as exc:
-            raise ObjectSpecError(f"object spec {str(spec)!r}: cannot load mesh {path!r}: {exc}")
+            raise ObjectSpecError(
+                f"object spec {str(spec)!r}: cannot load mesh {path!r}: {exc}"
+            ) from exc
     else:
         raise ObjectSpecError(f"object spec {str(spec)!r}: shape {spec.shape!r} is not a primitive")
     if col < 0:

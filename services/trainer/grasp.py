@@ -36,7 +36,14 @@ from typing import Any
 
 import numpy as np
 
-from shared.ranges import ANGLE_MAX_DEG, ANGLE_MIN_DEG, DAMAGE_FORCE_N, N_FINGERS
+from shared.ranges import (
+    ANGLE_MAX_DEG,
+    ANGLE_MIN_DEG,
+    DAMAGE_FORCE_N,
+    LOWER,
+    N_FINGERS,
+    UPPER,
+)
 
 from .td import TDConfig, TrainingLog, make_agent
 
@@ -417,6 +424,31 @@ class GoalSpec:
     safe_n: np.ndarray  # (5,) force the shield keeps below
     contact_deg: np.ndarray  # (5,) the model's contact angles the flex bins assume
     flex_per_n: np.ndarray  # (5,) model flex creep past contact per newton (compliance / k)
+
+
+def sensed_goal(goal: np.ndarray, trial: dict[str, Any] | None) -> np.ndarray:
+    """The antibody as the hand sensed it on the trials it passed: median flex and force.
+
+    An antibody is a servo command with force limits; what made it a good grasp is the state
+    the hand reached with it (the servo overshoots a force limit, the object settles the
+    flex), so that is what the policy should drive the hand to. The readings are the trial's
+    own if it passed and its passed confirmations (`confirm_readings`); with none, the goal
+    is the antibody as given.
+    """
+    g = np.asarray(goal, dtype=np.float64)
+    readings = []
+    if trial and trial.get("success") and not trial.get("damage") and "flex_deg" in trial:
+        readings.append((trial["flex_deg"], trial["fsr_n"]))
+    for r in (trial or {}).get("confirm_readings") or []:
+        readings.append((r["flex_deg"], r["fsr_n"]))
+    rows = []
+    for flex, fsr in readings:
+        row = np.column_stack([_as5(flex), _as5(fsr)])
+        if np.all(np.isfinite(row)):
+            rows.append(row)
+    if not rows:
+        return g.copy()
+    return np.clip(np.median(rows, axis=0), LOWER, UPPER)
 
 
 def make_goal_spec(goal: np.ndarray, model: HandModel, cfg: GraspConfig) -> GoalSpec:

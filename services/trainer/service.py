@@ -17,7 +17,13 @@ import numpy as np
 
 from services.trainer.handlink import HandError, HandLink
 from services.trainer.execute import grasp as run_grasp
-from services.trainer.grasp import GraspConfig, GraspPolicy, fit_hand_model, train_grasp_policy
+from services.trainer.grasp import (
+    GraspConfig,
+    GraspPolicy,
+    fit_hand_model,
+    sensed_goal,
+    train_grasp_policy,
+)
 from shared import handclient, schemas
 from shared.reward import RewardConfig, reward
 from shared.runner import Service, run_service
@@ -111,10 +117,11 @@ def build(args: argparse.Namespace, svc: Service):
             )
             return
         goal = msg["antibodies"][best_index]
-        model = fit_hand_model(_trial_rows(msg["trials"]), seed=args.seed)
+        trials = msg["trials"]
+        model = fit_hand_model(_trial_rows(trials), seed=args.seed)
         antigen = msg["antigen"]
         policy, tlog = train_grasp_policy(
-            goal,
+            sensed_goal(goal, trials[best_index] if best_index < len(trials) else None),
             model,
             GraspConfig(),
             args.algorithm,

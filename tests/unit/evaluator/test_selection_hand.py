@@ -79,6 +79,10 @@ def test_a_failing_demonstration_yields_a_repertoire_that_grasps(sim, demo):
     # the best held on the confirmation placements too, not on one lucky seed
     assert rep.confirm_trials[rep.best_index] >= 1
     assert rep.confirm_passed[rep.best_index] == rep.confirm_trials[rep.best_index]
+    # and what the hand sensed on each confirmation it passed is kept for the trainer
+    readings = rep.trial_results[rep.best_index]["confirm_readings"]
+    assert len(readings) == rep.confirm_passed[rep.best_index]
+    assert all(len(r["flex_deg"]) == len(r["fsr_n"]) == 5 for r in readings)
     # every repertoire antibody is still within the affinity threshold of the demonstration
     assert np.all(affinity(rep.antibodies, ex.antigen) <= cfg.affinity_threshold + 1e-9)
     # the robot hand had to close further than the person's glove read

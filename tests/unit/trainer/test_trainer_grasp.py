@@ -21,6 +21,7 @@ from services.trainer.grasp import (
     fit_hand_model,
     make_goal_spec,
     run_closed_loop,
+    sensed_goal,
     train_grasp_policy,
 )
 from shared.ranges import DAMAGE_FORCE_N
@@ -345,3 +346,31 @@ def test_grasp_config_is_validated(bad):
 def test_config_round_trips():
     cfg = GraspConfig(contact_jitter_deg=3.0)
     assert GraspConfig.from_dict(cfg.to_dict()) == cfg
+
+
+def test_sensed_goal_is_the_median_of_the_passed_readings():
+    goal = np.column_stack([np.full(5, 60.0), np.full(5, 1.0)])
+    first = {"success": True, "damage": False, "flex_deg": [30.0] * 5, "fsr_n": [2.0] * 5}
+    trial = first | {
+        "confirm_readings": [
+            {"flex_deg": [32.0] * 5, "fsr_n": [1.0] * 5},
+            {"flex_deg": [34.0] * 5, "fsr_n": [1.5] * 5},
+        ]
+    }
+    got = sensed_goal(goal, trial)
+    np.testing.assert_allclose(got, np.column_stack([np.full(5, 32.0), np.full(5, 1.5)]))
+    # a failed or damaging first trial does not vote; its passed confirmations still do
+    failed = trial | {"success": False}
+    np.testing.assert_allclose(sensed_goal(goal, failed)[:, 0], 33.0)
+    assert sensed_goal(goal, first | {"damage": True}).tolist() == goal.tolist()
+
+
+def test_sensed_goal_falls_back_to_the_antibody():
+    goal = np.column_stack([np.full(5, 60.0), np.full(5, 1.0)])
+    for trial in (None, {}, {"success": False, "damage": False, "flex_deg": [1] * 5,
+                              "fsr_n": [0] * 5}):
+        assert sensed_goal(goal, trial).tolist() == goal.tolist()
+    nan = {"success": True, "damage": False, "flex_deg": [np.nan] * 5, "fsr_n": [0.0] * 5}
+    assert sensed_goal(goal, nan).tolist() == goal.tolist()
+    wild = {"success": True, "damage": False, "flex_deg": [120.0] * 5, "fsr_n": [-1.0] * 5}
+    assert sensed_goal(goal, wild).tolist() == [[90.0, 0.0]] * 5  # clamped to the ranges
