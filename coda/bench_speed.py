@@ -125,6 +125,69 @@ def pubsub(endpoint: str, prefix: str, kind: str, n: int) -> dict:
     return out
 
 
+def pingpong(endpoint: str, prefix: str, n: int) -> dict:
+    """n hand_state round trips A -> B -> A through the router, one at a time (the closed
+    loop's pattern: a command, then the state that answers it): raw zenoh-python echoing the
+    bytes vs CODA services (encode, queue, decode, validate, handle, encode back)."""
+    bus = BusConfig(connect=[endpoint], prefix=prefix)
+    message = _state_message(0)
+    payload = codec.encode(message)
+    out: dict = {}
+    for rep, mode in enumerate(("raw", "coda", "raw", "coda")):
+        ping, pong = f"{prefix}/bench/ping/{mode}/{rep}", f"{prefix}/bench/pong/{mode}/{rep}"
+        a, b = Service("bench-a", bus), Service("bench-b", bus)
+        a.session, b.session = open_session(bus), open_session(bus)
+        back = threading.Event()
+        if mode == "raw":
+            echo = b.session.declare_publisher(pong)
+            subs = [
+                b.session.declare_subscriber(ping, lambda s: echo.put(s.payload.to_bytes())),
+                a.session.declare_subscriber(pong, lambda s: back.set()),
+            ]
+            out_pub = a.session.declare_publisher(ping)
+
+            def send() -> None:
+                out_pub.put(payload)
+
+        else:
+            b.subscribe(ping, "hand_state", lambda msg, key: b.publish(pong, msg))
+            a.subscribe(pong, "hand_state", lambda msg, key: back.set())
+            for svc in (a, b):
+                threading.Thread(target=svc._worker, daemon=True).start()
+            subs = []
+
+            def send() -> None:
+                a.publish(ping, message)
+
+        time.sleep(0.5)
+        rtts = []
+        for i in range(n + 50):
+            back.clear()
+            t0 = time.perf_counter()
+            send()
+            if not back.wait(5):
+                raise RuntimeError(f"{mode} ping {i} got no answer in 5 s")
+            if i >= 50:  # warm-up
+                rtts.append(time.perf_counter() - t0)
+        for svc in (a, b):
+            svc.stop_event.set()
+            for d in svc._declared + (subs if svc is a else []):
+                d.undeclare()
+        a.session.close()
+        b.session.close()
+        rtts_us = 1e6 * np.asarray(rtts)
+        row = {
+            "round_trips": n,
+            "median_us": float(np.median(rtts_us)),
+            "p90_us": float(np.percentile(rtts_us, 90)),
+            "bytes": len(payload),
+        }
+        if mode not in out or row["median_us"] < out[mode]["median_us"]:
+            out[mode] = row
+    out["overhead_ratio"] = out["coda"]["median_us"] / out["raw"]["median_us"]
+    return out
+
+
 def get_roundtrip(endpoint: str, prefix: str, n: int) -> dict:
     """n gets on a memory-style queryable: raw bytes vs CODA's runner + codec."""
     bus = BusConfig(connect=[endpoint], prefix=prefix)

@@ -32,22 +32,38 @@ def _default(obj: Any) -> Any:
     raise TypeError(f"cannot encode {type(obj).__name__}")
 
 
+_DTYPES: dict[str, np.dtype] = {}  # dtype strings seen, so arrays decode without re-parsing
+
+
+def _dtype(text: Any) -> np.dtype:
+    dtype = _DTYPES.get(text) if isinstance(text, str) else None
+    if dtype is None:
+        dtype = np.dtype(text)
+        if dtype.kind not in _ALLOWED_KINDS:
+            raise CodecError(f"array dtype {dtype} is not allowed (numbers and booleans only)")
+        if isinstance(text, str) and len(_DTYPES) < 64:
+            _DTYPES[text] = dtype
+    return dtype
+
+
 def _hook(obj: dict) -> Any:
     if obj.get(_ND) is not True:
         return obj
     try:
-        dtype = np.dtype(obj["dtype"])
+        dtype = _dtype(obj["dtype"])
         shape = tuple(int(s) for s in obj["shape"])
         data = obj["data"]
     except (KeyError, TypeError, ValueError) as exc:
         raise CodecError(f"malformed array: {exc}") from None
-    if dtype.kind not in _ALLOWED_KINDS:
-        raise CodecError(f"array dtype {dtype} is not allowed (numbers and booleans only)")
     if not isinstance(data, bytes):
         raise CodecError("array data must be bytes")
-    if any(s < 0 for s in shape) or int(np.prod(shape, dtype=np.int64)) * dtype.itemsize != len(
-        data
-    ):
+    size = dtype.itemsize
+    for s in shape:
+        if s < 0:
+            size = -1
+            break
+        size *= s
+    if size != len(data):
         raise CodecError(
             f"array of shape {shape} and dtype {dtype} does not match {len(data)} bytes"
         )

@@ -245,15 +245,28 @@ def _check_array(schema: str, name: str, spec: F, value: Any) -> np.ndarray:
             _fail(schema, name, f"shape {tuple(value.shape)} is not {want}")
         if value.ndim and value.shape[0] > MAX_BATCH:
             _fail(schema, name, f"{value.shape[0]} rows exceed the limit of {MAX_BATCH}")
-    if value.dtype.kind == "f":
-        if not np.all(np.isfinite(value)):
-            _fail(schema, name, "contains NaN or infinite values")
+    if value.dtype.kind == "f" and value.size:
         value = value.astype(np.float64, copy=False)
-        if spec.lo is not None and np.any(value < spec.lo):
+        low, high = _reduce(value, spec.lo, np.min), _reduce(value, spec.hi, np.max)
+        if not (np.isfinite(low).all() and np.isfinite(high).all()):  # min/max carry any NaN
+            _fail(schema, name, "contains NaN or infinite values")
+        if spec.lo is not None and np.any(low < spec.lo):
             _fail(schema, name, f"values below the allowed range (min {np.min(value):.4g})")
-        if spec.hi is not None and np.any(value > spec.hi):
+        if spec.hi is not None and np.any(high > spec.hi):
             _fail(schema, name, f"values above the allowed range (max {np.max(value):.4g})")
+    elif value.dtype.kind == "f":
+        value = value.astype(np.float64, copy=False)
     return value
+
+
+def _reduce(value: np.ndarray, bound: Any, fn: Callable) -> Any:
+    """fn (min or max) of value, per element of an array bound (over the leading axes): one
+    reduction instead of an element-wise pass per check, for every message on the bus."""
+    shape = np.shape(bound) if bound is not None else ()
+    n = len(shape)
+    if n and value.ndim >= n and value.shape[value.ndim - n :] == shape:
+        return fn(value.reshape(-1, *shape), axis=0)
+    return fn(value)
 
 
 def validate(message: Any, expected: str) -> dict:

@@ -318,6 +318,8 @@ class GraspConfig:
     - step_cost, + goal_bonus on reaching the goal (episode end), - damage_penalty (episode
     end) when the force reaches the damage threshold, with
     similarity = exp(-((flex - goal flex)/sigma_a)^2/2 - ((force - goal force)/sigma_f)^2/2).
+    In execution a touching finger never opens more than push_margin_deg below its flex
+    (`_pushed_floor`).
     """
 
     tol_angle_deg: float = 3.0
@@ -346,6 +348,7 @@ class GraspConfig:
     parallel: int = 16
     exec_max_steps: int = 100
     damp_cycles: bool = True
+    push_margin_deg: float = 4.0
     td: TDConfig = field(default_factory=lambda: TDConfig(
         mu=0.3, mu_decay=0.9997, mu_min=0.05, gamma=0.95, epsilon=0.2,
         epsilon_decay=0.99962, epsilon_min=0.02, episodes=6000, max_steps=60))
@@ -367,7 +370,8 @@ class GraspConfig:
         if not 0 < lo <= hi <= self.big_step_deg:
             raise ValueError("GraspConfig.fine_step_bounds_deg must satisfy 0 < lo <= hi <= big")
         for name in ("shield_stiffness_margin", "step_cost", "w_task", "goal_bonus",
-                     "damage_penalty", "contact_jitter_deg", "stiffness_jitter", "free_margin_deg"):
+                     "damage_penalty", "contact_jitter_deg", "stiffness_jitter", "free_margin_deg",
+                     "push_margin_deg"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"GraspConfig.{name} must be >= 0")
         if self.stiffness_jitter >= 1.0:
@@ -546,6 +550,19 @@ def _shield(delta, flex, force, cmd, shield_k, safe_n, touch_n) -> np.ndarray:
     return np.minimum(delta, cap)
 
 
+def _pushed_floor(nxt, cmd, flex, force, safe_n, cfg: GraspConfig) -> np.ndarray:
+    """Keep a touching finger from opening more than push_margin_deg below its flex.
+
+    Its command already below its flex means the object, pushed by the other fingers, is
+    pressing the finger open: on the hinge model the force is zero there whatever the command,
+    so opening further cannot lower it and only lets the object go. The model never produces
+    this state, so training is unaffected; at or past the safe force the shield's opening wins.
+    """
+    pushed = (force >= cfg.touch_force_n) & (force < safe_n)
+    floor = np.minimum(cmd, flex - cfg.push_margin_deg)
+    return np.where(pushed, np.maximum(nxt, floor), nxt)
+
+
 # ---------------------------------------------------------------------------------------
 # Policy
 # ---------------------------------------------------------------------------------------
@@ -644,8 +661,8 @@ class GraspPolicy:
         if self.shield:
             delta = _shield(delta, flex, force, cmd, s.shield_k, s.safe_n,
                             self.config.touch_force_n)
-        nxt = np.clip(cmd + delta, ANGLE_MIN_DEG, ANGLE_MAX_DEG)
-        return nxt, bool(at_goal.all())
+        nxt = _pushed_floor(cmd + delta, cmd, flex, force, s.safe_n, self.config)
+        return np.clip(nxt, ANGLE_MIN_DEG, ANGLE_MAX_DEG), bool(at_goal.all())
 
     def to_message(self) -> dict[str, Any]:
         """Plain values and numpy arrays (the bus codec packs the arrays as raw bytes)."""

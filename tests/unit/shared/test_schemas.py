@@ -2,8 +2,11 @@
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
 
-from shared import codec, schemas
+from shared import codec, ranges, schemas
 from shared.schemas import MessageError
 
 
@@ -109,3 +112,29 @@ def test_every_schema_requires_its_fields(name):
         schemas.validate({"schema": name, "v": 1}, name) if required else (_ for _ in ()).throw(
             MessageError("missing")
         )
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    hnp.arrays(
+        np.float64,
+        st.tuples(st.integers(0, 6), st.just(5), st.just(2)),
+        elements=st.one_of(
+            st.floats(-5, 100),
+            st.sampled_from([np.nan, np.inf, -np.inf, 20.0, 20.000001, 90.0, -1e-9]),
+        ),
+    )
+)
+def test_batch_range_check_is_the_element_wise_one(batch):
+    """The fast per-column min/max check accepts exactly what an element-wise check accepts."""
+    lo, hi = ranges.LOWER, ranges.UPPER
+    expected = bool(np.all(np.isfinite(batch)) and np.all(batch >= lo) and np.all(batch <= hi))
+    msg = dict(schema="antibodies", v=1, antigen_id="a", class_id="c", antigen=lo + 1.0,
+               antibodies=batch, t_antigen=0.0, seed=0)
+    try:
+        schemas.validate(msg, "antibodies")
+        accepted = True
+    except MessageError as exc:
+        accepted = False
+        assert "antibodies" in str(exc)
+    assert accepted == expected

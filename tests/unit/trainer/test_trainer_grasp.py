@@ -16,6 +16,7 @@ from services.trainer.grasp import (
     GraspConfig,
     GraspPolicy,
     HandModel,
+    _pushed_floor,
     _remember,
     _shield,
     fit_hand_model,
@@ -374,3 +375,20 @@ def test_sensed_goal_falls_back_to_the_antibody():
     assert sensed_goal(goal, nan).tolist() == goal.tolist()
     wild = {"success": True, "damage": False, "flex_deg": [120.0] * 5, "fsr_n": [-1.0] * 5}
     assert sensed_goal(goal, wild).tolist() == [[90.0, 0.0]] * 5  # clamped to the ranges
+
+
+def test_a_finger_pushed_open_by_the_object_does_not_open_further():
+    cfg = GraspConfig()
+    safe = 0.9 * DAMAGE_FORCE_N
+    cmd = np.array([30.0, 30.0, 30.0, 50.0, 30.0])
+    flex = np.array([36.0, 36.0, 20.0, 36.0, 36.0])
+    force = np.array([2.0, 0.0, 0.0, 2.0, safe[4] + 0.1])
+    wanted = cmd - 8.0
+    got = _pushed_floor(wanted, cmd, flex, force, safe, cfg)
+    # finger 0 touches with its command below its flex: held where it is (30 < 36 - 4)
+    assert got[0] == 30.0
+    # free fingers open as asked; a finger above its flex opens down to flex - margin at most
+    assert got[1] == got[2] == 22.0
+    assert got[3] == 36.0 - cfg.push_margin_deg
+    # at the safe force the shield's opening wins
+    assert got[4] == 22.0
