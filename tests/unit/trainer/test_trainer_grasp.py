@@ -380,7 +380,7 @@ def test_sensed_goal_falls_back_to_the_antibody():
 def test_a_finger_pushed_open_by_the_object_does_not_open_further():
     cfg = GraspConfig()
     safe = 0.9 * DAMAGE_FORCE_N
-    cmd = np.array([30.0, 30.0, 30.0, 50.0, 30.0])
+    cmd = np.array([30.0, 30.0, 30.0, 38.0, 30.0])
     flex = np.array([36.0, 36.0, 20.0, 36.0, 36.0])
     force = np.array([2.0, 0.0, 0.0, 2.0, safe[4] + 0.1])
     wanted = cmd - 8.0
