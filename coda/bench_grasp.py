@@ -245,6 +245,7 @@ def grasp_markdown(data: dict) -> str:
         ("rep", "repertoire pass rate"),
         ("trials", "trial budget"),
     ] + [(m, m) for m in METHODS]
+    by_shape, by_set = _group_table(data, _shape_of, "shape"), _group_table(data, None, "set")
     summary = []
     for m in METHODS:
         vals = [r["executed_success"] for r in data["rows"] if r["method"] == m]
@@ -265,4 +266,35 @@ def grasp_markdown(data: dict) -> str:
             summary,
             [("method", "method"), ("mean", "mean executed success"), ("min", "worst case")],
         )
+        + "\n\nPer shape (both sizes, all three demonstration sets):\n\n"
+        + by_shape
+        + "\n\nPer demonstration set (all objects); `coda above baselines` compares `coda` "
+        "with each of the four baselines:\n\n"
+        + by_set
     )
+
+
+def _shape_of(obj: str) -> str:
+    return obj if obj.startswith("mesh:") else obj.split(":")[0]
+
+
+def _group_table(data: dict, key, name: str) -> str:
+    """Mean executed success per method over the rows grouped by shape or demonstration set."""
+    from coda.results import markdown_table
+
+    groups: dict[str, dict[str, list[float]]] = {}
+    for r in data["rows"]:
+        g = key(r["object"]) if key else r["set"]
+        groups.setdefault(g, {}).setdefault(r["method"], []).append(r["executed_success"])
+    table = []
+    for g, per in groups.items():
+        means = {m: float(np.mean(v)) for m, v in per.items()}
+        row = {name: g} | {m: f"{100 * v:.1f}%" for m, v in means.items()}
+        baselines = [means[m] for m in METHODS[1:] if m in means]
+        if "coda" in means and baselines:
+            row["above"] = "yes" if means["coda"] > max(baselines) else "no"
+        table.append(row)
+    cols = [(name, name)] + [(m, m) for m in METHODS]
+    if name == "set":
+        cols.append(("above", "coda above baselines"))
+    return markdown_table(table, cols)

@@ -307,11 +307,18 @@ def stage_throughput() -> dict:
     }
 
 
-def bench_speed(demos: list[str], messages: int = 20000, gets: int = 500, repeats: int = 1) -> dict:
+def bench_speed(
+    demos: list[str],
+    messages: int = 20000,
+    gets: int = 500,
+    repeats: int = 1,
+    pingpongs: int = 2000,
+) -> dict:
     endpoint, prefix = f"tcp/127.0.0.1:{free_port()}", f"bus-{os.getpid()}"
     router = _router(endpoint)
     try:
         bus = {
+            "pingpong": pingpong(endpoint, prefix, pingpongs),
             "hand_state": pubsub(endpoint, prefix, "hand_state", messages),
             "antibodies_500": pubsub(endpoint, prefix, "antibodies", max(200, messages // 50)),
             "get": get_roundtrip(endpoint, prefix, gets),

@@ -349,6 +349,7 @@ class GraspConfig:
     exec_max_steps: int = 100
     damp_cycles: bool = True
     push_margin_deg: float = 4.0
+    balance_fraction: float = 0.8
     td: TDConfig = field(default_factory=lambda: TDConfig(
         mu=0.3, mu_decay=0.9997, mu_min=0.05, gamma=0.95, epsilon=0.2,
         epsilon_decay=0.99962, epsilon_min=0.02, episodes=6000, max_steps=60))
@@ -371,7 +372,7 @@ class GraspConfig:
             raise ValueError("GraspConfig.fine_step_bounds_deg must satisfy 0 < lo <= hi <= big")
         for name in ("shield_stiffness_margin", "step_cost", "w_task", "goal_bonus",
                      "damage_penalty", "contact_jitter_deg", "stiffness_jitter", "free_margin_deg",
-                     "push_margin_deg"):
+                     "push_margin_deg", "balance_fraction"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"GraspConfig.{name} must be >= 0")
         if self.stiffness_jitter >= 1.0:
@@ -437,7 +438,8 @@ def sensed_goal(goal: np.ndarray, trial: dict[str, Any] | None) -> np.ndarray:
     the hand reached with it (the servo overshoots a force limit, the object settles the
     flex), so that is what the policy should drive the hand to. The readings are the trial's
     own if it passed and its passed confirmations (`confirm_readings`); with none, the goal
-    is the antibody as given.
+    is the antibody as given. The force is never below the antibody's limit: a finger whose
+    angle stopped it short of its limit held more loosely than the grasp was asked for.
     """
     g = np.asarray(goal, dtype=np.float64)
     readings = []
@@ -452,7 +454,9 @@ def sensed_goal(goal: np.ndarray, trial: dict[str, Any] | None) -> np.ndarray:
             rows.append(row)
     if not rows:
         return g.copy()
-    return np.clip(np.median(rows, axis=0), LOWER, UPPER)
+    sensed = np.median(rows, axis=0)
+    sensed[:, 1] = np.maximum(sensed[:, 1], g[:, 1])
+    return np.clip(sensed, LOWER, UPPER)
 
 
 def make_goal_spec(goal: np.ndarray, model: HandModel, cfg: GraspConfig) -> GoalSpec:
@@ -475,6 +479,11 @@ def make_goal_spec(goal: np.ndarray, model: HandModel, cfg: GraspConfig) -> Goal
     c_q = c + 0.5 * cfg.contact_jitter_deg
     f_goal = np.minimum(f_goal, k_q * np.maximum(0.0, ANGLE_MAX_DEG - c_q) - cfg.tol_force_n)
     contact = (f_goal >= cfg.touch_force_n) & (c < ANGLE_MAX_DEG)
+    # The thumb presses against the four fingers: it cannot build more force than they push
+    # back, so a thumb goal above their share is never met (it rolls or slides the object).
+    opposing = float(np.sum(np.where(contact[1:], f_goal[1:], 0.0)))
+    if contact[0] and opposing > 0:
+        f_goal[0] = max(min(f_goal[0], cfg.balance_fraction * opposing), cfg.touch_force_n)
     flex_contact = c + comp * f_goal / k
     flex_free = np.clip(np.minimum(g[:, 0], c - cfg.free_margin_deg), ANGLE_MIN_DEG,
                         ANGLE_MAX_DEG)

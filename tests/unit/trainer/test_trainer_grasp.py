@@ -312,7 +312,10 @@ def test_goal_spec_reconciles_goal_with_model():
     goal = np.array([[40, 12.0], [55, 2.0], [30, 0.0], [80, 0.1], [60, 1.0]])
     spec = make_goal_spec(goal, STIFF, cfg)
     assert spec.contact.tolist() == [True, True, False, False, True]
-    assert spec.target[0, 1] == pytest.approx(0.9 * DAMAGE_FORCE_N[0] - 1.0)  # capped
+    # the thumb is held to what the touching fingers push back (2 N + 1 N)
+    assert spec.target[0, 1] == pytest.approx(cfg.balance_fraction * 3.0)
+    unbalanced = make_goal_spec(goal, STIFF, GraspConfig(balance_fraction=10.0))
+    assert unbalanced.target[0, 1] == pytest.approx(0.9 * DAMAGE_FORCE_N[0] - 1.0)  # capped
     assert spec.target[2, 0] == 30.0  # free and short of contact: as asked
     assert spec.target[3, 0] == STIFF.contact_deg[3] - cfg.free_margin_deg  # kept off it
     assert np.all(np.diff(spec.force_edges, axis=1) >= 0)
@@ -351,6 +354,7 @@ def test_config_round_trips():
 
 def test_sensed_goal_is_the_median_of_the_passed_readings():
     goal = np.column_stack([np.full(5, 60.0), np.full(5, 1.0)])
+    goal[4, 1] = 3.0  # a limit the finger never reached stays the force goal
     first = {"success": True, "damage": False, "flex_deg": [30.0] * 5, "fsr_n": [2.0] * 5}
     trial = first | {
         "confirm_readings": [
@@ -359,7 +363,8 @@ def test_sensed_goal_is_the_median_of_the_passed_readings():
         ]
     }
     got = sensed_goal(goal, trial)
-    np.testing.assert_allclose(got, np.column_stack([np.full(5, 32.0), np.full(5, 1.5)]))
+    want = np.column_stack([np.full(5, 32.0), [1.5, 1.5, 1.5, 1.5, 3.0]])
+    np.testing.assert_allclose(got, want)
     # a failed or damaging first trial does not vote; its passed confirmations still do
     failed = trial | {"success": False}
     np.testing.assert_allclose(sensed_goal(goal, failed)[:, 0], 33.0)
@@ -374,7 +379,8 @@ def test_sensed_goal_falls_back_to_the_antibody():
     nan = {"success": True, "damage": False, "flex_deg": [np.nan] * 5, "fsr_n": [0.0] * 5}
     assert sensed_goal(goal, nan).tolist() == goal.tolist()
     wild = {"success": True, "damage": False, "flex_deg": [120.0] * 5, "fsr_n": [-1.0] * 5}
-    assert sensed_goal(goal, wild).tolist() == [[90.0, 0.0]] * 5  # clamped to the ranges
+    # clamped to the ranges, and never below the force the antibody asked for
+    assert sensed_goal(goal, wild).tolist() == [[90.0, 1.0]] * 5
 
 
 def test_a_finger_pushed_open_by_the_object_does_not_open_further():
