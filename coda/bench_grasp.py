@@ -292,7 +292,9 @@ def _group_table(data: dict, key, name: str) -> str:
         row = {name: g} | {m: f"{100 * v:.1f}%" for m, v in means.items()}
         baselines = [means[m] for m in METHODS[1:] if m in means]
         if "coda" in means and baselines:
-            row["above"] = "yes" if means["coda"] > max(baselines) else "no"
+            # compared as printed (0.1 %), so that a tie in the table reads as a tie
+            above = round(1000 * means["coda"]) > round(1000 * max(baselines))
+            row["above"] = "yes" if above else "no"
         table.append(row)
     cols = [(name, name)] + [(m, m) for m in METHODS]
     if name == "set":

@@ -61,172 +61,206 @@ def _batch_message(i: int, n: int = 500) -> dict:
     )
 
 
-def pubsub(endpoint: str, prefix: str, kind: str, n: int) -> dict:
-    """n messages through the router; raw bytes vs CODA's codec + validation + runner queue."""
-    bus = BusConfig(connect=[endpoint], prefix=prefix)
-    make = _state_message if kind == "hand_state" else _batch_message
-    schema = kind
-    messages = [make(i) for i in range(min(n, 200))]
-    payloads = [codec.encode(m) for m in messages]
+MODES = ("bytes", "codec", "coda")
+
+
+class _Peer:
+    """A `coda.bench_peer` process: the far side of one measurement."""
+
+    def __init__(self, role, mode, endpoint, prefix, tag, count=0, kind="antibodies"):
+        argv = [role, mode, "--connect", endpoint, "--prefix", prefix, "--tag", tag]
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "coda.bench_peer", *argv, "--count", str(count), "--kind", kind],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+            cwd=ROOT,
+        )
+        line = self.proc.stdout.readline().strip()
+        if line != "ready":
+            self.proc.kill()
+            raise RuntimeError(f"bench peer {role}/{mode} did not start (said {line!r})")
+        time.sleep(0.3)  # let the router propagate the declarations
+
+    def close(self) -> None:
+        self.proc.stdin.close()
+        if self.proc.wait(10) != 0:
+            raise RuntimeError(f"bench peer exited with {self.proc.returncode}")
+
+
+def _driver(bus: BusConfig) -> Service:
+    svc = Service("bench-driver", bus)
+    svc.session = open_session(bus)
+    return svc
+
+
+def _close(svc: Service) -> None:
+    svc.stop_event.set()
+    for d in svc._declared:
+        d.undeclare()
+    svc.session.close()
+
+
+def _best_of_two(measure, better) -> dict:
+    """Each mode twice, interleaved (bytes, codec, coda, bytes, codec, coda); the better kept."""
     out: dict = {}
-    for rep, mode in enumerate(("raw", "coda", "raw", "coda")):
-        key = f"{prefix}/bench/{mode}/{kind}/{rep}"
-        got = threading.Event()
-        count = [0]
-        rx = Service("bench-rx", bus)
-        rx.session = open_session(bus)
-        tx = open_session(bus)
-        if mode == "raw":
-
-            def on_sample(sample: zenoh.Sample) -> None:
-                sample.payload.to_bytes()
-                count[0] += 1
-                if count[0] >= n:
-                    got.set()
-
-            sub = rx.session.declare_subscriber(key, on_sample)
-        else:
-
-            def handler(msg: dict, k: str) -> None:
-                count[0] += 1
-                if count[0] >= n:
-                    got.set()
-
-            rx.subscribe(key, schema, handler)
-            worker = threading.Thread(target=rx._worker, daemon=True)
-            worker.start()
-            sub = None
-        pub = tx.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
-        time.sleep(0.5)
-        t0 = time.perf_counter()
-        for i in range(n):
-            if mode == "raw":
-                pub.put(payloads[i % len(payloads)])
-            else:
-                pub.put(codec.encode(messages[i % len(messages)]))
-        got.wait(120)
-        dt = time.perf_counter() - t0
-        rx.stop_event.set()
-        if sub is not None:
-            sub.undeclare()
-        for d in rx._declared:
-            d.undeclare()
-        pub.undeclare()
-        tx.close()
-        rx.session.close()
-        if mode not in out or dt < out[mode]["seconds"]:  # best of two, alternating
-            out[mode] = {
-                "messages": count[0],
-                "seconds": dt,
-                "msgs_per_s": count[0] / dt,
-                "bytes": len(payloads[0]),
-            }
-    out["overhead_ratio"] = out["coda"]["seconds"] / out["raw"]["seconds"]
+    for rep in range(2):
+        for mode in MODES:
+            row = measure(mode, f"{mode}-{rep}-{os.getpid()}")
+            if mode not in out or better(row, out[mode]):
+                out[mode] = row
     return out
 
 
-def pingpong(endpoint: str, prefix: str, n: int) -> dict:
-    """n hand_state round trips A -> B -> A through the router, one at a time (the closed
-    loop's pattern: a command, then the state that answers it): raw zenoh-python echoing the
-    bytes vs CODA services (encode, queue, decode, validate, handle, encode back)."""
+def _ratios(out: dict, field: str) -> dict:
+    out["overhead_ratio"] = out["coda"][field] / out["codec"][field]
+    out["transport_ratio"] = out["coda"][field] / out["bytes"][field]
+    return out
+
+
+def closed_loop(endpoint: str, prefix: str, n: int) -> dict:
+    """n command -> state round trips to a peer process, one at a time: the trainer's closed
+    loop over the bus (services.trainer.handlink.HandLink for CODA) against a hand process,
+    without the physics."""
+    from services.trainer.handlink import HandLink
+
     bus = BusConfig(connect=[endpoint], prefix=prefix)
-    message = _state_message(0)
-    payload = codec.encode(message)
-    out: dict = {}
-    for rep, mode in enumerate(("raw", "coda", "raw", "coda")):
-        ping, pong = f"{prefix}/bench/ping/{mode}/{rep}", f"{prefix}/bench/pong/{mode}/{rep}"
-        a, b = Service("bench-a", bus), Service("bench-b", bus)
-        a.session, b.session = open_session(bus), open_session(bus)
+    angles = np.full(5, 40.0)
+    cmd = schemas.make("hand_cmd", seq=1, angles_deg=angles, sender="bench")
+    payload = codec.encode(cmd)
+
+    def measure(mode: str, tag: str) -> dict:
+        peer = _Peer("hand", mode, endpoint, prefix, tag)
+        drv = _driver(bus)
+        link = None
         back = threading.Event()
-        if mode == "raw":
-            echo = b.session.declare_publisher(pong)
-            subs = [
-                b.session.declare_subscriber(ping, lambda s: echo.put(s.payload.to_bytes())),
-                a.session.declare_subscriber(pong, lambda s: back.set()),
-            ]
-            out_pub = a.session.declare_publisher(ping)
+        seq = [0]
+        if mode == "coda":
+            link = HandLink(drv.session, bus.keys, tag, "bench")
 
             def send() -> None:
-                out_pub.put(payload)
+                link.command(angles)
 
         else:
-            b.subscribe(ping, "hand_state", lambda msg, key: b.publish(pong, msg))
-            a.subscribe(pong, "hand_state", lambda msg, key: back.set())
-            for svc in (a, b):
-                threading.Thread(target=svc._worker, daemon=True).start()
-            subs = []
+            pub = drv.session.declare_publisher(bus.keys.hand_cmd(tag))
+
+            def on_state(sample) -> None:
+                if mode == "bytes" or codec.decode(sample.payload.to_bytes())["cmd_seq"] == seq[0]:
+                    back.set()
+
+            drv._declared += [
+                pub,
+                drv.session.declare_subscriber(bus.keys.hand_state(tag), on_state),
+            ]
 
             def send() -> None:
-                a.publish(ping, message)
+                seq[0] += 1
+                back.clear()
+                if mode == "bytes":
+                    pub.put(payload)
+                else:
+                    pub.put(codec.encode(cmd | {"seq": seq[0]}))
+                if not back.wait(5):
+                    raise RuntimeError(f"{mode}: command {seq[0]} got no state in 5 s")
 
-        time.sleep(0.5)
         rtts = []
-        for i in range(n + 50):
-            back.clear()
-            t0 = time.perf_counter()
-            send()
-            if not back.wait(5):
-                raise RuntimeError(f"{mode} ping {i} got no answer in 5 s")
-            if i >= 50:  # warm-up
-                rtts.append(time.perf_counter() - t0)
-        for svc in (a, b):
-            svc.stop_event.set()
-            for d in svc._declared + (subs if svc is a else []):
-                d.undeclare()
-        a.session.close()
-        b.session.close()
-        rtts_us = 1e6 * np.asarray(rtts)
-        row = {
+        try:
+            for i in range(n + 50):
+                t0 = time.perf_counter()
+                send()
+                if i >= 50:  # warm-up
+                    rtts.append(time.perf_counter() - t0)
+        finally:
+            if link is not None:
+                link.close()
+            _close(drv)
+            peer.close()
+        us = 1e6 * np.asarray(rtts)
+        return {
             "round_trips": n,
-            "median_us": float(np.median(rtts_us)),
-            "p90_us": float(np.percentile(rtts_us, 90)),
+            "median_us": float(np.median(us)),
+            "p90_us": float(np.percentile(us, 90)),
             "bytes": len(payload),
         }
-        if mode not in out or row["median_us"] < out[mode]["median_us"]:
-            out[mode] = row
-    out["overhead_ratio"] = out["coda"]["median_us"] / out["raw"]["median_us"]
-    return out
+
+    out = _best_of_two(measure, lambda a, b: a["median_us"] < b["median_us"])
+    out["raw_bytes"] = len(payload)
+    return _ratios(out, "median_us")
+
+
+def pubsub(endpoint: str, prefix: str, kind: str, n: int) -> dict:
+    """n messages streamed to a peer process as fast as the publisher can put them; the time
+    until the peer has received (and, but for `bytes`, decoded) the n-th."""
+    bus = BusConfig(connect=[endpoint], prefix=prefix)
+    make = _state_message if kind == "hand_state" else _batch_message
+    messages = [make(i) for i in range(min(n, 200))]
+    payloads = [codec.encode(m) for m in messages]
+
+    def measure(mode: str, tag: str) -> dict:
+        from coda.bench_peer import keys
+
+        k = keys(prefix, tag)
+        peer = _Peer("sink", mode, endpoint, prefix, tag, count=n, kind=kind)
+        drv = _driver(bus)
+        done = threading.Event()
+        drv._declared.append(drv.session.declare_subscriber(k["done"], lambda s: done.set()))
+        pub = drv.session.declare_publisher(
+            k["stream"], congestion_control=zenoh.CongestionControl.BLOCK
+        )
+        drv._declared.append(pub)
+        time.sleep(0.3)
+        try:
+            t0 = time.perf_counter()
+            for i in range(n):
+                if mode == "bytes":
+                    pub.put(payloads[i % len(payloads)])
+                elif mode == "codec":
+                    pub.put(codec.encode(messages[i % len(messages)]))
+                else:
+                    drv.publish(k["stream"], messages[i % len(messages)])
+            if not done.wait(120):
+                raise RuntimeError(f"{mode}: the peer did not receive {n} messages in 120 s")
+            dt = time.perf_counter() - t0
+        finally:
+            _close(drv)
+            peer.close()
+        return {"messages": n, "seconds": dt, "msgs_per_s": n / dt, "bytes": len(payloads[0])}
+
+    out = _best_of_two(measure, lambda a, b: a["seconds"] < b["seconds"])
+    return _ratios(out, "seconds")
 
 
 def get_roundtrip(endpoint: str, prefix: str, n: int) -> dict:
-    """n gets on a memory-style queryable: raw bytes vs CODA's runner + codec."""
+    """n gets on a peer process's queryable (the memory store's pattern), one at a time."""
     bus = BusConfig(connect=[endpoint], prefix=prefix)
-    reply_msg = schemas.make("scene_reply", hand="h", action="lift", result={"success": True})
-    reply_bytes = codec.encode(reply_msg)
-    out: dict = {}
-    for rep, mode in enumerate(("raw", "coda", "raw", "coda")):
-        key = f"{prefix}/bench/q/{mode}/{rep}"
-        server = Service("bench-q", bus)
-        server.session = open_session(bus)
-        client = open_session(bus)
-        if mode == "raw":
-            q = server.session.declare_queryable(
-                key, lambda query: query.reply(query.key_expr, reply_bytes)
-            )
-        else:
-            server.queryable(key, lambda query: server.reply(query, reply_msg))
-            threading.Thread(target=server._worker, daemon=True).start()
-            q = None
-        time.sleep(0.5)
-        for _ in range(20):
-            list(client.get(key, timeout=5))
-        t0 = time.perf_counter()
-        for _ in range(n):
-            replies = list(client.get(key, timeout=5))
-            if mode == "coda":
-                schemas.parse(replies[0].ok.payload.to_bytes(), "scene_reply")
-        dt = time.perf_counter() - t0
-        server.stop_event.set()
-        if q is not None:
-            q.undeclare()
-        for d in server._declared:
-            d.undeclare()
-        client.close()
-        server.session.close()
-        if mode not in out or dt < out[mode]["seconds"]:
-            out[mode] = {"gets": n, "seconds": dt, "ms_per_get": 1e3 * dt / n}
-    out["overhead_ratio"] = out["coda"]["seconds"] / out["raw"]["seconds"]
-    return out
+
+    def measure(mode: str, tag: str) -> dict:
+        from coda.bench_peer import keys
+
+        k = keys(prefix, tag)
+        peer = _Peer("server", mode, endpoint, prefix, tag)
+        drv = _driver(bus)
+        try:
+            for _ in range(20):
+                list(drv.session.get(k["get"], timeout=5))
+            t0 = time.perf_counter()
+            for i in range(n):
+                replies = list(drv.session.get(k["get"], timeout=5))
+                if not replies or replies[0].ok is None:
+                    raise RuntimeError(f"{mode}: get {i} had no reply")
+                data = replies[0].ok.payload.to_bytes()
+                if mode == "codec":
+                    codec.decode(data)
+                elif mode == "coda":
+                    schemas.parse(data, "scene_reply")
+            dt = time.perf_counter() - t0
+        finally:
+            _close(drv)
+            peer.close()
+        return {"gets": n, "seconds": dt, "ms_per_get": 1e3 * dt / n}
+
+    out = _best_of_two(measure, lambda a, b: a["seconds"] < b["seconds"])
+    return _ratios(out, "seconds")
 
 
 def latencies(demos: list[str], hands: int = 2, repeats: int = 1) -> dict:
@@ -312,13 +346,13 @@ def bench_speed(
     messages: int = 20000,
     gets: int = 500,
     repeats: int = 1,
-    pingpongs: int = 2000,
+    round_trips: int = 2000,
 ) -> dict:
     endpoint, prefix = f"tcp/127.0.0.1:{free_port()}", f"bus-{os.getpid()}"
     router = _router(endpoint)
     try:
         bus = {
-            "pingpong": pingpong(endpoint, prefix, pingpongs),
+            "closed_loop": closed_loop(endpoint, prefix, round_trips),
             "hand_state": pubsub(endpoint, prefix, "hand_state", messages),
             "antibodies_500": pubsub(endpoint, prefix, "antibodies", max(200, messages // 50)),
             "get": get_roundtrip(endpoint, prefix, gets),

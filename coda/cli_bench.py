@@ -99,6 +99,14 @@ def _grasp(args: argparse.Namespace) -> tuple[str, dict, str]:
     return "Grasp quality against baselines (`coda bench grasp`)", data, grasp_markdown(data)
 
 
+def _bus_row(what: str, m: dict, field: str, unit: str) -> dict:
+    fmt = "{:.0f} " if unit != "ms" else "{:.3f} "
+    row = {"what": what} | {k: fmt.format(m[k][field]) + unit for k in ("bytes", "codec", "coda")}
+    row["overhead"] = f"{100 * (m['overhead_ratio'] - 1):+.0f} %"
+    row["transport"] = f"{m['transport_ratio']:.2f}x"
+    return row
+
+
 def _speed(args: argparse.Namespace) -> tuple[str, dict, str]:
     from coda.bench_speed import bench_speed
 
@@ -137,48 +145,47 @@ def _speed(args: argparse.Namespace) -> tuple[str, dict, str]:
         ),
         "",
         "### Bus cost against raw zenoh-python (same run)",
-        "Each path as the system uses it: the closed loop's command and state messages one",
-        "round trip at a time, antibody batches as a stream, memory queries as gets. Raw",
-        "zenoh-python carries the same encoded bytes and neither decodes nor validates; CODA",
-        "encodes, queues, decodes, validates and dispatches every message (`shared/runner.py`).",
-        "The overhead is the ratio less 1. The last row is a saturating stream of small",
-        "messages, reported for completeness: there zenoh moves a message in about 2 us and any",
-        "Python work per message dominates (the hand publishes its state at 20 Hz).",
+        "",
+        "Each path is measured the way the system uses it, against a peer in its own process",
+        "(as every service is), through one router: the closed loop's command and the state",
+        "that answers it, one round trip at a time; antibody batches and hand states streamed",
+        "as fast as they can be put; memory-style gets one at a time. Three ways of doing the",
+        "same: `bytes` is raw zenoh-python moving bytes nobody decodes (the transport alone);",
+        "`codec` is raw zenoh-python written by hand for the same messages with the same codec;",
+        "`coda` is the runner (`shared/runner.py`): every message built by `schemas.make`,",
+        "decoded, validated, queued for the service's worker thread and dispatched. The",
+        "**overhead** is `coda` against `codec` (what the bus adds to doing the same by hand);",
+        "`coda / bytes` adds the codec's own cost.",
         "",
         markdown_table(
             [
-                {
-                    "what": f"hand_state round trip ({bus['pingpong']['raw']['bytes']} B)",
-                    "raw": f"{bus['pingpong']['raw']['median_us']:.0f} us",
-                    "coda": f"{bus['pingpong']['coda']['median_us']:.0f} us",
-                    "ratio": bus["pingpong"]["overhead_ratio"],
-                },
-                {
-                    "what": "500-antibody batch stream "
-                    f"({bus['antibodies_500']['raw']['bytes']} B)",
-                    "raw": f"{bus['antibodies_500']['raw']['msgs_per_s']:.0f} msg/s",
-                    "coda": f"{bus['antibodies_500']['coda']['msgs_per_s']:.0f} msg/s",
-                    "ratio": bus["antibodies_500"]["overhead_ratio"],
-                },
-                {
-                    "what": "get round trip",
-                    "raw": f"{1e3 * bus['get']['raw']['ms_per_get']:.0f} us",
-                    "coda": f"{1e3 * bus['get']['coda']['ms_per_get']:.0f} us",
-                    "ratio": bus["get"]["overhead_ratio"],
-                },
-                {
-                    "what": "saturating hand_state stream "
-                    f"({bus['hand_state']['raw']['bytes']} B)",
-                    "raw": f"{bus['hand_state']['raw']['msgs_per_s']:.0f} msg/s",
-                    "coda": f"{bus['hand_state']['coda']['msgs_per_s']:.0f} msg/s",
-                    "ratio": bus["hand_state"]["overhead_ratio"],
-                },
+                _bus_row(
+                    f"closed loop, cmd -> state ({bus['closed_loop']['raw_bytes']} B)",
+                    bus["closed_loop"],
+                    "median_us",
+                    "us",
+                ),
+                _bus_row(
+                    f"500-antibody batch stream ({bus['antibodies_500']['bytes']['bytes']} B)",
+                    bus["antibodies_500"],
+                    "msgs_per_s",
+                    "msg/s",
+                ),
+                _bus_row(
+                    f"hand_state stream ({bus['hand_state']['bytes']['bytes']} B)",
+                    bus["hand_state"],
+                    "msgs_per_s",
+                    "msg/s",
+                ),
+                _bus_row("get round trip", bus["get"], "ms_per_get", "ms"),
             ],
             [
                 ("what", "path"),
-                ("raw", "raw zenoh-python"),
-                ("coda", "CODA"),
-                ("ratio", "time ratio CODA/raw"),
+                ("bytes", "bytes"),
+                ("codec", "codec"),
+                ("coda", "coda"),
+                ("overhead", "overhead (coda / codec)"),
+                ("transport", "coda / bytes"),
             ],
         ),
         "",

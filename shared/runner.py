@@ -1,7 +1,8 @@
 """The service runner: one Zenoh session, a liveliness token, a bounded work queue, clean stop.
 
-Zenoh callbacks only enqueue and return (a slow handler must never stall the bus); one worker
-thread decodes, validates and handles in arrival order. Every rejected message is reported on
+Zenoh callbacks only enqueue and return (a slow handler must never stall the bus; a full
+queue holds a burst back for a while rather than drop it); one worker thread decodes,
+validates and handles in arrival order. Every rejected message is reported on
 `<prefix>/errors/<service>` and logged, and the service keeps running. SIGINT/SIGTERM set a
 stop event: declarations are undeclared, the session closed, and the process exits 0.
 """
@@ -27,6 +28,7 @@ from shared.bus import BusConfig, BusError, add_bus_args, config_from_args, open
 
 log = logging.getLogger("coda")
 QUEUE_SIZE = 4096
+QUEUE_WAIT_S = 2.0
 
 
 def setup_logging(service: str) -> None:
@@ -139,10 +141,19 @@ class Service:
 
     # running -------------------------------------------------------------------
     def _enqueue(self, item: tuple) -> None:
+        """Queue for the worker. A full queue holds the Zenoh thread back for up to
+        QUEUE_WAIT_S (publishers with BLOCK congestion control then wait too: a burst is
+        slowed, not lost); only a worker stuck that long makes it drop, and say so."""
         try:
             self.work.put_nowait(item)
         except queue.Full:
-            self.reject(f"work queue full ({QUEUE_SIZE}); message dropped", item[3])
+            try:
+                self.work.put(item, timeout=QUEUE_WAIT_S)
+            except queue.Full:
+                self.reject(
+                    f"work queue full ({QUEUE_SIZE}) for {QUEUE_WAIT_S} s; message dropped",
+                    item[3],
+                )
 
     def _safe(self, fn: Callable, *args: Any) -> None:
         try:
@@ -239,12 +250,19 @@ def run_service(
     build: Callable[[argparse.Namespace, Service], Callable[[], None] | None],
     add_args: Callable[[argparse.ArgumentParser], None] | None = None,
     argv: list[str] | None = None,
+    check: Callable[[argparse.Namespace], Any] | None = None,
 ) -> int:
-    """The main() of every service: parse flags, set up logging, run until stopped."""
+    """The main() of every service: parse flags, set up logging, run until stopped.
+    `check(args)` raising ValueError rejects the flags before anything starts."""
     parser = service_parser(name, description)
     if add_args:
         add_args(parser)
     args = parser.parse_args(argv)
+    if check:
+        try:
+            check(args)
+        except ValueError as exc:
+            parser.error(str(exc))
     setup_logging(name)
     try:
         bus = config_from_args(args)

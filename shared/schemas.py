@@ -245,28 +245,46 @@ def _check_array(schema: str, name: str, spec: F, value: Any) -> np.ndarray:
             _fail(schema, name, f"shape {tuple(value.shape)} is not {want}")
         if value.ndim and value.shape[0] > MAX_BATCH:
             _fail(schema, name, f"{value.shape[0]} rows exceed the limit of {MAX_BATCH}")
-    if value.dtype.kind == "f" and value.size:
+    if value.dtype.kind == "f":
         value = value.astype(np.float64, copy=False)
-        low, high = _reduce(value, spec.lo, np.min), _reduce(value, spec.hi, np.max)
-        if not (np.isfinite(low).all() and np.isfinite(high).all()):  # min/max carry any NaN
-            _fail(schema, name, "contains NaN or infinite values")
-        if spec.lo is not None and np.any(low < spec.lo):
-            _fail(schema, name, f"values below the allowed range (min {np.min(value):.4g})")
-        if spec.hi is not None and np.any(high > spec.hi):
-            _fail(schema, name, f"values above the allowed range (max {np.max(value):.4g})")
-    elif value.dtype.kind == "f":
-        value = value.astype(np.float64, copy=False)
+        if value.size:
+            _check_range(schema, name, spec, value)
     return value
 
 
-def _reduce(value: np.ndarray, bound: Any, fn: Callable) -> Any:
-    """fn (min or max) of value, per element of an array bound (over the leading axes): one
-    reduction instead of an element-wise pass per check, for every message on the bus."""
-    shape = np.shape(bound) if bound is not None else ()
-    n = len(shape)
-    if n and value.ndim >= n and value.shape[value.ndim - n :] == shape:
-        return fn(value.reshape(-1, *shape), axis=0)
-    return fn(value)
+def _check_range(schema: str, name: str, spec: F, value: np.ndarray) -> None:
+    """Finite and within [lo, hi]: the array's min and max against the tightest bounds decide
+    at once (every message on the bus passes here); only when they do not does an
+    element-wise pass against per-element bounds say which way it fails."""
+    lo_tight, hi_tight = _tight_bounds(spec)
+    if value.size <= 16:  # a state or a posture: Python floats beat two numpy reductions
+        # finite bounds, so this holds only for finite values (NaN fails every comparison)
+        if all(lo_tight <= x <= hi_tight for x in value.ravel().tolist()):
+            return
+    low, high = float(value.min()), float(value.max())  # NaN in any element makes both NaN
+    if not (math.isfinite(low) and math.isfinite(high)):
+        _fail(schema, name, "contains NaN or infinite values")
+    if low >= lo_tight and high <= hi_tight:
+        return
+    if spec.lo is not None and np.any(value < spec.lo):
+        _fail(schema, name, f"values below the allowed range (min {low:.4g})")
+    if spec.hi is not None and np.any(value > spec.hi):
+        _fail(schema, name, f"values above the allowed range (max {high:.4g})")
+
+
+_TIGHT: dict[int, tuple[float, float]] = {}
+_HUGE = float(np.finfo(np.float64).max)  # 'no bound', but still finite
+
+
+def _tight_bounds(spec: F) -> tuple[float, float]:
+    """(largest lower bound, smallest upper bound) of a field, scalar or per element; finite
+    (an unbounded side is the largest float), so a value inside them is finite too."""
+    tight = _TIGHT.get(id(spec))
+    if tight is None:
+        lo = -_HUGE if spec.lo is None else float(np.max(spec.lo))
+        hi = _HUGE if spec.hi is None else float(np.min(spec.hi))
+        tight = _TIGHT[id(spec)] = (lo, hi)
+    return tight
 
 
 def validate(message: Any, expected: str) -> dict:

@@ -28,17 +28,58 @@ def add_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--top-k", type=int, default=d.top_k, help="trials per generation")
     parser.add_argument("--trial-budget", type=int, default=d.trial_budget)
     parser.add_argument("--generations", type=int, default=d.max_generations)
+    parser.add_argument("--patience", type=int, default=d.patience)
+    parser.add_argument(
+        "--confirm-rounds",
+        type=_rounds,
+        default=d.confirm_rounds,
+        metavar="KxN,...",
+        help="confirmation: K candidates on N fresh placements per round "
+        f"(default {','.join(f'{k}x{n}' for k, n in d.confirm_rounds)}; 'none' switches it off)",
+    )
+    parser.add_argument(
+        "--robust-radius", type=float, default=d.robust_radius, help="Eq. 4 units"
+    )
+    parser.add_argument(
+        "--closure-step", type=float, default=d.closure_step_deg, help="degrees; 0: no drift"
+    )
     parser.add_argument("--jitter", type=float, default=0.005, help="placement jitter, metres")
     parser.add_argument("--trial-timeout", type=float, default=120.0)
 
 
-def build(args: argparse.Namespace, svc: Service):
-    config = SelectionConfig(
+def _rounds(text: str) -> tuple[tuple[int, int], ...]:
+    if text.strip().lower() in ("", "none", "off"):
+        return ()
+    try:
+        rounds = tuple(
+            tuple(int(v) for v in part.lower().split("x")) for part in text.split(",")
+        )
+    except ValueError:
+        rounds = ((),)
+    if any(len(r) != 2 or min(r) < 1 for r in rounds):
+        raise argparse.ArgumentTypeError(
+            f"confirm rounds must look like 8x1,4x2 (candidates x placements, each >= 1), "
+            f"got {text!r}"
+        )
+    return rounds
+
+
+def selection_config(args: argparse.Namespace) -> SelectionConfig:
+    """The flags as a SelectionConfig; ValueError names a bad one (checked before starting)."""
+    return SelectionConfig(
         affinity_threshold=args.affinity_threshold,
         top_k=args.top_k,
         trial_budget=args.trial_budget,
         max_generations=args.generations,
+        patience=args.patience,
+        confirm_rounds=args.confirm_rounds,
+        robust_radius=args.robust_radius,
+        closure_step_deg=args.closure_step,
     )
+
+
+def build(args: argparse.Namespace, svc: Service):
+    config = selection_config(args)
     reward_cfg = RewardConfig()
     pending: dict[str, dict] = {}
     live: set[str] = set()
@@ -148,5 +189,10 @@ def _plain(result: dict) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     return run_service(
-        "evaluator", "CODA evaluator: affinity, reward and trial selection", build, add_args, argv
+        "evaluator",
+        "CODA evaluator: affinity, reward and trial selection",
+        build,
+        add_args,
+        argv,
+        check=selection_config,
     )

@@ -438,8 +438,7 @@ def sensed_goal(goal: np.ndarray, trial: dict[str, Any] | None) -> np.ndarray:
     the hand reached with it (the servo overshoots a force limit, the object settles the
     flex), so that is what the policy should drive the hand to. The readings are the trial's
     own if it passed and its passed confirmations (`confirm_readings`); with none, the goal
-    is the antibody as given. The force is never below the antibody's limit: a finger whose
-    angle stopped it short of its limit held more loosely than the grasp was asked for.
+    is the antibody as given.
     """
     g = np.asarray(goal, dtype=np.float64)
     readings = []
@@ -454,9 +453,7 @@ def sensed_goal(goal: np.ndarray, trial: dict[str, Any] | None) -> np.ndarray:
             rows.append(row)
     if not rows:
         return g.copy()
-    sensed = np.median(rows, axis=0)
-    sensed[:, 1] = np.maximum(sensed[:, 1], g[:, 1])
-    return np.clip(sensed, LOWER, UPPER)
+    return np.clip(np.median(rows, axis=0), LOWER, UPPER)
 
 
 def make_goal_spec(goal: np.ndarray, model: HandModel, cfg: GraspConfig) -> GoalSpec:

@@ -1,5 +1,5 @@
-"""The bus benchmark's three paths on a real router process: every message arrives, on both
-sides of the comparison, and the ratios are computed from the same run."""
+"""The bus benchmark's paths on a real router process with real peer processes: every
+message arrives on all three ways of doing it, and the ratios come from the same run."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import uuid
 
 import pytest
 
-from coda.bench_speed import _router, get_roundtrip, pingpong, pubsub
+from coda.bench_speed import MODES, _router, closed_loop, get_roundtrip, pubsub
 from coda.launcher import free_port
 
 
@@ -21,24 +21,31 @@ def router():
     assert proc.wait(10) == 0
 
 
-def test_round_trips_are_answered_on_both_paths(router):
-    out = pingpong(router, f"bb-{uuid.uuid4().hex[:6]}", 40)
-    for mode in ("raw", "coda"):
-        assert out[mode]["round_trips"] == 40 and out[mode]["median_us"] > 0
+def _prefix() -> str:
+    return f"bb-{uuid.uuid4().hex[:6]}"
+
+
+def test_every_command_is_answered_by_its_state(router):
+    out = closed_loop(router, _prefix(), 30)
+    for mode in MODES:
+        assert out[mode]["round_trips"] == 30 and out[mode]["median_us"] > 0
         assert out[mode]["p90_us"] >= out[mode]["median_us"]
     assert out["overhead_ratio"] == pytest.approx(
-        out["coda"]["median_us"] / out["raw"]["median_us"]
+        out["coda"]["median_us"] / out["codec"]["median_us"]
+    )
+    assert out["transport_ratio"] == pytest.approx(
+        out["coda"]["median_us"] / out["bytes"]["median_us"]
     )
 
 
 @pytest.mark.parametrize("kind", ["hand_state", "antibodies"])
 def test_streams_deliver_every_message(router, kind):
-    out = pubsub(router, f"bb-{uuid.uuid4().hex[:6]}", kind, 60)
-    assert out["raw"]["messages"] == out["coda"]["messages"] == 60
+    out = pubsub(router, _prefix(), kind, 300)  # the peer signals only after the 300th
+    assert all(out[m]["messages"] == 300 for m in MODES)
     assert out["overhead_ratio"] > 0
 
 
 def test_gets_are_answered(router):
-    out = get_roundtrip(router, f"bb-{uuid.uuid4().hex[:6]}", 20)
-    assert out["raw"]["gets"] == out["coda"]["gets"] == 20
+    out = get_roundtrip(router, _prefix(), 20)
+    assert all(out[m]["gets"] == 20 for m in MODES)
     assert out["overhead_ratio"] > 0

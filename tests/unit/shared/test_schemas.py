@@ -138,3 +138,15 @@ def test_batch_range_check_is_the_element_wise_one(batch):
         accepted = False
         assert "antibodies" in str(exc)
     assert accepted == expected
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_small_unbounded_arrays_still_refuse_non_finite_values(bad):
+    flex = np.full(5, 40.0)
+    flex[3] = bad
+    msg = dict(schema="hand_state", v=1, hand="h", seq=1, cmd_seq=1, t=0.0, flex_deg=flex,
+               fsr_n=np.zeros(5), palm_force_n=0.0, stalled=np.zeros(5, bool))
+    with pytest.raises(MessageError, match="flex_deg: contains NaN or infinite"):
+        schemas.validate(msg, "hand_state")
+    msg["flex_deg"] = np.full(5, 1e300)  # huge but finite, and this field has no bounds
+    assert schemas.validate(msg, "hand_state")["flex_deg"][0] == 1e300

@@ -354,7 +354,6 @@ def test_config_round_trips():
 
 def test_sensed_goal_is_the_median_of_the_passed_readings():
     goal = np.column_stack([np.full(5, 60.0), np.full(5, 1.0)])
-    goal[4, 1] = 3.0  # a limit the finger never reached stays the force goal
     first = {"success": True, "damage": False, "flex_deg": [30.0] * 5, "fsr_n": [2.0] * 5}
     trial = first | {
         "confirm_readings": [
@@ -363,8 +362,7 @@ def test_sensed_goal_is_the_median_of_the_passed_readings():
         ]
     }
     got = sensed_goal(goal, trial)
-    want = np.column_stack([np.full(5, 32.0), [1.5, 1.5, 1.5, 1.5, 3.0]])
-    np.testing.assert_allclose(got, want)
+    np.testing.assert_allclose(got, np.column_stack([np.full(5, 32.0), np.full(5, 1.5)]))
     # a failed or damaging first trial does not vote; its passed confirmations still do
     failed = trial | {"success": False}
     np.testing.assert_allclose(sensed_goal(goal, failed)[:, 0], 33.0)
@@ -379,8 +377,7 @@ def test_sensed_goal_falls_back_to_the_antibody():
     nan = {"success": True, "damage": False, "flex_deg": [np.nan] * 5, "fsr_n": [0.0] * 5}
     assert sensed_goal(goal, nan).tolist() == goal.tolist()
     wild = {"success": True, "damage": False, "flex_deg": [120.0] * 5, "fsr_n": [-1.0] * 5}
-    # clamped to the ranges, and never below the force the antibody asked for
-    assert sensed_goal(goal, wild).tolist() == [[90.0, 1.0]] * 5
+    assert sensed_goal(goal, wild).tolist() == [[90.0, 0.0]] * 5  # clamped to the ranges
 
 
 def test_a_finger_pushed_open_by_the_object_does_not_open_further():

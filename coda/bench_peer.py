@@ -1,0 +1,144 @@
+"""The far side of `coda bench speed`'s bus comparison, in its own process as every service is.
+
+`python -m coda.bench_peer ROLE MODE --connect EP --prefix P --tag T`, ROLE one of
+hand (answer every command on <P>/hand/<T>/cmd with a state on <P>/hand/<T>/state, the
+hand service's closed-loop protocol without its physics), sink (count messages of --kind on
+<P>/bench/<T>/stream, then signal <P>/bench/<T>/done) or server (a queryable on
+<P>/bench/<T>/get, the memory store's pattern), MODE one of:
+
+- bytes: raw zenoh-python moving bytes that are never decoded (the transport alone);
+- codec: raw zenoh-python written by hand for the same messages, with the same codec
+  (shared.codec), without CODA's runner (no validation, no queue);
+- coda: a `shared.runner.Service`: every message decoded, validated, queued and dispatched,
+  every message sent built by `schemas.make` (validated) first.
+
+It prints `ready` once declared and runs until its stdin closes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+import time
+
+import numpy as np
+
+from shared import codec, schemas
+from shared.bus import BusConfig, open_session
+from shared.runner import Service
+
+ROLES = ("hand", "sink", "server")
+MODES = ("bytes", "codec", "coda")
+
+
+def keys(prefix: str, tag: str) -> dict[str, str]:
+    base = f"{prefix}/bench/{tag}"
+    return {n: f"{base}/{n}" for n in ("stream", "done", "get")}
+
+
+def state_message(hand: str, cmd_seq: int, angles) -> dict:
+    return {
+        "schema": "hand_state",
+        "v": schemas.VERSIONS["hand_state"],
+        "hand": hand,
+        "seq": cmd_seq,
+        "cmd_seq": cmd_seq,
+        "t": time.time(),
+        "flex_deg": np.asarray(angles, float),
+        "fsr_n": np.full(5, 1.0),
+        "palm_force_n": 0.0,
+        "stalled": np.zeros(5, bool),
+    }
+
+
+def reply_message() -> dict:
+    return schemas.make("scene_reply", hand="h", action="lift", result={"success": True})
+
+
+def serve(role: str, mode: str, bus: BusConfig, tag: str, count: int, kind: str) -> None:
+    k = keys(bus.prefix, tag)
+    cmd_keys = {"cmd": bus.keys.hand_cmd(tag), "state": bus.keys.hand_state(tag)}
+    svc = Service("bench-peer", bus)
+    svc.session = session = open_session(bus)
+    got = [0]
+    if mode == "coda":
+        if role == "hand":
+
+            def on_cmd(m: dict, key: str) -> None:
+                state = state_message(tag, m["seq"], m["angles_deg"])
+                fields = {k: v for k, v in state.items() if k not in ("schema", "v")}
+                svc.publish(cmd_keys["state"], schemas.make("hand_state", **fields))
+
+            svc.subscribe(cmd_keys["cmd"], "hand_cmd", on_cmd)
+        elif role == "sink":
+
+            def on_batch(m: dict, key: str) -> None:
+                got[0] += 1
+                if got[0] == count:  # a bare signal, outside what is measured
+                    svc.session.put(k["done"], b"done")
+
+            svc.subscribe(k["stream"], kind, on_batch)
+        else:
+            reply = reply_message()
+            svc.queryable(k["get"], lambda q: svc.reply(q, reply))
+        threading.Thread(target=svc._worker, daemon=True).start()
+    else:
+        raw = mode == "bytes"
+        if role == "hand":
+            out = session.declare_publisher(cmd_keys["state"])
+            fixed = codec.encode(state_message(tag, 0, np.zeros(5)))
+
+            def on_cmd(sample) -> None:
+                if raw:
+                    out.put(fixed)
+                    return
+                m = codec.decode(sample.payload.to_bytes())
+                out.put(codec.encode(state_message(tag, m["seq"], m["angles_deg"])))
+
+            svc._declared += [out, session.declare_subscriber(cmd_keys["cmd"], on_cmd)]
+        elif role == "sink":
+            done_pub = session.declare_publisher(k["done"])
+
+            def on_batch(sample) -> None:
+                data = sample.payload.to_bytes()
+                if not raw:
+                    codec.decode(data)
+                got[0] += 1
+                if got[0] == count:
+                    done_pub.put(b"done")
+
+            svc._declared += [done_pub, session.declare_subscriber(k["stream"], on_batch)]
+        else:
+            reply = codec.encode(reply_message())
+            msg = reply_message()
+
+            def on_get(query) -> None:
+                query.reply(query.key_expr, reply if raw else codec.encode(msg))
+
+            svc._declared.append(session.declare_queryable(k["get"], on_get))
+    print("ready", flush=True)
+    sys.stdin.read()  # until the driver closes our stdin
+    svc.stop_event.set()
+    for d in svc._declared:
+        d.undeclare()
+    session.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m coda.bench_peer")
+    p.add_argument("role", choices=ROLES)
+    p.add_argument("mode", choices=MODES)
+    p.add_argument("--connect", required=True)
+    p.add_argument("--prefix", required=True)
+    p.add_argument("--tag", required=True)
+    p.add_argument("--count", type=int, default=0, help="sink: messages before `done`")
+    p.add_argument("--kind", default="antibodies", choices=("antibodies", "hand_state"))
+    a = p.parse_args(argv)
+    serve(a.role, a.mode, BusConfig(connect=[a.connect], prefix=a.prefix), a.tag, a.count, a.kind)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.stdout.flush()
+    raise SystemExit(main())
