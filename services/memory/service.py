@@ -3,6 +3,8 @@
 The adapter around services.memory.book: an antigen is recalled (hit: the stored best and
 policy go out on `recall/<antigen>` for the trainer's secondary response) or makes a new class
 (miss: the cloner starts the primary response). Outcomes are stored in one transaction.
+Re-clustering after a store (appendix line 43) runs on a thread of its own, so the next
+antigen's recall never waits behind it.
 """
 
 from __future__ import annotations
@@ -11,7 +13,9 @@ import argparse
 import json
 import logging
 import os
+import threading
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -55,13 +59,14 @@ def build(args: argparse.Namespace, svc: Service):
         if args.recall_threshold is None
         else MemoryConfig(recall_threshold=args.recall_threshold)
     )
-    try:
-        book = MemoryBook.open(data_dir / "memory.sqlite", config)
+    try:  # the service re-clusters itself, off the worker thread
+        book = MemoryBook.open(data_dir / "memory.sqlite", replace(config, cluster_on_store=False))
     except MemoryFileError as exc:
         log.error("%s", exc)
         raise SystemExit(4) from None
     keys = svc.keys
     book.clusters(force=True)  # loads scikit-learn now, not on the first recall after a store
+    recluster = Reclusterer(book) if config.cluster_on_store else None
 
     def on_antigen(msg: dict, key: str) -> None:
         meta = {k: msg[k] for k in ("object", "person", "glove", "source") if k in msg}
@@ -99,6 +104,8 @@ def build(args: argparse.Namespace, svc: Service):
         policy = msg.get("policy")
         summary = {k: v for k, v in msg.items() if k not in ("repertoire", "policy", "schema", "v")}
         book.store_outcome(msg["class_id"], repertoire, policy, summary)
+        if recluster:
+            recluster.request()
         log.info(
             "stored outcome of %s in class %s (success=%s)",
             msg["antigen_id"],
@@ -123,6 +130,8 @@ def build(args: argparse.Namespace, svc: Service):
 
     def forget() -> None:
         removed = book.forget(time.time())
+        if removed and recluster:
+            recluster.request()
         if removed:
             log.info("forgot %d unused class(es): %s", len(removed), ", ".join(removed))
 
@@ -130,7 +139,47 @@ def build(args: argparse.Namespace, svc: Service):
     svc.subscribe(keys.outcome("*"), "outcome", on_outcome)
     svc.queryable(keys.memory("**"), on_query)
     svc.every(args.forget_every, forget)
-    return book.close
+
+    def close() -> None:
+        if recluster:
+            recluster.stop()
+        book.close()
+
+    return close
+
+
+class Reclusterer:
+    """Re-cluster memory on a thread of its own whenever asked; requests that come while it
+    runs are folded into one more pass. Clustering takes the book's cluster lock, not the
+    recall lock, so recalls and stores go on meanwhile."""
+
+    def __init__(self, book: MemoryBook) -> None:
+        self.book = book
+        self._wanted = threading.Event()
+        self._stopped = threading.Event()
+        self.passes = 0
+        self._thread = threading.Thread(target=self._run, name="memory-cluster", daemon=True)
+        self._thread.start()
+
+    def request(self) -> None:
+        self._wanted.set()
+
+    def _run(self) -> None:
+        while True:
+            self._wanted.wait()
+            if self._stopped.is_set():
+                return
+            self._wanted.clear()
+            try:
+                self.book.clusters()
+                self.passes += 1
+            except Exception:  # a failed pass must not end re-clustering for good
+                log.exception("re-clustering failed")
+
+    def stop(self, timeout: float = 10.0) -> None:
+        self._stopped.set()
+        self._wanted.set()
+        self._thread.join(timeout)
 
 
 def _summary(stored: dict) -> dict:
