@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import multiprocessing as mp
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -127,7 +128,9 @@ def _cma_es(sim, obj, antigen, budget, seed) -> tuple[np.ndarray, int]:
     return best, used
 
 
-def run_case(obj: str, which: str, seeds: int, seed: int = 0) -> list[dict]:
+def run_case(
+    obj: str, which: str, seeds: int, seed: int = 0, demo_path: str | None = None
+) -> list[dict]:
     from services.cloner.cloning import CloneConfig, clone
     from services.evaluator.selection import SelectionConfig, select
     from services.hand.sim import HandSim
@@ -142,7 +145,12 @@ def run_case(obj: str, which: str, seeds: int, seed: int = 0) -> list[dict]:
     from shared.reward import reward
 
     sim = HandSim()
-    antigen = demonstration(obj, which)
+    if demo_path is None:
+        antigen = demonstration(obj, which)
+    else:
+        from services.glove.recording import extract
+
+        antigen = extract(demo_path).antigen
     rng = np.random.default_rng(seed)
     rows = []
     sel_cfg = SelectionConfig()
@@ -180,9 +188,7 @@ def run_case(obj: str, which: str, seeds: int, seed: int = 0) -> list[dict]:
             task_reward=lambda p: reward(p, antigen),
         )
         hand = SimHand(sim)
-        outcomes = [
-            grasp(policy, hand, obj, EXEC_BASE_SEED + s, JITTER_M)[0] for s in range(seeds)
-        ]
+        outcomes = [grasp(policy, hand, obj, EXEC_BASE_SEED + s, JITTER_M)[0] for s in range(seeds)]
         rows.append(
             base
             | {
@@ -208,18 +214,57 @@ def _case(args):
     return run_case(*args)
 
 
-def bench_grasp(seeds: int = 20, quick: bool = False, workers: int = 2) -> dict:
-    objects = QUICK_OBJECTS if quick else OBJECTS
-    sets = SETS[:2] if quick else SETS
-    cases = [(o, s, seeds) for o in objects for s in sets]
+def demo_cases(paths: list[str], obj: str | None = None) -> list[tuple[str, str, str]]:
+    """(object, set label, path) per demonstration file: its recorded object unless `obj`."""
+    from services.glove.recording import extract
+    from shared.objects import parse_object_spec
+
+    cases = []
+    for path in paths:
+        ex = extract(path)  # RecordingError names the file and what is wrong with it
+        spec = obj or ex.object
+        if not spec:
+            raise ValueError(f"{path}: the recording names no object; pass --object SPEC")
+        cases.append((str(parse_object_spec(spec)), f"demo:{Path(path).name}", str(path)))
+    return cases
+
+
+def bench_grasp(
+    seeds: int = 20,
+    quick: bool = False,
+    workers: int = 2,
+    objects: list[str] | None = None,
+    sets: list[str] | None = None,
+    demos: list[str] | None = None,
+) -> dict:
+    """The table over objects x demonstration sets, or over demonstration files (`demos`,
+    each on its recorded object, or on the one object of `objects`)."""
+    from shared.objects import parse_object_spec
+
+    if sets is not None:
+        unknown = [s for s in sets if s not in SETS]
+        if unknown:
+            raise ValueError(f"unknown demonstration set(s) {unknown}; choose from {list(SETS)}")
+    if demos:
+        if objects and len(objects) > 1:
+            raise ValueError("with demonstration files, give at most one --object")
+        cases = [
+            (o, label, seeds, 0, path)
+            for o, label, path in demo_cases(demos, objects[0] if objects else None)
+        ]
+    else:
+        objects = [str(parse_object_spec(o)) for o in objects] if objects else None
+        objects = objects or (QUICK_OBJECTS if quick else OBJECTS)
+        sets = list(sets or (SETS[:2] if quick else SETS))
+        cases = [(o, s, seeds) for o in objects for s in sets]
     t0 = time.perf_counter()
-    with mp.get_context("spawn").Pool(workers) as pool:
+    with mp.get_context("spawn").Pool(min(workers, len(cases))) as pool:
         rows = [r for case in pool.map(_case, cases) for r in case]
     return {
         "rows": rows,
         "seeds": seeds,
-        "objects": objects,
-        "sets": list(sets),
+        "objects": list(dict.fromkeys(c[0] for c in cases)),
+        "sets": list(dict.fromkeys(c[1] for c in cases)),
         "wall_s": time.perf_counter() - t0,
         "jitter_m": JITTER_M,
     }
@@ -238,14 +283,18 @@ def grasp_markdown(data: dict) -> str:
                     if r["method"] == "coda":
                         cell["rep"] = f"{100 * r['repertoire_success_rate']:.0f}%"
                         cell["trials"] = r["trials"]
-            table.append(cell)
+            if len(cell) > 2:  # demonstration files: only their own object
+                table.append(cell)
     cols = [
         ("object", "object"),
         ("set", "demonstration"),
         ("rep", "repertoire pass rate"),
         ("trials", "trial budget"),
     ] + [(m, m) for m in METHODS]
-    by_shape, by_set = _group_table(data, _shape_of, "shape"), _group_table(data, None, "set")
+    by_shape = _group_table(data, _shape_of, "shape")
+    by_set = _group_table(data, None, "set")
+    primitives = {"rows": [r for r in data["rows"] if not r["object"].startswith("mesh:")]}
+    by_set_shapes = _group_table(primitives, None, "set")
     summary = []
     for m in METHODS:
         vals = [r["executed_success"] for r in data["rows"] if r["method"] == m]
@@ -268,8 +317,11 @@ def grasp_markdown(data: dict) -> str:
         )
         + "\n\nPer shape (both sizes, all three demonstration sets):\n\n"
         + by_shape
-        + "\n\nPer demonstration set (all objects); `coda above baselines` compares `coda` "
-        "with each of the four baselines:\n\n"
+        + "\n\nPer demonstration set, the four shapes (cube, hexagonal prism, sphere, "
+        "cylinder; both sizes); `coda above baselines` compares `coda` with each of the four "
+        "baselines:\n\n"
+        + by_set_shapes
+        + "\n\nPer demonstration set, all objects (the meshes included):\n\n"
         + by_set
     )
 

@@ -6,9 +6,10 @@ from __future__ import annotations
 import argparse
 import glob
 import json
+import time
 from pathlib import Path
 
-from coda.results import ROOT, markdown_table, write_section
+from coda.results import RESULTS, ROOT, markdown_table, write_section
 
 
 def _sim(args: argparse.Namespace) -> tuple[str, dict, str]:
@@ -95,7 +96,16 @@ def _sarsa(args: argparse.Namespace) -> tuple[str, dict, str]:
 def _grasp(args: argparse.Namespace) -> tuple[str, dict, str]:
     from coda.bench_grasp import bench_grasp, grasp_markdown
 
-    data = bench_grasp(seeds=args.seeds, quick=args.quick)
+    try:
+        data = bench_grasp(
+            seeds=args.seeds,
+            quick=args.quick,
+            objects=args.object or None,
+            sets=args.sets.split(",") if args.sets else None,
+            demos=args.demo or None,
+        )
+    except ValueError as exc:  # a bad object spec, set name or demonstration file
+        raise SystemExit(f"coda bench grasp: {exc}") from None
     return "Grasp quality against baselines (`coda bench grasp`)", data, grasp_markdown(data)
 
 
@@ -198,11 +208,22 @@ def _speed(args: argparse.Namespace) -> tuple[str, dict, str]:
 BENCHES = {"sim": _sim, "immune": _immune, "sarsa": _sarsa, "grasp": _grasp, "speed": _speed}
 
 
+def _custom(args: argparse.Namespace) -> bool:
+    return bool(args.which == "grasp" and (args.object or args.demo or args.sets))
+
+
 def _run(args: argparse.Namespace) -> int:
+    results = Path(args.results) if args.results else None
+    if results is None and _custom(args):  # the project's own tables stay as measured
+        results = (
+            Path("runs") / f"bench-{args.which}-{time.strftime('%Y%m%d-%H%M%S')}" / "RESULTS.md"
+        )
+    results = results or RESULTS
     title, data, md = BENCHES[args.which](args)
-    out = write_section(args.which, title, md, data, args.json)
+    json_path = args.json or str(results.parent / "results" / f"{args.which}.json")
+    out = write_section(args.which, title, md, data, json_path, results=results)
     print(md)
-    print(f"\nJSON: {out}\nRESULTS: {Path('docs/RESULTS.md')}")
+    print(f"\nJSON: {out}\nRESULTS: {results}")
     return 0
 
 
@@ -215,6 +236,26 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--trials", type=int, default=40, help="trials per measurement (sim, immune)")
     p.add_argument("--seeds", type=int, default=20, help="placement-jitter seeds per grasp (grasp)")
     p.add_argument("--quick", action="store_true", help="grasp: fewer objects and demo sets")
+    p.add_argument(
+        "--object",
+        action="append",
+        metavar="SPEC",
+        help="grasp: an object to run on instead of the built-in ten (repeatable)",
+    )
+    p.add_argument(
+        "--demo",
+        action="append",
+        metavar="FILE",
+        help="grasp: a glove recording (CSV/JSONL/JSON) to run instead of the synthetic sets "
+        "(repeatable); on its recorded object, or on --object",
+    )
+    p.add_argument("--sets", help="grasp: demonstration sets, from clean,noisy,other-person")
+    p.add_argument(
+        "--results",
+        metavar="FILE",
+        help="where the Markdown goes (default docs/RESULTS.md; runs/bench-*/ for a grasp run "
+        "with --object, --demo or --sets)",
+    )
     p.add_argument("--messages", type=int, default=20000, help="speed: messages per bus test")
     p.add_argument("--repeats", type=int, default=1, help="speed: repeats of each demonstration")
     p.add_argument("--seed", type=int, default=0)

@@ -1,0 +1,47 @@
+"""`coda bench grasp` on a demonstration file and on an object of the user's: the table comes
+out for those only, beside the run (the project's docs/RESULTS.md is not touched), and bad
+arguments are named."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[3]
+
+
+def _bench(*argv: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "coda.cli", "bench", "grasp", *argv],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+
+
+def test_a_demonstration_file_of_the_users_own(tmp_path):
+    before = (ROOT / "docs" / "RESULTS.md").read_text()
+    out = tmp_path / "R.md"
+    run = _bench("--demo", str(ROOT / "data" / "demos" / "cube-p2.csv"), "--seeds", "2",
+                 "--results", str(out))
+    assert run.returncode == 0, run.stderr
+    assert (ROOT / "docs" / "RESULTS.md").read_text() == before
+    data = json.loads((tmp_path / "results" / "grasp.json").read_text())
+    assert data["sets"] == ["demo:cube-p2.csv"] and data["objects"] == ["cube:0.05"]
+    methods = {r["method"] for r in data["rows"]}
+    assert methods == {"coda", "coda-no-sarsa", "raw", "random", "cma-es"}
+    assert all(r["set"] == "demo:cube-p2.csv" for r in data["rows"])
+    assert "| cube:0.05 | demo:cube-p2.csv |" in out.read_text()
+
+
+def test_bad_arguments_are_named():
+    for argv, says in [
+        (["--sets", "dirty"], "unknown demonstration set"),
+        (["--object", "cube:big"], "object spec 'cube:big'"),
+        (["--demo", "/no/such/file.csv"], "/no/such/file.csv"),
+    ]:
+        run = _bench(*argv, "--seeds", "1")
+        assert run.returncode != 0 and says in run.stderr, (argv, run.stderr)
