@@ -17,7 +17,9 @@ RESULTS = ROOT / "docs" / "RESULTS.md"
 HEADER = """# Results
 
 Every figure below was measured by the command shown with it, on the machine shown with it.
-Each `coda bench` run rewrites its own section (and its JSON under `docs/results/`).
+Each `coda bench` run rewrites its own section (and its JSON under `docs/results/`). Run
+them one at a time on an otherwise idle machine: two benchmarks side by side share the two
+cores and halve each other's rates.
 """
 
 
