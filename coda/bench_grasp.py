@@ -129,7 +129,7 @@ def _cma_es(sim, obj, antigen, budget, seed) -> tuple[np.ndarray, int]:
 
 
 def run_case(
-    obj: str, which: str, seeds: int, seed: int = 0, demo_path: str | None = None
+    obj: str, which: str, seeds: int, seed: int = 0, antigen: np.ndarray | None = None
 ) -> list[dict]:
     from services.cloner.cloning import CloneConfig, clone
     from services.evaluator.selection import SelectionConfig, select
@@ -145,12 +145,8 @@ def run_case(
     from shared.reward import reward
 
     sim = HandSim()
-    if demo_path is None:
+    if antigen is None:  # a synthetic set; a demonstration file's antigen comes extracted
         antigen = demonstration(obj, which)
-    else:
-        from services.glove.recording import extract
-
-        antigen = extract(demo_path).antigen
     rng = np.random.default_rng(seed)
     rows = []
     sel_cfg = SelectionConfig()
@@ -214,8 +210,8 @@ def _case(args):
     return run_case(*args)
 
 
-def demo_cases(paths: list[str], obj: str | None = None) -> list[tuple[str, str, str]]:
-    """(object, set label, path) per demonstration file: its recorded object unless `obj`."""
+def demo_cases(paths: list[str], obj: str | None = None) -> list[tuple[str, str, np.ndarray]]:
+    """(object, set label, antigen) per demonstration file: its recorded object unless `obj`."""
     from services.glove.recording import extract
     from shared.objects import parse_object_spec
 
@@ -225,7 +221,7 @@ def demo_cases(paths: list[str], obj: str | None = None) -> list[tuple[str, str,
         spec = obj or ex.object
         if not spec:
             raise ValueError(f"{path}: the recording names no object; pass --object SPEC")
-        cases.append((str(parse_object_spec(spec)), f"demo:{Path(path).name}", str(path)))
+        cases.append((str(parse_object_spec(spec)), f"demo:{Path(path).name}", ex.antigen))
     return cases
 
 
@@ -249,8 +245,8 @@ def bench_grasp(
         if objects and len(objects) > 1:
             raise ValueError("with demonstration files, give at most one --object")
         cases = [
-            (o, label, seeds, 0, path)
-            for o, label, path in demo_cases(demos, objects[0] if objects else None)
+            (o, label, seeds, 0, antigen)
+            for o, label, antigen in demo_cases(demos, objects[0] if objects else None)
         ]
     else:
         objects = [str(parse_object_spec(o)) for o in objects] if objects else None

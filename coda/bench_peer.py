@@ -37,10 +37,9 @@ def keys(prefix: str, tag: str) -> dict[str, str]:
     return {n: f"{base}/{n}" for n in ("stream", "done", "get")}
 
 
-def state_message(hand: str, cmd_seq: int, angles) -> dict:
+def state_fields(hand: str, cmd_seq: int, angles) -> dict:
+    """The hand_state answering command `cmd_seq`, as the fields of the message."""
     return {
-        "schema": "hand_state",
-        "v": schemas.VERSIONS["hand_state"],
         "hand": hand,
         "seq": cmd_seq,
         "cmd_seq": cmd_seq,
@@ -50,6 +49,11 @@ def state_message(hand: str, cmd_seq: int, angles) -> dict:
         "palm_force_n": 0.0,
         "stalled": np.zeros(5, bool),
     }
+
+
+def unchecked(schema: str, fields: dict) -> dict:
+    """The message hand-written zenoh-python would send: the same map, no validation."""
+    return {"schema": schema, "v": schemas.VERSIONS[schema], **fields}
 
 
 def reply_message() -> dict:
@@ -66,8 +70,7 @@ def serve(role: str, mode: str, bus: BusConfig, tag: str, count: int, kind: str)
         if role == "hand":
 
             def on_cmd(m: dict, key: str) -> None:
-                state = state_message(tag, m["seq"], m["angles_deg"])
-                fields = {k: v for k, v in state.items() if k not in ("schema", "v")}
+                fields = state_fields(tag, m["seq"], m["angles_deg"])
                 svc.publish(cmd_keys["state"], schemas.make("hand_state", **fields))
 
             svc.subscribe(cmd_keys["cmd"], "hand_cmd", on_cmd)
@@ -87,14 +90,15 @@ def serve(role: str, mode: str, bus: BusConfig, tag: str, count: int, kind: str)
         raw = mode == "bytes"
         if role == "hand":
             out = session.declare_publisher(cmd_keys["state"])
-            fixed = codec.encode(state_message(tag, 0, np.zeros(5)))
+            fixed = codec.encode(unchecked("hand_state", state_fields(tag, 0, np.zeros(5))))
 
             def on_cmd(sample) -> None:
                 if raw:
                     out.put(fixed)
                     return
                 m = codec.decode(sample.payload.to_bytes())
-                out.put(codec.encode(state_message(tag, m["seq"], m["angles_deg"])))
+                state = state_fields(tag, m["seq"], m["angles_deg"])
+                out.put(codec.encode(unchecked("hand_state", state)))
 
             svc._declared += [out, session.declare_subscriber(cmd_keys["cmd"], on_cmd)]
         elif role == "sink":
@@ -110,8 +114,8 @@ def serve(role: str, mode: str, bus: BusConfig, tag: str, count: int, kind: str)
 
             svc._declared += [done_pub, session.declare_subscriber(k["stream"], on_batch)]
         else:
-            reply = codec.encode(reply_message())
             msg = reply_message()
+            reply = codec.encode(msg)
 
             def on_get(query) -> None:
                 query.reply(query.key_expr, reply if raw else codec.encode(msg))

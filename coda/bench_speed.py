@@ -35,17 +35,9 @@ def _router(endpoint: str) -> subprocess.Popen:
 
 
 def _state_message(i: int) -> dict:
-    return schemas.make(
-        "hand_state",
-        hand="h",
-        seq=i,
-        cmd_seq=i,
-        t=time.time(),
-        flex_deg=np.full(5, 40.0),
-        fsr_n=np.full(5, 1.0),
-        palm_force_n=0.0,
-        stalled=np.zeros(5, bool),
-    )
+    from coda.bench_peer import state_fields
+
+    return schemas.make("hand_state", **state_fields("h", i, np.full(5, 40.0)))
 
 
 def _batch_message(i: int, n: int = 500) -> dict:

@@ -145,15 +145,11 @@ class Service:
         QUEUE_WAIT_S (publishers with BLOCK congestion control then wait too: a burst is
         slowed, not lost); only a worker stuck that long makes it drop, and say so."""
         try:
-            self.work.put_nowait(item)
+            self.work.put(item, timeout=QUEUE_WAIT_S)
         except queue.Full:
-            try:
-                self.work.put(item, timeout=QUEUE_WAIT_S)
-            except queue.Full:
-                self.reject(
-                    f"work queue full ({QUEUE_SIZE}) for {QUEUE_WAIT_S} s; message dropped",
-                    item[3],
-                )
+            self.reject(
+                f"work queue full ({QUEUE_SIZE}) for {QUEUE_WAIT_S} s; message dropped", item[3]
+            )
 
     def _safe(self, fn: Callable, *args: Any) -> None:
         try:
