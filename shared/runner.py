@@ -1,10 +1,15 @@
-"""The service runner: one Zenoh session, a liveliness token, a bounded work queue, clean stop.
+"""The service runner: one Zenoh session, a liveliness token, one handler at a time, clean stop.
 
-Zenoh callbacks only enqueue and return (a slow handler must never stall the bus; a full
-queue holds a burst back for a while rather than drop it); one worker thread decodes,
-validates and handles in arrival order. Every rejected message is reported on
-`<prefix>/errors/<service>` and logged, and the service keeps running. SIGINT/SIGTERM set a
-stop event: declarations are undeclared, the session closed, and the process exits 0.
+zenoh-python calls each declaration's callback on a Python thread of its own, fed from the
+network thread through an unbounded channel, so a handler running there never stalls the bus
+and may itself query the bus. A message that finds the service idle (no handler running,
+nothing queued) is decoded, validated and handled right there: no second thread hand-off,
+which is most of what a message costs. One that finds it busy goes to a bounded work queue
+that one worker thread drains in arrival order; a full queue holds a burst back for a while
+rather than drop it. Handlers, timers and `call_soon` functions never run concurrently.
+Every rejected message is reported on `<prefix>/errors/<service>` and logged, and the
+service keeps running. SIGINT/SIGTERM set a stop event: declarations are undeclared, the
+session closed, and the process exits 0.
 """
 
 from __future__ import annotations
@@ -57,6 +62,9 @@ class Service:
         self.instance = instance or f"{os.uname().nodename}-{os.getpid()}"
         self.stop_event = threading.Event()
         self.work: queue.Queue = queue.Queue(maxsize=QUEUE_SIZE)
+        self._handling = threading.Lock()  # held while any handler, timer or call runs
+        self._pending = 0  # items queued and not yet handled
+        self._pending_lock = threading.Lock()
         self.session: zenoh.Session | None = None
         self._declared: list[Any] = []
         self._timers: list[tuple[float, Callable[[], None]]] = []
@@ -64,23 +72,18 @@ class Service:
 
     # declarations ---------------------------------------------------------------
     def subscribe(self, key: str, schema: str, handler: Callable[[dict, str], None]) -> None:
-        """Messages on `key` of `schema` go through the queue to handler(message, key)."""
+        """Messages on `key` of `schema`, validated, to handler(message, key)."""
 
         def on_sample(sample: zenoh.Sample) -> None:
-            self._enqueue(("msg", schema, handler, str(sample.key_expr), sample.payload.to_bytes()))
+            self._deliver(("msg", schema, handler, str(sample.key_expr), sample.payload.to_bytes()))
 
         self._declared.append(self.session.declare_subscriber(key, on_sample))
 
-    def queryable(
-        self, key: str, handler: Callable[[zenoh.Query], None], inline: bool = False
-    ) -> None:
-        """Queries on `key`; handler replies. `inline` answers on the Zenoh thread (fast reads)."""
+    def queryable(self, key: str, handler: Callable[[zenoh.Query], None]) -> None:
+        """Queries on `key` to handler(query), which replies."""
 
         def on_query(query: zenoh.Query) -> None:
-            if inline:
-                self._safe(handler, query)
-            else:
-                self._enqueue(("query", None, handler, str(query.key_expr), query))
+            self._deliver(("query", None, handler, str(query.key_expr), query))
 
         self._declared.append(self.session.declare_queryable(key, on_query, complete=False))
 
@@ -111,6 +114,14 @@ class Service:
         cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
         self.session.put(key, codec.encode(message), congestion_control=cc)
 
+    def publisher(self, key: str, block: bool = True) -> Callable[[dict], None]:
+        """send(message) for one key published over and over (a hand's states): a declared
+        publisher, so the key is resolved once rather than with every message."""
+        cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
+        pub = self.session.declare_publisher(key, congestion_control=cc)
+        self._declared.append(pub)
+        return lambda message: pub.put(codec.encode(message))
+
     def reject(self, reason: str, key: str = "") -> None:
         self.rejected += 1
         log.warning("rejected message on %s: %s", key or "?", reason)
@@ -140,16 +151,49 @@ class Service:
         )
 
     # running -------------------------------------------------------------------
+    def _deliver(self, item: tuple) -> None:
+        """Handle on this callback thread when the service is idle, else queue. Only an empty
+        queue lets a message through at once, so none overtakes one that came before it."""
+        if self.stop_event.is_set():
+            return
+        if self._handling.acquire(blocking=False):
+            try:
+                if self._pending == 0:
+                    self._handle(item)
+                    return
+            finally:
+                self._handling.release()
+        self._enqueue(item)
+
     def _enqueue(self, item: tuple) -> None:
-        """Queue for the worker. A full queue holds the Zenoh thread back for up to
-        QUEUE_WAIT_S (publishers with BLOCK congestion control then wait too: a burst is
-        slowed, not lost); only a worker stuck that long makes it drop, and say so."""
+        """Queue for the worker. A full queue holds the callback thread back for up to
+        QUEUE_WAIT_S (a burst is slowed, not lost); only a worker stuck that long makes it
+        drop, and say so."""
+        with self._pending_lock:
+            self._pending += 1
         try:
             self.work.put(item, timeout=QUEUE_WAIT_S)
         except queue.Full:
+            with self._pending_lock:
+                self._pending -= 1
             self.reject(
                 f"work queue full ({QUEUE_SIZE}) for {QUEUE_WAIT_S} s; message dropped", item[3]
             )
+
+    def _handle(self, item: tuple) -> None:
+        kind, schema, handler, key, payload = item
+        if kind == "msg":
+            try:
+                message = schemas.parse(payload, schema)
+            except schemas.MessageError as exc:
+                self.reject(str(exc), key)
+            else:
+                self._safe(handler, message, key)
+        elif kind == "call":
+            self._safe(handler)
+        elif kind == "query":
+            self._safe(handler, payload)
+            payload.drop()
 
     def _safe(self, fn: Callable, *args: Any) -> None:
         try:
@@ -167,26 +211,20 @@ class Service:
             if due:
                 timeout = max(0.0, min(0.1, min(due) - time.monotonic()))
             try:
-                kind, schema, handler, key, payload = self.work.get(timeout=timeout)
+                item = self.work.get(timeout=timeout)
             except queue.Empty:
-                kind = None
-            if kind == "msg":
-                try:
-                    message = schemas.parse(payload, schema)
-                except schemas.MessageError as exc:
-                    self.reject(str(exc), key)
-                else:
-                    self._safe(handler, message, key)
-            elif kind == "call":
-                self._safe(handler)
-            elif kind == "query":
-                self._safe(handler, payload)
-                payload.drop()
+                pass
+            else:
+                with self._handling:
+                    self._handle(item)
+                    with self._pending_lock:
+                        self._pending -= 1
             now = time.monotonic()
             for i, (period, fn) in enumerate(self._timers):
                 if now >= due[i]:
                     due[i] = now + period
-                    self._safe(fn)
+                    with self._handling:
+                        self._safe(fn)
 
     def run(
         self, setup: Callable[[Service], None], teardown: Callable[[], None] | None = None
@@ -223,7 +261,7 @@ class Service:
                 except Exception:
                     pass
             worker.join(timeout=2.0)
-            if worker.is_alive():
+            if worker.is_alive() or not self._handling.acquire(timeout=2.0):
                 log.warning("a handler is still running; exiting without teardown")
             elif teardown:
                 teardown()

@@ -39,12 +39,12 @@ def build(args: argparse.Namespace, svc: Service):
     trials = HandSim()
     state = {"seq": 0, "cmd_seq": -1, "object": None}
     keys = svc.keys
+    send_state = svc.publisher(keys.hand_state(hand_id), block=False)
 
     def publish_state() -> None:
         r = live.read()
         state["seq"] += 1
-        svc.publish(
-            keys.hand_state(hand_id),
+        send_state(
             schemas.make(
                 "hand_state",
                 hand=hand_id,
@@ -56,8 +56,7 @@ def build(args: argparse.Namespace, svc: Service):
                 palm_force_n=float(r.palm_force_n),
                 stalled=np.asarray(r.stalled, bool),
                 object=state["object"],
-            ),
-            block=False,
+            )
         )
 
     def on_cmd(msg: dict, key: str) -> None:

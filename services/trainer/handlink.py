@@ -25,18 +25,22 @@ class HandLink:
     ):
         self.session, self.keys, self.hand, self.sender = session, keys, hand, sender
         self.timeout = timeout
-        self.states: queue.Queue = queue.Queue()
+        self.states: queue.SimpleQueue = queue.SimpleQueue()  # C-level: cheapest hand-off
         self.seq = int(time.time() * 1000) % 1_000_000_000
         self._sub = session.declare_subscriber(keys.hand_state(hand), self._on_state)
+        self._cmd = session.declare_publisher(
+            keys.hand_cmd(hand), congestion_control=zenoh.CongestionControl.BLOCK
+        )
 
     def _on_state(self, sample: zenoh.Sample) -> None:
         try:
-            self.states.put_nowait(schemas.parse(sample.payload.to_bytes(), "hand_state"))
+            self.states.put(schemas.parse(sample.payload.to_bytes(), "hand_state"))
         except schemas.MessageError:
             pass
 
     def close(self) -> None:
         self._sub.undeclare()
+        self._cmd.undeclare()
 
     def scene(self, action: str, **fields) -> dict:
         request = schemas.make("scene", action=action, **fields)
@@ -61,11 +65,7 @@ class HandLink:
             force_limit_n=force_limit,
             sender=self.sender,
         )
-        self.session.put(
-            self.keys.hand_cmd(self.hand),
-            codec.encode(msg),
-            congestion_control=zenoh.CongestionControl.BLOCK,
-        )
+        self._cmd.put(codec.encode(msg))
         deadline = time.monotonic() + self.timeout
         while True:
             left = deadline - time.monotonic()

@@ -1,0 +1,88 @@
+"""The runner's dispatch: a message that finds the service idle is handled at once on the
+thread it arrived on; one that finds a handler running waits in the queue, and none
+overtakes a message that came before it."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+
+from shared import codec, schemas
+from shared.bus import BusConfig
+from shared.runner import Service
+
+
+def _service() -> Service:
+    return Service("test", BusConfig(connect=["tcp/127.0.0.1:9"], prefix="t"))
+
+
+def _cmd(seq: int) -> bytes:
+    return codec.encode(schemas.make("hand_cmd", seq=seq, angles_deg=np.full(5, 10.0)))
+
+
+def _item(handler, seq: int) -> tuple:
+    return ("msg", "hand_cmd", handler, "t/hand/h/cmd", _cmd(seq))
+
+
+def _drain(svc: Service) -> None:
+    """What the worker does with each queued item."""
+    while not svc.work.empty():
+        with svc._handling:
+            svc._handle(svc.work.get_nowait())
+            svc._pending -= 1
+
+
+def test_an_idle_service_handles_on_the_arriving_thread():
+    svc = _service()
+    seen = []
+    svc._deliver(_item(lambda m, k: seen.append((m["seq"], threading.get_ident())), 7))
+    assert seen == [(7, threading.get_ident())]
+    assert svc.work.empty() and svc._pending == 0
+
+
+def test_a_busy_service_queues_and_keeps_arrival_order():
+    svc = _service()
+    seen: list[int] = []
+
+    def handler(m: dict, key: str) -> None:
+        seen.append(m["seq"])
+
+    with svc._handling:  # a handler is running
+        svc._deliver(_item(handler, 1))
+        svc._deliver(_item(handler, 2))
+    assert seen == [] and svc._pending == 2
+    svc._deliver(_item(handler, 3))  # idle again, but 1 and 2 wait: 3 must not overtake
+    assert seen == [] and svc._pending == 3
+    _drain(svc)
+    assert seen == [1, 2, 3] and svc._pending == 0
+    svc._deliver(_item(handler, 4))  # nothing queued: at once
+    assert seen == [1, 2, 3, 4]
+
+
+def test_a_bad_message_on_the_fast_path_is_rejected_and_the_next_one_handled():
+    svc = _service()
+    seen: list[int] = []
+    svc._deliver(("msg", "hand_cmd", lambda m, k: seen.append(m["seq"]), "t/k", b"\xc1junk"))
+    svc._deliver(_item(lambda m, k: seen.append(m["seq"]), 5))
+    assert svc.rejected == 1 and seen == [5]
+
+
+def test_a_failing_handler_does_not_leave_the_service_busy():
+    svc = _service()
+
+    def boom(m: dict, key: str) -> None:
+        raise RuntimeError("handler bug")
+
+    svc._deliver(_item(boom, 1))
+    assert svc.rejected == 1
+    assert svc._handling.acquire(blocking=False)
+    svc._handling.release()
+
+
+def test_nothing_is_handled_after_stop():
+    svc = _service()
+    seen = []
+    svc.stop_event.set()
+    svc._deliver(_item(lambda m, k: seen.append(m), 1))
+    assert seen == [] and svc.work.empty()
