@@ -177,55 +177,65 @@ def _fail(schema: str, field: str, why: str) -> None:
     raise MessageError(f"{schema}.{field}: {why}")
 
 
-def _check_field(schema: str, name: str, spec: F, value: Any) -> Any:
-    kind = spec.kind
-    if kind == "str":
-        if not isinstance(value, str):
-            _fail(schema, name, f"expected text, got {type(value).__name__}")
-        if not value and spec.required:
-            _fail(schema, name, "must not be empty")
-        if len(value) > MAX_TEXT and spec.check is None and name != "reason":
-            _fail(schema, name, f"longer than {MAX_TEXT} characters")
-        if spec.choices and value not in spec.choices:
-            _fail(schema, name, f"{value!r} is not one of {', '.join(spec.choices)}")
-    elif kind == "bool":
-        if not isinstance(value, bool):
-            _fail(schema, name, f"expected true/false, got {type(value).__name__}")
-    elif kind in ("int", "float"):
-        ok = isinstance(value, int) and not isinstance(value, bool)
-        if kind == "float":
-            ok = ok or isinstance(value, float)
-        if not ok:
-            _fail(
-                schema,
-                name,
-                f"expected {'an integer' if kind == 'int' else 'a number'}, "
-                f"got {type(value).__name__}",
-            )
-        if kind == "float":
-            value = float(value)
-            if not math.isfinite(value):
-                _fail(schema, name, f"must be finite, got {value}")
-        if spec.lo is not None and value < spec.lo:
-            _fail(schema, name, f"{value} is below {spec.lo}")
-        if spec.hi is not None and value > spec.hi:
-            _fail(schema, name, f"{value} is above {spec.hi}")
-    elif kind == "map":
-        if not isinstance(value, dict):
-            _fail(schema, name, f"expected a map, got {type(value).__name__}")
-    elif kind == "list":
-        if not isinstance(value, list):
-            _fail(schema, name, f"expected a list, got {type(value).__name__}")
-        if len(value) > MAX_LIST:
-            _fail(schema, name, f"more than {MAX_LIST} items")
-    elif kind == "array":
-        value = _check_array(schema, name, spec, value)
-    if spec.check is not None:
-        try:
-            spec.check(value)
-        except MessageError as exc:
-            _fail(schema, name, str(exc))
+def _check_str(schema: str, name: str, spec: F, value: Any) -> Any:
+    if not isinstance(value, str):
+        _fail(schema, name, f"expected text, got {type(value).__name__}")
+    if not value and spec.required:
+        _fail(schema, name, "must not be empty")
+    if len(value) > MAX_TEXT and spec.check is None and name != "reason":
+        _fail(schema, name, f"longer than {MAX_TEXT} characters")
+    if spec.choices and value not in spec.choices:
+        _fail(schema, name, f"{value!r} is not one of {', '.join(spec.choices)}")
     return value
+
+
+def _check_bool(schema: str, name: str, spec: F, value: Any) -> Any:
+    if not isinstance(value, bool):
+        _fail(schema, name, f"expected true/false, got {type(value).__name__}")
+    return value
+
+
+def _check_number(schema: str, name: str, spec: F, value: Any) -> Any:
+    kind = spec.kind
+    ok = isinstance(value, int) and not isinstance(value, bool)
+    if kind == "float":
+        ok = ok or isinstance(value, float)
+    if not ok:
+        _fail(
+            schema,
+            name,
+            f"expected {'an integer' if kind == 'int' else 'a number'}, got {type(value).__name__}",
+        )
+    if kind == "float":
+        value = float(value)
+        if not math.isfinite(value):
+            _fail(schema, name, f"must be finite, got {value}")
+    if spec.lo is not None and value < spec.lo:
+        _fail(schema, name, f"{value} is below {spec.lo}")
+    if spec.hi is not None and value > spec.hi:
+        _fail(schema, name, f"{value} is above {spec.hi}")
+    return value
+
+
+def _check_map(schema: str, name: str, spec: F, value: Any) -> Any:
+    if not isinstance(value, dict):
+        _fail(schema, name, f"expected a map, got {type(value).__name__}")
+    return value
+
+
+def _check_list(schema: str, name: str, spec: F, value: Any) -> Any:
+    if not isinstance(value, list):
+        _fail(schema, name, f"expected a list, got {type(value).__name__}")
+    if len(value) > MAX_LIST:
+        _fail(schema, name, f"more than {MAX_LIST} items")
+    return value
+
+
+def _check_any(schema: str, name: str, spec: F, value: Any) -> Any:
+    return value
+
+
+_F64 = np.dtype(np.float64)
 
 
 def _check_array(schema: str, name: str, spec: F, value: Any) -> np.ndarray:
@@ -235,9 +245,10 @@ def _check_array(schema: str, name: str, spec: F, value: Any) -> np.ndarray:
             name,
             f"expected an array (bytes with dtype and shape), got {type(value).__name__}",
         )
-    if value.dtype.kind not in spec.dtype:
+    kind = value.dtype.kind
+    if kind not in spec.dtype:
         _fail(schema, name, f"dtype {value.dtype} not allowed here")
-    if spec.shape is not None:
+    if spec.shape is not None and value.shape != spec.shape:  # equal: a fixed shape, fine
         if value.ndim != len(spec.shape) or any(
             want is not None and got != want for want, got in zip(spec.shape, value.shape)
         ):
@@ -245,10 +256,33 @@ def _check_array(schema: str, name: str, spec: F, value: Any) -> np.ndarray:
             _fail(schema, name, f"shape {tuple(value.shape)} is not {want}")
         if value.ndim and value.shape[0] > MAX_BATCH:
             _fail(schema, name, f"{value.shape[0]} rows exceed the limit of {MAX_BATCH}")
-    if value.dtype.kind == "f":
-        value = value.astype(np.float64, copy=False)
+    if kind == "f":
+        if value.dtype is not _F64:
+            value = value.astype(np.float64)
         if value.size:
             _check_range(schema, name, spec, value)
+    return value
+
+
+_CHECKS: dict[str, Callable[[str, str, F, Any], Any]] = {
+    "str": _check_str,
+    "bool": _check_bool,
+    "int": _check_number,
+    "float": _check_number,
+    "map": _check_map,
+    "list": _check_list,
+    "array": _check_array,
+    "any": _check_any,
+}
+
+
+def _check_field(schema: str, name: str, spec: F, value: Any) -> Any:
+    value = _CHECKS[spec.kind](schema, name, spec, value)
+    if spec.check is not None:
+        try:
+            spec.check(value)
+        except MessageError as exc:
+            _fail(schema, name, str(exc))
     return value
 
 
@@ -257,9 +291,10 @@ def _check_range(schema: str, name: str, spec: F, value: np.ndarray) -> None:
     at once (every message on the bus passes here); only when they do not does an
     element-wise pass against per-element bounds say which way it fails."""
     lo_tight, hi_tight = _tight_bounds(spec)
-    if value.size <= 16:  # a state or a posture: Python floats beat two numpy reductions
-        # finite bounds, so this holds only for finite values (NaN fails every comparison)
-        if all(lo_tight <= x <= hi_tight for x in value.ravel().tolist()):
+    if value.size <= 16:  # a state or a posture: Python floats beat numpy reductions
+        xs = value.ravel().tolist()
+        # a finite sum means no NaN or infinity; one that overflows takes the slow path
+        if lo_tight <= min(xs) and max(xs) <= hi_tight and math.isfinite(sum(xs)):
             return
     low, high = float(value.min()), float(value.max())  # NaN in any element makes both NaN
     if not (math.isfinite(low) and math.isfinite(high)):
@@ -287,6 +322,58 @@ def _tight_bounds(spec: F) -> tuple[float, float]:
     return tight
 
 
+def _quick(spec: F) -> Callable[[Any], bool] | None:
+    """A predicate true only for values the full check would pass unchanged, in a few
+    operations (every message on the bus passes here); anything it does not pass, or a field
+    it has none for, gets the full check, which names what is wrong."""
+    if spec.check is not None:
+        return None
+    kind = spec.kind
+    lo = -_HUGE if spec.lo is None or kind == "array" else spec.lo
+    hi = _HUGE if spec.hi is None or kind == "array" else spec.hi
+    if kind == "str":
+        shortest, choices = (1 if spec.required else 0), spec.choices
+        if choices:
+            return lambda v: type(v) is str and v in choices
+        return lambda v: type(v) is str and shortest <= len(v) <= MAX_TEXT
+    if kind == "bool":
+        return lambda v: type(v) is bool
+    if kind == "int":
+        return lambda v: type(v) is int and lo <= v <= hi
+    if kind == "float":  # NaN fails both comparisons; an infinity fails one
+        return lambda v: type(v) is float and lo <= v <= hi
+    if kind == "map":
+        return lambda v: type(v) is dict
+    if kind == "list":
+        return lambda v: type(v) is list and len(v) <= MAX_LIST
+    if kind != "array" or spec.shape is None or None in spec.shape:
+        return None
+    shape, size = spec.shape, math.prod(spec.shape)
+    if spec.dtype == "b":
+        return lambda v: type(v) is np.ndarray and v.dtype.kind == "b" and v.shape == shape
+    if spec.dtype != "f" or size > 16:
+        return None
+    lo_t, hi_t = _tight_bounds(spec)
+
+    def small_floats(v: Any) -> bool:
+        if type(v) is not np.ndarray or v.dtype is not _F64 or v.shape != shape:
+            return False
+        xs = v.ravel().tolist()
+        return lo_t <= min(xs) and max(xs) <= hi_t and math.isfinite(sum(xs))
+
+    return small_floats
+
+
+_PLANS: dict[str, list[tuple[str, F, Callable[[Any], bool] | None]]] = {}
+
+
+def _plan(schema: str) -> list[tuple[str, F, Callable[[Any], bool] | None]]:
+    plan = _PLANS.get(schema)
+    if plan is None:
+        plan = _PLANS[schema] = [(n, f, _quick(f)) for n, f in SCHEMAS[schema].items()]
+    return plan
+
+
 def validate(message: Any, expected: str) -> dict:
     """Check a decoded message against its schema; return it with arrays normalised."""
     if not isinstance(message, dict):
@@ -299,14 +386,16 @@ def validate(message: Any, expected: str) -> dict:
             f"{expected}.v: version {message.get('v')!r} is not supported "
             f"(this build speaks v{VERSIONS[expected]})"
         )
-    fields = SCHEMAS[expected]
     out = {"schema": name, "v": message["v"]}
-    for field, spec in fields.items():
-        if field not in message or message[field] is None:
+    for field, spec, quick in _plan(expected):
+        value = message.get(field)
+        if value is None:
             if spec.required:
                 _fail(expected, field, "missing")
-            continue
-        out[field] = _check_field(expected, field, spec, message[field])
+        elif quick is not None and quick(value):
+            out[field] = value
+        else:
+            out[field] = _check_field(expected, field, spec, value)
     return out
 
 

@@ -150,3 +150,39 @@ def test_small_unbounded_arrays_still_refuse_non_finite_values(bad):
         schemas.validate(msg, "hand_state")
     msg["flex_deg"] = np.full(5, 1e300)  # huge but finite, and this field has no bounds
     assert schemas.validate(msg, "hand_state")["flex_deg"][0] == 1e300
+
+
+_VALUES = st.one_of(
+    st.none(),
+    st.booleans(),
+    st.integers(-(2**40), 2**40),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.text(max_size=600),
+    st.dictionaries(st.text(max_size=3), st.integers(), max_size=2),
+    st.lists(st.integers(), max_size=3),
+    hnp.arrays(
+        st.sampled_from([np.float64, np.float32]),
+        st.sampled_from([(5,), (5, 2), (4,), (2, 5, 2), ()]),
+        elements=st.sampled_from([0.0, 1.0, 5.0, 40.0, -1.0, 1e300, np.nan, np.inf, 200.0]),
+    ),
+    hnp.arrays(
+        st.sampled_from([np.int64, np.bool_]),
+        st.sampled_from([(5,), (5, 2), (4,)]),
+        elements=st.sampled_from([0, 1]),
+    ),
+)
+_FIELDS = [(n, f, q) for name in schemas.SCHEMAS for n, f, q in schemas._plan(name) if q]
+
+
+@settings(max_examples=300)
+@given(st.sampled_from(_FIELDS), _VALUES)
+def test_the_quick_check_passes_only_what_the_full_check_passes_unchanged(field, value):
+    name, spec, quick = field
+    if not quick(value):
+        return
+    out = schemas._check_field("s", name, spec, value)  # raises MessageError if it is wrong
+    assert type(out) is type(value)
+    if isinstance(value, np.ndarray):
+        assert out.dtype == value.dtype and np.array_equal(out, value)
+    else:
+        assert out == value
