@@ -8,9 +8,12 @@ hand service's closed-loop protocol without its physics), sink (count messages o
 
 - bytes: raw zenoh-python moving bytes that are never decoded (the transport alone);
 - codec: raw zenoh-python written by hand for the same messages, with the same codec
-  (shared.codec), without CODA's runner (no validation, no queue);
-- coda: a `shared.runner.Service`: every message decoded, validated, queued and dispatched,
-  every message sent built by `schemas.make` (validated) first.
+  (shared.codec), decoding what arrives and checking nothing;
+- checked: the same hand-written zenoh-python, validating every message on arrival with
+  `schemas.parse` as DESIGN §3 asks of every service, so the least any zenoh-python program
+  doing CODA's job must do;
+- coda: a `shared.runner.Service`: every message decoded, validated and dispatched one
+  handler at a time, every message sent built by `schemas.make` (validated) first.
 
 It prints `ready` once declared and runs until its stdin closes.
 """
@@ -29,7 +32,7 @@ from shared.bus import BusConfig, open_session
 from shared.runner import Service
 
 ROLES = ("hand", "sink", "server")
-MODES = ("bytes", "codec", "coda")
+MODES = ("bytes", "codec", "checked", "coda")
 
 
 def keys(prefix: str, tag: str) -> dict[str, str]:
@@ -68,10 +71,11 @@ def serve(role: str, mode: str, bus: BusConfig, tag: str, count: int, kind: str)
     got = [0]
     if mode == "coda":
         if role == "hand":
+            send_state = svc.publisher(cmd_keys["state"])
 
             def on_cmd(m: dict, key: str) -> None:
                 fields = state_fields(tag, m["seq"], m["angles_deg"])
-                svc.publish(cmd_keys["state"], schemas.make("hand_state", **fields))
+                send_state(schemas.make("hand_state", **fields))
 
             svc.subscribe(cmd_keys["cmd"], "hand_cmd", on_cmd)
         elif role == "sink":
@@ -88,6 +92,10 @@ def serve(role: str, mode: str, bus: BusConfig, tag: str, count: int, kind: str)
         threading.Thread(target=svc._worker, daemon=True).start()
     else:
         raw = mode == "bytes"
+
+        def arrived(data: bytes, schema: str) -> dict:
+            return codec.decode(data) if mode == "codec" else schemas.parse(data, schema)
+
         if role == "hand":
             out = session.declare_publisher(cmd_keys["state"])
             fixed = codec.encode(unchecked("hand_state", state_fields(tag, 0, np.zeros(5))))
@@ -96,7 +104,7 @@ def serve(role: str, mode: str, bus: BusConfig, tag: str, count: int, kind: str)
                 if raw:
                     out.put(fixed)
                     return
-                m = codec.decode(sample.payload.to_bytes())
+                m = arrived(sample.payload.to_bytes(), "hand_cmd")
                 state = state_fields(tag, m["seq"], m["angles_deg"])
                 out.put(codec.encode(unchecked("hand_state", state)))
 
@@ -107,7 +115,7 @@ def serve(role: str, mode: str, bus: BusConfig, tag: str, count: int, kind: str)
             def on_batch(sample) -> None:
                 data = sample.payload.to_bytes()
                 if not raw:
-                    codec.decode(data)
+                    arrived(data, kind)
                 got[0] += 1
                 if got[0] == count:
                     done_pub.put(b"done")

@@ -53,7 +53,7 @@ def _batch_message(i: int, n: int = 500) -> dict:
     )
 
 
-MODES = ("bytes", "codec", "coda")
+MODES = ("bytes", "codec", "checked", "coda")
 
 
 class _Peer:
@@ -93,10 +93,14 @@ def _close(svc: Service) -> None:
     svc.session.close()
 
 
-def _best_of_two(measure, better) -> dict:
-    """Each mode twice, interleaved (bytes, codec, coda, bytes, codec, coda); the better kept."""
+ROUNDS = 3
+
+
+def _best_of(measure, better, rounds: int) -> dict:
+    """Each mode `rounds` times, interleaved (bytes, codec, checked, coda, bytes, ...), so that
+    a slow spell of the machine hits every mode alike; the best of each kept."""
     out: dict = {}
-    for rep in range(2):
+    for rep in range(rounds):
         for mode in MODES:
             row = measure(mode, f"{mode}-{rep}-{os.getpid()}")
             if mode not in out or better(row, out[mode]):
@@ -105,12 +109,15 @@ def _best_of_two(measure, better) -> dict:
 
 
 def _ratios(out: dict, field: str) -> dict:
-    out["overhead_ratio"] = out["coda"][field] / out["codec"][field]
+    """overhead: CODA against zenoh-python doing the same job by hand (validating what
+    arrives); unchecked: against decoding only; transport: against bytes nobody decodes."""
+    out["overhead_ratio"] = out["coda"][field] / out["checked"][field]
+    out["unchecked_ratio"] = out["coda"][field] / out["codec"][field]
     out["transport_ratio"] = out["coda"][field] / out["bytes"][field]
     return out
 
 
-def closed_loop(endpoint: str, prefix: str, n: int) -> dict:
+def closed_loop(endpoint: str, prefix: str, n: int, rounds: int = ROUNDS) -> dict:
     """n command -> state round trips to a peer process, one at a time: the trainer's closed
     loop over the bus (services.trainer.handlink.HandLink for CODA) against a hand process,
     without the physics."""
@@ -137,7 +144,12 @@ def closed_loop(endpoint: str, prefix: str, n: int) -> dict:
             pub = drv.session.declare_publisher(bus.keys.hand_cmd(tag))
 
             def on_state(sample) -> None:
-                if mode == "bytes" or codec.decode(sample.payload.to_bytes())["cmd_seq"] == seq[0]:
+                if mode == "bytes":
+                    back.set()
+                    return
+                data = sample.payload.to_bytes()
+                m = codec.decode(data) if mode == "codec" else schemas.parse(data, "hand_state")
+                if m["cmd_seq"] == seq[0]:
                     back.set()
 
             drv._declared += [
@@ -175,12 +187,12 @@ def closed_loop(endpoint: str, prefix: str, n: int) -> dict:
             "bytes": len(payload),
         }
 
-    out = _best_of_two(measure, lambda a, b: a["median_us"] < b["median_us"])
+    out = _best_of(measure, lambda a, b: a["median_us"] < b["median_us"], rounds)
     out["raw_bytes"] = len(payload)
     return _ratios(out, "median_us")
 
 
-def pubsub(endpoint: str, prefix: str, kind: str, n: int) -> dict:
+def pubsub(endpoint: str, prefix: str, kind: str, n: int, rounds: int = ROUNDS) -> dict:
     """n messages streamed to a peer process as fast as the publisher can put them; the time
     until the peer has received (and, but for `bytes`, decoded) the n-th."""
     bus = BusConfig(connect=[endpoint], prefix=prefix)
@@ -200,16 +212,22 @@ def pubsub(endpoint: str, prefix: str, kind: str, n: int) -> dict:
             k["stream"], congestion_control=zenoh.CongestionControl.BLOCK
         )
         drv._declared.append(pub)
+        # as the services send: a hand's states through its declared publisher, batches
+        # each to a key of its own antigen (here one key) with a put
+        if kind == "hand_state":
+            send = drv.publisher(k["stream"])
+        else:
+            send = lambda m: drv.publish(k["stream"], m)  # noqa: E731
         time.sleep(0.3)
         try:
             t0 = time.perf_counter()
             for i in range(n):
                 if mode == "bytes":
                     pub.put(payloads[i % len(payloads)])
-                elif mode == "codec":
-                    pub.put(codec.encode(messages[i % len(messages)]))
+                elif mode == "coda":
+                    send(messages[i % len(messages)])
                 else:
-                    drv.publish(k["stream"], messages[i % len(messages)])
+                    pub.put(codec.encode(messages[i % len(messages)]))
             if not done.wait(120):
                 raise RuntimeError(f"{mode}: the peer did not receive {n} messages in 120 s")
             dt = time.perf_counter() - t0
@@ -218,11 +236,11 @@ def pubsub(endpoint: str, prefix: str, kind: str, n: int) -> dict:
             peer.close()
         return {"messages": n, "seconds": dt, "msgs_per_s": n / dt, "bytes": len(payloads[0])}
 
-    out = _best_of_two(measure, lambda a, b: a["seconds"] < b["seconds"])
+    out = _best_of(measure, lambda a, b: a["seconds"] < b["seconds"], rounds)
     return _ratios(out, "seconds")
 
 
-def get_roundtrip(endpoint: str, prefix: str, n: int) -> dict:
+def get_roundtrip(endpoint: str, prefix: str, n: int, rounds: int = ROUNDS) -> dict:
     """n gets on a peer process's queryable (the memory store's pattern), one at a time."""
     bus = BusConfig(connect=[endpoint], prefix=prefix)
 
@@ -243,7 +261,7 @@ def get_roundtrip(endpoint: str, prefix: str, n: int) -> dict:
                 data = replies[0].ok.payload.to_bytes()
                 if mode == "codec":
                     codec.decode(data)
-                elif mode == "coda":
+                elif mode != "bytes":
                     schemas.parse(data, "scene_reply")
             dt = time.perf_counter() - t0
         finally:
@@ -251,7 +269,7 @@ def get_roundtrip(endpoint: str, prefix: str, n: int) -> dict:
             peer.close()
         return {"gets": n, "seconds": dt, "ms_per_get": 1e3 * dt / n}
 
-    out = _best_of_two(measure, lambda a, b: a["seconds"] < b["seconds"])
+    out = _best_of(measure, lambda a, b: a["seconds"] < b["seconds"], rounds)
     return _ratios(out, "seconds")
 
 
@@ -336,7 +354,7 @@ def stage_throughput() -> dict:
 def bench_speed(
     demos: list[str],
     messages: int = 20000,
-    gets: int = 500,
+    gets: int = 1000,
     repeats: int = 1,
     round_trips: int = 2000,
 ) -> dict:
@@ -346,7 +364,7 @@ def bench_speed(
         bus = {
             "closed_loop": closed_loop(endpoint, prefix, round_trips),
             "hand_state": pubsub(endpoint, prefix, "hand_state", messages),
-            "antibodies_500": pubsub(endpoint, prefix, "antibodies", max(200, messages // 50)),
+            "antibodies_500": pubsub(endpoint, prefix, "antibodies", max(200, messages // 10)),
             "get": get_roundtrip(endpoint, prefix, gets),
         }
     finally:

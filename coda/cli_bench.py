@@ -111,8 +111,10 @@ def _grasp(args: argparse.Namespace) -> tuple[str, dict, str]:
 
 def _bus_row(what: str, m: dict, field: str, unit: str) -> dict:
     fmt = "{:.0f} " if unit != "ms" else "{:.3f} "
-    row = {"what": what} | {k: fmt.format(m[k][field]) + unit for k in ("bytes", "codec", "coda")}
+    modes = ("bytes", "codec", "checked", "coda")
+    row = {"what": what} | {k: fmt.format(m[k][field]) + unit for k in modes}
     row["overhead"] = f"{100 * (m['overhead_ratio'] - 1):+.0f} %"
+    row["unchecked"] = f"{100 * (m['unchecked_ratio'] - 1):+.0f} %"
     row["transport"] = f"{m['transport_ratio']:.2f}x"
     return row
 
@@ -159,13 +161,16 @@ def _speed(args: argparse.Namespace) -> tuple[str, dict, str]:
         "Each path is measured the way the system uses it, against a peer in its own process",
         "(as every service is), through one router: the closed loop's command and the state",
         "that answers it, one round trip at a time; antibody batches and hand states streamed",
-        "as fast as they can be put; memory-style gets one at a time. Three ways of doing the",
-        "same: `bytes` is raw zenoh-python moving bytes nobody decodes (the transport alone);",
-        "`codec` is raw zenoh-python written by hand for the same messages with the same codec;",
-        "`coda` is the runner (`shared/runner.py`): every message built by `schemas.make`,",
-        "decoded, validated, queued for the service's worker thread and dispatched. The",
-        "**overhead** is `coda` against `codec` (what the bus adds to doing the same by hand);",
-        "`coda / bytes` adds the codec's own cost.",
+        "as fast as they can be put; memory-style gets one at a time. Four ways of doing the",
+        "same, each three times interleaved, the best kept: `bytes` is raw zenoh-python moving",
+        "bytes nobody decodes (the transport alone); `codec` is raw zenoh-python written by hand",
+        "for the same messages with the same codec, decoding what arrives and checking nothing;",
+        "`checked` is that hand-written zenoh-python validating every message on arrival",
+        "(`schemas.parse`), as DESIGN asks of every service; `coda` is the runner",
+        "(`shared/runner.py`): every message built by `schemas.make` (validated before it",
+        "leaves), decoded, validated and dispatched one handler at a time. The **overhead** is",
+        "`coda` against `checked`: what the bus adds to doing the same job by hand.",
+        "`coda / codec` adds what checking every message costs; `coda / bytes` adds the codec.",
         "",
         markdown_table(
             [
@@ -193,8 +198,10 @@ def _speed(args: argparse.Namespace) -> tuple[str, dict, str]:
                 ("what", "path"),
                 ("bytes", "bytes"),
                 ("codec", "codec"),
+                ("checked", "checked"),
                 ("coda", "coda"),
-                ("overhead", "overhead (coda / codec)"),
+                ("overhead", "overhead (coda / checked)"),
+                ("unchecked", "coda / codec"),
                 ("transport", "coda / bytes"),
             ],
         ),

@@ -1,5 +1,5 @@
 """The bus benchmark's paths on a real router process with real peer processes: every
-message arrives on all three ways of doing it, and the ratios come from the same run."""
+message arrives on all four ways of doing it, and the ratios come from the same run."""
 
 from __future__ import annotations
 
@@ -26,11 +26,14 @@ def _prefix() -> str:
 
 
 def test_every_command_is_answered_by_its_state(router):
-    out = closed_loop(router, _prefix(), 30)
+    out = closed_loop(router, _prefix(), 30, rounds=1)
     for mode in MODES:
         assert out[mode]["round_trips"] == 30 and out[mode]["median_us"] > 0
         assert out[mode]["p90_us"] >= out[mode]["median_us"]
     assert out["overhead_ratio"] == pytest.approx(
+        out["coda"]["median_us"] / out["checked"]["median_us"]
+    )
+    assert out["unchecked_ratio"] == pytest.approx(
         out["coda"]["median_us"] / out["codec"]["median_us"]
     )
     assert out["transport_ratio"] == pytest.approx(
@@ -40,12 +43,12 @@ def test_every_command_is_answered_by_its_state(router):
 
 @pytest.mark.parametrize("kind", ["hand_state", "antibodies"])
 def test_streams_deliver_every_message(router, kind):
-    out = pubsub(router, _prefix(), kind, 300)  # the peer signals only after the 300th
+    out = pubsub(router, _prefix(), kind, 300, rounds=1)  # the peer signals only after the 300th
     assert all(out[m]["messages"] == 300 for m in MODES)
     assert out["overhead_ratio"] > 0
 
 
 def test_gets_are_answered(router):
-    out = get_roundtrip(router, _prefix(), 20)
+    out = get_roundtrip(router, _prefix(), 20, rounds=1)
     assert all(out[m]["gets"] == 20 for m in MODES)
     assert out["overhead_ratio"] > 0
