@@ -3,7 +3,7 @@
 `python -m coda.bench_peer ROLE MODE --connect EP --prefix P --tag T`, ROLE one of
 hand (answer every command on <P>/hand/<T>/cmd with a state on <P>/hand/<T>/state, the
 hand service's closed-loop protocol without its physics), sink (count messages of --kind on
-<P>/bench/<T>/stream, then signal <P>/bench/<T>/done) or server (a queryable on
+<P>/bench/<T>/stream and signal <P>/bench/<T>/done after every --count) or server (a queryable on
 <P>/bench/<T>/get, the memory store's pattern), MODE one of:
 
 - bytes: raw zenoh-python moving bytes that are never decoded (the transport alone);
@@ -82,7 +82,7 @@ def serve(role: str, mode: str, bus: BusConfig, tag: str, count: int, kind: str)
 
             def on_batch(m: dict, key: str) -> None:
                 got[0] += 1
-                if got[0] == count:  # a bare signal, outside what is measured
+                if count and got[0] % count == 0:  # a bare signal, outside what is measured
                     svc.session.put(k["done"], b"done")
 
             svc.subscribe(k["stream"], kind, on_batch)
@@ -117,7 +117,7 @@ def serve(role: str, mode: str, bus: BusConfig, tag: str, count: int, kind: str)
                 if not raw:
                     arrived(data, kind)
                 got[0] += 1
-                if got[0] == count:
+                if count and got[0] % count == 0:
                     done_pub.put(b"done")
 
             svc._declared += [done_pub, session.declare_subscriber(k["stream"], on_batch)]

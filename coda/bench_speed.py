@@ -57,10 +57,11 @@ MODES = ("bytes", "codec", "checked", "coda")
 
 
 class _Peer:
-    """A `coda.bench_peer` process: the far side of one measurement."""
+    """A `coda.bench_peer` process: the far side of one way of doing a path."""
 
     def __init__(self, role, mode, endpoint, prefix, tag, count=0, kind="antibodies"):
         argv = [role, mode, "--connect", endpoint, "--prefix", prefix, "--tag", tag]
+        self.name = f"{role}/{mode}"
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "coda.bench_peer", *argv, "--count", str(count), "--kind", kind],
             stdin=subprocess.PIPE,
@@ -68,16 +69,47 @@ class _Peer:
             text=True,
             cwd=ROOT,
         )
+
+    def wait_ready(self) -> None:
         line = self.proc.stdout.readline().strip()
         if line != "ready":
             self.proc.kill()
-            raise RuntimeError(f"bench peer {role}/{mode} did not start (said {line!r})")
-        time.sleep(0.3)  # let the router propagate the declarations
+            raise RuntimeError(f"bench peer {self.name} did not start (said {line!r})")
 
     def close(self) -> None:
         self.proc.stdin.close()
         if self.proc.wait(10) != 0:
-            raise RuntimeError(f"bench peer exited with {self.proc.returncode}")
+            raise RuntimeError(f"bench peer {self.name} exited with {self.proc.returncode}")
+
+
+class _Peers:
+    """One peer per way of doing a path, all up at once, so that the driver can alternate
+    between them message by message: a slow spell of the machine then hits every way alike."""
+
+    def __init__(self, role: str, endpoint: str, prefix: str, count: int = 0, kind: str = ""):
+        self.tags = {m: f"{role}-{m}-{os.getpid()}-{time.monotonic_ns()}" for m in MODES}
+        self.peers = [
+            _Peer(role, m, endpoint, prefix, self.tags[m], count, kind or "antibodies")
+            for m in MODES
+        ]
+        try:
+            for peer in self.peers:
+                peer.wait_ready()
+        except BaseException:
+            self.close()
+            raise
+        time.sleep(0.3)  # let the router propagate the declarations
+
+    def close(self) -> None:
+        errors = []
+        for peer in self.peers:
+            try:
+                peer.close()
+            except Exception as exc:
+                peer.proc.kill()
+                errors.append(str(exc))
+        if errors:
+            raise RuntimeError("; ".join(errors))
 
 
 def _driver(bus: BusConfig) -> Service:
@@ -93,19 +125,11 @@ def _close(svc: Service) -> None:
     svc.session.close()
 
 
-ROUNDS = 3
-
-
-def _best_of(measure, better, rounds: int) -> dict:
-    """Each mode `rounds` times, interleaved (bytes, codec, checked, coda, bytes, ...), so that
-    a slow spell of the machine hits every mode alike; the best of each kept."""
-    out: dict = {}
-    for rep in range(rounds):
-        for mode in MODES:
-            row = measure(mode, f"{mode}-{rep}-{os.getpid()}")
-            if mode not in out or better(row, out[mode]):
-                out[mode] = row
-    return out
+def _rotations(n: int):
+    """n rounds of every mode, each round starting one mode further on (no mode always first)."""
+    for i in range(n):
+        k = i % len(MODES)
+        yield i, MODES[k:] + MODES[:k]
 
 
 def _ratios(out: dict, field: str) -> dict:
@@ -117,145 +141,147 @@ def _ratios(out: dict, field: str) -> dict:
     return out
 
 
-def closed_loop(endpoint: str, prefix: str, n: int, rounds: int = ROUNDS) -> dict:
-    """n command -> state round trips to a peer process, one at a time: the trainer's closed
-    loop over the bus (services.trainer.handlink.HandLink for CODA) against a hand process,
-    without the physics."""
+def _raw_commander(drv: Service, bus: BusConfig, tag: str, mode: str, cmd: dict):
+    """send() for hand-written zenoh-python: put a command, wait for the state answering it."""
+    back, seq = threading.Event(), [0]
+    pub = drv.session.declare_publisher(bus.keys.hand_cmd(tag))
+    fixed = codec.encode(cmd)
+
+    def on_state(sample) -> None:
+        if mode == "bytes":
+            back.set()
+            return
+        data = sample.payload.to_bytes()
+        m = codec.decode(data) if mode == "codec" else schemas.parse(data, "hand_state")
+        if m["cmd_seq"] == seq[0]:
+            back.set()
+
+    drv._declared += [pub, drv.session.declare_subscriber(bus.keys.hand_state(tag), on_state)]
+
+    def send() -> None:
+        seq[0] += 1
+        back.clear()
+        pub.put(fixed if mode == "bytes" else codec.encode(cmd | {"seq": seq[0]}))
+        if not back.wait(5):
+            raise RuntimeError(f"{mode}: command {seq[0]} got no state in 5 s")
+
+    return send
+
+
+def closed_loop(endpoint: str, prefix: str, n: int) -> dict:
+    """n command -> state round trips to a hand peer process in each way, one at a time and
+    the ways alternating: the trainer's closed loop over the bus
+    (services.trainer.handlink.HandLink for CODA) against a hand, without the physics."""
     from services.trainer.handlink import HandLink
 
     bus = BusConfig(connect=[endpoint], prefix=prefix)
     angles = np.full(5, 40.0)
     cmd = schemas.make("hand_cmd", seq=1, angles_deg=angles, sender="bench")
-    payload = codec.encode(cmd)
-
-    def measure(mode: str, tag: str) -> dict:
-        peer = _Peer("hand", mode, endpoint, prefix, tag)
-        drv = _driver(bus)
-        link = None
-        back = threading.Event()
-        seq = [0]
-        if mode == "coda":
-            link = HandLink(drv.session, bus.keys, tag, "bench")
-
-            def send() -> None:
-                link.command(angles)
-
-        else:
-            pub = drv.session.declare_publisher(bus.keys.hand_cmd(tag))
-
-            def on_state(sample) -> None:
-                if mode == "bytes":
-                    back.set()
-                    return
-                data = sample.payload.to_bytes()
-                m = codec.decode(data) if mode == "codec" else schemas.parse(data, "hand_state")
-                if m["cmd_seq"] == seq[0]:
-                    back.set()
-
-            drv._declared += [
-                pub,
-                drv.session.declare_subscriber(bus.keys.hand_state(tag), on_state),
-            ]
-
-            def send() -> None:
-                seq[0] += 1
-                back.clear()
-                if mode == "bytes":
-                    pub.put(payload)
-                else:
-                    pub.put(codec.encode(cmd | {"seq": seq[0]}))
-                if not back.wait(5):
-                    raise RuntimeError(f"{mode}: command {seq[0]} got no state in 5 s")
-
-        rtts = []
-        try:
-            for i in range(n + 50):
+    peers = _Peers("hand", endpoint, prefix)
+    drv = _driver(bus)
+    link = None
+    try:
+        link = HandLink(drv.session, bus.keys, peers.tags["coda"], "bench")
+        send = {m: _raw_commander(drv, bus, peers.tags[m], m, cmd) for m in MODES[:-1]}
+        send["coda"] = lambda: link.command(angles)
+        rtts: dict[str, list[float]] = {m: [] for m in MODES}
+        for i, order in _rotations(n + 50):
+            for mode in order:
                 t0 = time.perf_counter()
-                send()
+                send[mode]()
                 if i >= 50:  # warm-up
-                    rtts.append(time.perf_counter() - t0)
-        finally:
-            if link is not None:
-                link.close()
-            _close(drv)
-            peer.close()
-        us = 1e6 * np.asarray(rtts)
-        return {
+                    rtts[mode].append(time.perf_counter() - t0)
+    finally:
+        if link is not None:
+            link.close()
+        _close(drv)
+        peers.close()
+    out: dict = {}
+    for mode in MODES:
+        us = 1e6 * np.asarray(rtts[mode])
+        out[mode] = {
             "round_trips": n,
             "median_us": float(np.median(us)),
             "p90_us": float(np.percentile(us, 90)),
-            "bytes": len(payload),
         }
-
-    out = _best_of(measure, lambda a, b: a["median_us"] < b["median_us"], rounds)
-    out["raw_bytes"] = len(payload)
+    out["raw_bytes"] = len(codec.encode(cmd))
     return _ratios(out, "median_us")
 
 
+ROUNDS = 5
+
+
 def pubsub(endpoint: str, prefix: str, kind: str, n: int, rounds: int = ROUNDS) -> dict:
-    """n messages streamed to a peer process as fast as the publisher can put them; the time
-    until the peer has received (and, but for `bytes`, decoded) the n-th."""
+    """Bursts of n messages streamed to a sink peer process, as fast as the publisher can put
+    them, the ways taking turns burst by burst; the time until the sink has received (and,
+    but for `bytes`, decoded) the n-th; the best of `rounds` bursts for each way."""
+    from coda.bench_peer import keys
+
     bus = BusConfig(connect=[endpoint], prefix=prefix)
     make = _state_message if kind == "hand_state" else _batch_message
     messages = [make(i) for i in range(min(n, 200))]
     payloads = [codec.encode(m) for m in messages]
-
-    def measure(mode: str, tag: str) -> dict:
-        from coda.bench_peer import keys
-
-        k = keys(prefix, tag)
-        peer = _Peer("sink", mode, endpoint, prefix, tag, count=n, kind=kind)
-        drv = _driver(bus)
-        done = threading.Event()
-        drv._declared.append(drv.session.declare_subscriber(k["done"], lambda s: done.set()))
-        pub = drv.session.declare_publisher(
-            k["stream"], congestion_control=zenoh.CongestionControl.BLOCK
-        )
-        drv._declared.append(pub)
-        # as the services send: a hand's states through its declared publisher, batches
-        # each to a key of its own antigen (here one key) with a put
-        if kind == "hand_state":
-            send = drv.publisher(k["stream"])
-        else:
-            send = lambda m: drv.publish(k["stream"], m)  # noqa: E731
+    peers = _Peers("sink", endpoint, prefix, count=n, kind=kind)
+    drv = _driver(bus)
+    try:
+        done, send = {}, {}
+        for mode in MODES:
+            k = keys(prefix, peers.tags[mode])
+            done[mode] = threading.Event()
+            drv._declared.append(
+                drv.session.declare_subscriber(k["done"], lambda s, e=done[mode]: e.set())
+            )
+            pub = drv.session.declare_publisher(
+                k["stream"], congestion_control=zenoh.CongestionControl.BLOCK
+            )
+            drv._declared.append(pub)
+            if mode == "bytes":
+                send[mode] = lambda i, pub=pub: pub.put(payloads[i % len(payloads)])
+            elif mode != "coda":
+                send[mode] = lambda i, pub=pub: pub.put(codec.encode(messages[i % len(messages)]))
+            elif kind == "hand_state":  # as the hand sends its states: a declared publisher
+                put = drv.publisher(k["stream"])
+                send[mode] = lambda i, put=put: put(messages[i % len(messages)])
+            else:  # as the cloner sends batches, each to its antigen's key: a put
+                send[mode] = lambda i, key=k["stream"]: drv.publish(
+                    key, messages[i % len(messages)]
+                )
         time.sleep(0.3)
-        try:
-            t0 = time.perf_counter()
-            for i in range(n):
-                if mode == "bytes":
-                    pub.put(payloads[i % len(payloads)])
-                elif mode == "coda":
-                    send(messages[i % len(messages)])
-                else:
-                    pub.put(codec.encode(messages[i % len(messages)]))
-            if not done.wait(120):
-                raise RuntimeError(f"{mode}: the peer did not receive {n} messages in 120 s")
-            dt = time.perf_counter() - t0
-        finally:
-            _close(drv)
-            peer.close()
-        return {"messages": n, "seconds": dt, "msgs_per_s": n / dt, "bytes": len(payloads[0])}
-
-    out = _best_of(measure, lambda a, b: a["seconds"] < b["seconds"], rounds)
+        best: dict[str, float] = {}
+        for _, order in _rotations(rounds):
+            for mode in order:
+                done[mode].clear()
+                t0 = time.perf_counter()
+                for i in range(n):
+                    send[mode](i)
+                if not done[mode].wait(120):
+                    raise RuntimeError(f"{mode}: the peer did not receive {n} messages in 120 s")
+                best[mode] = min(best.get(mode, np.inf), time.perf_counter() - t0)
+    finally:
+        _close(drv)
+        peers.close()
+    out = {
+        m: {"messages": n, "seconds": dt, "msgs_per_s": n / dt, "bytes": len(payloads[0])}
+        for m, dt in best.items()
+    }
     return _ratios(out, "seconds")
 
 
-def get_roundtrip(endpoint: str, prefix: str, n: int, rounds: int = ROUNDS) -> dict:
-    """n gets on a peer process's queryable (the memory store's pattern), one at a time."""
+def get_roundtrip(endpoint: str, prefix: str, n: int) -> dict:
+    """n gets on a server peer process's queryable in each way (the memory store's pattern),
+    one at a time and the ways alternating; the median time of one."""
+    from coda.bench_peer import keys
+
     bus = BusConfig(connect=[endpoint], prefix=prefix)
-
-    def measure(mode: str, tag: str) -> dict:
-        from coda.bench_peer import keys
-
-        k = keys(prefix, tag)
-        peer = _Peer("server", mode, endpoint, prefix, tag)
-        drv = _driver(bus)
-        try:
-            for _ in range(20):
-                list(drv.session.get(k["get"], timeout=5))
-            t0 = time.perf_counter()
-            for i in range(n):
-                replies = list(drv.session.get(k["get"], timeout=5))
+    peers = _Peers("server", endpoint, prefix)
+    drv = _driver(bus)
+    times: dict[str, list[float]] = {m: [] for m in MODES}
+    try:
+        for i, order in _rotations(n + 20):
+            for mode in order:
+                key = keys(prefix, peers.tags[mode])["get"]
+                t0 = time.perf_counter()
+                replies = list(drv.session.get(key, timeout=5))
                 if not replies or replies[0].ok is None:
                     raise RuntimeError(f"{mode}: get {i} had no reply")
                 data = replies[0].ok.payload.to_bytes()
@@ -263,14 +289,16 @@ def get_roundtrip(endpoint: str, prefix: str, n: int, rounds: int = ROUNDS) -> d
                     codec.decode(data)
                 elif mode != "bytes":
                     schemas.parse(data, "scene_reply")
-            dt = time.perf_counter() - t0
-        finally:
-            _close(drv)
-            peer.close()
-        return {"gets": n, "seconds": dt, "ms_per_get": 1e3 * dt / n}
-
-    out = _best_of(measure, lambda a, b: a["seconds"] < b["seconds"], rounds)
-    return _ratios(out, "seconds")
+                if i >= 20:  # warm-up
+                    times[mode].append(time.perf_counter() - t0)
+    finally:
+        _close(drv)
+        peers.close()
+    out = {
+        m: {"gets": n, "ms_per_get": 1e3 * float(np.median(t)), "seconds": float(np.sum(t))}
+        for m, t in times.items()
+    }
+    return _ratios(out, "ms_per_get")
 
 
 def latencies(demos: list[str], hands: int = 2, repeats: int = 1) -> dict:

@@ -26,7 +26,7 @@ def _prefix() -> str:
 
 
 def test_every_command_is_answered_by_its_state(router):
-    out = closed_loop(router, _prefix(), 30, rounds=1)
+    out = closed_loop(router, _prefix(), 30)
     for mode in MODES:
         assert out[mode]["round_trips"] == 30 and out[mode]["median_us"] > 0
         assert out[mode]["p90_us"] >= out[mode]["median_us"]
@@ -43,12 +43,12 @@ def test_every_command_is_answered_by_its_state(router):
 
 @pytest.mark.parametrize("kind", ["hand_state", "antibodies"])
 def test_streams_deliver_every_message(router, kind):
-    out = pubsub(router, _prefix(), kind, 300, rounds=1)  # the peer signals only after the 300th
+    out = pubsub(router, _prefix(), kind, 300, rounds=2)  # the peer signals only after the 300th
     assert all(out[m]["messages"] == 300 for m in MODES)
     assert out["overhead_ratio"] > 0
 
 
 def test_gets_are_answered(router):
-    out = get_roundtrip(router, _prefix(), 20, rounds=1)
+    out = get_roundtrip(router, _prefix(), 20)
     assert all(out[m]["gets"] == 20 for m in MODES)
     assert out["overhead_ratio"] > 0
