@@ -34,6 +34,11 @@ from shared.bus import BusConfig, BusError, add_bus_args, config_from_args, open
 log = logging.getLogger("coda")
 QUEUE_SIZE = 4096
 QUEUE_WAIT_S = 2.0
+# A thread waiting for the GIL gets it after this long (Python's default is 5 ms): a
+# message handler then never waits behind a background thread (the memory's re-clustering)
+# for whole 5 ms slices. Measured (the latencies of `coda bench speed`, two runs each):
+# repeated-demonstration latency max 37-58 ms before, 16-17 ms after.
+SWITCH_INTERVAL_S = 0.0005
 
 
 def setup_logging(service: str) -> None:
@@ -298,6 +303,7 @@ def run_service(
         except ValueError as exc:
             parser.error(str(exc))
     setup_logging(name)
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
     try:
         bus = config_from_args(args)
     except ValueError as exc:
