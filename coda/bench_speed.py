@@ -208,13 +208,13 @@ def closed_loop(endpoint: str, prefix: str, n: int) -> dict:
     return _ratios(out, "median_us")
 
 
-ROUNDS = 5
+ROUNDS = 8
 
 
 def pubsub(endpoint: str, prefix: str, kind: str, n: int, rounds: int = ROUNDS) -> dict:
     """Bursts of n messages streamed to a sink peer process, as fast as the publisher can put
     them, the ways taking turns burst by burst; the time until the sink has received (and,
-    but for `bytes`, decoded) the n-th; the best of `rounds` bursts for each way."""
+    but for `bytes`, decoded) the n-th; the median of `rounds` bursts for each way."""
     from coda.bench_peer import keys
 
     bus = BusConfig(connect=[endpoint], prefix=prefix)
@@ -247,7 +247,7 @@ def pubsub(endpoint: str, prefix: str, kind: str, n: int, rounds: int = ROUNDS) 
                     key, messages[i % len(messages)]
                 )
         time.sleep(0.3)
-        best: dict[str, float] = {}
+        bursts: dict[str, list[float]] = {m: [] for m in MODES}
         for _, order in _rotations(rounds):
             for mode in order:
                 done[mode].clear()
@@ -256,14 +256,15 @@ def pubsub(endpoint: str, prefix: str, kind: str, n: int, rounds: int = ROUNDS) 
                     send[mode](i)
                 if not done[mode].wait(120):
                     raise RuntimeError(f"{mode}: the peer did not receive {n} messages in 120 s")
-                best[mode] = min(best.get(mode, np.inf), time.perf_counter() - t0)
+                bursts[mode].append(time.perf_counter() - t0)
     finally:
         _close(drv)
         peers.close()
-    out = {
-        m: {"messages": n, "seconds": dt, "msgs_per_s": n / dt, "bytes": len(payloads[0])}
-        for m, dt in best.items()
-    }
+    out = {}
+    for mode, times in bursts.items():
+        dt = float(np.median(times))
+        out[mode] = {"messages": n, "seconds": dt, "msgs_per_s": n / dt, "bursts_s": times}
+        out[mode]["bytes"] = len(payloads[0])
     return _ratios(out, "seconds")
 
 
@@ -392,7 +393,7 @@ def bench_speed(
         bus = {
             "closed_loop": closed_loop(endpoint, prefix, round_trips),
             "hand_state": pubsub(endpoint, prefix, "hand_state", messages),
-            "antibodies_500": pubsub(endpoint, prefix, "antibodies", max(200, messages // 10)),
+            "antibodies_500": pubsub(endpoint, prefix, "antibodies", max(200, messages // 4)),
             "get": get_roundtrip(endpoint, prefix, gets),
         }
     finally:
