@@ -73,14 +73,14 @@ def serve(role: str, mode: str, bus: BusConfig, tag: str, count: int, kind: str)
         if role == "hand":
             send_state = svc.publisher(cmd_keys["state"])
 
-            def on_cmd(m: dict, key: str) -> None:
+            def on_cmd(m: dict) -> None:
                 fields = state_fields(tag, m["seq"], m["angles_deg"])
                 send_state(schemas.make("hand_state", **fields))
 
             svc.subscribe(cmd_keys["cmd"], "hand_cmd", on_cmd)
         elif role == "sink":
 
-            def on_batch(m: dict, key: str) -> None:
+            def on_batch(m: dict) -> None:
                 got[0] += 1
                 if count and got[0] % count == 0:  # a bare signal, outside what is measured
                     svc.session.put(k["done"], b"done")

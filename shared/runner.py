@@ -76,11 +76,21 @@ class Service:
         self.rejected = 0
 
     # declarations ---------------------------------------------------------------
-    def subscribe(self, key: str, schema: str, handler: Callable[[dict, str], None]) -> None:
-        """Messages on `key` of `schema`, validated, to handler(message, key)."""
+    def subscribe(self, key: str, schema: str, handler: Callable[[dict], None]) -> None:
+        """Messages on `key` of `schema`, validated, to handler(message)."""
+        handling = self._handling
 
         def on_sample(sample: zenoh.Sample) -> None:
-            self._deliver(("msg", schema, handler, str(sample.key_expr), sample.payload.to_bytes()))
+            payload = sample.payload.to_bytes()
+            # _deliver written out for messages, the kind that comes by the thousand
+            if not self._pending and handling.acquire(blocking=False):
+                try:
+                    if not self._pending and not self.stop_event.is_set():
+                        self._message(schema, handler, payload, sample.key_expr)
+                        return
+                finally:
+                    handling.release()
+            self._deliver(("msg", schema, handler, str(sample.key_expr), payload))
 
         self._declared.append(self.session.declare_subscriber(key, on_sample))
 
@@ -185,15 +195,21 @@ class Service:
                 f"work queue full ({QUEUE_SIZE}) for {QUEUE_WAIT_S} s; message dropped", item[3]
             )
 
+    def _message(self, schema: str, handler: Callable, payload: bytes, key: Any) -> None:
+        """Parse and handle; a bad message, or one the handler finds bad, is rejected naming
+        its key (made text only then: `key` may be Zenoh's KeyExpr)."""
+        try:
+            handler(schemas.parse(payload, schema))
+        except schemas.MessageError as exc:
+            self.reject(str(exc), str(key))
+        except Exception as exc:
+            log.exception("handler failed")
+            self.reject(f"{type(exc).__name__}: {exc}", str(key))
+
     def _handle(self, item: tuple) -> None:
         kind, schema, handler, key, payload = item
         if kind == "msg":
-            try:
-                message = schemas.parse(payload, schema)
-            except schemas.MessageError as exc:
-                self.reject(str(exc), key)
-            else:
-                self._safe(handler, message, key)
+            self._message(schema, handler, payload, key)
         elif kind == "call":
             self._safe(handler)
         elif kind == "query":
@@ -204,10 +220,10 @@ class Service:
         try:
             fn(*args)
         except schemas.MessageError as exc:
-            self.reject(str(exc), args[-1] if args and isinstance(args[-1], str) else "")
+            self.reject(str(exc))
         except Exception as exc:
             log.exception("handler failed")
-            self.reject(f"{type(exc).__name__}: {exc}", "")
+            self.reject(f"{type(exc).__name__}: {exc}")
 
     def _worker(self) -> None:
         due = [time.monotonic() + period for period, _ in self._timers]

@@ -50,7 +50,7 @@ def build(args: argparse.Namespace, svc: Service):
         seed=args.seed,
     )
 
-    def on_recall(msg: dict, key: str) -> None:
+    def on_recall(msg: dict) -> None:
         if msg["hit"]:
             return  # secondary response: the trainer answers from memory
         seed = antigen_seed(config.seed, msg["antigen_id"])

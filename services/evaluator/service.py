@@ -165,11 +165,11 @@ def build(args: argparse.Namespace, svc: Service):
         finally:
             pending.pop(antigen_id, None)
 
-    def on_batch(msg: dict, key: str) -> None:
+    def on_batch(msg: dict) -> None:
         pending[msg["antigen_id"]] = msg
         consider(msg["antigen_id"])
 
-    def on_repertoire(msg: dict, key: str) -> None:
+    def on_repertoire(msg: dict) -> None:
         pending.pop(msg["antigen_id"], None)
 
     def on_alive(instance: str, alive: bool) -> None:

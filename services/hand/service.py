@@ -59,7 +59,7 @@ def build(args: argparse.Namespace, svc: Service):
             )
         )
 
-    def on_cmd(msg: dict, key: str) -> None:
+    def on_cmd(msg: dict) -> None:
         live.command(msg["angles_deg"], msg.get("force_limit_n"), msg.get("wrist_deg", 0.0))
         live.step(live.params.steps(msg.get("settle_s", args.settle)))
         state["cmd_seq"] = msg["seq"]

@@ -68,7 +68,7 @@ def build(args: argparse.Namespace, svc: Service):
     book.clusters(force=True)  # loads scikit-learn now, not on the first recall after a store
     recluster = Reclusterer(book) if config.cluster_on_store else None
 
-    def on_antigen(msg: dict, key: str) -> None:
+    def on_antigen(msg: dict) -> None:
         meta = {k: msg[k] for k in ("object", "person", "glove", "source") if k in msg}
         meta["antigen_id"] = msg["antigen_id"]
         result = book.observe(msg["posture"], meta)
@@ -99,7 +99,7 @@ def build(args: argparse.Namespace, svc: Service):
         )
         svc.publish(keys.recall(msg["antigen_id"]), schemas.make("recall", **fields))
 
-    def on_outcome(msg: dict, key: str) -> None:
+    def on_outcome(msg: dict) -> None:
         repertoire = msg.get("repertoire") or {}
         policy = msg.get("policy")
         summary = {k: v for k, v in msg.items() if k not in ("repertoire", "policy", "schema", "v")}

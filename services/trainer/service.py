@@ -80,7 +80,7 @@ def build(args: argparse.Namespace, svc: Service):
         trial, run = run_grasp(policy, link(), obj, seed, args.jitter)
         return trial, run.to_dict() | {"first_cmd_t": run.first_cmd_t}
 
-    def on_repertoire(msg: dict, key: str) -> None:
+    def on_repertoire(msg: dict) -> None:
         t0 = time.perf_counter()
         antigen_id = msg["antigen_id"]
         best_index = msg["best_index"]
@@ -171,7 +171,7 @@ def build(args: argparse.Namespace, svc: Service):
             )
         )
 
-    def on_recall(msg: dict, key: str) -> None:
+    def on_recall(msg: dict) -> None:
         if not msg["hit"] or not msg.get("policy"):
             return
         policy = GraspPolicy.from_message(msg["policy"])

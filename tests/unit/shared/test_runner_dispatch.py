@@ -36,7 +36,7 @@ def _drain(svc: Service) -> None:
 def test_an_idle_service_handles_on_the_arriving_thread():
     svc = _service()
     seen = []
-    svc._deliver(_item(lambda m, k: seen.append((m["seq"], threading.get_ident())), 7))
+    svc._deliver(_item(lambda m: seen.append((m["seq"], threading.get_ident())), 7))
     assert seen == [(7, threading.get_ident())]
     assert svc.work.empty() and svc._pending == 0
 
@@ -45,7 +45,7 @@ def test_a_busy_service_queues_and_keeps_arrival_order():
     svc = _service()
     seen: list[int] = []
 
-    def handler(m: dict, key: str) -> None:
+    def handler(m: dict) -> None:
         seen.append(m["seq"])
 
     with svc._handling:  # a handler is running
@@ -63,15 +63,15 @@ def test_a_busy_service_queues_and_keeps_arrival_order():
 def test_a_bad_message_on_the_fast_path_is_rejected_and_the_next_one_handled():
     svc = _service()
     seen: list[int] = []
-    svc._deliver(("msg", "hand_cmd", lambda m, k: seen.append(m["seq"]), "t/k", b"\xc1junk"))
-    svc._deliver(_item(lambda m, k: seen.append(m["seq"]), 5))
+    svc._deliver(("msg", "hand_cmd", lambda m: seen.append(m["seq"]), "t/k", b"\xc1junk"))
+    svc._deliver(_item(lambda m: seen.append(m["seq"]), 5))
     assert svc.rejected == 1 and seen == [5]
 
 
 def test_a_failing_handler_does_not_leave_the_service_busy():
     svc = _service()
 
-    def boom(m: dict, key: str) -> None:
+    def boom(m: dict) -> None:
         raise RuntimeError("handler bug")
 
     svc._deliver(_item(boom, 1))
@@ -84,5 +84,5 @@ def test_nothing_is_handled_after_stop():
     svc = _service()
     seen = []
     svc.stop_event.set()
-    svc._deliver(_item(lambda m, k: seen.append(m), 1))
+    svc._deliver(_item(lambda m: seen.append(m), 1))
     assert seen == [] and svc.work.empty()
