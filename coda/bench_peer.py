@@ -3,8 +3,8 @@
 `python -m coda.bench_peer ROLE MODE --connect EP --prefix P --tag T`, ROLE one of
 hand (answer every command on <P>/hand/<T>/cmd with a state on <P>/hand/<T>/state, the
 hand service's closed-loop protocol without its physics), sink (count messages of --kind on
-<P>/bench/<T>/stream and signal <P>/bench/<T>/done after every --count) or server (a queryable on
-<P>/bench/<T>/get, the memory store's pattern), MODE one of:
+<P>/bench/<T>/stream and signal <P>/bench/<T>/done, with its CPU time, after every --count)
+or server (a queryable on <P>/bench/<T>/get, the memory store's pattern), MODE one of:
 
 - bytes: raw zenoh-python moving bytes that are never decoded (the transport alone);
 - codec: raw zenoh-python written by hand for the same messages, with the same codec
@@ -59,6 +59,12 @@ def unchecked(schema: str, fields: dict) -> dict:
     return {"schema": schema, "v": schemas.VERSIONS[schema], **fields}
 
 
+def cpu_reading() -> bytes:
+    """The sink's `done`: this process's CPU seconds so far, so that the driver can tell what
+    each burst cost the receiving side whatever the scheduler did meanwhile."""
+    return repr(time.process_time()).encode()
+
+
 def reply_message() -> dict:
     return schemas.make("scene_reply", hand="h", action="lift", result={"success": True})
 
@@ -83,7 +89,7 @@ def serve(role: str, mode: str, bus: BusConfig, tag: str, count: int, kind: str)
             def on_batch(m: dict) -> None:
                 got[0] += 1
                 if count and got[0] % count == 0:  # a bare signal, outside what is measured
-                    svc.session.put(k["done"], b"done")
+                    svc.session.put(k["done"], cpu_reading())
 
             svc.subscribe(k["stream"], kind, on_batch)
         else:
@@ -118,7 +124,7 @@ def serve(role: str, mode: str, bus: BusConfig, tag: str, count: int, kind: str)
                     arrived(data, kind)
                 got[0] += 1
                 if count and got[0] % count == 0:
-                    done_pub.put(b"done")
+                    done_pub.put(cpu_reading())
 
             svc._declared += [done_pub, session.declare_subscriber(k["stream"], on_batch)]
         else:

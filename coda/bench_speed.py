@@ -213,8 +213,11 @@ ROUNDS = 8
 
 def pubsub(endpoint: str, prefix: str, kind: str, n: int, rounds: int = ROUNDS) -> dict:
     """Bursts of n messages streamed to a sink peer process, as fast as the publisher can put
-    them, the ways taking turns burst by burst; the time until the sink has received (and,
-    but for `bytes`, decoded) the n-th; the median of `rounds` bursts for each way."""
+    them, the ways taking turns burst by burst. Two measures, medians over the bursts: the
+    time until the sink has received (and, but for `bytes`, decoded) the n-th, and the CPU
+    time a message costs the sender and the receiver together. With the driver, the sink and
+    the router on two cores the first swings by tens of percent with the scheduler from burst
+    to burst; the second does not, so the overhead is taken from it."""
     from coda.bench_peer import keys
 
     bus = BusConfig(connect=[endpoint], prefix=prefix)
@@ -224,12 +227,17 @@ def pubsub(endpoint: str, prefix: str, kind: str, n: int, rounds: int = ROUNDS) 
     peers = _Peers("sink", endpoint, prefix, count=n, kind=kind)
     drv = _driver(bus)
     try:
-        done, send = {}, {}
+        done, send, sink_cpu = {}, {}, {m: [] for m in MODES}
+
+        def on_done(sample, mode: str) -> None:
+            sink_cpu[mode].append(float(sample.payload.to_bytes()))
+            done[mode].set()
+
         for mode in MODES:
             k = keys(prefix, peers.tags[mode])
             done[mode] = threading.Event()
             drv._declared.append(
-                drv.session.declare_subscriber(k["done"], lambda s, e=done[mode]: e.set())
+                drv.session.declare_subscriber(k["done"], lambda s, m=mode: on_done(s, m))
             )
             pub = drv.session.declare_publisher(
                 k["stream"], congestion_control=zenoh.CongestionControl.BLOCK
@@ -248,24 +256,40 @@ def pubsub(endpoint: str, prefix: str, kind: str, n: int, rounds: int = ROUNDS) 
                 )
         time.sleep(0.3)
         bursts: dict[str, list[float]] = {m: [] for m in MODES}
+        driver_cpu: dict[str, list[float]] = {m: [] for m in MODES}
         for _, order in _rotations(rounds):
             for mode in order:
                 done[mode].clear()
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 for i in range(n):
                     send[mode](i)
                 if not done[mode].wait(120):
                     raise RuntimeError(f"{mode}: the peer did not receive {n} messages in 120 s")
                 bursts[mode].append(time.perf_counter() - t0)
+                driver_cpu[mode].append(time.process_time() - c0)
     finally:
         _close(drv)
         peers.close()
     out = {}
     for mode, times in bursts.items():
         dt = float(np.median(times))
-        out[mode] = {"messages": n, "seconds": dt, "msgs_per_s": n / dt, "bursts_s": times}
-        out[mode]["bytes"] = len(payloads[0])
-    return _ratios(out, "seconds")
+        # the sink's CPU between one burst's last message and the next's: the first burst's
+        # reading also holds the sink's start-up, so it only opens the count
+        sink = np.diff(sink_cpu[mode])
+        cpu = np.asarray(driver_cpu[mode][1:]) + sink
+        out[mode] = {
+            "messages": n,
+            "seconds": dt,
+            "msgs_per_s": n / dt,
+            "bursts_s": times,
+            "cpu_us_per_msg": 1e6 * float(np.median(cpu)) / n,
+            "sink_cpu_us_per_msg": 1e6 * float(np.median(sink)) / n,
+            "driver_cpu_us_per_msg": 1e6 * float(np.median(driver_cpu[mode][1:])) / n,
+            "bytes": len(payloads[0]),
+        }
+    out = _ratios(out, "cpu_us_per_msg")
+    out["throughput_ratio"] = out["checked"]["msgs_per_s"] / out["coda"]["msgs_per_s"]
+    return out
 
 
 def get_roundtrip(endpoint: str, prefix: str, n: int) -> dict:

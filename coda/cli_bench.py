@@ -110,7 +110,7 @@ def _grasp(args: argparse.Namespace) -> tuple[str, dict, str]:
 
 
 def _bus_row(what: str, m: dict, field: str, unit: str) -> dict:
-    fmt = "{:.0f} " if unit != "ms" else "{:.3f} "
+    fmt = "{:.3f} " if unit == "ms" else "{:.1f} " if unit == "us CPU" else "{:.0f} "
     modes = ("bytes", "codec", "checked", "coda")
     row = {"what": what} | {k: fmt.format(m[k][field]) + unit for k in modes}
     row["overhead"] = f"{100 * (m['overhead_ratio'] - 1):+.0f} %"
@@ -164,8 +164,9 @@ def _speed(args: argparse.Namespace) -> tuple[str, dict, str]:
         "as fast as they can be put; memory-style gets one at a time. Four ways of doing the",
         "same, all up at once and taking turns message by message (streams burst by burst,",
         "eight bursts each), so that the machine's slow spells hit every way alike; every",
-        "figure is a median. `bytes` is raw zenoh-python moving bytes nobody decodes (the",
-        "transport alone); `codec` is raw zenoh-python written by hand",
+        "figure is a median: microseconds per round trip, CPU microseconds per streamed message",
+        "(sender and receiver), milliseconds per get. `bytes` is raw zenoh-python moving bytes",
+        "nobody decodes (the transport alone); `codec` is raw zenoh-python written by hand",
         "for the same messages with the same codec, decoding what arrives and checking nothing;",
         "`checked` is that hand-written zenoh-python validating every message on arrival",
         "(`schemas.parse`), as DESIGN asks of every service; `coda` is the runner",
@@ -183,16 +184,17 @@ def _speed(args: argparse.Namespace) -> tuple[str, dict, str]:
                     "us",
                 ),
                 _bus_row(
-                    f"500-antibody batch stream ({bus['antibodies_500']['bytes']['bytes']} B)",
+                    f"500-antibody batch stream ({bus['antibodies_500']['bytes']['bytes']} B), "
+                    "per message",
                     bus["antibodies_500"],
-                    "msgs_per_s",
-                    "msg/s",
+                    "cpu_us_per_msg",
+                    "us CPU",
                 ),
                 _bus_row(
-                    f"hand_state stream ({bus['hand_state']['bytes']['bytes']} B)",
+                    f"hand_state stream ({bus['hand_state']['bytes']['bytes']} B), per message",
                     bus["hand_state"],
-                    "msgs_per_s",
-                    "msg/s",
+                    "cpu_us_per_msg",
+                    "us CPU",
                 ),
                 _bus_row("get round trip", bus["get"], "ms_per_get", "ms"),
             ],
@@ -205,6 +207,34 @@ def _speed(args: argparse.Namespace) -> tuple[str, dict, str]:
                 ("overhead", "overhead (coda / checked)"),
                 ("unchecked", "coda / codec"),
                 ("transport", "coda / bytes"),
+            ],
+        ),
+        "",
+        "The streams' throughput, wall clock (median burst). With the driver, the sink and the",
+        "router sharing two cores it swings by tens of percent from burst to burst with the",
+        "scheduler (every burst is in the JSON), which is why the stream rows above count CPU",
+        "time, sender and receiver together:",
+        "",
+        markdown_table(
+            [
+                {"what": name}
+                | {
+                    k: f"{bus[key][k]['msgs_per_s']:.0f}"
+                    for k in ("bytes", "codec", "checked", "coda")
+                }
+                | {"ratio": f"{100 * (bus[key]['throughput_ratio'] - 1):+.0f} %"}
+                for name, key in (
+                    ("500-antibody batches", "antibodies_500"),
+                    ("hand states", "hand_state"),
+                )
+            ],
+            [
+                ("what", "stream, msg/s"),
+                ("bytes", "bytes"),
+                ("codec", "codec"),
+                ("checked", "checked"),
+                ("coda", "coda"),
+                ("ratio", "checked / coda"),
             ],
         ),
         "",

@@ -43,9 +43,16 @@ def test_every_command_is_answered_by_its_state(router):
 
 @pytest.mark.parametrize("kind", ["hand_state", "antibodies"])
 def test_streams_deliver_every_message(router, kind):
-    out = pubsub(router, _prefix(), kind, 300, rounds=2)  # the peer signals only after the 300th
-    assert all(out[m]["messages"] == 300 for m in MODES)
-    assert out["overhead_ratio"] > 0
+    out = pubsub(router, _prefix(), kind, 300, rounds=3)  # the peer signals after each 300th
+    for m in MODES:
+        assert out[m]["messages"] == 300 and len(out[m]["bursts_s"]) == 3
+        # the sink's CPU is counted from its own readings, never negative, never nothing
+        assert out[m]["sink_cpu_us_per_msg"] > 0 and out[m]["driver_cpu_us_per_msg"] > 0
+    assert out["overhead_ratio"] == pytest.approx(
+        out["coda"]["cpu_us_per_msg"] / out["checked"]["cpu_us_per_msg"]
+    )
+    # decoding costs the sink more CPU than moving bytes nobody decodes
+    assert out["codec"]["sink_cpu_us_per_msg"] > out["bytes"]["sink_cpu_us_per_msg"]
 
 
 def test_gets_are_answered(router):
