@@ -137,7 +137,7 @@ def serve(role: str, mode: str, bus: BusConfig, tag: str, count: int, kind: str)
             svc._declared.append(session.declare_queryable(k["get"], on_get))
     print("ready", flush=True)
     sys.stdin.read()  # until the driver closes our stdin
-    svc.stop_event.set()
+    svc.stop()
     for d in svc._declared:
         d.undeclare()
     session.close()

@@ -119,7 +119,7 @@ def _driver(bus: BusConfig) -> Service:
 
 
 def _close(svc: Service) -> None:
-    svc.stop_event.set()
+    svc.stop()
     for d in svc._declared:
         d.undeclare()
     svc.session.close()
@@ -283,6 +283,7 @@ def pubsub(endpoint: str, prefix: str, kind: str, n: int, rounds: int = ROUNDS) 
             "msgs_per_s": n / dt,
             "bursts_s": times,
             "cpu_us_per_msg": 1e6 * float(np.median(cpu)) / n,
+            "bursts_cpu_us_per_msg": (1e6 * cpu / n).tolist(),
             "sink_cpu_us_per_msg": 1e6 * float(np.median(sink)) / n,
             "driver_cpu_us_per_msg": 1e6 * float(np.median(driver_cpu[mode][1:])) / n,
             "bytes": len(payloads[0]),

@@ -70,6 +70,7 @@ class Service:
         self._handling = threading.Lock()  # held while any handler, timer or call runs
         self._pending = 0  # items queued and not yet handled
         self._pending_lock = threading.Lock()
+        self._stopping = False  # stop_event as a plain flag, for the per-message path
         self.session: zenoh.Session | None = None
         self._declared: list[Any] = []
         self._timers: list[tuple[float, Callable[[], None]]] = []
@@ -78,18 +79,21 @@ class Service:
     # declarations ---------------------------------------------------------------
     def subscribe(self, key: str, schema: str, handler: Callable[[dict], None]) -> None:
         """Messages on `key` of `schema`, validated, to handler(message)."""
-        handling = self._handling
+        acquire, release, parse = self._handling.acquire, self._handling.release, schemas.parse
 
         def on_sample(sample: zenoh.Sample) -> None:
             payload = sample.payload.to_bytes()
             # _deliver written out for messages, the kind that comes by the thousand
-            if not self._pending and handling.acquire(blocking=False):
+            if not self._pending and acquire(False):
                 try:
-                    if not self._pending and not self.stop_event.is_set():
-                        self._message(schema, handler, payload, sample.key_expr)
+                    if not self._pending and not self._stopping:
+                        try:
+                            handler(parse(payload, schema))
+                        except Exception as exc:
+                            self._failed(exc, sample.key_expr)
                         return
                 finally:
-                    handling.release()
+                    release()
             self._deliver(("msg", schema, handler, str(sample.key_expr), payload))
 
         self._declared.append(self.session.declare_subscriber(key, on_sample))
@@ -169,7 +173,7 @@ class Service:
     def _deliver(self, item: tuple) -> None:
         """Handle on this callback thread when the service is idle, else queue. Only an empty
         queue lets a message through at once, so none overtakes one that came before it."""
-        if self.stop_event.is_set():
+        if self._stopping:
             return
         if self._handling.acquire(blocking=False):
             try:
@@ -195,14 +199,18 @@ class Service:
                 f"work queue full ({QUEUE_SIZE}) for {QUEUE_WAIT_S} s; message dropped", item[3]
             )
 
-    def _message(self, schema: str, handler: Callable, payload: bytes, key: Any) -> None:
-        """Parse and handle; a bad message, or one the handler finds bad, is rejected naming
-        its key (made text only then: `key` may be Zenoh's KeyExpr)."""
+    def _message(self, schema: str, handler: Callable, payload: bytes, key: str) -> None:
         try:
             handler(schemas.parse(payload, schema))
-        except schemas.MessageError as exc:
-            self.reject(str(exc), str(key))
         except Exception as exc:
+            self._failed(exc, key)
+
+    def _failed(self, exc: Exception, key: Any) -> None:
+        """A bad message, or one its handler found bad or failed on, rejected naming its key
+        (made text only now: on the fast path `key` is Zenoh's KeyExpr)."""
+        if isinstance(exc, schemas.MessageError):
+            self.reject(str(exc), str(key))
+        else:
             log.exception("handler failed")
             self.reject(f"{type(exc).__name__}: {exc}", str(key))
 
@@ -296,6 +304,11 @@ class Service:
     def _on_signal(self, signum: int, frame: Any) -> None:
         if self.stop_event.is_set():
             os._exit(1)
+        self.stop()
+
+    def stop(self) -> None:
+        """Stop handling: nothing that arrives from now on is handled; run() then returns."""
+        self._stopping = True
         self.stop_event.set()
 
 

@@ -83,6 +83,56 @@ def test_a_failing_handler_does_not_leave_the_service_busy():
 def test_nothing_is_handled_after_stop():
     svc = _service()
     seen = []
-    svc.stop_event.set()
+    svc.stop()
     svc._deliver(_item(lambda m: seen.append(m), 1))
     assert seen == [] and svc.work.empty()
+
+
+class _Payload:
+    def __init__(self, data: bytes):
+        self.data = data
+
+    def to_bytes(self) -> bytes:
+        return self.data
+
+
+class _Sample:
+    def __init__(self, data: bytes, key: str = "t/hand/h/cmd"):
+        self.payload, self.key_expr = _Payload(data), key
+
+
+class _Session:
+    """Keeps the callback a subscription declares, so that a test can call it as Zenoh does."""
+
+    def __init__(self):
+        self.callbacks = []
+
+    def declare_subscriber(self, key, callback):
+        self.callbacks.append(callback)
+        return None
+
+
+def _subscribed(handler) -> tuple[Service, object]:
+    svc = _service()
+    svc.session = _Session()
+    svc.subscribe("t/hand/h/cmd", "hand_cmd", handler)
+    return svc, svc.session.callbacks[0]
+
+
+def test_the_subscription_path_handles_queues_and_rejects_like_deliver():
+    seen: list[int] = []
+    svc, on_sample = _subscribed(lambda m: seen.append(m["seq"]))
+    on_sample(_Sample(_cmd(1)))
+    assert seen == [1]
+    with svc._handling:
+        on_sample(_Sample(_cmd(2)))
+    assert seen == [1] and svc._pending == 1
+    on_sample(_Sample(_cmd(3)))  # must wait behind 2
+    assert seen == [1]
+    _drain(svc)
+    assert seen == [1, 2, 3]
+    on_sample(_Sample(b"\xc1junk"))
+    assert svc.rejected == 1 and seen == [1, 2, 3]
+    svc.stop()
+    on_sample(_Sample(_cmd(4)))
+    assert seen == [1, 2, 3]
