@@ -283,14 +283,17 @@ class Service:
             while not self.stop_event.wait(0.2):
                 pass
             log.info("stopping")
+            # first let the worker and any running handler finish (nothing new starts now),
+            # so that no timer or handler publishes through a publisher already undeclared
+            worker.join(timeout=2.0)
+            idle = not worker.is_alive() and self._handling.acquire(timeout=2.0)
             token.undeclare()
             for decl in reversed(self._declared):
                 try:
                     decl.undeclare()
                 except Exception:
                     pass
-            worker.join(timeout=2.0)
-            if worker.is_alive() or not self._handling.acquire(timeout=2.0):
+            if not idle:
                 log.warning("a handler is still running; exiting without teardown")
             elif teardown:
                 teardown()
