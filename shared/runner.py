@@ -73,6 +73,7 @@ class Service:
         self._stopping = False  # stop_event as a plain flag, for the per-message path
         self.session: zenoh.Session | None = None
         self._declared: list[Any] = []
+        self._publishers: list[Any] = []
         self._timers: list[tuple[float, Callable[[], None]]] = []
         self.rejected = 0
 
@@ -139,6 +140,7 @@ class Service:
         cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
         pub = self.session.declare_publisher(key, congestion_control=cc)
         self._declared.append(pub)
+        self._publishers.append(pub)
         return lambda message: pub.put(codec.encode(message))
 
     def reject(self, reason: str, key: str = "") -> None:
@@ -283,16 +285,15 @@ class Service:
             while not self.stop_event.wait(0.2):
                 pass
             log.info("stopping")
-            # first let the worker and any running handler finish (nothing new starts now),
-            # so that no timer or handler publishes through a publisher already undeclared
+            # the token and what receives go first (others see this instance leave and take
+            # its work over); publishers only once the worker and any running handler are
+            # done, so that no timer or handler puts through an undeclared publisher
+            token.undeclare()
+            sending = {id(p) for p in self._publishers}
+            _undeclare(d for d in reversed(self._declared) if id(d) not in sending)
             worker.join(timeout=2.0)
             idle = not worker.is_alive() and self._handling.acquire(timeout=2.0)
-            token.undeclare()
-            for decl in reversed(self._declared):
-                try:
-                    decl.undeclare()
-                except Exception:
-                    pass
+            _undeclare(self._publishers)
             if not idle:
                 log.warning("a handler is still running; exiting without teardown")
             elif teardown:
@@ -313,6 +314,14 @@ class Service:
         """Stop handling: nothing that arrives from now on is handled; run() then returns."""
         self._stopping = True
         self.stop_event.set()
+
+
+def _undeclare(declarations) -> None:
+    for decl in declarations:
+        try:
+            decl.undeclare()
+        except Exception:  # already gone with its session: nothing left to release
+            pass
 
 
 def run_service(

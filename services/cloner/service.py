@@ -1,7 +1,8 @@
 """Cloner service: on a recall miss, clone N antibodies from the antigen (appendix line 15).
 
 One batch array per antigen goes out on `antibodies/<antigen>`. Stateless, so several cloners
-may run; the seed is derived from the antigen id so that every cloner produces the same batch.
+may run; the seed is derived from the demonstration so that every cloner, on every run, produces
+the same batch.
 """
 
 from __future__ import annotations
@@ -9,13 +10,14 @@ from __future__ import annotations
 import argparse
 import logging
 import time
-import zlib
 
 import numpy as np
 
 from services.cloner.cloning import CloneConfig, clone
 from shared import schemas
 from shared.runner import Service, run_service
+from shared.seeding import demonstration_seed
+
 
 log = logging.getLogger("coda")
 
@@ -34,12 +36,12 @@ def add_args(parser: argparse.ArgumentParser) -> None:
         default=CloneConfig.force_sigma_n,
         help="Gaussian spread of forces, newtons",
     )
-    parser.add_argument("--seed", type=int, default=0, help="base seed, mixed with the antigen id")
+    parser.add_argument("--seed", type=int, default=0, help="base seed, mixed with what was shown")
 
 
-def antigen_seed(base: int, antigen_id: str) -> int:
-    """A seed that depends only on the base seed and the antigen: reruns repeat exactly."""
-    return (base * 1_000_003 + zlib.crc32(antigen_id.encode())) % (2**31)
+def antigen_seed(base: int, antigen: np.ndarray, object_spec: str | None) -> int:
+    """A seed that depends only on the base seed and what was demonstrated: reruns repeat."""
+    return demonstration_seed(antigen, object_spec, base, "clones")
 
 
 def build(args: argparse.Namespace, svc: Service):
@@ -53,7 +55,7 @@ def build(args: argparse.Namespace, svc: Service):
     def on_recall(msg: dict) -> None:
         if msg["hit"]:
             return  # secondary response: the trainer answers from memory
-        seed = antigen_seed(config.seed, msg["antigen_id"])
+        seed = antigen_seed(config.seed, msg["antigen"], msg.get("object"))
         t0 = time.perf_counter()
         batch = clone(msg["antigen"], config, np.random.default_rng(seed))
         dt = time.perf_counter() - t0

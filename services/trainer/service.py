@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import logging
 import time
-import zlib
 
 import numpy as np
 
@@ -27,6 +26,7 @@ from services.trainer.grasp import (
 from shared import handclient, schemas
 from shared.reward import RewardConfig, reward
 from shared.runner import Service, run_service
+from shared.seeding import demonstration_seed
 
 log = logging.getLogger("coda")
 
@@ -75,8 +75,8 @@ def build(args: argparse.Namespace, svc: Service):
             links[hand] = HandLink(svc.session, keys, hand, svc.instance)
         return links[hand]
 
-    def grasp(policy: GraspPolicy, obj: str, antigen_id: str) -> tuple[dict, dict]:
-        seed = zlib.crc32(antigen_id.encode()) % (2**31)
+    def grasp(policy: GraspPolicy, obj: str, antigen: np.ndarray) -> tuple[dict, dict]:
+        seed = demonstration_seed(antigen, obj, purpose="grasp")  # where the object lies
         trial, run = run_grasp(policy, link(), obj, seed, args.jitter)
         return trial, run.to_dict() | {"first_cmd_t": run.first_cmd_t}
 
@@ -136,7 +136,7 @@ def build(args: argparse.Namespace, svc: Service):
             t_train,
             tlog.td_updates,
         )
-        trial, execution = grasp(policy, msg["object"], antigen_id)
+        trial, execution = grasp(policy, msg["object"], antigen)
         latency = time.time() - msg["t_antigen"]
         log.info(
             "antigen %s: grasp %s after %d steps (%.2f s from demonstration)",
@@ -176,7 +176,7 @@ def build(args: argparse.Namespace, svc: Service):
             return
         policy = GraspPolicy.from_message(msg["policy"])
         goal = np.asarray(msg["best"])
-        trial, execution = grasp(policy, msg["object"], msg["antigen_id"])
+        trial, execution = grasp(policy, msg["object"], msg["antigen"])
         latency = execution["first_cmd_t"] - msg["t_antigen"]
         summary = msg.get("summary") or {}
         log.info(
