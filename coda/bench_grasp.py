@@ -154,7 +154,7 @@ def run_case(
     rep = select(
         antigen,
         clone(antigen, CloneConfig(), rng),
-        _trial_fn(sim, obj, [0]),
+        _trial_fn(sim, obj, [seed * 1_000_000]),  # another seed, other trial placements too
         sel_cfg,
         None,
         np.random.default_rng(seed),
@@ -232,10 +232,17 @@ def bench_grasp(
     objects: list[str] | None = None,
     sets: list[str] | None = None,
     demos: list[str] | None = None,
+    repertoires: int = 1,
 ) -> dict:
     """The table over objects x demonstration sets, or over demonstration files (`demos`,
-    each on its recorded object, or on the one object of `objects`)."""
+    each on its recorded object, or on the one object of `objects`). With `repertoires` > 1
+    each case is run from that many repertoire seeds (other clones, other trials, so another
+    repertoire and policy from the same demonstration), each over all placement seeds, and
+    the rates are the means over all of them."""
     from shared.objects import parse_object_spec
+
+    if repertoires < 1:
+        raise ValueError(f"--repertoires must be at least 1, got {repertoires}")
 
     if sets is not None:
         unknown = [s for s in sets if s not in SETS]
@@ -245,25 +252,43 @@ def bench_grasp(
         if objects and len(objects) > 1:
             raise ValueError("with demonstration files, give at most one --object")
         cases = [
-            (o, label, seeds, 0, antigen)
+            (o, label, seeds, r, antigen)
             for o, label, antigen in demo_cases(demos, objects[0] if objects else None)
+            for r in range(repertoires)
         ]
     else:
         objects = [str(parse_object_spec(o)) for o in objects] if objects else None
         objects = objects or (QUICK_OBJECTS if quick else OBJECTS)
         sets = list(sets or (SETS[:2] if quick else SETS))
-        cases = [(o, s, seeds) for o in objects for s in sets]
+        cases = [(o, s, seeds, r) for o in objects for s in sets for r in range(repertoires)]
     t0 = time.perf_counter()
     with mp.get_context("spawn").Pool(min(workers, len(cases))) as pool:
         rows = [r for case in pool.map(_case, cases) for r in case]
     return {
-        "rows": rows,
+        "rows": _mean_over_repertoires(rows) if repertoires > 1 else rows,
+        "repertoires": repertoires,
         "seeds": seeds,
         "objects": list(dict.fromkeys(c[0] for c in cases)),
         "sets": list(dict.fromkeys(c[1] for c in cases)),
         "wall_s": time.perf_counter() - t0,
         "jitter_m": JITTER_M,
     }
+
+
+def _mean_over_repertoires(rows: list[dict]) -> list[dict]:
+    """One row per object, set and method: the numbers averaged over the repertoire seeds."""
+    groups: dict[tuple, list[dict]] = {}
+    for row in rows:
+        groups.setdefault((row["object"], row["set"], row["method"]), []).append(row)
+    out = []
+    for group in groups.values():
+        row = dict(group[0])
+        for k, v in row.items():
+            if isinstance(v, (int, float)) and not isinstance(v, bool):
+                row[k] = float(np.mean([g[k] for g in group]))
+        row["executed_success_by_repertoire"] = [g.get("executed_success") for g in group]
+        out.append(row)
+    return out
 
 
 def grasp_markdown(data: dict) -> str:
@@ -304,7 +329,13 @@ def grasp_markdown(data: dict) -> str:
             )
     return (
         f"Executed-grasp success over {data['seeds']} placement-jitter seeds "
-        f"({data['jitter_m'] * 1000:.0f} mm); every baseline gets the trial budget CODA used.\n\n"
+        f"({data['jitter_m'] * 1000:.0f} mm)"
+        + (
+            f" from each of {data['repertoires']} repertoire seeds"
+            if data.get("repertoires", 1) > 1
+            else ""
+        )
+        + "; every baseline gets the trial budget CODA used.\n\n"
         + markdown_table(table, cols)
         + "\n\n"
         + markdown_table(

@@ -103,10 +103,14 @@ def _grasp(args: argparse.Namespace) -> tuple[str, dict, str]:
             objects=args.object or None,
             sets=args.sets.split(",") if args.sets else None,
             demos=args.demo or None,
+            repertoires=args.repertoires,
         )
     except ValueError as exc:  # a bad object spec, set name or demonstration file
         raise SystemExit(f"coda bench grasp: {exc}") from None
-    return "Grasp quality against baselines (`coda bench grasp`)", data, grasp_markdown(data)
+    title = "Grasp quality against baselines (`coda bench grasp`)"
+    if args.repertoires > 1:
+        title = f"Grasp quality over {args.repertoires} repertoires per demonstration"
+    return title, data, grasp_markdown(data)
 
 
 def _bus_row(what: str, m: dict, field: str, unit: str) -> dict:
@@ -248,7 +252,14 @@ BENCHES = {"sim": _sim, "immune": _immune, "sarsa": _sarsa, "grasp": _grasp, "sp
 
 
 def _custom(args: argparse.Namespace) -> bool:
-    return bool(args.which == "grasp" and (args.object or args.demo or args.sets))
+    return bool(
+        args.which == "grasp" and (args.object or args.demo or args.sets or args.repertoires > 1)
+    )
+
+
+def _section(args: argparse.Namespace) -> str:
+    """The RESULTS section a run rewrites: its own one for a run over several repertoires."""
+    return "grasp-repertoires" if args.which == "grasp" and args.repertoires > 1 else args.which
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -259,8 +270,9 @@ def _run(args: argparse.Namespace) -> int:
         )
     results = results or RESULTS
     title, data, md = BENCHES[args.which](args)
-    json_path = args.json or str(results.parent / "results" / f"{args.which}.json")
-    out = write_section(args.which, title, md, data, json_path, results=results)
+    section = _section(args)
+    json_path = args.json or str(results.parent / "results" / f"{section}.json")
+    out = write_section(section, title, md, data, json_path, results=results)
     print(md)
     print(f"\nJSON: {out}\nRESULTS: {results}")
     return 0
@@ -289,6 +301,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "(repeatable); on its recorded object, or on --object",
     )
     p.add_argument("--sets", help="grasp: demonstration sets, from clean,noisy,other-person")
+    p.add_argument(
+        "--repertoires",
+        type=int,
+        default=1,
+        metavar="N",
+        help="grasp: run each case from N repertoire seeds (other clones and trials from the "
+        "same demonstration) and average; written to its own section",
+    )
     p.add_argument(
         "--results",
         metavar="FILE",

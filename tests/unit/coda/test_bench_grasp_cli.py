@@ -42,6 +42,24 @@ def test_bad_arguments_are_named():
         (["--sets", "dirty"], "unknown demonstration set"),
         (["--object", "cube:big"], "object spec 'cube:big'"),
         (["--demo", "/no/such/file.csv"], "/no/such/file.csv"),
+        (["--repertoires", "0"], "--repertoires must be at least 1"),
     ]:
         run = _bench(*argv, "--seeds", "1")
         assert run.returncode != 0 and says in run.stderr, (argv, run.stderr)
+
+
+def test_several_repertoires_average_into_one_row_per_method_in_their_own_section(tmp_path):
+    out = tmp_path / "R.md"
+    run = _bench("--demo", str(ROOT / "data" / "demos" / "cube-p2.csv"), "--seeds", "2",
+                 "--repertoires", "2", "--results", str(out))
+    assert run.returncode == 0, run.stderr
+    data = json.loads((tmp_path / "results" / "grasp-repertoires.json").read_text())
+    assert data["repertoires"] == 2
+    rows = {r["method"]: r for r in data["rows"]}
+    assert len(rows) == len(data["rows"]) == 5  # one per method, not one per repertoire
+    coda = rows["coda"]
+    assert len(coda["executed_success_by_repertoire"]) == 2
+    assert coda["executed_success"] == sum(coda["executed_success_by_repertoire"]) / 2
+    text = out.read_text()
+    assert "<!-- bench:grasp-repertoires -->" in text and "<!-- bench:grasp -->" not in text
+    assert "from each of 2 repertoire seeds" in text
