@@ -342,7 +342,11 @@ def grasp_markdown(data: dict) -> str:
             summary,
             [("method", "method"), ("mean", "mean executed success"), ("min", "worst case")],
         )
-        + "\n\nPer shape (both sizes, all three demonstration sets):\n\n"
+        + (
+            "\n\nPer shape (both sizes, all three demonstration sets):\n\n"
+            if data["sets"] == list(SETS)
+            else f"\n\nPer shape (over {', '.join(data['sets'])}):\n\n"
+        )
         + by_shape
         + "\n\nPer demonstration set, the four shapes (cube, hexagonal prism, sphere, "
         "cylinder; both sizes); `coda above baselines` compares `coda` with each of the four "
