@@ -247,9 +247,11 @@ class Service:
                 pass
             else:
                 with self._handling:
-                    self._handle(item)
-                    with self._pending_lock:
-                        self._pending -= 1
+                    try:
+                        self._handle(item)
+                    finally:  # or every later message would wait for the queue
+                        with self._pending_lock:
+                            self._pending -= 1
             now = time.monotonic()
             for i, (period, fn) in enumerate(self._timers):
                 if now >= due[i]:
