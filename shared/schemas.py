@@ -291,11 +291,8 @@ def _check_range(schema: str, name: str, spec: F, value: np.ndarray) -> None:
     at once (every message on the bus passes here); only when they do not does an
     element-wise pass against per-element bounds say which way it fails."""
     lo_tight, hi_tight = _tight_bounds(spec)
-    if value.size <= 16:  # a state or a posture: Python floats beat numpy reductions
-        xs = value.ravel().tolist()
-        # a finite sum means no NaN or infinity; one that overflows takes the slow path
-        if lo_tight <= min(xs) and max(xs) <= hi_tight and math.isfinite(sum(xs)):
-            return
+    if value.size <= 16 and _small_within(value, lo_tight, hi_tight):
+        return
     low, high = float(value.min()), float(value.max())  # NaN in any element makes both NaN
     if not (math.isfinite(low) and math.isfinite(high)):
         _fail(schema, name, "contains NaN or infinite values")
@@ -309,6 +306,14 @@ def _check_range(schema: str, name: str, spec: F, value: np.ndarray) -> None:
 
 _TIGHT: dict[int, tuple[float, float]] = {}
 _HUGE = float(np.finfo(np.float64).max)  # 'no bound', but still finite
+
+
+def _small_within(value: np.ndarray, lo: float, hi: float) -> bool:
+    """Every element finite and within [lo, hi], for a state or a posture: Python floats beat
+    numpy reductions there. A finite sum means no NaN or infinity; a sum that overflows only
+    sends the value to the slower check."""
+    xs = value.ravel().tolist()
+    return lo <= min(xs) and max(xs) <= hi and math.isfinite(sum(xs))
 
 
 def _tight_bounds(spec: F) -> tuple[float, float]:
@@ -356,10 +361,12 @@ def _quick(spec: F) -> Callable[[Any], bool] | None:
     lo_t, hi_t = _tight_bounds(spec)
 
     def small_floats(v: Any) -> bool:
-        if type(v) is not np.ndarray or v.dtype is not _F64 or v.shape != shape:
-            return False
-        xs = v.ravel().tolist()
-        return lo_t <= min(xs) and max(xs) <= hi_t and math.isfinite(sum(xs))
+        return (
+            type(v) is np.ndarray
+            and v.dtype is _F64
+            and v.shape == shape
+            and _small_within(v, lo_t, hi_t)
+        )
 
     return small_floats
 
