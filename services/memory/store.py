@@ -28,7 +28,7 @@ from typing import Any, Self
 
 import numpy as np
 
-from shared.ranges import POSTURE_SHAPE
+from shared.ranges import POSTURE_SHAPE, check_posture
 
 FILENAME = "memory.sqlite"
 APPLICATION = "coda-memory"
@@ -159,15 +159,6 @@ def dumps(value: Any) -> str:
         raise ValueError(f"cannot store value as JSON: {exc}") from None
 
 
-def _posture(value: Any, what: str) -> np.ndarray:
-    array = np.asarray(value, dtype=np.float64)
-    if array.shape != POSTURE_SHAPE:
-        raise ValueError(f"{what} must have shape {POSTURE_SHAPE}, got {array.shape}")
-    if not np.all(np.isfinite(array)):
-        raise ValueError(f"{what} has non-finite values")
-    return array
-
-
 def _real(value: Any) -> float | None:
     """SQLite stores NaN as NULL; keep that explicit so it round-trips as NaN."""
     value = float(value)
@@ -287,7 +278,7 @@ class MemoryStore:
         Ids come from a counter in the metadata table, so they are never reused after a class
         is forgotten. `meta` may carry `person`/`person_id` and `glove`/`glove_id`.
         """
-        antigen = _posture(antigen, "antigen")
+        antigen = check_posture(antigen, "antigen")
         meta = dict(meta or {})
         person = meta.get("person_id", meta.get("person"))
         glove = meta.get("glove_id", meta.get("glove"))
@@ -331,7 +322,7 @@ class MemoryStore:
         """A secondary response (appendix lines 6-10): count it, refresh the class's last use,
         and log the demonstration that triggered it, all in one transaction."""
         at = _now(now)
-        blob = None if antigen is None else encode_array(_posture(antigen, "antigen"))
+        blob = None if antigen is None else encode_array(check_posture(antigen, "antigen"))
         with self._tx() as db:
             cur = db.execute(
                 "UPDATE classes SET recall_count = recall_count + 1, last_recalled = ?,"
