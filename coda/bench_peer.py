@@ -65,6 +65,22 @@ def cpu_reading() -> bytes:
     return repr(time.process_time()).encode()
 
 
+def arrived(mode: str, data: bytes, schema: str) -> dict | None:
+    """What each way does with a message that arrives by hand: nothing (bytes), decode it
+    (codec), or decode and validate it (checked)."""
+    if mode == "bytes":
+        return None
+    return codec.decode(data) if mode == "codec" else schemas.parse(data, schema)
+
+
+def close(svc: Service) -> None:
+    """Undeclare what a bench process declared by hand and close its session."""
+    svc.stop()
+    for d in svc._declared:
+        d.undeclare()
+    svc.session.close()
+
+
 def reply_message() -> dict:
     return schemas.make("scene_reply", hand="h", action="lift", result={"success": True})
 
@@ -99,9 +115,6 @@ def serve(role: str, mode: str, bus: BusConfig, tag: str, count: int, kind: str)
     else:
         raw = mode == "bytes"
 
-        def arrived(data: bytes, schema: str) -> dict:
-            return codec.decode(data) if mode == "codec" else schemas.parse(data, schema)
-
         if role == "hand":
             out = session.declare_publisher(cmd_keys["state"])
             fixed = codec.encode(unchecked("hand_state", state_fields(tag, 0, np.zeros(5))))
@@ -110,7 +123,7 @@ def serve(role: str, mode: str, bus: BusConfig, tag: str, count: int, kind: str)
                 if raw:
                     out.put(fixed)
                     return
-                m = arrived(sample.payload.to_bytes(), "hand_cmd")
+                m = arrived(mode, sample.payload.to_bytes(), "hand_cmd")
                 state = state_fields(tag, m["seq"], m["angles_deg"])
                 out.put(codec.encode(unchecked("hand_state", state)))
 
@@ -119,9 +132,7 @@ def serve(role: str, mode: str, bus: BusConfig, tag: str, count: int, kind: str)
             done_pub = session.declare_publisher(k["done"])
 
             def on_batch(sample) -> None:
-                data = sample.payload.to_bytes()
-                if not raw:
-                    arrived(data, kind)
+                arrived(mode, sample.payload.to_bytes(), kind)
                 got[0] += 1
                 if count and got[0] % count == 0:
                     done_pub.put(cpu_reading())
@@ -137,10 +148,7 @@ def serve(role: str, mode: str, bus: BusConfig, tag: str, count: int, kind: str)
             svc._declared.append(session.declare_queryable(k["get"], on_get))
     print("ready", flush=True)
     sys.stdin.read()  # until the driver closes our stdin
-    svc.stop()
-    for d in svc._declared:
-        d.undeclare()
-    session.close()
+    close(svc)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
+from coda.bench_peer import arrived, close, keys, state_fields
 from coda.launcher import free_port
 from shared import codec, schemas
 from shared.bus import BusConfig, open_session
@@ -35,8 +36,6 @@ def _router(endpoint: str) -> subprocess.Popen:
 
 
 def _state_message(i: int) -> dict:
-    from coda.bench_peer import state_fields
-
     return schemas.make("hand_state", **state_fields("h", i, np.full(5, 40.0)))
 
 
@@ -118,13 +117,6 @@ def _driver(bus: BusConfig) -> Service:
     return svc
 
 
-def _close(svc: Service) -> None:
-    svc.stop()
-    for d in svc._declared:
-        d.undeclare()
-    svc.session.close()
-
-
 def _rotations(n: int):
     """n rounds of every mode, each round starting one mode further on (no mode always first)."""
     for i in range(n):
@@ -148,12 +140,8 @@ def _raw_commander(drv: Service, bus: BusConfig, tag: str, mode: str, cmd: dict)
     fixed = codec.encode(cmd)
 
     def on_state(sample) -> None:
-        if mode == "bytes":
-            back.set()
-            return
-        data = sample.payload.to_bytes()
-        m = codec.decode(data) if mode == "codec" else schemas.parse(data, "hand_state")
-        if m["cmd_seq"] == seq[0]:
+        m = arrived(mode, sample.payload.to_bytes(), "hand_state")
+        if m is None or m["cmd_seq"] == seq[0]:
             back.set()
 
     drv._declared += [pub, drv.session.declare_subscriber(bus.keys.hand_state(tag), on_state)]
@@ -194,7 +182,7 @@ def closed_loop(endpoint: str, prefix: str, n: int) -> dict:
     finally:
         if link is not None:
             link.close()
-        _close(drv)
+        close(drv)
         peers.close()
     out: dict = {}
     for mode in MODES:
@@ -218,8 +206,6 @@ def pubsub(endpoint: str, prefix: str, kind: str, n: int, rounds: int = ROUNDS) 
     time a message costs the sender and the receiver together. With the driver, the sink and
     the router on two cores the first swings by tens of percent with the scheduler from burst
     to burst; the second does not, so the overhead is taken from it."""
-    from coda.bench_peer import keys
-
     bus = BusConfig(connect=[endpoint], prefix=prefix)
     make = _state_message if kind == "hand_state" else _batch_message
     messages = [make(i) for i in range(min(n, 200))]
@@ -268,7 +254,7 @@ def pubsub(endpoint: str, prefix: str, kind: str, n: int, rounds: int = ROUNDS) 
                 bursts[mode].append(time.perf_counter() - t0)
                 driver_cpu[mode].append(time.process_time() - c0)
     finally:
-        _close(drv)
+        close(drv)
         peers.close()
     out = {}
     for mode, times in bursts.items():
@@ -296,29 +282,24 @@ def pubsub(endpoint: str, prefix: str, kind: str, n: int, rounds: int = ROUNDS) 
 def get_roundtrip(endpoint: str, prefix: str, n: int) -> dict:
     """n gets on a server peer process's queryable in each way (the memory store's pattern),
     one at a time and the ways alternating; the median time of one."""
-    from coda.bench_peer import keys
-
     bus = BusConfig(connect=[endpoint], prefix=prefix)
     peers = _Peers("server", endpoint, prefix)
     drv = _driver(bus)
     times: dict[str, list[float]] = {m: [] for m in MODES}
+    get_key = {m: keys(prefix, peers.tags[m])["get"] for m in MODES}
     try:
         for i, order in _rotations(n + 20):
             for mode in order:
-                key = keys(prefix, peers.tags[mode])["get"]
+                key = get_key[mode]
                 t0 = time.perf_counter()
                 replies = list(drv.session.get(key, timeout=5))
                 if not replies or replies[0].ok is None:
                     raise RuntimeError(f"{mode}: get {i} had no reply")
-                data = replies[0].ok.payload.to_bytes()
-                if mode == "codec":
-                    codec.decode(data)
-                elif mode != "bytes":
-                    schemas.parse(data, "scene_reply")
+                arrived(mode, replies[0].ok.payload.to_bytes(), "scene_reply")
                 if i >= 20:  # warm-up
                     times[mode].append(time.perf_counter() - t0)
     finally:
-        _close(drv)
+        close(drv)
         peers.close()
     out = {
         m: {"gets": n, "ms_per_get": 1e3 * float(np.median(t)), "seconds": float(np.sum(t))}
