@@ -22,6 +22,7 @@ from shared.ranges import DAMAGE_FORCE_N
 class Execution:
     steps: int = 0
     reached: bool = False
+    squeeze_steps: int = 0
     first_cmd_t: float | None = None
     peak_force_n: np.ndarray = field(default_factory=lambda: np.zeros(5))
     crossed_damage: bool = False
@@ -33,6 +34,7 @@ class Execution:
         return {
             "steps": self.steps,
             "reached": self.reached,
+            "squeeze_steps": self.squeeze_steps,
             "peak_force_n": self.peak_force_n.tolist(),
             "crossed_damage": self.crossed_damage,
             "final_flex_deg": self.final_flex_deg,
@@ -75,10 +77,12 @@ class SimHand:
 def grasp(
     policy: GraspPolicy, hand, obj: str, seed: int, jitter_m: float
 ) -> tuple[dict, Execution]:
-    """Place, drive to the goal closed-loop, hold with the target forces as limits, lift, open."""
+    """Place, drive to the goal closed-loop, squeeze, hold with the target forces as limits,
+    lift, open."""
     hand.scene("place", object=obj, seed=seed, jitter_m=jitter_m)
     run = execute(policy, hand)
-    hand.command(run.final_cmd, np.asarray(policy.target)[:, 1])
+    squeeze(policy, hand, run)
+    hand.command(run.final_cmd, policy.hold_limits)
     lifted = hand.scene("lift")
     peak = np.maximum(run.peak_force_n, lifted.get("peak_force_n", 0.0))
     trial = {
@@ -95,6 +99,25 @@ def grasp(
     }
     hand.scene("open")
     return trial, run
+
+
+def squeeze(policy: GraspPolicy, hand, run: Execution) -> Execution:
+    """Close the fingers that `execute` left light (`GraspPolicy.squeeze`), under the hold's
+    force limits; `run` is updated in place."""
+    cmd = run.final_cmd
+    state = {"flex_deg": run.final_flex_deg, "fsr_n": run.final_fsr_n}
+    for _ in range(policy.config.squeeze_steps):
+        cmd, done = policy.squeeze(state["flex_deg"], state["fsr_n"], cmd)
+        if done:
+            break
+        state = hand.command(cmd, policy.hold_limits)
+        run.squeeze_steps += 1
+        run.peak_force_n = np.maximum(run.peak_force_n, state["fsr_n"])
+    run.final_cmd = cmd
+    run.crossed_damage = bool(np.any(run.peak_force_n > DAMAGE_FORCE_N))
+    run.final_flex_deg = np.asarray(state["flex_deg"]).tolist()
+    run.final_fsr_n = np.asarray(state["fsr_n"]).tolist()
+    return run
 
 
 def execute(

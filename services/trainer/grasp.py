@@ -319,7 +319,9 @@ class GraspConfig:
     end) when the force reaches the damage threshold, with
     similarity = exp(-((flex - goal flex)/sigma_a)^2/2 - ((force - goal force)/sigma_f)^2/2).
     In execution a touching finger never opens more than push_margin_deg below its flex
-    (`_pushed_floor`).
+    (`_pushed_floor`). Once every finger is at its goal, `GraspPolicy.squeeze` closes each
+    contact finger still more than squeeze_below_n under its target force by fine moves, for
+    at most squeeze_steps steps, and lets go of a finger whose force drops by slip_drop_n.
     """
 
     tol_angle_deg: float = 3.0
@@ -350,6 +352,9 @@ class GraspConfig:
     damp_cycles: bool = True
     push_margin_deg: float = 4.0
     balance_fraction: float = 0.8
+    squeeze_below_n: float = 0.25
+    squeeze_steps: int = 8
+    slip_drop_n: float = 0.05
     td: TDConfig = field(default_factory=lambda: TDConfig(
         mu=0.3, mu_decay=0.9997, mu_min=0.05, gamma=0.95, epsilon=0.2,
         epsilon_decay=0.99962, epsilon_min=0.02, episodes=6000, max_steps=60))
@@ -372,7 +377,8 @@ class GraspConfig:
             raise ValueError("GraspConfig.fine_step_bounds_deg must satisfy 0 < lo <= hi <= big")
         for name in ("shield_stiffness_margin", "step_cost", "w_task", "goal_bonus",
                      "damage_penalty", "contact_jitter_deg", "stiffness_jitter", "free_margin_deg",
-                     "push_margin_deg", "balance_fraction"):
+                     "push_margin_deg", "balance_fraction", "squeeze_below_n", "squeeze_steps",
+                     "slip_drop_n"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"GraspConfig.{name} must be >= 0")
         if self.stiffness_jitter >= 1.0:
@@ -605,6 +611,8 @@ class GraspPolicy:
         self._visited = np.zeros((N_FINGERS, self.config.n_states), dtype=bool)
         self._last_state = np.full(N_FINGERS, -1)
         self._ceiling = np.full(N_FINGERS, _MAX_LEVEL)
+        self._pressing = self.spec.contact.copy()
+        self._last_force: np.ndarray | None = None
 
     def _damp(self, states: np.ndarray, a: np.ndarray) -> np.ndarray:
         """Cycle damping: a finger that re-enters a state it left earlier in this grasp moves
@@ -669,6 +677,35 @@ class GraspPolicy:
                             self.config.touch_force_n)
         nxt = _pushed_floor(cmd + delta, cmd, flex, force, s.safe_n, self.config)
         return np.clip(nxt, ANGLE_MIN_DEG, ANGLE_MAX_DEG), bool(at_goal.all())
+
+    def squeeze(self, flex_deg: np.ndarray, fsr_n: np.ndarray,
+                current_cmd: np.ndarray) -> tuple[np.ndarray, bool]:
+        """After `act` is done: the next command that closes contact fingers still short of the
+        inner half of their force band, and whether none is (call with the target forces as the
+        servo's force limits, `hold_limits`).
+
+        `act` stops anywhere within +-tol_force_n; a finger that stopped at the low edge holds
+        too lightly for some objects (a hexagonal prism slips out at 0.45 N of a 0.85 N goal).
+        Fine moves under the force limit cannot overshoot far, and a finger whose force drops
+        while pressing has slid along the object and is left where it is.
+        """
+        flex, force, cmd = _as5(flex_deg), _as5(fsr_n), _as5(current_cmd)
+        cfg, s = self.config, self.spec
+        if self._last_force is not None:
+            self._pressing &= ~(force < self._last_force - cfg.slip_drop_n)
+        self._last_force = force
+        short = self._pressing & (force < s.target[:, 1] - cfg.squeeze_below_n)
+        if not short.any():
+            return cmd, True
+        delta = np.where(short, s.deltas[:, _N_DIR], 0.0)  # close_fine
+        if self.shield:
+            delta = _shield(delta, flex, force, cmd, s.shield_k, s.safe_n, cfg.touch_force_n)
+        return np.clip(cmd + delta, ANGLE_MIN_DEG, ANGLE_MAX_DEG), False
+
+    @property
+    def hold_limits(self) -> np.ndarray:
+        """(5,) force limits to hold the grasp with: the target forces."""
+        return self.spec.target[:, 1].copy()
 
     def to_message(self) -> dict[str, Any]:
         """Plain values and numpy arrays (the bus codec packs the arrays as raw bytes)."""

@@ -54,6 +54,11 @@ def test_the_executed_grasp_lifts_the_object(sim):
     policy = _fitted_policy(sim, "cube:0.05")
     trial, run = grasp(policy, SimHand(sim), "cube:0.05", seed=5, jitter_m=0.005)
     assert run.reached and trial["success"] and not trial["damage"]
+    # the squeeze leaves no contact finger pressing lighter than the inner half of its band
+    cfg, spec = policy.config, policy.spec
+    light = spec.contact & (np.asarray(trial["fsr_n"]) < spec.target[:, 1] - cfg.squeeze_below_n)
+    assert not light.any() or run.squeeze_steps == cfg.squeeze_steps, trial["fsr_n"]
+    assert run.squeeze_steps > 0 and run.to_dict()["squeeze_steps"] == run.squeeze_steps
 
 
 def test_policy_survives_the_message_round_trip(sim):

@@ -395,3 +395,60 @@ def test_a_finger_pushed_open_by_the_object_does_not_open_further():
     assert got[3] == 36.0 - cfg.push_margin_deg
     # at the safe force the shield's opening wins
     assert got[4] == 22.0
+
+
+def _light_grasp(policy, model):
+    """Commands that put every contact finger at the low edge of its band on `model`."""
+    t, k = policy.target, model.stiffness
+    light = np.maximum(t[:, 1] - 0.45, 0.0)
+    return np.where(policy.spec.contact, model.contact_deg + light / k, t[:, 0])
+
+
+def test_squeeze_closes_light_fingers_into_the_inner_band(policies):
+    policy = policies["soft-power"][0]
+    model = HandModel(SOFT.contact_deg, SOFT.stiffness, SOFT.compliance)  # noise-free
+    cmd = _light_grasp(policy, model)
+    flex, force = model.step(cmd)
+    policy.reset()
+    assert policy.act(flex, force, cmd)[1]  # the loop counts this as reached
+    sent = 0
+    for _ in range(policy.config.squeeze_steps):
+        cmd, done = policy.squeeze(flex, force, cmd)
+        if done:
+            break
+        flex, force = model.step(cmd)
+        sent += 1
+    assert done and sent > 0
+    t = policy.target[:, 1]
+    below = policy.config.squeeze_below_n
+    assert np.all(force >= t - below) and np.all(force <= t + policy.config.tol_force_n)
+
+
+def test_squeeze_lets_go_of_a_finger_that_slides(policies):
+    policy = policies["soft-power"][0]
+    t = policy.target[:, 1]
+    cmd = np.full(5, 40.0)
+    force = t - 0.45
+    policy.reset()
+    first, done = policy.squeeze(np.full(5, 30.0), force, cmd)
+    assert not done and np.all(first > cmd)
+    slid = force + 0.1
+    slid[2] = force[2] - 0.2  # finger 2 lost force while pressing: it slid along the object
+    second, _ = policy.squeeze(np.full(5, 30.0), slid, first)
+    assert second[2] == first[2] and np.all(np.delete(second > first, 2))
+    policy.reset()  # a new grasp presses with every contact finger again
+    assert policy.squeeze(np.full(5, 30.0), force, cmd)[0][2] > cmd[2]
+
+
+def test_squeeze_leaves_free_fingers_and_fingers_in_the_band(policies):
+    policy = policies["stiff-free-little"][0]
+    assert not policy.spec.contact[4]
+    t = policy.target[:, 1]
+    cmd = np.full(5, 40.0)
+    policy.reset()
+    nxt, done = policy.squeeze(np.full(5, 30.0), np.where(policy.spec.contact, t, 0.0), cmd)
+    assert done and nxt.tolist() == cmd.tolist()
+    light = np.where(policy.spec.contact, t - 0.45, 0.0)
+    policy.reset()  # without it, the drop from t would read as every finger sliding
+    nxt, done = policy.squeeze(np.full(5, 30.0), light, cmd)
+    assert not done and nxt[4] == cmd[4] and np.all(nxt[:4] > cmd[:4])
