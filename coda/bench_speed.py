@@ -196,7 +196,7 @@ def closed_loop(endpoint: str, prefix: str, n: int) -> dict:
     return _ratios(out, "median_us")
 
 
-ROUNDS = 8
+ROUNDS = 24
 
 
 def pubsub(endpoint: str, prefix: str, kind: str, n: int, rounds: int = ROUNDS) -> dict:

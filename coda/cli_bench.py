@@ -167,7 +167,7 @@ def _speed(args: argparse.Namespace) -> tuple[str, dict, str]:
         "that answers it, one round trip at a time; antibody batches and hand states streamed",
         "as fast as they can be put; memory-style gets one at a time. Four ways of doing the",
         "same, all up at once and taking turns message by message (streams burst by burst,",
-        "eight bursts each), so that the machine's slow spells hit every way alike; every",
+        "24 bursts each), so that the machine's slow spells hit every way alike; every",
         "figure is a median: microseconds per round trip, CPU microseconds per streamed message",
         "(sender and receiver), milliseconds per get. `bytes` is raw zenoh-python moving bytes",
         "nobody decodes (the transport alone); `codec` is raw zenoh-python written by hand",

@@ -321,7 +321,8 @@ class GraspConfig:
     In execution a touching finger never opens more than push_margin_deg below its flex
     (`_pushed_floor`). Once every finger is at its goal, `GraspPolicy.squeeze` closes each
     contact finger still more than squeeze_below_n under its target force by fine moves, for
-    at most squeeze_steps steps, and lets go of a finger whose force drops by slip_drop_n.
+    at most squeeze_steps steps, and lets go of a finger whose force drops by slip_drop_n or
+    whose flex advances more than give_way_deg beyond its servo's move (the object moved).
     """
 
     tol_angle_deg: float = 3.0
@@ -355,6 +356,7 @@ class GraspConfig:
     squeeze_below_n: float = 0.25
     squeeze_steps: int = 8
     slip_drop_n: float = 0.05
+    give_way_deg: float = 0.5
     td: TDConfig = field(default_factory=lambda: TDConfig(
         mu=0.3, mu_decay=0.9997, mu_min=0.05, gamma=0.95, epsilon=0.2,
         epsilon_decay=0.99962, epsilon_min=0.02, episodes=6000, max_steps=60))
@@ -378,7 +380,7 @@ class GraspConfig:
         for name in ("shield_stiffness_margin", "step_cost", "w_task", "goal_bonus",
                      "damage_penalty", "contact_jitter_deg", "stiffness_jitter", "free_margin_deg",
                      "push_margin_deg", "balance_fraction", "squeeze_below_n", "squeeze_steps",
-                     "slip_drop_n"):
+                     "slip_drop_n", "give_way_deg"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"GraspConfig.{name} must be >= 0")
         if self.stiffness_jitter >= 1.0:
@@ -613,6 +615,7 @@ class GraspPolicy:
         self._ceiling = np.full(N_FINGERS, _MAX_LEVEL)
         self._pressing = self.spec.contact.copy()
         self._last_force: np.ndarray | None = None
+        self._last_flex = self._last_cmd = np.zeros(N_FINGERS)
 
     def _damp(self, states: np.ndarray, a: np.ndarray) -> np.ndarray:
         """Cycle damping: a finger that re-enters a state it left earlier in this grasp moves
@@ -686,14 +689,19 @@ class GraspPolicy:
 
         `act` stops anywhere within +-tol_force_n; a finger that stopped at the low edge holds
         too lightly for some objects (a hexagonal prism slips out at 0.45 N of a 0.85 N goal).
-        Fine moves under the force limit cannot overshoot far, and a finger whose force drops
-        while pressing has slid along the object and is left where it is.
+        Fine moves under the force limit cannot overshoot far. A finger whose force drops while
+        pressing has slid along the object, and one whose flex advances further than its servo
+        moved has pushed the object (a small cube turns in the grasp): either is left where it
+        is.
         """
         flex, force, cmd = _as5(flex_deg), _as5(fsr_n), _as5(current_cmd)
         cfg, s = self.config, self.spec
         if self._last_force is not None:
             self._pressing &= ~(force < self._last_force - cfg.slip_drop_n)
-        self._last_force = force
+            # a finger on a held object flexes less than its servo moves; more, and it moved it
+            gave_way = flex - self._last_flex > cmd - self._last_cmd + cfg.give_way_deg
+            self._pressing &= ~gave_way
+        self._last_force, self._last_flex, self._last_cmd = force, flex, cmd
         short = self._pressing & (force < s.target[:, 1] - cfg.squeeze_below_n)
         if not short.any():
             return cmd, True

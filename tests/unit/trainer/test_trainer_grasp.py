@@ -440,6 +440,21 @@ def test_squeeze_lets_go_of_a_finger_that_slides(policies):
     assert policy.squeeze(np.full(5, 30.0), force, cmd)[0][2] > cmd[2]
 
 
+def test_squeeze_lets_go_of_a_finger_that_moves_the_object(policies):
+    policy = policies["soft-power"][0]
+    t = policy.target[:, 1]
+    cmd, flex, force = np.full(5, 40.0), np.full(5, 30.0), t - 0.45
+    policy.reset()
+    first, _ = policy.squeeze(flex, force, cmd)
+    moved = first - cmd
+    assert np.all(moved > 0)
+    # fingers 0-3 flex by a third of their move (pressing); finger 4 by more than its servo moved
+    flex2 = flex + moved / 3
+    flex2[4] = flex[4] + moved[4] + 2 * policy.config.give_way_deg
+    second, _ = policy.squeeze(flex2, force + 0.05, first)
+    assert second[4] == first[4] and np.all(second[:4] > first[:4])
+
+
 def test_squeeze_leaves_free_fingers_and_fingers_in_the_band(policies):
     policy = policies["stiff-free-little"][0]
     assert not policy.spec.contact[4]
