@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import glob
 import json
+import re
 import time
 from pathlib import Path
 
@@ -96,6 +97,7 @@ def _sarsa(args: argparse.Namespace) -> tuple[str, dict, str]:
 def _grasp(args: argparse.Namespace) -> tuple[str, dict, str]:
     from coda.bench_grasp import bench_grasp, grasp_markdown
 
+    _section(args)  # a bad --section fails before the benchmark runs, not after
     try:
         data = bench_grasp(
             seeds=args.seeds,
@@ -110,6 +112,8 @@ def _grasp(args: argparse.Namespace) -> tuple[str, dict, str]:
     title = "Grasp quality against baselines (`coda bench grasp`)"
     if args.repertoires > 1:
         title = f"Grasp quality over {args.repertoires} repertoires per demonstration"
+    if args.section:
+        title = f"Grasp quality: {args.section}"
     return title, data, grasp_markdown(data)
 
 
@@ -258,8 +262,19 @@ def _custom(args: argparse.Namespace) -> bool:
 
 
 def _section(args: argparse.Namespace) -> str:
-    """The RESULTS section a run rewrites: its own one for a run over several repertoires."""
-    return "grasp-repertoires" if args.which == "grasp" and args.repertoires > 1 else args.which
+    """The RESULTS section a run rewrites: its own one for a run over several repertoires, or
+    the one --section names (a grasp run on other objects or demonstrations)."""
+    name = getattr(args, "section", None)
+    if name is None:
+        return "grasp-repertoires" if args.which == "grasp" and args.repertoires > 1 else args.which
+    if args.which != "grasp":
+        raise SystemExit("coda bench: --section is for grasp runs only")
+    if not re.fullmatch(r"grasp-[a-z0-9][a-z0-9-]*", name) or name == "grasp-repertoires":
+        raise SystemExit(
+            f"coda bench grasp: --section must be grasp-NAME (lower-case letters, digits, "
+            f"dashes), not the benchmark's own grasp-repertoires; got {name!r}"
+        )
+    return name
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -308,6 +323,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="N",
         help="grasp: run each case from N repertoire seeds (other clones and trials from the "
         "same demonstration) and average; written to its own section",
+    )
+    p.add_argument(
+        "--section",
+        metavar="grasp-NAME",
+        help="grasp: the RESULTS section (and JSON name) this run writes, so a run on other "
+        "objects or demonstrations can sit beside the benchmark's own tables",
     )
     p.add_argument(
         "--results",

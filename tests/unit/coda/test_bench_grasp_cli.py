@@ -43,6 +43,8 @@ def test_bad_arguments_are_named():
         (["--object", "cube:big"], "object spec 'cube:big'"),
         (["--demo", "/no/such/file.csv"], "/no/such/file.csv"),
         (["--repertoires", "0"], "--repertoires must be at least 1"),
+        (["--section", "Unseen objects"], "--section must be grasp-NAME"),
+        (["--section", "grasp-repertoires"], "--section must be grasp-NAME"),
     ]:
         run = _bench(*argv, "--seeds", "1")
         assert run.returncode != 0 and says in run.stderr, (argv, run.stderr)
@@ -63,3 +65,17 @@ def test_several_repertoires_average_into_one_row_per_method_in_their_own_sectio
     text = out.read_text()
     assert "<!-- bench:grasp-repertoires -->" in text and "<!-- bench:grasp -->" not in text
     assert "from each of 2 repertoire seeds" in text
+
+
+def test_a_named_section_sits_beside_the_benchmarks_own(tmp_path):
+    out = tmp_path / "R.md"
+    out.write_text("<!-- bench:grasp -->\n## the benchmark's table\n<!-- /bench:grasp -->\n")
+    run = _bench("--object", "cube:0.045", "--sets", "clean", "--seeds", "1",
+                 "--section", "grasp-unseen", "--results", str(out))
+    assert run.returncode == 0, run.stderr
+    text = out.read_text()
+    assert "## the benchmark's table" in text  # left as it was
+    assert "<!-- bench:grasp-unseen -->\n## Grasp quality: grasp-unseen" in text
+    assert "| cube:0.045 | clean |" in text
+    data = json.loads((tmp_path / "results" / "grasp-unseen.json").read_text())
+    assert {r["object"] for r in data["rows"]} == {"cube:0.045"}
