@@ -385,6 +385,9 @@ class GraspConfig:
                 raise ValueError(f"GraspConfig.{name} must be >= 0")
         if self.stiffness_jitter >= 1.0:
             raise ValueError("GraspConfig.stiffness_jitter must be < 1")
+        if isinstance(self.squeeze_steps, bool) or not isinstance(self.squeeze_steps, int):
+            raise ValueError(f"GraspConfig.squeeze_steps must be a whole number, got "
+                             f"{self.squeeze_steps!r}")
         if self.parallel < 1 or self.exec_max_steps < 1:
             raise ValueError("GraspConfig.parallel and exec_max_steps must be >= 1")
 
@@ -683,7 +686,7 @@ class GraspPolicy:
 
     def squeeze(self, flex_deg: np.ndarray, fsr_n: np.ndarray,
                 current_cmd: np.ndarray) -> tuple[np.ndarray, bool]:
-        """After `act` is done: the next command that closes contact fingers still short of the
+        """After the loop of `act`: the next command that closes contact fingers still short of the
         inner half of their force band, and whether none is (call with the target forces as the
         servo's force limits, `hold_limits`).
 

@@ -341,6 +341,7 @@ def test_shield_caps_closing_moves():
 @pytest.mark.parametrize("bad", [
     {"tol_force_n": 0.0}, {"safe_fraction": 1.5}, {"flex_edges_deg": (1.0, 0.0)},
     {"fine_step_bounds_deg": (3.0, 1.0)}, {"stiffness_jitter": 1.0}, {"parallel": 0},
+    {"squeeze_steps": -1}, {"squeeze_steps": 2.5}, {"give_way_deg": -0.1},
 ])
 def test_grasp_config_is_validated(bad):
     with pytest.raises(ValueError):
