@@ -150,7 +150,9 @@ class Service:
             msg = schemas.make(
                 "error", service=self.name, reason=reason[:2000], key=key or None, t=time.time()
             )
-            self.session.put(self.keys.errors(self.name), codec.encode(msg))
+            # BLOCK: under a burst of bad input Zenoh's default (drop) loses reports
+            self.session.put(self.keys.errors(self.name), codec.encode(msg),
+                             congestion_control=zenoh.CongestionControl.BLOCK)
         except Exception:  # the report itself must never take the service down
             log.exception("could not publish rejection")
 
