@@ -137,6 +137,7 @@ def run_case(
     from services.trainer.execute import SimHand, grasp
     from services.trainer.grasp import (
         GraspConfig,
+        choose_goal,
         fit_hand_model,
         sensed_goal,
         train_grasp_policy,
@@ -175,10 +176,14 @@ def run_case(
             | _execute(sim, obj, goal, seeds)
         )
         model = fit_hand_model(_trial_rows(rep.trial_results), seed=seed)
+        cfg = GraspConfig()
+        pick = choose_goal(
+            rep.antibodies, rep.trial_results, rep.best_index, rep.expected_reward, model, cfg
+        )
         policy, _ = train_grasp_policy(
-            sensed_goal(goal, rep.trial_results[rep.best_index]),
+            sensed_goal(rep.antibodies[pick], rep.trial_results[pick]),
             model,
-            GraspConfig(),
+            cfg,
             "sarsa",
             seed,
             task_reward=lambda p: reward(p, antigen),
@@ -191,6 +196,8 @@ def run_case(
                 "method": "coda",
                 "trials": rep.trials_used,
                 "repertoire_success_rate": rep.success_rate,
+                "goal_index": int(pick),  # the antibody trained on (best_index unless wrapped)
+                "best_index": int(rep.best_index),
                 "executed_success": float(
                     np.mean([o["success"] and not o["damage"] for o in outcomes])
                 ),
@@ -284,7 +291,9 @@ def _mean_over_repertoires(rows: list[dict]) -> list[dict]:
     for group in groups.values():
         row = dict(group[0])
         for k, v in row.items():
-            if isinstance(v, (int, float)) and not isinstance(v, bool):
+            if k.endswith("_index"):  # which antibody, per repertoire: no mean of it
+                row[k] = [g[k] for g in group]
+            elif isinstance(v, (int, float)) and not isinstance(v, bool):
                 row[k] = float(np.mean([g[k] for g in group]))
         row["executed_success_by_repertoire"] = [g.get("executed_success") for g in group]
         out.append(row)

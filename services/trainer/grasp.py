@@ -357,6 +357,7 @@ class GraspConfig:
     squeeze_steps: int = 8
     slip_drop_n: float = 0.05
     give_way_deg: float = 0.5
+    wrap_gap_deg: float = 10.0
     td: TDConfig = field(default_factory=lambda: TDConfig(
         mu=0.3, mu_decay=0.9997, mu_min=0.05, gamma=0.95, epsilon=0.2,
         epsilon_decay=0.99962, epsilon_min=0.02, episodes=6000, max_steps=60))
@@ -380,7 +381,7 @@ class GraspConfig:
         for name in ("shield_stiffness_margin", "step_cost", "w_task", "goal_bonus",
                      "damage_penalty", "contact_jitter_deg", "stiffness_jitter", "free_margin_deg",
                      "push_margin_deg", "balance_fraction", "squeeze_below_n", "squeeze_steps",
-                     "slip_drop_n", "give_way_deg"):
+                     "slip_drop_n", "give_way_deg", "wrap_gap_deg"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"GraspConfig.{name} must be >= 0")
         if self.stiffness_jitter >= 1.0:
@@ -465,6 +466,45 @@ def sensed_goal(goal: np.ndarray, trial: dict[str, Any] | None) -> np.ndarray:
     if not rows:
         return g.copy()
     return np.clip(np.median(rows, axis=0), LOWER, UPPER)
+
+
+def wrapped_fingers(sensed: np.ndarray, model: HandModel, cfg: GraspConfig) -> np.ndarray:
+    """(5,) bool: force-goal fingers whose sensed flex lies more than wrap_gap_deg beyond where
+    the fitted hinge says a finger pressing with that force settles.
+
+    Such a grasp wrapped the fingers round an object pulled deeper into the hand (a 3 cm ball
+    touched at 27 deg of flex, held at 58 deg). The policy, trained on the hinge, presses
+    where the fingertips first touch and never pulls the object in.
+    """
+    spec = make_goal_spec(sensed, model, cfg)
+    return spec.contact & (np.asarray(sensed)[:, 0] - spec.target[:, 0] > cfg.wrap_gap_deg)
+
+
+def choose_goal(antibodies, trials: list, best_index: int, expected_reward, model: HandModel,
+                cfg: GraspConfig) -> int:
+    """The antibody to train on: the repertoire's best, unless more than one of its fingers is
+    wrapped (`wrapped_fingers`); then the passed antibody of highest expected reward that is
+    not, if any.
+
+    One wrapped finger is left alone: on a thin cylinder a single finger's fit can be that far
+    off and the grasp still holds.
+    """
+    def sensed(i: int) -> np.ndarray:
+        return sensed_goal(np.asarray(antibodies[i], dtype=np.float64),
+                           trials[i] if i < len(trials) else None)
+
+    def wrapped(i: int) -> bool:
+        return int(wrapped_fingers(sensed(i), model, cfg).sum()) > 1
+
+    if best_index < 0 or not wrapped(best_index):
+        return best_index
+    passed = [i for i, t in enumerate(trials[: len(antibodies)])
+              if t and t.get("success") and not t.get("damage")]
+    reward_of = np.asarray(expected_reward, dtype=np.float64)
+    for i in sorted(passed, key=lambda i: -reward_of[i]):
+        if i != best_index and not wrapped(i):
+            return i
+    return best_index
 
 
 def make_goal_spec(goal: np.ndarray, model: HandModel, cfg: GraspConfig) -> GoalSpec:

@@ -18,6 +18,7 @@ from services.trainer.handlink import HandError, HandLink
 from services.trainer.execute import grasp as run_grasp
 from services.trainer.grasp import (
     GraspConfig,
+    choose_goal,
     GraspPolicy,
     fit_hand_model,
     sensed_goal,
@@ -116,14 +117,17 @@ def build(args: argparse.Namespace, svc: Service):
                 )
             )
             return
-        goal = msg["antibodies"][best_index]
         trials = msg["trials"]
         model = fit_hand_model(_trial_rows(trials), seed=args.seed)
+        cfg = GraspConfig()
+        rewards = msg["expected_reward"]
+        pick = choose_goal(msg["antibodies"], trials, best_index, rewards, model, cfg)
+        goal = msg["antibodies"][pick]
         antigen = msg["antigen"]
         policy, tlog = train_grasp_policy(
-            sensed_goal(goal, trials[best_index] if best_index < len(trials) else None),
+            sensed_goal(goal, trials[pick] if pick < len(trials) else None),
             model,
-            GraspConfig(),
+            cfg,
             args.algorithm,
             args.seed,
             task_reward=lambda postures: reward(postures, antigen, reward_cfg),
@@ -148,8 +152,9 @@ def build(args: argparse.Namespace, svc: Service):
         best = {
             "angles_deg": goal[:, 0].tolist(),
             "forces_n": goal[:, 1].tolist(),
-            "reward": float(msg["expected_reward"][best_index]),
-            "affinity": float(msg["affinity"][best_index]),
+            "reward": float(msg["expected_reward"][pick]),
+            "affinity": float(msg["affinity"][pick]),
+            "index": int(pick),  # best_index, unless its grasp wraps (grasp.choose_goal)
         }
         repertoire["best_reward"] = best["reward"]
         publish(

@@ -19,11 +19,13 @@ from services.trainer.grasp import (
     _pushed_floor,
     _remember,
     _shield,
+    choose_goal,
     fit_hand_model,
     make_goal_spec,
     run_closed_loop,
     sensed_goal,
     train_grasp_policy,
+    wrapped_fingers,
 )
 from shared.ranges import DAMAGE_FORCE_N
 
@@ -468,3 +470,32 @@ def test_squeeze_leaves_free_fingers_and_fingers_in_the_band(policies):
     policy.reset()  # without it, the drop from t would read as every finger sliding
     nxt, done = policy.squeeze(np.full(5, 30.0), light, cmd)
     assert not done and nxt[4] == cmd[4] and np.all(nxt[:4] > cmd[:4])
+
+
+def _trial_at(flex, force, success=True):
+    return {"success": success, "damage": False, "flex_deg": list(flex), "fsr_n": list(force)}
+
+
+def _pressing_flex(model, force):
+    """Where the hinge says a finger pressing with `force` settles."""
+    return model.contact_deg + model.compliance * force / model.stiffness
+
+
+def test_a_grasp_that_wraps_more_than_one_finger_is_not_trained_on():
+    model, cfg = SOFT, GraspConfig()
+    force = np.array([2.0, 1.0, 1.0, 1.0, 1.0])
+    held = _pressing_flex(model, force)
+    wrap = held + np.array([0.0, 0.0, 15.0, 20.0, 0.0])  # two fingers wrapped round the object
+    one = held + np.array([0.0, 0.0, 0.0, 20.0, 0.0])
+    antibodies = [np.column_stack([np.full(5, 60.0), force])] * 4
+    assert wrapped_fingers(np.column_stack([wrap, force]), model, cfg).tolist() == [
+        False, False, True, True, False]
+    trials = [_trial_at(wrap, force), _trial_at(held, force, success=False),
+              _trial_at(held, force), _trial_at(one, force)]
+    # best wraps; 1 failed its trial; 3 has one wrapped finger (allowed) and beats 2's reward
+    assert choose_goal(antibodies, trials, 0, [0.9, 0.95, 0.7, 0.8], model, cfg) == 3
+    assert choose_goal(antibodies, trials, 0, [0.9, 0.95, 0.8, 0.7], model, cfg) == 2
+    # a best that does not wrap is kept, and so is a wrapped best with nothing better
+    assert choose_goal(antibodies, trials, 2, [0.9, 0.95, 0.7, 0.8], model, cfg) == 2
+    assert choose_goal(antibodies[:2], trials[:2], 0, [0.9, 0.95], model, cfg) == 0
+    assert choose_goal(antibodies, trials, -1, [0.9] * 4, model, cfg) == -1
