@@ -2,6 +2,8 @@
 
 Deterministic: the same code writes byte-identical files. Usage:
     .venv/bin/python scripts/make_demos.py [--out data/demos]
+Other people on other objects, to try CODA on demonstrations the repo does not ship:
+    .venv/bin/python scripts/make_demos.py --out DIR --people 4 5 --objects cube:0.045 ...
 """
 
 from __future__ import annotations
@@ -27,13 +29,23 @@ def demo_seed(obj_index: int, person: int) -> int:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default=str(Path(__file__).resolve().parent.parent / "data/demos"))
-    out = Path(parser.parse_args(argv).out)
+    parser.add_argument("--objects", nargs="+", default=list(OBJECTS), metavar="SPEC")
+    parser.add_argument(
+        "--people",
+        nargs="+",
+        type=int,
+        default=list(PEOPLE),
+        metavar="N",
+        help="seeds of the synthetic people (the shipped ones are 1 2 3)",
+    )
+    args = parser.parse_args(argv)
+    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     antigens = []
-    for i, spec in enumerate(OBJECTS):
+    for i, spec in enumerate(args.objects):
         shape = spec.split(":", 1)[0]
-        for k in PEOPLE:
+        for k in args.people:
             person = Person.from_seed(k)
             recording = demonstrate(spec, person, seed=demo_seed(i, k))
             path = out / f"{shape}-p{k}.csv"
@@ -52,13 +64,15 @@ def main(argv: list[str] | None = None) -> int:
                 json_path = out / f"{shape}.json"
                 json_path.write_text(json.dumps(antigen, indent=2) + "\n", encoding="utf-8")
                 antigens.append((json_path.name, antigen))
-    (out / "README.md").write_text(_readme(rows, antigens), encoding="utf-8")
+    (out / "README.md").write_text(
+        _readme(rows, antigens, args.objects, args.people), encoding="utf-8"
+    )
     for name, *_ in rows:
         print(out / name)
     return 0
 
 
-def _readme(rows, antigens) -> str:
+def _readme(rows, antigens, objects=OBJECTS, people=PEOPLE) -> str:
     lines = [
         "# Shipped demonstrations",
         "",
@@ -99,13 +113,13 @@ def _readme(rows, antigens) -> str:
         "## How far apart (Eq. 4, angles / 10 deg, forces / 1 N; recall threshold 1.5)",
         "",
         "| person | "
-        + " | ".join(f"{_shape(a)} vs {_shape(b)}" for a, b in _pairs(OBJECTS))
+        + " | ".join(f"{_shape(a)} vs {_shape(b)}" for a, b in _pairs(objects))
         + " |",
-        "|---|" + "---|" * len(_pairs(OBJECTS)),
+        "|---|" + "---|" * len(_pairs(objects)),
     ]
-    for k in PEOPLE:
+    for k in people:
         by_spec = {spec: ex.antigen for _, spec, person, _rec, ex in rows if person.seed == k}
-        cells = [f"{affinity(by_spec[a], by_spec[b]):.2f}" for a, b in _pairs(OBJECTS)]
+        cells = [f"{affinity(by_spec[a], by_spec[b]):.2f}" for a, b in _pairs(objects)]
         lines.append(f"| p{k} | " + " | ".join(cells) + " |")
     lines += [
         "",

@@ -61,6 +61,16 @@ def test_make_demos_is_deterministic(tmp_path):
         assert (tmp_path / name).read_bytes() == (DEMOS / name).read_bytes(), name
 
 
+def test_make_demos_writes_other_people_on_other_objects(tmp_path):
+    args = ["--out", str(tmp_path), "--people", "4", "--objects", "cube:0.045", "sphere:0.03"]
+    subprocess.run([sys.executable, str(ROOT / "scripts" / "make_demos.py"), *args],
+                   check=True, capture_output=True)
+    assert sorted(p.name for p in tmp_path.glob("*.csv")) == ["cube-p4.csv", "sphere-p4.csv"]
+    ex = extract(tmp_path / "sphere-p4.csv")
+    assert ex.object == "sphere:0.03" and ex.person == "p4"
+    assert "| p4 |" in (tmp_path / "README.md").read_text()
+
+
 def cli(argv):
     parser = argparse.ArgumentParser(prog="coda")
     sub = parser.add_subparsers(dest="command", required=True)
