@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -164,7 +165,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         try:
             written = report(args.run_dir, not args.no_snapshots)
         except FileNotFoundError as exc:
-            print(f"coda report: {exc}")
+            print(f"coda report: {exc}", file=sys.stderr)
             return 2
         for path in written:
             print(path)
