@@ -135,14 +135,7 @@ def run_case(
     from services.evaluator.selection import SelectionConfig, select
     from services.hand.sim import HandSim
     from services.trainer.execute import SimHand, grasp
-    from services.trainer.grasp import (
-        GraspConfig,
-        choose_goal,
-        fit_hand_model,
-        sensed_goal,
-        train_grasp_policy,
-    )
-    from services.trainer.service import _trial_rows
+    from services.trainer.grasp import train_on_repertoire
     from shared.reward import reward
 
     sim = HandSim()
@@ -175,15 +168,11 @@ def run_case(
             }
             | _execute(sim, obj, goal, seeds)
         )
-        model = fit_hand_model(_trial_rows(rep.trial_results), seed=seed)
-        cfg = GraspConfig()
-        pick = choose_goal(
-            rep.antibodies, rep.trial_results, rep.best_index, rep.expected_reward, model, cfg
-        )
-        policy, _ = train_grasp_policy(
-            sensed_goal(rep.antibodies[pick], rep.trial_results[pick]),
-            model,
-            cfg,
+        policy, _, pick, _ = train_on_repertoire(
+            rep.antibodies,
+            rep.trial_results,
+            rep.best_index,
+            rep.expected_reward,
             "sarsa",
             seed,
             task_reward=lambda p: reward(p, antigen),

@@ -454,7 +454,7 @@ def sensed_goal(goal: np.ndarray, trial: dict[str, Any] | None) -> np.ndarray:
     """
     g = np.asarray(goal, dtype=np.float64)
     readings = []
-    if trial and trial.get("success") and not trial.get("damage") and "flex_deg" in trial:
+    if _passed(trial) and "flex_deg" in trial:
         readings.append((trial["flex_deg"], trial["fsr_n"]))
     for r in (trial or {}).get("confirm_readings") or []:
         readings.append((r["flex_deg"], r["fsr_n"]))
@@ -498,13 +498,49 @@ def choose_goal(antibodies, trials: list, best_index: int, expected_reward, mode
 
     if best_index < 0 or not wrapped(best_index):
         return best_index
-    passed = [i for i, t in enumerate(trials[: len(antibodies)])
-              if t and t.get("success") and not t.get("damage")]
+    passed = [i for i, t in enumerate(trials[: len(antibodies)]) if _passed(t)]
     reward_of = np.asarray(expected_reward, dtype=np.float64)
     for i in sorted(passed, key=lambda i: -reward_of[i]):
         if i != best_index and not wrapped(i):
             return i
     return best_index
+
+
+def _passed(trial: dict[str, Any] | None) -> bool:
+    return bool(trial and trial.get("success") and not trial.get("damage"))
+
+
+def trial_rows(trials: list[dict]) -> list[dict]:
+    """The evaluator's trial results as `fit_hand_model` rows (a force limit of None is NaN)."""
+    rows = []
+    for t in trials:
+        if not t or "flex_deg" not in t:
+            continue
+        posture = np.array([[np.nan if v is None else v for v in row] for row in t["posture"]])
+        rows.append(
+            {
+                "posture": posture,
+                "flex_deg": np.asarray(t["flex_deg"], float),
+                "fsr_n": np.asarray(t["fsr_n"], float),
+            }
+        )
+    return rows
+
+
+def train_on_repertoire(antibodies, trials: list, best_index: int, expected_reward,
+                        algorithm: str = "sarsa", seed: int = 0,
+                        task_reward: TaskReward | None = None,
+                        config: GraspConfig | None = None):
+    """Appendix lines 25-38 from a repertoire: fit the hand to its trials, choose the antibody
+    (`choose_goal`) and train on it as the hand sensed it. Returns (policy, training log,
+    the antibody's index, the fitted model); the trainer service and `coda bench grasp`
+    both train this way."""
+    cfg = config if config is not None else GraspConfig()
+    model = fit_hand_model(trial_rows(trials), seed=seed)
+    pick = choose_goal(antibodies, trials, best_index, expected_reward, model, cfg)
+    goal = sensed_goal(antibodies[pick], trials[pick] if pick < len(trials) else None)
+    policy, log = train_grasp_policy(goal, model, cfg, algorithm, seed, task_reward=task_reward)
+    return policy, log, pick, model
 
 
 def make_goal_spec(goal: np.ndarray, model: HandModel, cfg: GraspConfig) -> GoalSpec:

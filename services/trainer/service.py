@@ -16,14 +16,7 @@ import numpy as np
 
 from services.trainer.handlink import HandError, HandLink
 from services.trainer.execute import grasp as run_grasp
-from services.trainer.grasp import (
-    GraspConfig,
-    choose_goal,
-    GraspPolicy,
-    fit_hand_model,
-    sensed_goal,
-    train_grasp_policy,
-)
+from services.trainer.grasp import GraspPolicy, train_on_repertoire
 from shared import handclient, schemas
 from shared.reward import RewardConfig, reward
 from shared.runner import Service, run_service
@@ -36,22 +29,6 @@ def add_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--algorithm", choices=("sarsa", "qlearning"), default="sarsa")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--jitter", type=float, default=0.005, help="placement jitter, metres")
-
-
-def _trial_rows(trials: list[dict]) -> list[dict]:
-    rows = []
-    for t in trials:
-        if not t or "flex_deg" not in t:
-            continue
-        posture = np.array([[np.nan if v is None else v for v in row] for row in t["posture"]])
-        rows.append(
-            {
-                "posture": posture,
-                "flex_deg": np.asarray(t["flex_deg"], float),
-                "fsr_n": np.asarray(t["fsr_n"], float),
-            }
-        )
-    return rows
 
 
 def learning_curve(returns: np.ndarray, points: int = 100) -> list[float]:
@@ -117,21 +94,17 @@ def build(args: argparse.Namespace, svc: Service):
                 )
             )
             return
-        trials = msg["trials"]
-        model = fit_hand_model(_trial_rows(trials), seed=args.seed)
-        cfg = GraspConfig()
-        rewards = msg["expected_reward"]
-        pick = choose_goal(msg["antibodies"], trials, best_index, rewards, model, cfg)
-        goal = msg["antibodies"][pick]
         antigen = msg["antigen"]
-        policy, tlog = train_grasp_policy(
-            sensed_goal(goal, trials[pick] if pick < len(trials) else None),
-            model,
-            cfg,
+        policy, tlog, pick, model = train_on_repertoire(
+            msg["antibodies"],
+            msg["trials"],
+            best_index,
+            msg["expected_reward"],
             args.algorithm,
             args.seed,
             task_reward=lambda postures: reward(postures, antigen, reward_cfg),
         )
+        goal = msg["antibodies"][pick]
         t_train = time.perf_counter() - t0
         log.info(
             "antigen %s: %s trained in %.2f s (%d TD updates)",

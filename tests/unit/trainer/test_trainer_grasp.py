@@ -8,6 +8,8 @@ flex within +-3 deg for a free finger (GraspConfig.tol_force_n, tol_angle_deg).
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -25,6 +27,8 @@ from services.trainer.grasp import (
     run_closed_loop,
     sensed_goal,
     train_grasp_policy,
+    train_on_repertoire,
+    trial_rows,
     wrapped_fingers,
 )
 from shared.ranges import DAMAGE_FORCE_N
@@ -499,3 +503,22 @@ def test_a_grasp_that_wraps_more_than_one_finger_is_not_trained_on():
     assert choose_goal(antibodies, trials, 2, [0.9, 0.95, 0.7, 0.8], model, cfg) == 2
     assert choose_goal(antibodies[:2], trials[:2], 0, [0.9, 0.95], model, cfg) == 0
     assert choose_goal(antibodies, trials, -1, [0.9] * 4, model, cfg) == -1
+
+
+def test_training_on_a_repertoire_fits_its_trials_and_trains_on_the_chosen_antibody():
+    force = np.array([2.0, 1.0, 1.0, 1.0, 1.0])
+    posture = [[60.0, None]] * 5  # a force limit of None reads as NaN
+    flexes = [_pressing_flex(SOFT, force) + d for d in (0.0, 2.0, 4.0)]
+    trials = [_trial_at(f, force) | {"posture": posture} for f in flexes] + [{}]
+    rows = trial_rows(trials)
+    assert len(rows) == 3 and np.isnan(rows[0]["posture"][:, 1]).all()
+    antibodies = [np.column_stack([np.full(5, 60.0), force])] * 4
+    rewards = [0.9, 0.8, 0.7, 0.6]
+    cfg = GraspConfig(td=replace(GraspConfig().td, episodes=300))
+    policy, log, pick, model = train_on_repertoire(antibodies, trials, 1, rewards, seed=3,
+                                                   config=cfg)
+    fitted = fit_hand_model(rows, seed=3)
+    np.testing.assert_array_equal(model.contact_deg, fitted.contact_deg)
+    assert pick == choose_goal(antibodies, trials, 1, rewards, fitted, cfg)
+    assert 300 * 5 <= log.episodes < 400 * 5 and model.n_trials == 3  # the config went through
+    np.testing.assert_allclose(policy.goal, sensed_goal(antibodies[pick], trials[pick]))
