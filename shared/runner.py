@@ -150,9 +150,8 @@ class Service:
             msg = schemas.make(
                 "error", service=self.name, reason=reason[:2000], key=key or None, t=time.time()
             )
-            # BLOCK: under a burst of bad input Zenoh's default (drop) loses reports
-            self.session.put(self.keys.errors(self.name), codec.encode(msg),
-                             congestion_control=zenoh.CongestionControl.BLOCK)
+            # blocking: under a burst of bad input Zenoh's default (drop) loses reports
+            self.publish(self.keys.errors(self.name), msg, block=True)
         except Exception:  # the report itself must never take the service down
             log.exception("could not publish rejection")
 
@@ -231,11 +230,8 @@ class Service:
     def _safe(self, fn: Callable, *args: Any) -> None:
         try:
             fn(*args)
-        except schemas.MessageError as exc:
-            self.reject(str(exc))
         except Exception as exc:
-            log.exception("handler failed")
-            self.reject(f"{type(exc).__name__}: {exc}")
+            self._failed(exc, "")
 
     def _worker(self) -> None:
         due = [time.monotonic() + period for period, _ in self._timers]

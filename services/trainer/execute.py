@@ -113,11 +113,7 @@ def squeeze(policy: GraspPolicy, hand, run: Execution) -> Execution:
         state = hand.command(cmd, policy.hold_limits)
         run.squeeze_steps += 1
         run.peak_force_n = np.maximum(run.peak_force_n, state["fsr_n"])
-    run.final_cmd = cmd
-    run.crossed_damage = bool(np.any(run.peak_force_n > DAMAGE_FORCE_N))
-    run.final_flex_deg = np.asarray(state["flex_deg"]).tolist()
-    run.final_fsr_n = np.asarray(state["fsr_n"]).tolist()
-    return run
+    return _ended(run, cmd, state)
 
 
 def execute(
@@ -143,6 +139,11 @@ def execute(
             run.reached = True
             break
         state = hand.command(cmd)
+    return _ended(run, cmd, state)
+
+
+def _ended(run: Execution, cmd: np.ndarray, state: dict) -> Execution:
+    """Record where a run of commands left the hand."""
     run.final_cmd = cmd
     run.crossed_damage = bool(np.any(run.peak_force_n > DAMAGE_FORCE_N))
     run.final_flex_deg = np.asarray(state["flex_deg"]).tolist()
