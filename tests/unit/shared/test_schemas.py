@@ -163,7 +163,7 @@ _VALUES = st.one_of(
     hnp.arrays(
         st.sampled_from([np.float64, np.float32]),
         st.sampled_from([(5,), (5, 2), (4,), (2, 5, 2), ()]),
-        elements=st.sampled_from([0.0, 1.0, 5.0, 40.0, -1.0, 1e38, np.nan, np.inf, 200.0]),
+        elements=st.sampled_from([0.0, 1.0, 5.0, 40.0, -1.0, 2.0**126, np.nan, np.inf, 200.0]),
     ),
     hnp.arrays(
         st.sampled_from([np.int64, np.bool_]),
