@@ -3,8 +3,8 @@
 Two planes below the prefix, mirroring the chapter's Arduino-Pi split (section 6):
 - device plane: what a glove publishes (`antigen/`, `glove/`) and what a hand serves
   (`hand/<id>/cmd|state|trial|scene`); a serial bridge to real hardware serves the same keys.
-- processing plane: `antibodies/`, `repertoire/`, `recall/`, `outcome/`, `memory/`.
-Plus `alive/<service>/<id>` (liveliness) and `errors/<service>`.
+- processing plane: `antibodies/`, `repertoire/`, `recall/`, `outcome/`, `stored/`, `memory/`.
+Plus `alive/<service>/<id>` (liveliness), `errors/<service>` and `supervisor/status`.
 Ids are percent-encoded so that one id is always one key chunk (no `/`, `*`, `$`, `?`, `#`).
 """
 
@@ -87,6 +87,14 @@ class Keys:
 
     def outcome(self, antigen_id: str) -> str:
         return self._k("outcome", chunk(antigen_id))
+
+    def stored(self, antigen_id: str) -> str:
+        """Where memory acknowledges an outcome: stored durably, or why not (coda teach)."""
+        return self._k("stored", chunk(antigen_id))
+
+    def supervisor(self) -> str:
+        """Queryable of `coda up`: its children, their restarts and exit codes."""
+        return self._k("supervisor", "status")
 
     def memory(self, *path: str) -> str:
         return self._k("memory", *path)

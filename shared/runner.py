@@ -147,9 +147,7 @@ class Service:
         self.rejected += 1
         log.warning("rejected message on %s: %s", key or "?", reason)
         try:
-            msg = schemas.make(
-                "error", service=self.name, reason=reason[:2000], key=key or None, t=time.time()
-            )
+            msg = schemas.error_report(self.name, reason, key)
             # blocking: under a burst of bad input Zenoh's default (drop) loses reports
             self.publish(self.keys.errors(self.name), msg, block=True)
         except Exception:  # the report itself must never take the service down
@@ -160,17 +158,7 @@ class Service:
 
     def reply_error(self, query: zenoh.Query, reason: str) -> None:
         self.reject(reason, str(query.key_expr))
-        query.reply_err(
-            codec.encode(
-                schemas.make(
-                    "error",
-                    service=self.name,
-                    reason=reason,
-                    key=str(query.key_expr),
-                    t=time.time(),
-                )
-            )
-        )
+        query.reply_err(codec.encode(schemas.error_report(self.name, reason, str(query.key_expr))))
 
     # running -------------------------------------------------------------------
     def _deliver(self, item: tuple) -> None:

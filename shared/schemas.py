@@ -7,6 +7,7 @@ decodes and validates one on arrival and raises MessageError naming the field at
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 from typing import Any
 from collections.abc import Callable
@@ -168,6 +169,14 @@ SCHEMAS: dict[str, dict[str, F]] = {
     },
     "scene_reply": {"hand": ID, "action": F("str"), "result": F("map")},
     "demo_reply": {"antigen_id": ID, "glove": ID, "seq": F("int", lo=0), "t": F("float")},
+    "stored": {
+        "antigen_id": ID,
+        "class_id": ID,
+        "stored": F("bool"),
+        "reason": F("str", required=False),
+        "path": F("str", required=False),
+        "t": F("float"),
+    },
     "error": {"service": ID, "reason": F("str"), "key": F("str", required=False), "t": F("float")},
 }
 VERSIONS = {name: 1 for name in SCHEMAS}
@@ -388,9 +397,10 @@ def validate(message: Any, expected: str) -> dict:
     name = message.get("schema")
     if name != expected:
         raise MessageError(f"schema: expected {expected!r}, got {name!r}")
-    if message.get("v") != VERSIONS[expected]:
+    version = message.get("v")
+    if type(version) is not int or version != VERSIONS[expected]:  # not True, not 1.0
         raise MessageError(
-            f"{expected}.v: version {message.get('v')!r} is not supported "
+            f"{expected}.v: version {version!r} is not supported "
             f"(this build speaks v{VERSIONS[expected]})"
         )
     out = {"schema": name, "v": message["v"]}
@@ -404,6 +414,14 @@ def validate(message: Any, expected: str) -> dict:
         else:
             out[field] = _check_field(expected, field, spec, value)
     return out
+
+
+def error_report(service: str, reason: str, key: str | None = None) -> dict:
+    """An `error` message that always passes its own schema: a key longer than a field may
+    be is cut (and says so) rather than make the report itself fail and vanish."""
+    if key and len(key) > MAX_TEXT:
+        key = key[: MAX_TEXT - 20] + f"...(+{len(key) - MAX_TEXT + 20} chars)"
+    return make("error", service=service, reason=reason[:2000], key=key or None, t=time.time())
 
 
 def make(name: str, **fields: Any) -> dict:

@@ -186,3 +186,19 @@ def test_the_quick_check_passes_only_what_the_full_check_passes_unchanged(field,
         assert out.dtype == value.dtype and np.array_equal(out, value)
     else:
         assert out == value
+
+
+@pytest.mark.parametrize("version", [True, 1.0, "1", None])
+def test_the_version_must_be_the_integer(version):
+    msg = schemas.make("error", service="x", reason="r", t=0.0)
+    msg["v"] = version
+    with pytest.raises(MessageError, match=r"error\.v: version"):
+        schemas.validate(msg, "error")
+
+
+def test_an_error_report_about_a_long_key_still_passes_its_own_schema():
+    key = "coda/memory/" + "k" * 2000
+    report = schemas.error_report("memory", "x" * 5000, key)
+    assert schemas.validate(report, "error")["key"].startswith("coda/memory/kkk")
+    assert len(report["key"]) <= schemas.MAX_TEXT and "chars)" in report["key"]
+    assert len(report["reason"]) == 2000
