@@ -47,12 +47,15 @@ def _teach(args: argparse.Namespace) -> int:
     view = outcome_view(msg)
     if args.json:
         print(json.dumps(view, indent=2))
+    elif view.get("response") is None:  # memory could not even record the demonstration
+        print(f"not stored: {view.get('stored_reason')}")
     else:
         best = view.get("best", {})
         print(
             f"response {view['response']}  success {view['success']}  class {view['class_id']}  "
             f"latency {view['latency_s']:.3f} s  repertoire {view['repertoire_size']} "
-            f"({100 * view['repertoire_success_rate']:.0f}% pass)"
+            f"({100 * view['repertoire_success_rate']:.0f}% pass)  "
+            + ("stored" if view.get("stored") else f"NOT stored: {view.get('stored_reason')}")
         )
         if best:
             print(
@@ -151,18 +154,79 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="coda", description="CODA one-shot grasp learning")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    p = sub.add_parser("up", help="start the router and the six services locally")
-    p.add_argument("--prefix", default=os.environ.get("CODA_PREFIX", "coda"))
-    p.add_argument("--listen", default=os.environ.get("CODA_LISTEN", "tcp/127.0.0.1:7447"))
-    p.add_argument("--data-dir", default=os.environ.get("CODA_DATA_DIR", ".coda"))
-    p.add_argument("--hands", type=int, default=1)
-    p.add_argument("--evaluators", type=int, default=1)
-    p.add_argument("--ready-timeout", type=float, default=60.0)
+    p = sub.add_parser(
+        "up",
+        help="start and supervise the router and the six services locally",
+        description="Starts the router and the six services as child processes and supervises "
+        "them: a child that exits is restarted with backoff, children die with this process "
+        "however it dies, and `coda query supervisor/status` shows pids, states and restarts. "
+        "Ctrl-C or SIGTERM stops all (services first, router last).",
+    )
+    p.add_argument(
+        "--prefix",
+        default=os.environ.get("CODA_PREFIX", "coda"),
+        help="key prefix (env CODA_PREFIX, default %(default)s)",
+    )
+    p.add_argument(
+        "--listen",
+        default=os.environ.get("CODA_LISTEN", "tcp/127.0.0.1:7447"),
+        help="router endpoint (env CODA_LISTEN, default %(default)s)",
+    )
+    p.add_argument(
+        "--data-dir",
+        default=os.environ.get("CODA_DATA_DIR", ".coda"),
+        help="memory store directory (env CODA_DATA_DIR, default %(default)s)",
+    )
+    p.add_argument("--hands", type=int, default=1, help="hand simulators (default %(default)s)")
+    p.add_argument("--evaluators", type=int, default=1, help="evaluators (default %(default)s)")
+    p.add_argument(
+        "--ready-timeout",
+        type=float,
+        default=60.0,
+        help="seconds for every service to become live (default %(default)s)",
+    )
     p.add_argument("--no-router", action="store_true", help="use a router that is already running")
+    restart = p.add_argument_group("restart policy (a child that exits after ready)")
+    restart.add_argument(
+        "--backoff-initial",
+        type=float,
+        default=0.5,
+        help="seconds before the first restart; doubles on each quick one (default %(default)s)",
+    )
+    restart.add_argument(
+        "--backoff-max", type=float, default=10.0, help="backoff cap in s (default %(default)s)"
+    )
+    restart.add_argument(
+        "--stable-after",
+        type=float,
+        default=30.0,
+        help="a child that ran this long resets its backoff (default %(default)s s)",
+    )
+    restart.add_argument(
+        "--restart-limit",
+        type=int,
+        default=5,
+        help="give up on a child after more restarts than this ... (default %(default)s)",
+    )
+    restart.add_argument(
+        "--restart-window",
+        type=float,
+        default=60.0,
+        help="... within this many seconds (default %(default)s)",
+    )
     p.set_defaults(func=_up)
 
-    p = sub.add_parser("router", help="run a Zenoh router (a Python session in router mode)")
-    p.add_argument("--listen", default=os.environ.get("CODA_LISTEN", "tcp/127.0.0.1:7447"))
+    p = sub.add_parser(
+        "router",
+        help="run a Zenoh router (a Python session in router mode)",
+        description="A Zenoh router (there is no zenohd on PyPI). A busy --listen port is one "
+        "line on stderr and exit code 3.",
+    )
+    p.add_argument(
+        "--listen",
+        default=os.environ.get("CODA_LISTEN", "tcp/127.0.0.1:7447"),
+        help="endpoint to listen on (env CODA_LISTEN, default %(default)s)",
+    )
     p.add_argument("--connect", action="append", help="other routers to connect to")
     p.add_argument("--prefix", default=os.environ.get("CODA_PREFIX", "coda"))
     p.set_defaults(func=_router)

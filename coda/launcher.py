@@ -1,13 +1,24 @@
-"""`coda up` and `coda router`: the router and the six services as separate local processes.
+"""`coda up` and `coda router`: the router and the six services as supervised local processes.
 
-Children are started before this process opens any Zenoh session (a process that forks after
-zenoh.open hangs); each child's log lines are prefixed with its name; Ctrl-C or SIGTERM stops
-the services first, the router last, each with SIGINT and a bounded wait.
+`coda up` is a small supervisor, as supervisord or systemd would be (docs/architecture.md,
+"Supervision"):
+- children die with it however it dies (the death pact: PR_SET_PDEATHSIG, plus the reaper);
+- a child that exits after the system is ready is restarted with exponential backoff, and
+  given up on past a start limit while the others keep running (RestartPolicy, ChildBook);
+- a child that exits during startup fails `coda up` at once, naming it and its last log line;
+- its status (pids, states, restarts, exit codes) answers a get on `<p>/supervisor/status`.
+Only Ctrl-C or SIGTERM stops everything: the services first, the router last, each with SIGINT
+and a bounded wait. Children are started and restarted from the main thread only (the death
+signal fires when the thread that forked dies); the status queryable runs on a zenoh thread
+and only reads the books under a lock.
 """
 
 from __future__ import annotations
 
 import argparse
+import collections
+import ctypes
+import errno
 import os
 import signal
 import socket
@@ -15,14 +26,16 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from shared.bus import BusConfig, open_session
-from shared.runner import setup_logging
+if TYPE_CHECKING:  # the reaper imports this module and must stay light: no zenoh at import
+    from shared.bus import BusConfig
 
 SERVICE_ORDER = ("memory", "hand", "cloner", "evaluator", "trainer", "glove")
+STATES = ("starting", "running", "restarting", "failed", "stopped")
 
 
 def endpoint_address(endpoint: str) -> tuple[str, int]:
@@ -39,76 +52,437 @@ def wait_port(endpoint: str, timeout: float) -> None:
     host, port = endpoint_address(endpoint)
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        try:
-            with socket.create_connection((host, port), timeout=0.2):
-                return
-        except OSError:
-            time.sleep(0.05)
+        if port_open(host, port):
+            return
+        time.sleep(0.05)
     raise RuntimeError(f"router did not listen on {endpoint} within {timeout:g} s")
+
+
+def port_open(host: str, port: int) -> bool:
+    try:
+        with socket.create_connection((host, port), timeout=0.2):
+            return True
+    except OSError:
+        return False
+
+
+def listen_problem(endpoint: str) -> str | None:
+    """Why the router could not listen on `endpoint` (bound and released at once), or None.
+
+    SO_REUSEADDR as the router's listener has it, so that a port left in TIME_WAIT by the
+    last `coda up` is free and only a live listener counts as busy."""
+    if not endpoint.startswith("tcp/"):
+        return None
+    host, port = endpoint_address(endpoint)
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
+    except OSError as exc:
+        return f"cannot listen on {endpoint}: {exc.strerror or exc}"
+    family, _, _, _, addr = infos[0]
+    with socket.socket(family, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind(addr)
+        except OSError as exc:
+            if exc.errno == errno.EADDRINUSE:
+                return f"{endpoint} is already in use (another coda up or router?)"
+            return f"cannot listen on {endpoint}: {exc.strerror or exc}"
+    return None
+
+
+# --- restart policy and bookkeeping: plain values, no processes (tests/unit/coda) ---
+
+
+@dataclass(frozen=True)
+class RestartPolicy:
+    """When an exited child is started again (supervisord's backoff, systemd's start limit).
+
+    The n-th quick restart in a row waits backoff_initial_s * backoff_factor**n, at most
+    backoff_max_s; a child that ran stable_after_s or longer before it exited starts the
+    count again. More than `limit` restarts within window_s gives up on that child."""
+
+    backoff_initial_s: float = 0.5
+    backoff_factor: float = 2.0
+    backoff_max_s: float = 10.0
+    stable_after_s: float = 30.0
+    limit: int = 5
+    window_s: float = 60.0
+
+    def __post_init__(self) -> None:
+        if not 0 < self.backoff_initial_s <= self.backoff_max_s:
+            raise ValueError("restart backoff must satisfy 0 < initial <= max")
+        if self.backoff_factor < 1:
+            raise ValueError("restart backoff factor must be >= 1")
+        if self.limit < 0 or self.window_s <= 0 or self.stable_after_s <= 0:
+            raise ValueError("restart limit must be >= 0 and its window and stable time > 0")
+
+    def delay(self, streak: int) -> float:
+        """Seconds before the restart that follows `streak` quick restarts in a row."""
+        return min(self.backoff_max_s, self.backoff_initial_s * self.backoff_factor**streak)
+
+
+@dataclass
+class ChildBook:
+    """One child's supervision record: state, pid, restarts, last exit code, start time.
+
+    Times are passed in (monotonic `now`, wall-clock `wall`) so that the policy is a pure
+    function of the events."""
+
+    name: str
+    policy: RestartPolicy = field(default_factory=RestartPolicy)
+    state: str = "starting"
+    pid: int | None = None
+    restarts: int = 0
+    last_exit: int | None = None
+    started: float | None = None
+    restart_at: float | None = None
+    _started_mono: float = 0.0
+    _streak: int = 0
+    _recent: list[float] = field(default_factory=list)
+
+    def on_start(self, pid: int, now: float, wall: float) -> None:
+        self.state, self.pid, self.started = "running", pid, wall
+        self._started_mono, self.restart_at = now, None
+
+    def on_exit(self, code: int, now: float) -> float | None:
+        """Record an exit; the delay before its restart, or None when the start limit is hit
+        (the child is then `failed` and stays down)."""
+        self.last_exit, self.pid = code, None
+        if now - self._started_mono >= self.policy.stable_after_s:
+            self._streak = 0
+        self._recent = [t for t in self._recent if now - t < self.policy.window_s]
+        if len(self._recent) >= self.policy.limit:
+            self.state, self.restart_at = "failed", None
+            return None
+        delay = self.policy.delay(self._streak)
+        self._streak += 1
+        self._recent.append(now)
+        self.restarts += 1
+        self.state, self.restart_at = "restarting", now + delay
+        return delay
+
+    def due(self, now: float) -> bool:
+        return self.state == "restarting" and self.restart_at is not None and now >= self.restart_at
+
+    def on_stop(self, code: int | None) -> None:
+        if code is not None:
+            self.last_exit = code
+        if self.state != "failed":
+            self.state = "stopped"
+        self.pid, self.restart_at = None, None
+
+    def view(self) -> dict:
+        """The status entry of this child (`coda query supervisor/status`)."""
+        return {
+            "pid": self.pid,
+            "state": self.state,
+            "restarts": self.restarts,
+            "last_exit": self.last_exit,
+            "started": self.started,
+        }
+
+
+# --- children die with `coda up` ---
+
+PR_SET_PDEATHSIG = 1
+DEATH_SIGNAL = signal.SIGTERM
+REAP_AFTER_S = 7.0
+
+
+def death_pact(sig: int = DEATH_SIGNAL) -> Callable[[], None] | None:
+    """A Popen preexec_fn (run in the child between fork and exec) that has the kernel send
+    `sig` to the child when `coda up` dies, however it dies (kill -9, OOM killer, a crash).
+
+    Why SIGTERM and not SIGKILL: every service and the router stop cleanly on SIGTERM in
+    about 2-4 s (liveliness token withdrawn, queues drained, memory's transaction finished);
+    SIGKILL would cut a memory write or a hand mid-trial for no gain. (The kernel sends it
+    again as each of `coda up`'s threads exits, since the parent is a thread: a child sees
+    it a few times within milliseconds, which a handler must take as one request.) SIGTERM
+    alone is not certain (a wedged child may never run its handler, and no parent is left
+    to escalate), so the reaper (reaper_main) SIGKILLs whatever is still there
+    REAP_AFTER_S = 7 s later: every child is gone within 10 s with no cooperation from it.
+    Libc and prctl are resolved here, in the parent, so that the child only makes the call
+    (no dlopen after fork).
+    The pid recorded now guards the race where `coda up` died before prctl ran: the child
+    was then already reparented, and exits instead of running unsupervised. Linux only;
+    elsewhere None (children then rely on the reaper alone)."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+    prctl.argtypes = [ctypes.c_int, ctypes.c_ulong, ctypes.c_ulong, ctypes.c_ulong, ctypes.c_ulong]
+    prctl.restype = ctypes.c_int
+    parent = os.getpid()
+
+    def pact() -> None:
+        if prctl(PR_SET_PDEATHSIG, int(sig), 0, 0, 0) != 0 or os.getppid() != parent:
+            os._exit(1)
+
+    return pact
+
+
+def _cmdline(pid: int) -> bytes | None:
+    """The process's command line, None once it is gone (a zombie has an empty one)."""
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            return f.read() or None
+    except OSError:
+        return None
+
+
+def reaper_main(stdin=None, grace_s: float = REAP_AFTER_S) -> int:
+    """The reaper: a tiny process in a session of its own that outlives `coda up` by design.
+
+    `coda up` writes `pids P1 P2 ...` on its stdin whenever its children change and `done`
+    after a clean stop. End of input without `done` means `coda up` died: the children have
+    had their death signal (SIGTERM) from the kernel; whatever of them is still there after
+    grace_s is SIGKILLed by process group. A pid is killed only while its command line is
+    the one recorded, so a reused pid is never hit."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    watched: dict[int, bytes | None] = {}
+    for line in stdin or sys.stdin:
+        words = line.split()
+        if words[:1] == ["done"]:
+            return 0
+        if words[:1] == ["pids"]:
+            pids = [int(w) for w in words[1:]]
+            watched = {p: watched.get(p) or _cmdline(p) for p in pids}
+    watched = {p: c for p, c in watched.items() if c}
+    deadline = time.monotonic() + grace_s
+    while time.monotonic() < deadline and any(_cmdline(p) == c for p, c in watched.items()):
+        time.sleep(0.1)
+    killed = []
+    for pid, cmd in watched.items():
+        if _cmdline(pid) == cmd:
+            try:
+                os.killpg(pid, signal.SIGKILL)
+                killed.append(pid)
+            except OSError:
+                pass
+    if killed:
+        try:  # after the kills: stderr may have died with `coda up` (a closed terminal)
+            print(
+                f"coda up (reaper): SIGKILL to {killed}, alive {grace_s:g} s after coda up died",
+                file=sys.stderr,
+                flush=True,
+            )
+        except OSError:
+            pass
+    return 0
+
+
+class Reaper:
+    """The parent's end of the reaper: tells it the live pids, and `done` on a clean stop."""
+
+    def __init__(self) -> None:
+        root = Path(__file__).resolve().parents[1]
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "coda.launcher", "--reap"],
+            cwd=root,
+            stdin=subprocess.PIPE,
+            stdout=subprocess.DEVNULL,
+            text=True,
+            start_new_session=True,
+        )
+
+    def tell(self, line: str) -> None:
+        try:
+            self.proc.stdin.write(line + "\n")
+            self.proc.stdin.flush()
+        except (OSError, ValueError):  # the reaper is gone: the death signal still holds
+            pass
+
+    def close(self) -> None:
+        self.tell("done")
+        try:
+            self.proc.stdin.close()
+            self.proc.wait(2.0)
+        except (OSError, subprocess.TimeoutExpired):
+            self.proc.kill()
+
+
+# --- the supervisor ---
 
 
 @dataclass
 class Child:
     name: str
     argv: list[str]
+    book: ChildBook
+    env: dict = field(default_factory=dict)
     proc: subprocess.Popen | None = None
-    threads: list[threading.Thread] = field(default_factory=list)
+    pump: threading.Thread | None = None
+    lines: collections.deque = field(default_factory=lambda: collections.deque(maxlen=20))
+
+    def last_line(self) -> str:
+        if self.pump is not None:
+            self.pump.join(timeout=1.0)  # the rest of what it wrote before it exited
+        for line in reversed(self.lines):
+            if line.strip():
+                return line.strip()
+        return "(no output)"
 
 
-def _pump(stream, name: str, out) -> None:
-    width = 10
+def _pump(child: Child, stream, out) -> None:
     for line in iter(stream.readline, ""):
-        out.write(f"[{name:<{width}}] {line}")
+        child.lines.append(line)
+        out.write(f"[{child.name:<10}] {line}")
         out.flush()
     stream.close()
 
 
-class Launcher:
-    def __init__(self, log_stream=None):
-        self.children: list[Child] = []
+class Supervisor:
+    """The children of `coda up`, each with its book; every method but status() is called
+    from the main thread only."""
+
+    def __init__(
+        self, policy: RestartPolicy | None = None, log_stream=None, err_stream=None, reaper=True
+    ):
+        self.policy = policy or RestartPolicy()
+        self.children: dict[str, Child] = {}
         self.out = log_stream or sys.stdout
+        self.err = err_stream or sys.stderr
+        self.lock = threading.Lock()
+        self.reaper = Reaper() if reaper else None
+        self._pact = death_pact()
 
     def start(self, name: str, argv: list[str], env: dict | None = None) -> Child:
-        child = Child(name, argv)
-        child.proc = subprocess.Popen(
-            argv,
+        child = Child(name, argv, ChildBook(name, self.policy), dict(env or {}))
+        self.children[name] = child
+        self._spawn(child)
+        return child
+
+    def _spawn(self, child: Child) -> None:
+        assert threading.current_thread() is threading.main_thread(), "spawn from main thread"
+        proc = subprocess.Popen(
+            child.argv,
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
             text=True,
             bufsize=1,
-            start_new_session=True,
-            env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})},
+            start_new_session=True,  # Ctrl-C reaches only `coda up`, which stops in order
+            preexec_fn=self._pact,
+            env={**os.environ, "PYTHONUNBUFFERED": "1", **child.env},
         )
-        t = threading.Thread(target=_pump, args=(child.proc.stdout, name, self.out), daemon=True)
-        t.start()
-        child.threads.append(t)
-        self.children.append(child)
-        return child
+        with self.lock:
+            child.proc = proc
+            child.book.on_start(proc.pid, time.monotonic(), time.time())
+        child.pump = threading.Thread(
+            target=_pump, args=(child, proc.stdout, self.out), daemon=True
+        )
+        child.pump.start()
+        self._tell_reaper()
 
-    def dead(self) -> list[Child]:
-        return [c for c in self.children if c.proc.poll() is not None]
+    def _tell_reaper(self) -> None:
+        if self.reaper:
+            live = [c.proc.pid for c in self.children.values() if c.book.state == "running"]
+            self.reaper.tell("pids " + " ".join(map(str, live)))
 
-    def stop(self, timeout: float = 10.0) -> dict[str, int]:
-        """SIGINT to services (then the router), wait, SIGKILL stragglers; exit codes by name."""
-        codes: dict[str, int] = {}
-        services = [c for c in self.children if c.name != "router"]
-        routers = [c for c in self.children if c.name == "router"]
+    def exited(self) -> list[Child]:
+        """Children that were running and have exited since the last look."""
+        return [
+            c
+            for c in self.children.values()
+            if c.book.state == "running" and c.proc is not None and c.proc.poll() is not None
+        ]
+
+    def step(self, now: float | None = None) -> None:
+        """Restart what exited (with backoff) and what is due; one line for each event."""
+        now = time.monotonic() if now is None else now
+        for child in self.exited():
+            code = child.proc.returncode
+            with self.lock:
+                delay = child.book.on_exit(code, now)
+            if delay is None:
+                p = self.policy
+                print(
+                    f"coda up: {child.name} exited (code {code}); more than {p.limit} restarts "
+                    f"within {p.window_s:g} s, giving up on it (the others keep running)",
+                    file=self.err,
+                    flush=True,
+                )
+            else:
+                print(
+                    f"coda up: {child.name} exited (code {code}); "
+                    f"restart {child.book.restarts} in {delay:g} s",
+                    file=self.err,
+                    flush=True,
+                )
+            self._tell_reaper()
+        for child in self.children.values():
+            if child.book.due(now):
+                self._spawn(child)
+                print(
+                    f"coda up: {child.name} restarted (pid {child.proc.pid})",
+                    file=self.err,
+                    flush=True,
+                )
+
+    def failed(self) -> list[Child]:
+        return [c for c in self.children.values() if c.book.state == "failed"]
+
+    def status(self, **extra) -> dict:
+        """The reply to `<p>/supervisor/status`: every child's book, plus `extra` fields."""
+        with self.lock:
+            children = {name: c.book.view() for name, c in self.children.items()}
+        return {**extra, "children": children, "t": time.time()}
+
+    def stop(self, timeout: float = 10.0) -> dict[str, int | None]:
+        """SIGINT to services (then the router), wait, SIGKILL stragglers; exit codes by name
+        (a child that was not running keeps its last one)."""
+        codes: dict[str, int | None] = {}
+        services = [c for c in self.children.values() if c.name != "router"]
+        routers = [c for c in self.children.values() if c.name == "router"]
         for group in (services, routers):
-            for c in group:
+            running = [c for c in group if c.proc is not None and c.book.state == "running"]
+            for c in running:
                 if c.proc.poll() is None:
                     c.proc.send_signal(signal.SIGINT)
             deadline = time.monotonic() + timeout
-            for c in group:
+            for c in running:
                 try:
                     c.proc.wait(max(0.0, deadline - time.monotonic()))
                 except subprocess.TimeoutExpired:
-                    os.killpg(c.proc.pid, signal.SIGKILL)
+                    try:
+                        os.killpg(c.proc.pid, signal.SIGKILL)
+                    except OSError:
+                        pass
                     c.proc.wait()
-                codes[c.name] = c.proc.returncode
-        for c in self.children:
-            for t in c.threads:
-                t.join(timeout=1.0)
+            for c in group:
+                code = c.proc.returncode if c in running else None
+                with self.lock:
+                    c.book.on_stop(code)
+                codes[c.name] = c.book.last_exit
+        for c in self.children.values():
+            if c.pump is not None:
+                c.pump.join(timeout=1.0)
+        if self.reaper:
+            self.reaper.close()
         return codes
+
+
+class StopFlag:
+    """Set by a signal handler, polled by the main thread: a plain attribute, no lock.
+
+    threading.Event is not safe here: its set() takes the lock that wait() holds for a
+    moment on each poll, and a signal handled in that moment deadlocks the main thread on
+    itself (seen: the router stuck until the reaper's SIGKILL after `coda up` died)."""
+
+    def __init__(self) -> None:
+        self.flag = False
+
+    def set(self, *_: object) -> None:
+        self.flag = True
+
+    def is_set(self) -> bool:
+        return self.flag
+
+    def wait(self, timeout: float) -> bool:
+        if not self.flag:
+            time.sleep(timeout)
+        return self.flag
 
 
 def service_argv(
@@ -128,38 +502,51 @@ def service_argv(
     ]
 
 
+def policy_from_args(args: argparse.Namespace) -> RestartPolicy:
+    return RestartPolicy(
+        backoff_initial_s=args.backoff_initial,
+        backoff_max_s=args.backoff_max,
+        stable_after_s=args.stable_after,
+        limit=args.restart_limit,
+        window_s=args.restart_window,
+    )
+
+
+def _startup_failure(sup: Supervisor) -> str | None:
+    """One line for the first child that exited before `coda up: ready`, or None."""
+    for child in sup.exited():
+        return (
+            f"coda up: {child.name} exited during startup (code {child.proc.returncode}): "
+            f"{child.last_line()}"
+        )
+    return None
+
+
 def up(args: argparse.Namespace) -> int:
-    """Start router + services, wait for every liveliness token, serve until Ctrl-C."""
+    """Start router + services, wait for every liveliness token, supervise until Ctrl-C.
+
+    Exit codes: 2 bad flags, 3 the router cannot listen, 4 not ready (a child exited during
+    startup, or the ready timeout), 6 a child failed or did not stop cleanly, 0 otherwise."""
+    from shared import codec
+    from shared.bus import BusConfig, BusError
+    from shared.runner import setup_logging
+
     setup_logging("up")
     listen = args.listen or "tcp/127.0.0.1:7447"
-    launcher = Launcher()
-    stop = threading.Event()
-
-    def on_signal(signum, frame):
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
-    if not args.no_router:
-        launcher.start(
-            "router",
-            [
-                sys.executable,
-                "-m",
-                "coda.cli",
-                "router",
-                "--listen",
-                listen,
-                "--prefix",
-                args.prefix,
-            ],
-        )
-        try:
-            wait_port(listen, 10.0)
-        except RuntimeError as exc:
-            print(f"coda up: {exc}", file=sys.stderr)
-            launcher.stop()
-            return 3
+    try:
+        policy = policy_from_args(args)
+        problem = None if args.no_router else listen_problem(listen)
+        bus = BusConfig(connect=[listen], prefix=args.prefix)
+    except ValueError as exc:
+        print(f"coda up: {exc}", file=sys.stderr)
+        return 2
+    if problem:
+        print(f"coda up: {problem}", file=sys.stderr)
+        return 3
+    stop = StopFlag()
+    signal.signal(signal.SIGINT, stop.set)
+    signal.signal(signal.SIGTERM, stop.set)
+    sup = Supervisor(policy)
     wanted = {
         "memory": 1,
         "hand": args.hands,
@@ -168,68 +555,151 @@ def up(args: argparse.Namespace) -> int:
         "trainer": 1,
         "glove": 1,
     }
-    for service in SERVICE_ORDER:
-        for i in range(wanted[service]):
-            extra = ["--data-dir", args.data_dir] if service == "memory" else []
-            instance = f"{service}-{i + 1}" if wanted[service] > 1 else service
-            launcher.start(
-                instance if wanted[service] > 1 else service,
-                service_argv(service, args.prefix, listen, instance, extra),
-            )
-    bus = BusConfig(connect=[listen], prefix=args.prefix)
-    session = None
+    ready = False
+    client = None
     code = 0
     try:
-        from coda.client import Client, ClientError
+        if not args.no_router:
+            sup.start(
+                "router",
+                [
+                    sys.executable,
+                    "-m",
+                    "coda.cli",
+                    "router",
+                    "--listen",
+                    listen,
+                    "--prefix",
+                    args.prefix,
+                ],
+            )
+            code = _wait_router(sup, listen, min(args.ready_timeout, 15.0), stop)
+        if not code and not stop.is_set():
+            for service in SERVICE_ORDER:
+                for i in range(wanted[service]):
+                    extra = ["--data-dir", args.data_dir] if service == "memory" else []
+                    instance = f"{service}-{i + 1}" if wanted[service] > 1 else service
+                    sup.start(instance, service_argv(service, args.prefix, listen, instance, extra))
+            from coda.client import Client
 
-        client = Client(bus)
-        session = client
-        try:
-            found = client.wait_alive(wanted, args.ready_timeout)
-        except ClientError as exc:
-            print(f"coda up: {exc}", file=sys.stderr)
-            code = 4
-        else:
-            names = ", ".join(f"{s}/{i}" for s, i in found)
+            client = Client(bus)
+            key = bus.keys.supervisor()
+
+            def on_status(query) -> None:
+                status = sup.status(prefix=args.prefix, router=listen, ready=ready)
+                try:
+                    query.reply(key, codec.encode(status))
+                except Exception as exc:  # a zenoh thread: report, never raise into it
+                    print(f"coda up: status reply failed: {exc}", file=sys.stderr, flush=True)
+
+            client.session.declare_queryable(key, on_status)
+            code = _wait_ready(sup, client, wanted, args.ready_timeout, stop)
+        if not code and not stop.is_set():
+            ready = True
+            names = ", ".join(c.name for c in sup.children.values())
             print(
-                f"coda up: ready, {len(found)} services live under {args.prefix}/alive/** "
-                f"({names}); router {listen}; Ctrl-C stops",
+                f"coda up: ready, {len(sup.children)} processes ({names}) under "
+                f"{args.prefix}/alive/**; router {listen}; status {bus.keys.supervisor()}; "
+                "Ctrl-C stops",
                 flush=True,
             )
-            while not stop.wait(0.5):
-                if launcher.dead():
-                    gone = ", ".join(
-                        f"{c.name} (exit {c.proc.returncode})" for c in launcher.dead()
-                    )
-                    print(f"coda up: stopped because a process exited: {gone}", file=sys.stderr)
-                    code = 5
-                    break
+            while not stop.wait(0.2):
+                sup.step()
+    except BusError as exc:
+        print(f"coda up: {exc}", file=sys.stderr)
+        code = 3
     finally:
-        if session is not None:
-            session.close()
-        codes = launcher.stop()
+        if client is not None:
+            client.close()
+        codes = sup.stop()
     bad = {n: c for n, c in codes.items() if c != 0}
-    print("coda up: stopped " + ", ".join(f"{n}={c}" for n, c in codes.items()), flush=True)
-    return code or (6 if bad else 0)
+    failed = [c.name for c in sup.failed()]
+    print(
+        "coda up: stopped "
+        + ", ".join(f"{n}={c}" + (" (failed)" if n in failed else "") for n, c in codes.items()),
+        flush=True,
+    )
+    return code or (6 if bad or failed else 0)
+
+
+def _wait_router(sup: Supervisor, listen: str, timeout: float, stop: StopFlag) -> int:
+    host, port = endpoint_address(listen)
+    deadline = time.monotonic() + timeout
+    while not stop.is_set():
+        failure = _startup_failure(sup)
+        if failure:
+            print(failure, file=sys.stderr, flush=True)
+            return 3
+        if port_open(host, port):
+            return 0
+        if time.monotonic() > deadline:
+            print(
+                f"coda up: router did not listen on {listen} within {timeout:g} s",
+                file=sys.stderr,
+                flush=True,
+            )
+            return 3
+        time.sleep(0.05)
+    return 0
+
+
+def _wait_ready(sup, client, wanted: dict[str, int], timeout: float, stop) -> int:
+    """Until every wanted liveliness token is there; a child exiting fails at once."""
+    deadline = time.monotonic() + timeout
+    while not stop.is_set():
+        failure = _startup_failure(sup)
+        if failure:
+            print(failure, file=sys.stderr, flush=True)
+            return 4
+        counts: dict[str, int] = {}
+        for service, _ in client.alive(timeout=1.0):
+            counts[service] = counts.get(service, 0) + 1
+        missing = {s: n for s, n in wanted.items() if counts.get(s, 0) < n}
+        if not missing:
+            return 0
+        if time.monotonic() > deadline:
+            gone = ", ".join(f"{s} ({counts.get(s, 0)}/{n})" for s, n in missing.items())
+            print(
+                f"coda up: services not live after {timeout:g} s: {gone}",
+                file=sys.stderr,
+                flush=True,
+            )
+            return 4
+        stop.wait(0.2)
+    return 0
 
 
 def router(args: argparse.Namespace) -> int:
     """A Zenoh session in router mode: the local router (there is no zenohd on PyPI)."""
-    setup_logging("router")
-    listen = args.listen or "tcp/127.0.0.1:7447"
-    stop = threading.Event()
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    bus = BusConfig(
-        mode="router", connect=list(args.connect or []), listen=[listen], prefix=args.prefix
-    )
-    session = open_session(bus)
     import logging
 
+    from shared.bus import BusConfig, BusError, open_session
+    from shared.runner import setup_logging
+
+    setup_logging("router")
+    listen = args.listen or "tcp/127.0.0.1:7447"
+    stop = StopFlag()
+    signal.signal(signal.SIGINT, stop.set)
+    signal.signal(signal.SIGTERM, stop.set)
+    try:
+        bus = BusConfig(
+            mode="router", connect=list(args.connect or []), listen=[listen], prefix=args.prefix
+        )
+        problem = listen_problem(listen)
+        if problem:
+            raise BusError(problem)
+        session = open_session(bus)
+    except (ValueError, BusError) as exc:
+        print(f"coda router: {exc}", file=sys.stderr, flush=True)
+        return 3
     logging.getLogger("coda").info("router listening on %s", listen)
-    stop.wait()
+    while not stop.wait(0.2):
+        pass
     session.close()
-    sys.stdout.flush()
+    try:
+        sys.stdout.flush()
+    except OSError:  # `coda up` died and took the pipe with it: exit all the same
+        pass
     os._exit(0)
 
 
@@ -304,6 +774,8 @@ class UpProcess:
             raise RuntimeError("coda up did not become ready:\n" + "".join(self.lines[-50:]))
 
     def bus(self) -> BusConfig:
+        from shared.bus import BusConfig
+
         return BusConfig(connect=[self.endpoint], prefix=self.prefix)
 
     def stop(self, timeout: float = 30.0) -> int:
@@ -315,3 +787,7 @@ class UpProcess:
                 os.killpg(self.proc.pid, signal.SIGKILL)
                 self.proc.wait()
         return self.proc.returncode
+
+
+if __name__ == "__main__" and sys.argv[1:] == ["--reap"]:
+    sys.exit(reaper_main())

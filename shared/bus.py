@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 from dataclasses import dataclass, field
 
 import zenoh
@@ -117,13 +118,36 @@ def config_from_args(args: argparse.Namespace) -> BusConfig:
     )
 
 
+_RUST_SOURCE = re.compile(r"\s*\bat \S+\.rs:\d+\.?")
+
+
+def zenoh_reason(exc: Exception) -> str:
+    """A zenoh error as text without the Rust source paths (`at /root/.cargo/...rs:388.`) and
+    the `Single(...)` wrappers it carries."""
+    text = _RUST_SOURCE.sub("", str(exc))
+    text = re.sub(r"Single\(([^()]*)\)", r"\1", text)
+    return " ".join(text.split()).rstrip(". ")
+
+
 def open_session(config: BusConfig) -> zenoh.Session:
-    """zenoh.open, with an error that names the endpoint when no router answers."""
+    """zenoh.open, with a one-sentence error that names the endpoint (no Rust paths)."""
     try:
         return zenoh.open(config.zenoh_config())
     except zenoh.ZError as exc:
         where = ", ".join(config.listen if config.mode == "router" else config.connect)
-        verb = "listen on" if config.mode == "router" else "reach a Zenoh router at"
-        raise BusError(
-            f"could not {verb} {where}: {exc}. Is `coda up` or `coda router` running?"
-        ) from None
+        reason = zenoh_reason(exc)
+        if "Address already in use" in reason:
+            message = f"{where} is already in use (another coda up or router?)"
+        elif config.mode == "router":
+            message = f"could not listen on {where}: {reason}"
+        elif "Unable to connect" in reason:
+            message = (
+                f"could not reach a Zenoh router at {where} within {config.timeout_ms / 1000:g} s;"
+                " is `coda up` or `coda router` running?"
+            )
+        else:
+            message = (
+                f"could not reach a Zenoh router at {where} ({reason}); "
+                "is `coda up` or `coda router` running?"
+            )
+        raise BusError(message) from None
