@@ -2,12 +2,14 @@
 FROM python:3.11-slim
 ENV PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1
 WORKDIR /app
-COPY pyproject.toml README.md ./
+COPY pyproject.toml README.md requirements.lock ./
 COPY shared ./shared
 COPY services ./services
 COPY coda ./coda
 COPY data ./data
-RUN pip install --quiet .
+# Exactly what the tests ran against: the lock, hashes checked, then the project alone.
+RUN pip install --quiet --require-hashes -r requirements.lock \
+ && pip install --quiet --no-deps --no-build-isolation .
 # Services connect to the router by name; the memory store keeps its file on a volume.
 ENV CODA_CONNECT=tcp/zenoh:7447 CODA_PREFIX=coda CODA_DATA_DIR=/data
 VOLUME ["/data"]

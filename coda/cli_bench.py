@@ -1,4 +1,4 @@
-"""`coda bench {sim,immune,sarsa,grasp,speed} [--json FILE]`: JSON plus a Markdown table, and
+"""`coda bench {sim,immune,sarsa,grasp,speed,faults} [--json FILE]`: JSON plus a Markdown table, and
 the section of docs/RESULTS.md that quotes them."""
 
 from __future__ import annotations
@@ -252,7 +252,33 @@ def _speed(args: argparse.Namespace) -> tuple[str, dict, str]:
     return "Speed (`coda bench speed`)", data, "\n".join(md)
 
 
-BENCHES = {"sim": _sim, "immune": _immune, "sarsa": _sarsa, "grasp": _grasp, "speed": _speed}
+def _faults(args: argparse.Namespace) -> tuple[str, dict, str]:
+    from coda.bench_faults import bench_faults
+
+    data = bench_faults()
+    md = markdown_table(
+        data["rows"],
+        [
+            ("fault", "fault (SIGKILL mid-teach)"),
+            ("teach", "teach"),
+            ("stored", "stored"),
+            ("teach_s", "teach s"),
+            ("recover_s", "s until live again"),
+            ("lost", "demonstrations lost"),
+            ("reason", "what the teach said"),
+        ],
+    )
+    return "Faults during a teach (`coda bench faults`)", data, md
+
+
+BENCHES = {
+    "sim": _sim,
+    "immune": _immune,
+    "sarsa": _sarsa,
+    "grasp": _grasp,
+    "speed": _speed,
+    "faults": _faults,
+}
 
 
 def _custom(args: argparse.Namespace) -> bool:

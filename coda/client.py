@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import queue
+import threading
 import time
 from typing import Any
 from collections.abc import Callable
@@ -106,27 +107,28 @@ class Client:
         object_spec: str,
         timeout: float = 120.0,
         on_event: Callable[[str, dict], None] | None = None,
+        gone_after_s: float = 5.0,
+        router_grace_s: float = 30.0,
+        ack_timeout_s: float = 15.0,
         **meta: Any,
     ) -> dict:
-        """Hand a demonstration to a live glove source and wait for its outcome."""
+        """Hand a demonstration to a live glove source; return its outcome once memory has
+        acknowledged storing it (`stored` true, or false with `stored_reason`). Fails early,
+        naming the service, when one the demonstration needs has no live instance for
+        gone_after_s (or the router for router_grace_s) rather than wait out `timeout`."""
         events: queue.Queue = queue.Queue()
-        watched = {
-            "recall": "recall",
-            "antibodies": "antibodies",
-            "repertoire": "repertoire",
-            "outcome": "outcome",
-        }
+        watched = ("recall", "antibodies", "repertoire", "outcome", "stored")
         subs = []
-        for kind, schema in watched.items():
-            key = getattr(self.keys, kind)(ANY)
+        for kind in watched:
 
-            def on_sample(sample: zenoh.Sample, kind=kind, schema=schema) -> None:
+            def on_sample(sample: zenoh.Sample, kind=kind) -> None:
                 try:
-                    events.put((kind, schemas.parse(sample.payload.to_bytes(), schema)))
+                    events.put((kind, schemas.parse(sample.payload.to_bytes(), kind)))
                 except schemas.MessageError:
                     pass
 
-            subs.append(self.session.declare_subscriber(key, on_sample))
+            subs.append(self.session.declare_subscriber(getattr(self.keys, kind)(ANY), on_sample))
+        watch = LiveWatch(self, NEEDED, gone_after_s, router_grace_s)
         try:
             gloves = live_instances(self.session, self.keys, "glove")
             if not gloves:
@@ -149,24 +151,156 @@ class Client:
             antigen_id = reply["value"]["antigen_id"]
             if on_event:
                 on_event("antigen", reply["value"])
-            deadline = time.monotonic() + timeout
-            while True:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    raise ClientError(f"no outcome for antigen {antigen_id} within {timeout:g} s")
-                try:
-                    kind, msg = events.get(timeout=min(left, 0.5))
-                except queue.Empty:
-                    continue
-                if msg.get("antigen_id") != antigen_id:
-                    continue
-                if on_event:
-                    on_event(kind, msg)
-                if kind == "outcome":
-                    return msg
+            return self._await_outcome(antigen_id, events, watch, timeout, ack_timeout_s, on_event)
         finally:
+            watch.close()
             for sub in subs:
                 sub.undeclare()
+
+    def _await_outcome(self, antigen_id, events, watch, timeout, ack_timeout_s, on_event) -> dict:
+        deadline = time.monotonic() + timeout
+        outcome: dict | None = None
+        ack_by = None
+        next_ask = time.monotonic() + ASK_EVERY_S
+        while True:
+            now = time.monotonic()
+            if outcome is not None and now > ack_by:
+                return _stored(
+                    outcome,
+                    False,
+                    f"memory did not acknowledge storing the outcome within {ack_timeout_s:g} s",
+                )
+            if outcome is None and now > deadline:
+                raise ClientError(f"no outcome for antigen {antigen_id} within {timeout:g} s")
+            if outcome is None:
+                watch.check()  # ClientError naming a service gone for good
+            if now >= next_ask:  # a message missed while the router was away: ask memory
+                next_ask = now + ASK_EVERY_S
+                ack = self._stored_record(antigen_id)
+                if ack is not None and ack.get("stored") and outcome is not None:
+                    return _stored(outcome, True)
+                if ack is not None and ack.get("stored") and ack.get("outcome"):
+                    return _stored(dict(ack["outcome"]), True)
+            try:
+                kind, msg = events.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            if msg.get("antigen_id") != antigen_id:
+                continue
+            if kind == "stored":
+                if outcome is not None or not msg["stored"]:
+                    return _stored(outcome or _unrecorded(msg), msg["stored"], msg.get("reason"))
+                continue
+            if on_event:
+                on_event(kind, msg)
+            if kind == "outcome":
+                outcome = msg
+                ack_by = time.monotonic() + ack_timeout_s
+                next_ask = time.monotonic() + 2.0
+
+    def _stored_record(self, antigen_id: str) -> dict | None:
+        """memory/stored?antigen=ID, or None when memory does not answer."""
+        try:
+            replies = self.query(self.keys.memory("stored") + f"?antigen={antigen_id}", timeout=2.0)
+        except (ClientError, zenoh.ZError):
+            return None
+        for reply in replies:
+            if reply["ok"] and isinstance(reply["value"], dict):
+                return reply["value"]
+        return None
+
+
+# What a demonstration needs live until its outcome is stored (the glove only to hand it in).
+NEEDED = ("memory", "cloner", "evaluator", "trainer", "hand")
+ASK_EVERY_S = 5.0
+
+
+def _stored(outcome: dict, stored: bool, reason: str | None = None) -> dict:
+    """The outcome as a teach reports it: a success only when memory holds it."""
+    out = dict(outcome, stored=bool(stored), success=bool(outcome.get("success")) and stored)
+    if reason:
+        out["stored_reason"] = reason
+    return out
+
+
+def _unrecorded(ack: dict) -> dict:
+    """What a teach reports when memory could not even record the demonstration."""
+    return {
+        "antigen_id": ack["antigen_id"],
+        "class_id": ack.get("class_id"),
+        "response": None,
+        "success": False,
+    }
+
+
+class LiveWatch:
+    """Liveliness of the services a demonstration needs, as tokens come and go. A service is
+    gone when none of its instances has been live for `gone_after_s` while this client has a
+    router (a supervisor restarts a child within seconds; a second hand covers the first);
+    with no router at all, the router is what is gone, after `router_grace_s`."""
+
+    def __init__(self, client: Client, services, gone_after_s: float, router_grace_s: float):
+        self.client = client
+        self.services = tuple(services)
+        self.gone_after_s = gone_after_s
+        self.router_grace_s = router_grace_s
+        self.live: dict[str, set[str]] = {s: set() for s in self.services}
+        self.since: dict[str, float] = {}  # service -> when its last instance left
+        self.no_router_since: float | None = None
+        self._lock = threading.Lock()
+        keys = client.keys
+        self._sub = client.session.liveliness().declare_subscriber(
+            keys.alive_all(), self._on_token, history=True
+        )
+        start = time.monotonic()
+        for service, inst in client.alive(timeout=2.0):
+            if service in self.live:
+                self.live[service].add(inst)
+        for service in self.services:
+            if not self.live[service]:
+                self.since.setdefault(service, start)
+
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        service, inst = self.client.keys.alive_instance(str(sample.key_expr))
+        if service not in self.live:
+            return
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.live[service].add(inst)
+                self.since.pop(service, None)
+            else:
+                self.live[service].discard(inst)
+                if not self.live[service]:
+                    self.since.setdefault(service, time.monotonic())
+
+    def check(self) -> None:
+        now = time.monotonic()
+        if not self.client.session.info.routers_zid():
+            self.no_router_since = self.no_router_since or now
+            if now - self.no_router_since > self.router_grace_s:
+                raise ClientError(
+                    f"lost the router at {', '.join(self.client.bus.connect)} "
+                    f"{now - self.no_router_since:.0f} s ago and it has not come back"
+                )
+            return
+        self.no_router_since = None
+        with self._lock:
+            gone = [s for s, t in self.since.items() if now - t > self.gone_after_s]
+        for service in gone:
+            if self.client.alive(service, timeout=1.0):  # a token missed: it is back
+                with self._lock:
+                    self.since.pop(service, None)
+                continue
+            raise ClientError(
+                f"{service} is not live: no instance for {now - self.since[service]:.0f} s "
+                "and none came back, so this demonstration cannot finish"
+            )
+
+    def close(self) -> None:
+        try:
+            self._sub.undeclare()
+        except Exception:
+            pass
 
 
 def outcome_view(msg: dict) -> dict:
@@ -181,6 +315,8 @@ def outcome_view(msg: dict) -> dict:
         "repertoire_size",
         "repertoire_success_rate",
         "object",
+        "stored",
+        "stored_reason",
         "trial",
         "execution",
         "stages",

@@ -2,7 +2,8 @@
 
 A batch is split over every hand whose liveliness token is up, one get per hand, issued at
 once so that the simulators work in parallel; a chunk whose hand gives no reply (it stopped,
-or timed out) is sent again to the hands still alive, so no posture is dropped.
+or timed out) is sent again to the hands live by then, with backoff, until the batch's
+deadline: a hand restarting or a router outage of seconds delays a batch, never drops it.
 """
 
 from __future__ import annotations
@@ -46,57 +47,84 @@ def run_trials(
     seeds: np.ndarray,
     jitter_m: float = 0.005,
     timeout: float = 120.0,
-    attempts: int = 3,
+    deadline_s: float | None = None,
+    backoff: tuple[float, float] = (0.2, 2.0),
 ) -> list[dict]:
-    """One trial result dict per posture, in order; TrialError when no hand answers."""
+    """One trial result dict per posture, in order. Unanswered chunks are retried over the
+    live hands, waiting backoff[0] doubling to backoff[1] between rounds, until deadline_s
+    (default: timeout) has passed; TrialError then says how many trials no hand ran."""
     postures = np.asarray(postures, dtype=np.float64).reshape(-1, 5, 2)
     seeds = np.asarray(seeds, dtype=np.int64).reshape(-1)
     results: list[dict | None] = [None] * len(postures)
     todo = list(range(len(postures)))
-    for attempt in range(attempts):
-        if not todo:
+    deadline = time.monotonic() + (timeout if deadline_s is None else deadline_s)
+
+    def request(idx: np.ndarray) -> dict:
+        return schemas.make(
+            "trial_request",
+            object=object_spec,
+            postures=postures[idx],
+            seeds=seeds[idx],
+            jitter_m=float(jitter_m),
+        )
+
+    wait, attempt = backoff[0], 0
+    while todo:
+        left = deadline - time.monotonic()
+        if attempt and left <= 0:
             break
-        hands = live_instances(session, keys, "hand")
-        if not hands:
-            time.sleep(0.5)
-            continue
-        chunks = [c for c in np.array_split(np.array(todo), len(hands)) if len(c)]
-        pending = []
-        for hand, idx in zip(hands, chunks):
-            request = schemas.make(
-                "trial_request",
-                object=object_spec,
-                postures=postures[idx],
-                seeds=seeds[idx],
-                jitter_m=float(jitter_m),
-            )
-            pending.append((hand, idx, _ask(session, keys, hand, request, timeout)))
-        failed: list[int] = []
-        for hand, idx, replies in pending:
-            got = None
-            for reply in replies:
-                if reply.ok is None:
-                    log.warning("hand %s refused trials: %s", hand, _err_text(reply))
-                    continue
-                try:
-                    got = schemas.parse(reply.ok.payload.to_bytes(), "trial_reply")["results"]
-                except schemas.MessageError as exc:
-                    log.warning("hand %s sent a bad trial reply: %s", hand, exc)
-            if got is None or len(got) != len(idx):
-                log.warning(
-                    "hand %s did not answer %d trials (attempt %d); retrying elsewhere",
-                    hand,
-                    len(idx),
-                    attempt + 1,
-                )
-                failed.extend(int(i) for i in idx)
-                continue
-            for i, result in zip(idx, got):
-                results[int(i)] = dict(result, hand=hand)
-        todo = failed
+        attempt += 1
+        left = min(timeout, max(left, 0.5))
+        hands = live_instances(session, keys, "hand", timeout=min(2.0, left))
+        if hands:
+            todo = _one_round(session, keys, hands, todo, request, results, left, attempt)
+        if todo:
+            pause = min(wait, max(deadline - time.monotonic(), 0.0))
+            if not hands:
+                log.warning("no live hand for %d trials; retrying in %.1f s", len(todo), pause)
+            time.sleep(pause)
+            wait = min(wait * 2, backoff[1])
     if todo:
-        raise TrialError(f"no live hand simulator ran {len(todo)} of {len(postures)} trials")
+        raise TrialError(
+            f"no live hand simulator ran {len(todo)} of {len(postures)} trials "
+            f"in {attempt} attempt(s) before the deadline"
+        )
     return results  # type: ignore[return-value]
+
+
+def _one_round(session, keys, hands, todo, request, results, timeout, attempt) -> list[int]:
+    """Send the outstanding trials to the live hands at once; the indices none answered."""
+    chunks = [c for c in np.array_split(np.array(todo), len(hands)) if len(c)]
+    pending = []
+    for hand, idx in zip(hands, chunks):
+        try:
+            pending.append((hand, idx, _ask(session, keys, hand, request(idx), timeout)))
+        except zenoh.ZError as exc:  # the session lost its router as the get went out
+            log.warning("could not ask hand %s for trials: %s", hand, exc)
+            pending.append((hand, idx, ()))
+    failed: list[int] = []
+    for hand, idx, replies in pending:
+        got = None
+        for reply in replies:
+            if reply.ok is None:
+                log.warning("hand %s refused trials: %s", hand, _err_text(reply))
+                continue
+            try:
+                got = schemas.parse(reply.ok.payload.to_bytes(), "trial_reply")["results"]
+            except schemas.MessageError as exc:
+                log.warning("hand %s sent a bad trial reply: %s", hand, exc)
+        if got is None or len(got) != len(idx):
+            log.warning(
+                "hand %s did not answer %d trials (attempt %d); retrying elsewhere",
+                hand,
+                len(idx),
+                attempt,
+            )
+            failed.extend(int(i) for i in idx)
+            continue
+        for i, result in zip(idx, got):
+            results[int(i)] = dict(result, hand=hand)
+    return failed
 
 
 def _err_text(reply: zenoh.Reply) -> str:

@@ -24,12 +24,13 @@ import threading
 import time
 import uuid
 from typing import Any
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 
 import zenoh
 
 from shared import codec, schemas
 from shared.bus import BusConfig, BusError, add_bus_args, config_from_args, open_session
+from shared.outbox import Outbox
 
 log = logging.getLogger("coda")
 QUEUE_SIZE = 4096
@@ -39,6 +40,8 @@ QUEUE_WAIT_S = 2.0
 # for whole 5 ms slices. Measured (the latencies of `coda bench speed`, two runs each):
 # repeated-demonstration latency max 37-58 ms before, 16-17 ms after.
 SWITCH_INTERVAL_S = 0.0005
+# How long a message waits for a lost router (services reconnect within ~1.5 s of its return).
+ROUTER_WAIT_S = 20.0
 
 
 def setup_logging(service: str) -> None:
@@ -71,11 +74,13 @@ class Service:
         self._pending = 0  # items queued and not yet handled
         self._pending_lock = threading.Lock()
         self._stopping = False  # stop_event as a plain flag, for the per-message path
+        self._signalled: float | None = None  # when the first SIGINT/SIGTERM came
         self.session: zenoh.Session | None = None
         self._declared: list[Any] = []
         self._publishers: list[Any] = []
         self._timers: list[tuple[float, Callable[[], None]]] = []
         self.rejected = 0
+        self.outboxes: dict[str, Outbox] = {}
 
     # declarations ---------------------------------------------------------------
     def subscribe(self, key: str, schema: str, handler: Callable[[dict], None]) -> None:
@@ -121,6 +126,44 @@ class Service:
             )
         )
 
+    def hand_over(
+        self, consumer: str, settled_by: Iterable[str]
+    ) -> Callable[[str, str, dict], None]:
+        """send(antigen_id, key, message): publish, and keep it (shared.outbox) until a
+        message on one of the `settled_by` keys (each ending in the antigen id) shows the
+        next stage took it over; what is kept is sent again whenever an instance of
+        `consumer` comes (back) and when this service gets its router back."""
+        box = self.outboxes[consumer] = Outbox()
+
+        def on_settle(sample: zenoh.Sample) -> None:
+            box.settle(self.keys.last_chunk(str(sample.key_expr)))
+
+        for key in settled_by:
+            self._declared.append(self.session.declare_subscriber(key, on_settle))
+
+        def resend(why: str) -> None:
+            for antigen_id, key, message in box.due():
+                log.info("antigen %s: sending %s again (%s)", antigen_id, key, why)
+                self.publish(key, message)
+
+        self.watch_alive(consumer, lambda inst, alive: alive and resend(f"{consumer} {inst} up"))
+        had_router = [True]
+
+        def check_router() -> None:
+            now = self._has_router()
+            if now and not had_router[0]:
+                resend("router back")
+            had_router[0] = now
+
+        if self.bus.mode == "client":
+            self.every(0.5, check_router)
+
+        def send(antigen_id: str, key: str, message: dict) -> None:
+            box.keep(antigen_id, key, message)  # before the put: a fast settle is not missed
+            self.publish(key, message)
+
+        return send
+
     def call_soon(self, fn: Callable[[], None]) -> None:
         """Run fn on the worker thread, after the work already queued."""
         self._enqueue(("call", None, fn, "", None))
@@ -130,9 +173,30 @@ class Service:
         self._timers.append((period_s, fn))
 
     # sending -------------------------------------------------------------------
-    def publish(self, key: str, message: dict, block: bool = True) -> None:
+    def publish(self, key: str, message: dict, block: bool = True, hold: bool = True) -> None:
+        """Put one message. With `hold`, a client that has lost its router waits for it to
+        come back (up to ROUTER_WAIT_S) first: Zenoh buffers nothing while the router is
+        down, so a repertoire or an outcome put then would be lost with its demonstration."""
+        if hold and self.bus.mode == "client" and not self._has_router():
+            self._wait_router(key)
         cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
         self.session.put(key, codec.encode(message), congestion_control=cc)
+
+    def _has_router(self) -> bool:
+        try:
+            return bool(self.session.info.routers_zid())
+        except Exception:  # a closed session: the put that follows says so
+            return True
+
+    def _wait_router(self, key: str) -> None:
+        log.warning("no router connected; holding %s until one is (up to %g s)", key, ROUTER_WAIT_S)
+        deadline = time.monotonic() + ROUTER_WAIT_S
+        while time.monotonic() < deadline and not self._stopping:
+            time.sleep(0.05)
+            if self._has_router():
+                log.info("router back; sending %s", key)
+                return
+        log.error("no router for %g s; sending %s anyway (it may be lost)", ROUTER_WAIT_S, key)
 
     def publisher(self, key: str, block: bool = True) -> Callable[[dict], None]:
         """send(message) for one key published over and over (a hand's states): a declared
@@ -149,7 +213,7 @@ class Service:
         try:
             msg = schemas.error_report(self.name, reason, key)
             # blocking: under a burst of bad input Zenoh's default (drop) loses reports
-            self.publish(self.keys.errors(self.name), msg, block=True)
+            self.publish(self.keys.errors(self.name), msg, block=True, hold=False)
         except Exception:  # the report itself must never take the service down
             log.exception("could not publish rejection")
 
@@ -270,8 +334,9 @@ class Service:
                 ",".join(self.bus.connect or self.bus.listen),
                 self.bus.prefix,
             )
-            while not self.stop_event.wait(0.2):
-                pass
+            while not (self._stopping or self.stop_event.is_set()):
+                time.sleep(0.2)  # polled: a signal handler only sets a flag (see _on_signal)
+            self.stop()
             log.info("stopping")
             # the token and what receives go first (others see this instance leave and take
             # its work over); publishers only once the worker and any running handler are
@@ -294,9 +359,15 @@ class Service:
         return 0
 
     def _on_signal(self, signum: int, frame: Any) -> None:
-        if self.stop_event.is_set():
+        """Plain flags only: Event.set() here can deadlock the main thread inside its own
+        Event.wait(). A second signal forces exit, unless it comes within a second of the
+        first (the kernel sends a parent-death signal once per exiting thread of coda up)."""
+        now = time.monotonic()
+        if self._signalled is not None and now - self._signalled > 1.0:
             os._exit(1)
-        self.stop()
+        if self._signalled is None:
+            self._signalled = now
+        self._stopping = True
 
     def stop(self) -> None:
         """Stop handling: nothing that arrives from now on is handled; run() then returns."""

@@ -15,6 +15,7 @@ import numpy as np
 
 from services.cloner.cloning import CloneConfig, clone
 from shared import schemas
+from shared.outbox import Recent
 from shared.runner import Service, run_service
 from shared.seeding import demonstration_seed
 
@@ -52,9 +53,15 @@ def build(args: argparse.Namespace, svc: Service):
         seed=args.seed,
     )
 
+    send = svc.hand_over("evaluator", [svc.keys.repertoire("*")])
+    cloned = Recent()
+
     def on_recall(msg: dict) -> None:
         if msg["hit"]:
             return  # secondary response: the trainer answers from memory
+        if msg["antigen_id"] in cloned:
+            return  # a recall sent again: the batch is in the outbox, sent again if lost
+        cloned.add(msg["antigen_id"])
         seed = antigen_seed(config.seed, msg["antigen"], msg.get("object"))
         t0 = time.perf_counter()
         batch = clone(msg["antigen"], config, np.random.default_rng(seed))
@@ -62,7 +69,8 @@ def build(args: argparse.Namespace, svc: Service):
         log.info(
             "antigen %s: cloned %d antibodies in %.1f ms", msg["antigen_id"], len(batch), dt * 1e3
         )
-        svc.publish(
+        send(
+            msg["antigen_id"],
             svc.keys.antibodies(msg["antigen_id"]),
             schemas.make(
                 "antibodies",

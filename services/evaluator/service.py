@@ -16,6 +16,7 @@ import numpy as np
 from services.evaluator.selection import SelectionConfig, select
 from services.evaluator.sharing import owner
 from shared import handclient, schemas
+from shared.outbox import Recent
 from shared.reward import RewardConfig
 from shared.runner import Service, run_service
 
@@ -44,7 +45,17 @@ def add_args(parser: argparse.ArgumentParser) -> None:
         "--closure-step", type=float, default=d.closure_step_deg, help="degrees; 0: no drift"
     )
     parser.add_argument("--jitter", type=float, default=0.005, help="placement jitter, metres")
-    parser.add_argument("--trial-timeout", type=float, default=120.0)
+    parser.add_argument(
+        "--trial-timeout", type=float, default=120.0, help="seconds one hand may take per get"
+    )
+    parser.add_argument(
+        "--batch-deadline",
+        type=float,
+        default=150.0,
+        help="seconds from a batch's arrival within which its trials are retried over the "
+        "live hands (a hand restarting, a router outage); past it the batch gets an empty "
+        "repertoire naming why (default %(default)s)",
+    )
 
 
 def _rounds(text: str) -> tuple[tuple[int, int], ...]:
@@ -83,6 +94,8 @@ def build(args: argparse.Namespace, svc: Service):
     reward_cfg = RewardConfig()
     pending: dict[str, dict] = {}
     live: set[str] = set()
+    done = Recent()  # batches whose repertoire went out: a resent batch is not run twice
+    send = svc.hand_over("trainer", [svc.keys.outcome("*")])
 
     def evaluate(msg: dict) -> None:
         antigen_id = msg["antigen_id"]
@@ -93,6 +106,7 @@ def build(args: argparse.Namespace, svc: Service):
             )
         counter = [0]
         t0 = time.perf_counter()
+        deadline = time.monotonic() + args.batch_deadline
 
         def run_trials(postures: np.ndarray) -> list[dict]:
             seeds = msg["seed"] + counter[0] + np.arange(len(postures))
@@ -105,19 +119,26 @@ def build(args: argparse.Namespace, svc: Service):
                 seeds,
                 args.jitter,
                 args.trial_timeout,
+                deadline_s=max(deadline - time.monotonic(), 0.0),
             )
             ok = sum(r["success"] and not r["damage"] for r in results)
             log.info("antigen %s: %d trials, %d passed", antigen_id, len(results), ok)
             return results
 
-        rep = select(
-            msg["antigen"],
-            msg["antibodies"],
-            run_trials,
-            config,
-            reward_cfg,
-            np.random.default_rng(msg["seed"]),
-        )
+        try:
+            rep = select(
+                msg["antigen"],
+                msg["antibodies"],
+                run_trials,
+                config,
+                reward_cfg,
+                np.random.default_rng(msg["seed"]),
+            )
+        except handclient.TrialError as exc:
+            # the teach hears why at once (an empty repertoire's outcome) rather than time out
+            log.error("antigen %s: %s", antigen_id, exc)
+            send(antigen_id, svc.keys.repertoire(antigen_id), _empty(msg, svc.instance, str(exc)))
+            return
         dt = time.perf_counter() - t0
         log.info(
             "antigen %s: repertoire of %d, success rate %.0f%%, %d generations, %d trials, %.2f s",
@@ -128,7 +149,8 @@ def build(args: argparse.Namespace, svc: Service):
             rep.trials_used,
             dt,
         )
-        svc.publish(
+        send(
+            antigen_id,
             svc.keys.repertoire(antigen_id),
             schemas.make(
                 "repertoire",
@@ -164,13 +186,17 @@ def build(args: argparse.Namespace, svc: Service):
             evaluate(msg)
         finally:
             pending.pop(antigen_id, None)
+            done.add(antigen_id)
 
     def on_batch(msg: dict) -> None:
+        if msg["antigen_id"] in done:
+            return
         pending[msg["antigen_id"]] = msg
         consider(msg["antigen_id"])
 
     def on_repertoire(msg: dict) -> None:
         pending.pop(msg["antigen_id"], None)
+        done.add(msg["antigen_id"])  # another evaluator ran it
 
     def on_alive(instance: str, alive: bool) -> None:
         (live.add if alive else live.discard)(instance)
@@ -181,6 +207,30 @@ def build(args: argparse.Namespace, svc: Service):
     svc.watch_alive("evaluator", on_alive)
     svc.subscribe(svc.keys.antibodies("*"), "antibodies", on_batch)
     svc.subscribe(svc.keys.repertoire("*"), "repertoire", on_repertoire)
+
+
+def _empty(msg: dict, instance: str, error: str) -> dict:
+    """The repertoire of a batch no hand could try: nothing passed, and why."""
+    none = np.zeros(0)
+    return schemas.make(
+        "repertoire",
+        antigen_id=msg["antigen_id"],
+        class_id=msg["class_id"],
+        antigen=msg["antigen"],
+        t_antigen=msg["t_antigen"],
+        object=msg["object"],
+        antibodies=np.zeros((0, 5, 2)),
+        affinity=none,
+        expected_reward=none,
+        trial_success=np.zeros(0, bool),
+        trial_damage=np.zeros(0, bool),
+        trials=[],
+        best_index=-1,
+        success_rate=0.0,
+        generations=0,
+        trials_used=0,
+        stats={"evaluator": instance, "error": error},
+    )
 
 
 def _plain(result: dict) -> dict:

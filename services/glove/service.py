@@ -46,6 +46,8 @@ class GloveSource:
     def __init__(self, svc: Service, glove: str):
         self.svc, self.glove, self.seq = svc, glove, 0
         self._lock = threading.Lock()
+        # kept until memory answers (a recall) or says it could not record it (stored)
+        self._send = svc.hand_over("memory", [svc.keys.recall("*"), svc.keys.stored("*")])
 
     def publish(self, posture: np.ndarray, object_spec: str | None, **meta) -> dict:
         with self._lock:
@@ -62,7 +64,7 @@ class GloveSource:
             object=object_spec,
             **{k: v for k, v in meta.items() if v is not None},
         )
-        self.svc.publish(self.svc.keys.antigen(self.glove, seq), msg)
+        self._send(antigen_id, self.svc.keys.antigen(self.glove, seq), msg)
         log.info("antigen %s published (object %s)", antigen_id, object_spec)
         return msg
 

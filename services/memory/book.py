@@ -19,19 +19,25 @@ from typing import Any, Self
 import numpy as np
 
 from services.memory import clustering, forgetting
+from services.memory.inflight import InFlight
 from services.memory.recall import MemoryConfig, RecallResult, recall
-from services.memory.store import MemoryStore, UnknownClassError
+from services.memory.store import INTERRUPTED, MemoryStore, UnknownClassError
 from shared.ranges import POSTURE_SHAPE
 
 
+RESTART_REASON = "memory restarted before its primary response stored an outcome"
+
+
 class MemoryBook:
-    """Recall-or-create on each antigen, outcome storage, clustering and forgetting."""
+    """Recall-or-create on each antigen, outcome storage, clustering and forgetting; and the
+    primary responses running now, with the demonstrations waiting on them (`inflight`)."""
 
     def __init__(self, store: MemoryStore, config: MemoryConfig | None = None) -> None:
         self.store = store
         self.config = config or MemoryConfig()
         self._lock = threading.RLock()  # index + store consistency (recall-or-create)
         self._cluster_lock = threading.Lock()  # clustering runs outside _lock: recall never waits
+        self.inflight = InFlight(self.config.primary_deadline_s)
         self._reload()
 
     @classmethod
@@ -55,6 +61,10 @@ class MemoryBook:
                 for c in self.store.list_classes()
                 if c["repertoire_size"] or c["best_reward"] is not None
             }
+
+    @property
+    def path(self) -> Path:
+        return self.store.path
 
     def close(self) -> None:
         self.store.close()
@@ -131,6 +141,32 @@ class MemoryBook:
             self.clusters()
         return result
 
+    def is_ready(self, class_id: str) -> bool:
+        """Whether the class has a stored best pair to answer from (its primary finished)."""
+        with self._lock:
+            return class_id in self._ready
+
+    # -- half-way classes ----------------------------------------------------------------------
+
+    def mark_interrupted(self, now: float | None = None) -> list[str]:
+        """At startup: no primary response runs yet, so every class without an outcome or a
+        best pair was left half-way by an earlier run. Mark them, durably and with a reason a
+        query shows; the next demonstration that recalls one resumes it (a miss into it)."""
+        return self.store.mark_interrupted(RESTART_REASON, now)
+
+    def mark_stalled(self, class_id: str, reason: str, now: float | None = None) -> bool:
+        """A primary that gave no outcome by its deadline, with nobody waiting: mark its class
+        interrupted unless an outcome made it ready meanwhile. False if it is gone or ready."""
+        with self._lock:
+            if class_id in self._ready or not self.store.has_class(class_id):
+                return False
+            self.store.set_status(class_id, INTERRUPTED, reason, now)
+            return True
+
+    def stored(self, antigen_id: str) -> dict[str, Any]:
+        """Whether an outcome of `antigen_id` is stored: the `stored` query."""
+        return self.store.stored_outcome(antigen_id)
+
     # -- reads ---------------------------------------------------------------------------------
 
     @property
@@ -139,14 +175,23 @@ class MemoryBook:
             return list(self._ids)
 
     def get_class(self, class_id: str) -> dict[str, Any] | None:
-        return self.store.get_class(class_id)
+        found = self.store.get_class(class_id)
+        return None if found is None else self._with_flight(found)
 
     def list_classes(self) -> list[dict[str, Any]]:
-        return self.store.list_classes()
+        return [self._with_flight(c) for c in self.store.list_classes()]
+
+    def _with_flight(self, summary: dict[str, Any]) -> dict[str, Any]:
+        """A class's primary response running in this process, and how many wait on it."""
+        summary["in_flight"] = self.inflight.running(summary["id"], time.time())
+        summary["waiting"] = self.inflight.waiting(summary["id"])
+        return summary
 
     def stats(self) -> dict[str, Any]:
         out = self.store.stats()
         out["recall_threshold"] = self.config.recall_threshold
+        out["in_flight"] = len(self.inflight.classes())
+        out["primary_deadline_s"] = self.config.primary_deadline_s
         info = self.store.cluster_info()
         out["n_clusters"] = None if info is None else info.get("n_clusters")
         return out

@@ -2,8 +2,9 @@
 
 Selectors (suffix after `<prefix>/memory/`):
 
-    classes[?cluster=N]                       summaries of every class
+    classes[?cluster=N]                       summaries of every class (with status, in_flight)
     class/<id>                                one class, arrays included
+    stored?antigen=<id>                       whether an outcome of that antigen is stored
     match?angles=a1,..,a5&forces=f1,..,f5[&threshold=x]   nearest class, hit or miss; creates
                                               nothing (unlike a published antigen)
     clusters                                  label per class, n_clusters, silhouette
@@ -33,11 +34,12 @@ from shared.ranges import (
     N_FINGERS,
 )
 
-SELECTORS = ("classes", "class/<id>", "match", "clusters", "stats")
+SELECTORS = ("classes", "class/<id>", "match", "stored", "clusters", "stats")
 _PARAMS = {
     "classes": {"cluster"},
     "class": set(),
     "match": {"angles", "forces", "threshold"},
+    "stored": {"antigen"},
     "clusters": set(),
     "stats": set(),
 }
@@ -141,6 +143,12 @@ def answer(
         if parts == ["match"]:
             _check_params("match", params)
             return 200, _match(params, book)
+        if parts == ["stored"]:
+            _check_params("stored", params)
+            antigen_id = params.get("antigen", "")
+            if not antigen_id:
+                raise QueryError(400, "stored: missing parameter 'antigen' (an antigen id)")
+            return 200, book.stored(antigen_id)
         if parts == ["clusters"]:
             _check_params("clusters", params)
             return 200, _clusters(book)

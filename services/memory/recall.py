@@ -66,6 +66,9 @@ class MemoryConfig:
     """If every pair of postures is within this affinity, they form one cluster."""
     cluster_on_store: bool = True
     """Re-run clustering after every stored outcome (appendix line 43)."""
+    primary_deadline_s: float = 180.0
+    """How long demonstrations recalling a class wait on its running primary response before
+    one of them resumes it (coalescing, inflight.py)."""
 
     def __post_init__(self) -> None:
         def need(ok: bool, name: str, rule: str) -> None:
@@ -98,6 +101,7 @@ class MemoryConfig:
         need(finite("decay_half_life_s") > 0, "decay_half_life_s", "> 0")
         need(0 < finite("strength_floor") < 1, "strength_floor", "between 0 and 1")
         need(finite("recall_boost") >= 0, "recall_boost", ">= 0")
+        need(finite("primary_deadline_s") > 0, "primary_deadline_s", "> 0")
         need(finite("max_strength") >= 1, "max_strength", ">= 1")
         need(
             -1 <= finite("cluster_min_silhouette") <= 1,

@@ -2,7 +2,10 @@
 
 The adapter around services.memory.book: an antigen is recalled (hit: the stored best and
 policy go out on `recall/<antigen>` for the trainer's secondary response) or makes a new class
-(miss: the cloner starts the primary response). Outcomes are stored in one transaction.
+(miss: the cloner starts the primary response). An antigen that recalls a class whose primary
+is still running waits for it and is answered from its outcome (coalescing, inflight.py).
+Outcomes are stored in one transaction and acknowledged on `stored/<antigen>` only once it
+committed, or with why not, so `coda teach` never reports what was not stored.
 Re-clustering after a store (appendix line 43) runs on a thread of its own, so the next
 antigen's recall never waits behind it.
 """
@@ -13,6 +16,8 @@ import argparse
 import json
 import logging
 import os
+import re
+import sqlite3
 import threading
 import time
 from dataclasses import replace
@@ -22,10 +27,12 @@ import numpy as np
 import zenoh
 
 from services.memory.book import MemoryBook
+from services.memory.inflight import DEFAULT_DEADLINE_S, Release
 from services.memory.queries import answer, to_jsonable
 from services.memory.recall import MemoryConfig
-from services.memory.store import MemoryFileError
+from services.memory.store import MemoryFileError, UnknownClassError
 from shared import codec, schemas
+from shared.outbox import Recent
 from shared.runner import Service, run_service
 
 log = logging.getLogger("coda")
@@ -49,39 +56,65 @@ def add_args(parser: argparse.ArgumentParser) -> None:
         default=60.0,
         help="seconds between forgetting passes (default %(default)s)",
     )
+    parser.add_argument(
+        "--primary-deadline",
+        type=float,
+        default=DEFAULT_DEADLINE_S,
+        help="seconds demonstrations recalling a class wait on its running primary response"
+        " before one of them resumes it (default %(default)s)",
+    )
+
+
+def check_args(args: argparse.Namespace) -> None:
+    if not args.primary_deadline > 0:
+        raise ValueError(f"--primary-deadline must be > 0, got {args.primary_deadline}")
 
 
 def build(args: argparse.Namespace, svc: Service):
     data_dir = Path(args.data_dir)
-    data_dir.mkdir(parents=True, exist_ok=True)
-    config = (
-        MemoryConfig()
-        if args.recall_threshold is None
-        else MemoryConfig(recall_threshold=args.recall_threshold)
-    )
+    config = MemoryConfig(primary_deadline_s=args.primary_deadline)
+    if args.recall_threshold is not None:
+        config = replace(config, recall_threshold=args.recall_threshold)
     try:  # the service re-clusters itself, off the worker thread
+        data_dir.mkdir(parents=True, exist_ok=True)
         book = MemoryBook.open(data_dir / "memory.sqlite", replace(config, cluster_on_store=False))
-    except MemoryFileError as exc:
-        log.error("%s", exc)
+    except OSError as exc:
+        log.error("memory: cannot create data directory %s: %s", data_dir, exc.strerror or exc)
+        raise SystemExit(4) from None
+    except (MemoryFileError, sqlite3.Error) as exc:
+        log.error("memory: %s", exc)
         raise SystemExit(4) from None
     keys = svc.keys
-    book.clusters(force=True)  # loads scikit-learn now, not on the first recall after a store
+    try:
+        marked = book.mark_interrupted()
+    except sqlite3.Error as exc:  # a full disk: serve anyway, resume on demand as if marked
+        log.warning("could not mark half-way classes interrupted: %s (%s)", exc, book.path)
+    else:
+        if marked:
+            log.info("marked %d half-way class(es) interrupted: %s", len(marked), ", ".join(marked))
+    try:
+        book.clusters(force=True)  # loads scikit-learn now, not on the first recall after a store
+    except sqlite3.Error as exc:
+        log.warning("could not store the clustering: %s (%s)", exc, book.path)
     recluster = Reclusterer(book) if config.cluster_on_store else None
+    seen = Recent()  # antigens answered: one the glove sends again is not recalled twice
+    # a recall is kept until its consumer shows it took it over (shared/outbox.py)
+    send_miss = svc.hand_over("cloner", [keys.antibodies("*")])
+    send_hit = svc.hand_over("trainer", [keys.outcome("*")])
 
-    def on_antigen(msg: dict) -> None:
-        meta = {k: msg[k] for k in ("object", "person", "glove", "source") if k in msg}
-        meta["antigen_id"] = msg["antigen_id"]
-        result = book.observe(msg["posture"], meta)
-        stored = book.get_class(result.class_id) if result.hit and result.ready else None
-        fields = dict(
-            antigen_id=msg["antigen_id"],
-            hit=bool(stored is not None),
-            class_id=result.class_id,
-            affinity=float(min(result.affinity, 1e9)),
-            antigen=msg["posture"],
-            t_antigen=msg["t"],
-            object=msg.get("object"),
-        )
+    def send_recall(antigen_id: str, msg: dict) -> None:
+        (send_hit if msg["hit"] else send_miss)(antigen_id, keys.recall(antigen_id), msg)
+
+    def acknowledge(antigen_id: str, class_id: str, reason: str | None = None) -> None:
+        """`stored/<antigen>`: stored durably (reason None), or why not."""
+        fields = dict(antigen_id=antigen_id, class_id=class_id or "-", stored=reason is None)
+        if reason is not None:
+            fields.update(reason=reason, path=str(book.path))
+        svc.publish(keys.stored(antigen_id), schemas.make("stored", t=time.time(), **fields))
+
+    def recall_msg(fields: dict, stored: dict | None) -> dict:
+        """A recall: a hit answered from the stored class, or a miss into fields' class."""
+        fields = dict(fields, hit=stored is not None)
         if stored is not None:
             fields.update(
                 best=stored.get("best_antibody"),
@@ -90,31 +123,127 @@ def build(args: argparse.Namespace, svc: Service):
                 summary=_summary(stored),
             )
             fields["object"] = fields["object"] or stored.get("object_spec")
+        return schemas.make("recall", **fields)
+
+    def release(rel: Release, stored: dict | None = None) -> None:
+        """Answer a class's waiters (hits from `stored`) or resume it with one of them."""
+        for waiter in rel.hits:
+            send_recall(waiter["antigen_id"], recall_msg(waiter, stored))
+        if rel.hits:
+            log.info(
+                "class %s: answered %d waiting demonstration(s) from its primary response",
+                rel.class_id,
+                len(rel.hits),
+            )
+        if rel.primary is not None:
+            log.info(
+                "class %s: %s; %s resumes its primary response (%d still waiting)",
+                rel.class_id,
+                rel.reason,
+                rel.primary["antigen_id"],
+                book.inflight.waiting(rel.class_id),
+            )
+            send_recall(rel.primary["antigen_id"], recall_msg(rel.primary, None))
+
+    def on_antigen(msg: dict) -> None:
+        antigen_id = msg["antigen_id"]
+        if antigen_id in seen:
+            return  # sent again by the glove: its recall is in this service's outbox
+        meta = {k: msg[k] for k in ("object", "person", "glove", "source") if k in msg}
+        meta["antigen_id"] = antigen_id
+        now = time.time()
+        try:
+            result = book.observe(msg["posture"], meta, now=now)
+        except Exception as exc:  # a write failed: the teach waiting on it must end now
+            try:
+                nearest = book.match(msg["posture"]).nearest or "-"
+            except Exception:
+                nearest = "-"
+            reason = f"could not record antigen {antigen_id}: {_fault(exc)} ({book.path})"
+            acknowledge(antigen_id, nearest, reason)
+            svc.reject(reason, keys.antigens())
+            return
+        fields = dict(
+            antigen_id=antigen_id,
+            hit=False,
+            class_id=result.class_id,
+            affinity=float(min(result.affinity, 1e9)),
+            antigen=msg["posture"],
+            t_antigen=msg["t"],
+            object=msg.get("object"),
+        )
+        seen.add(antigen_id)
+        stored = book.get_class(result.class_id) if result.hit and result.ready else None
+        if stored is None and result.hit and book.inflight.hold(result.class_id, fields, now):
+            log.info(
+                "antigen %s: waits on the primary response of class %s (affinity %.2f)",
+                antigen_id,
+                result.class_id,
+                result.affinity,
+            )
+            return
+        if stored is None:  # a new class, or one whose primary is not running: start it
+            book.inflight.start(result.class_id, antigen_id, now)
         log.info(
             "antigen %s: %s class %s (affinity %.2f)",
-            msg["antigen_id"],
-            "recalled" if stored is not None else "new" if not result.hit else "pending",
+            antigen_id,
+            "recalled" if stored is not None else "new" if not result.hit else "resumes",
             result.class_id,
             result.affinity if result.affinity < 1e9 else -1,
         )
-        svc.publish(keys.recall(msg["antigen_id"]), schemas.make("recall", **fields))
+        send_recall(antigen_id, recall_msg(fields, stored))
 
     def on_outcome(msg: dict) -> None:
+        antigen_id, class_id = msg["antigen_id"], msg["class_id"]
         repertoire = msg.get("repertoire") or {}
         policy = msg.get("policy")
         summary = {k: v for k, v in msg.items() if k not in ("repertoire", "policy", "schema", "v")}
-        book.store_outcome(msg["class_id"], repertoire, policy, summary)
+        try:
+            if book.stored(antigen_id)["stored"]:  # sent again (its ack was lost): once is enough
+                log.info("outcome of %s is already stored; acknowledging again", antigen_id)
+                acknowledge(antigen_id, class_id)
+                return
+            book.store_outcome(class_id, repertoire, policy, summary)
+        except Exception as exc:  # rolled back: nothing stored before is lost or half-written
+            reason = (
+                f"could not store outcome of {antigen_id} in {class_id}:"
+                f" {_fault(exc)} ({book.path})"
+            )
+            acknowledge(antigen_id, class_id, reason)
+            svc.reject(reason, keys.outcome(antigen_id))
+            release(book.inflight.finished(class_id, antigen_id, False, time.time()))
+            return
+        acknowledge(antigen_id, class_id)
         if recluster:
             recluster.request()
         log.info(
             "stored outcome of %s in class %s (success=%s)",
-            msg["antigen_id"],
-            msg["class_id"],
+            antigen_id,
+            class_id,
             msg["success"],
         )
+        if book.inflight.waiting(class_id) or book.inflight.classes().get(class_id):
+            stored = book.get_class(class_id) if book.is_ready(class_id) else None
+            if stored is not None and stored.get("policy") is None:
+                stored = None  # nothing to drive the hand with: resume instead
+            release(
+                book.inflight.finished(class_id, antigen_id, stored is not None, time.time()),
+                stored,
+            )
+
+    def check_deadlines() -> None:
+        for rel in book.inflight.expired(time.time()):
+            if rel.primary is not None:
+                release(rel)
+                continue
+            try:
+                if book.mark_stalled(rel.class_id, f"its primary response gave {rel.reason}"):
+                    log.warning("class %s: %s; marked interrupted", rel.class_id, rel.reason)
+            except sqlite3.Error as exc:
+                log.warning("class %s: could not mark it interrupted: %s", rel.class_id, exc)
 
     def on_query(query: zenoh.Query) -> None:
-        params = dict(query.parameters)
+        params = _params(str(query.parameters))
         want_json = params.pop("format", "msgpack") == "json"
         path = keys.memory_path(str(query.key_expr))
         if path in ("", "*", "**"):
@@ -139,6 +268,7 @@ def build(args: argparse.Namespace, svc: Service):
     svc.subscribe(keys.outcome("*"), "outcome", on_outcome)
     svc.queryable(keys.memory("**"), on_query)
     svc.every(args.forget_every, forget)
+    svc.every(min(1.0, args.primary_deadline / 4), check_deadlines)
 
     def close() -> None:
         if recluster:
@@ -146,6 +276,24 @@ def build(args: argparse.Namespace, svc: Service):
         book.close()
 
     return close
+
+
+def _params(text: str) -> dict[str, str]:
+    """Selector parameters split on Zenoh's `;` and also on `&`, which URLs (curl through the
+    REST plugin) and the docs' examples use: Zenoh alone reads `a=1&b=2` as a single `a`."""
+    out = {}
+    for part in re.split("[;&]", text):
+        if part:
+            key, _, value = part.partition("=")
+            out[key] = value
+    return out
+
+
+def _fault(exc: Exception) -> str:
+    """One line for why a write failed."""
+    if isinstance(exc, UnknownClassError):
+        return f"unknown class {exc.args[0] if exc.args else '?'} (forgotten, or never made here)"
+    return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
 
 
 class Reclusterer:
@@ -195,4 +343,6 @@ def _summary(stored: dict) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_service("memory", "CODA memory and cluster store", build, add_args, argv)
+    return run_service(
+        "memory", "CODA memory and cluster store", build, add_args, argv, check=check_args
+    )

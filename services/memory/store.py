@@ -33,7 +33,7 @@ from shared.ranges import POSTURE_SHAPE, check_posture
 FILENAME = "memory.sqlite"
 APPLICATION = "coda-memory"
 APPLICATION_ID = 0x434F4441  # "CODA" as PRAGMA application_id
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 SQLITE_MAGIC = b"SQLite format 3\x00"
 
 DEFAULT_MAX_ANTIBODIES = 64
@@ -64,7 +64,10 @@ CREATE TABLE classes (
     best_reward   REAL,
     best_affinity REAL,
     cluster       INTEGER,
-    strength      REAL NOT NULL DEFAULT 1.0
+    strength      REAL NOT NULL DEFAULT 1.0,
+    status        TEXT,
+    status_reason TEXT,
+    status_at     REAL
 );
 CREATE TABLE antibodies (
     class_id        TEXT NOT NULL REFERENCES classes(id) ON DELETE CASCADE,
@@ -92,9 +95,11 @@ CREATE TABLE outcomes (
     id       INTEGER PRIMARY KEY AUTOINCREMENT,
     class_id TEXT NOT NULL REFERENCES classes(id) ON DELETE CASCADE,
     at       REAL NOT NULL,
-    outcome  TEXT NOT NULL
+    outcome  TEXT NOT NULL,
+    antigen_id TEXT
 );
 CREATE INDEX outcomes_by_class ON outcomes(class_id, id);
+CREATE INDEX outcomes_by_antigen ON outcomes(antigen_id, id);
 CREATE TABLE antigens_seen (
     id       INTEGER PRIMARY KEY AUTOINCREMENT,
     class_id TEXT NOT NULL REFERENCES classes(id) ON DELETE CASCADE,
@@ -119,8 +124,26 @@ _TABLES = (
 
 _SUMMARY_COLUMNS = (
     "id, created, updated, last_used, last_recalled, recall_count, object_spec, person_id, "
-    "glove_id, best_reward, best_affinity, cluster, strength"
+    "glove_id, best_reward, best_affinity, cluster, strength, status, status_reason"
 )
+_N_SUMMARY = 15  # columns in _SUMMARY_COLUMNS; extra selected columns follow them
+
+INTERRUPTED = "interrupted"
+
+
+def _v1_to_v2(db: sqlite3.Connection) -> None:
+    """v2: a class's durable status (interrupted, with why) and each outcome's antigen id,
+    indexed, so `memory/stored?antigen=` is one index lookup."""
+    for column in ("status TEXT", "status_reason TEXT", "status_at REAL"):
+        db.execute(f"ALTER TABLE classes ADD COLUMN {column}")
+    db.execute("ALTER TABLE outcomes ADD COLUMN antigen_id TEXT")
+    db.execute("UPDATE outcomes SET antigen_id = json_extract(outcome, '$.antigen_id')")
+    db.execute("CREATE INDEX outcomes_by_antigen ON outcomes(antigen_id, id)")
+
+
+# version -> the step that brings a file of that version to the next; each runs in the one
+# transaction that also bumps the version, so a file is at one version or the next, never between
+_MIGRATIONS = {1: _v1_to_v2}
 
 
 class MemoryFileError(RuntimeError):
@@ -217,9 +240,41 @@ class MemoryStore:
             self._db.execute("PRAGMA synchronous = FULL")
             self._db.execute("PRAGMA foreign_keys = ON")
             _check_ours(self._db, self.path)
+            self._migrate()
+            self._probe_writable()
+        except sqlite3.Error as exc:
+            self._db.close()
+            raise MemoryFileError(f"memory file {self.path}: cannot open: {_why(exc)}") from None
         except BaseException:
             self._db.close()
             raise
+
+    def _migrate(self) -> None:
+        """Bring an older file of ours to SCHEMA_VERSION, one transaction per step."""
+        version = self._db.execute("PRAGMA user_version").fetchone()[0]
+        while version < SCHEMA_VERSION:
+            self._db.execute("BEGIN IMMEDIATE")
+            try:
+                _MIGRATIONS[version](self._db)
+                version += 1
+                self._db.execute(f"PRAGMA user_version = {version}")
+                self._db.execute(
+                    "UPDATE meta SET value = ? WHERE key = 'schema_version'", (str(version),)
+                )
+                self._db.execute("COMMIT")
+            except BaseException:
+                if self._db.in_transaction:
+                    self._db.execute("ROLLBACK")
+                raise
+
+    def _probe_writable(self) -> None:
+        """Take the write lock and write one row, then roll back: a read-only file, directory
+        or mount fails here, at startup, not on the first demonstration."""
+        self._db.execute("BEGIN IMMEDIATE")
+        try:
+            self._db.execute("UPDATE meta SET value = value WHERE key = 'application'")
+        finally:
+            self._db.execute("ROLLBACK")
 
     @classmethod
     def in_dir(cls, data_dir: str | Path, **kwargs: Any) -> MemoryStore:
@@ -247,14 +302,24 @@ class MemoryStore:
         with self._lock:
             if self._db is None:
                 raise MemoryFileError(f"memory file {self.path}: store is closed")
+            if self._db.in_transaction:  # a rollback that failed last time: finish it now
+                self._rollback()
             self._db.execute("BEGIN IMMEDIATE")
             try:
                 yield self._db
                 self._db.execute("COMMIT")
             except BaseException:
-                if self._db.in_transaction:  # also when COMMIT itself failed (disk full)
-                    self._db.execute("ROLLBACK")
+                self._rollback()  # also when COMMIT itself failed (disk full)
                 raise
+
+    def _rollback(self) -> None:
+        """Undo the open transaction; a rollback that fails too must not hide the first error
+        (SQLite rolls back on its own after a full disk or I/O error)."""
+        try:
+            if self._db.in_transaction:
+                self._db.execute("ROLLBACK")
+        except sqlite3.Error:
+            pass
 
     def _read(self, sql: str, args: tuple = ()) -> list[tuple]:
         with self._lock:
@@ -376,7 +441,9 @@ class MemoryStore:
         The repertoire replaces the previous one, capped to `max_antibodies` (contraction);
         the best antibody is always kept and stored first, so it comes back as `best_index`
         0. An empty or None repertoire (e.g. the outcome of a secondary response) and
-        `policy=None` leave what is stored as it is. The outcome is appended.
+        `policy=None` leave what is stored as it is. The outcome is appended, with its
+        `antigen_id` in a column of its own (the `stored` query), and any `interrupted` mark
+        on the class is cleared: its primary response has an answer now.
         Returns how many antibodies were kept and dropped.
         """
         rep = _validate_repertoire(repertoire) if repertoire else None
@@ -405,9 +472,15 @@ class MemoryStore:
                     "INSERT INTO policy_arrays (class_id, name, data) VALUES (?,?,?)",
                     [(class_id, name, blob) for name, blob in arrays],
                 )
+            antigen_id = outcome.get("antigen_id")
             db.execute(
-                "INSERT INTO outcomes (class_id, at, outcome) VALUES (?,?,?)",
-                (class_id, at, outcome_json),
+                "INSERT INTO outcomes (class_id, at, outcome, antigen_id) VALUES (?,?,?,?)",
+                (class_id, at, outcome_json, None if antigen_id is None else str(antigen_id)),
+            )
+            db.execute(
+                "UPDATE classes SET status = NULL, status_reason = NULL, status_at = NULL"
+                " WHERE id = ? AND status IS NOT NULL",
+                (class_id,),
             )
             db.execute(
                 "DELETE FROM outcomes WHERE class_id = ? AND id NOT IN (SELECT id FROM outcomes"
@@ -450,6 +523,45 @@ class MemoryStore:
             (best_blob, rep["best_reward"], best_affinity, at, at, class_id),
         )
         return {"kept": len(order), "dropped": len(rep["antibodies"]) - len(order)}
+
+    def mark_interrupted(self, reason: str, now: float | None = None) -> list[str]:
+        """Mark every class left half-way (no outcome, no repertoire, no best pair: its
+        primary response never stored an answer) as interrupted, with `reason`, in one
+        transaction; returns the ids newly marked. Classes already marked keep their reason."""
+        at = _now(now)
+        with self._tx() as db:
+            ids = [
+                r[0]
+                for r in db.execute(
+                    "SELECT id FROM classes c WHERE status IS NULL AND best_reward IS NULL"
+                    " AND NOT EXISTS (SELECT 1 FROM antibodies a WHERE a.class_id = c.id)"
+                    " AND NOT EXISTS (SELECT 1 FROM outcomes o WHERE o.class_id = c.id)"
+                    " ORDER BY seq"
+                )
+            ]
+            db.executemany(
+                "UPDATE classes SET status = ?, status_reason = ?, status_at = ? WHERE id = ?",
+                [(INTERRUPTED, str(reason), at, cid) for cid in ids],
+            )
+        return ids
+
+    def set_status(
+        self, class_id: str, status: str | None, reason: str | None = None, now: float | None = None
+    ) -> None:
+        """Set (or with None clear) one class's durable status and its reason."""
+        at = _now(now)
+        with self._tx() as db:
+            cur = db.execute(
+                "UPDATE classes SET status = ?, status_reason = ?, status_at = ? WHERE id = ?",
+                (
+                    status,
+                    None if status is None else reason,
+                    None if status is None else at,
+                    class_id,
+                ),
+            )
+            if cur.rowcount == 0:
+                raise UnknownClassError(class_id)
 
     def set_clusters(self, labels: Mapping[str, int], info: Mapping[str, Any]) -> None:
         """Cluster labels per class plus the run's summary (appendix line 43), atomically."""
@@ -501,6 +613,26 @@ class MemoryStore:
         rows = self._read(f"SELECT {_SUMMARY_COLUMNS} FROM classes WHERE id = ?", (class_id,))
         return _summary(rows[0]) if rows else None
 
+    def stored_outcome(self, antigen_id: str) -> dict[str, Any]:
+        """Whether an outcome of `antigen_id` is stored, and (the newest, if several) which
+        class holds it and the outcome itself: one lookup on the `outcomes_by_antigen` index."""
+        rows = self._read(
+            "SELECT class_id, outcome FROM outcomes WHERE antigen_id = ? ORDER BY id DESC LIMIT 1",
+            (str(antigen_id),),
+        )
+        if not rows:
+            return {"antigen_id": antigen_id, "stored": False, "class_id": None, "success": None}
+        class_id, text = rows[0]
+        outcome = json.loads(text)
+        success = outcome.get("success")
+        return {
+            "antigen_id": antigen_id,
+            "stored": True,
+            "class_id": class_id,
+            "success": None if success is None else bool(success),
+            "outcome": outcome,
+        }
+
     def class_antigens(self) -> tuple[list[str], np.ndarray]:
         """All class ids (creation order) and their antigens (K, 5, 2): the recall index."""
         rows = self._read("SELECT id, antigen FROM classes ORDER BY seq")
@@ -539,9 +671,11 @@ class MemoryStore:
             " FROM classes c ORDER BY seq"
         )
         out = []
+        n = _N_SUMMARY
         for r in rows:
             summary = _summary(r)
-            summary.update(repertoire_size=r[13], n_outcomes=r[14], has_policy=bool(r[15]))
+            summary.update(repertoire_size=r[n], n_outcomes=r[n + 1], has_policy=bool(r[n + 2]))
+            summary["status"] = _status(summary, r[n], r[n + 1])
             out.append(summary)
         return out
 
@@ -556,10 +690,11 @@ class MemoryStore:
             if not rows:
                 return None
             r = rows[0]
+            n = _N_SUMMARY
             out = _summary(r)
-            out["antigen"] = decode_array(r[13])
-            out["best_antibody"] = None if r[14] is None else decode_array(r[14])
-            out["meta"] = json.loads(r[15])
+            out["antigen"] = decode_array(r[n])
+            out["best_antibody"] = None if r[n + 1] is None else decode_array(r[n + 1])
+            out["meta"] = json.loads(r[n + 2])
             out["repertoire"] = self._repertoire(class_id, out["best_reward"])
             out["policy"] = self._policy(class_id)
             out["outcomes"] = [
@@ -572,6 +707,10 @@ class MemoryStore:
                 "SELECT at, antigen, affinity, response, meta FROM antigens_seen"
                 " WHERE class_id = ? ORDER BY id",
                 (class_id,),
+            )
+            rep = out["repertoire"]
+            out["status"] = _status(
+                out, 0 if rep is None else len(rep["antibodies"]), len(out["outcomes"])
             )
         out["antigens_seen"] = [
             {
@@ -658,11 +797,27 @@ def _summary(r: tuple) -> dict[str, Any]:
         "best_affinity": r[10],
         "cluster": r[11],
         "strength": r[12],
+        "status": r[13],
+        "status_reason": r[14],
     }
 
 
+def _status(summary: dict[str, Any], n_antibodies: int, n_outcomes: int) -> str:
+    """ready (a stored best pair or repertoire), interrupted (marked: its primary response
+    never stored an answer), failed (outcomes but nothing to recall) or pending (created,
+    its primary response not answered yet)."""
+    if summary["status"]:
+        return summary["status"]
+    if n_antibodies or summary["best_reward"] is not None:
+        return "ready"
+    return "failed" if n_outcomes else "pending"
+
+
 def _validate_repertoire(repertoire: Mapping[str, Any]) -> dict[str, Any]:
-    missing = [k for k in (*REPERTOIRE_ARRAYS, "best_index", "best_reward") if k not in repertoire]
+    required = (*REPERTOIRE_ARRAYS, "best_index")
+    if len(repertoire.get("antibodies", ())) or "best_reward" in repertoire:
+        required = (*required, "best_reward")  # an empty repertoire has no best to reward
+    missing = [k for k in required if k not in repertoire]
     if missing:
         raise ValueError(f"repertoire is missing {', '.join(missing)}")
     antibodies = np.asarray(repertoire["antibodies"], dtype=np.float64)
@@ -685,7 +840,7 @@ def _validate_repertoire(repertoire: Mapping[str, Any]) -> dict[str, Any]:
         if not 0 <= best < m:
             raise ValueError(f"repertoire best_index {best} is outside 0..{m - 1}")
         rep["best_index"] = best
-    reward = repertoire["best_reward"]
+    reward = repertoire.get("best_reward")
     rep["best_reward"] = None if reward is None else _real(reward)
     return rep
 
@@ -772,6 +927,8 @@ def _inspect_sqlite(path: Path, check: bool) -> str:
                     "refusing to use or overwrite it"
                 )
         return "ours"
+    except sqlite3.OperationalError as exc:  # cannot read it (permissions, a read-only mount)
+        raise MemoryFileError(f"memory file {path}: cannot open: {_why(exc)}") from None
     except sqlite3.DatabaseError as exc:
         raise MemoryFileError(
             f"memory file {path} is corrupt or not a database ({exc}); "
@@ -785,7 +942,12 @@ def _create(path: Path) -> None:
     """Build a fully initialised database beside `path`, then move it into place atomically
     (hard link: never over an existing file), so `path` is either absent or complete; a crash
     during creation leaves at most a stray `.memory.sqlite.init-*` file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise MemoryFileError(
+            f"memory file {path}: cannot create its directory: {exc.strerror or exc}"
+        ) from None
     tmp = path.with_name(f".{path.name}.init-{os.getpid()}-{uuid.uuid4().hex[:8]}")
     try:
         db = sqlite3.connect(tmp, isolation_level=None)
@@ -820,10 +982,14 @@ def _create(path: Path) -> None:
             except FileExistsError:
                 pass  # another process created it first; the caller inspects what is there
         _fsync_dir(path.parent)
-    except OSError as exc:
-        raise MemoryFileError(f"memory file {path}: cannot create: {exc}") from None
+    except (OSError, sqlite3.Error) as exc:
+        reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else _why(exc)
+        raise MemoryFileError(f"memory file {path}: cannot create: {reason}") from None
     finally:
-        tmp.unlink(missing_ok=True)
+        try:
+            tmp.unlink(missing_ok=True)
+        except OSError:
+            pass  # a read-only directory: nothing was created there either
 
 
 def _fsync_dir(directory: Path) -> None:
@@ -852,10 +1018,11 @@ def _check_ours(
             f"(application_id {app_id:#x}, expected {APPLICATION_ID:#x}; tables: {tables}); "
             "refusing to use or overwrite it"
         )
-    if version != SCHEMA_VERSION:
+    if version != SCHEMA_VERSION and version not in _MIGRATIONS:
         raise MemoryFileError(
             f"memory file {path} has memory schema version {version}; this build reads "
-            f"version {SCHEMA_VERSION} only — refusing to use or overwrite it"
+            f"versions {min(_MIGRATIONS)}..{SCHEMA_VERSION} only (older ones are upgraded in"
+            " place) — refusing to use or overwrite it"
         )
     missing = [t for t in _TABLES if t not in objects]
     if missing:
@@ -867,8 +1034,18 @@ def _check_ours(
             "SELECT key, value FROM meta WHERE key IN ('application', 'schema_version')"
         ).fetchall()
     )
-    if meta.get("application") != APPLICATION or meta.get("schema_version") != str(SCHEMA_VERSION):
+    if meta.get("application") != APPLICATION or meta.get("schema_version") != str(version):
         raise MemoryFileError(
             f"memory file {path}: metadata {meta} does not name "
-            f"{APPLICATION} schema {SCHEMA_VERSION}; refusing to use it"
+            f"{APPLICATION} schema {version}; refusing to use it"
         )
+
+
+def _why(exc: BaseException) -> str:
+    """The reason of an SQLite or OS error, with what to check when it is about access."""
+    text = str(exc)
+    if isinstance(exc, sqlite3.OperationalError) and (
+        "readonly" in text or "unable to open" in text or "read-only" in text
+    ):
+        return f"{text} (is the data directory writable?)"
+    return text

@@ -18,6 +18,7 @@ from services.trainer.handlink import HandError, HandLink
 from services.trainer.execute import grasp as run_grasp
 from services.trainer.grasp import GraspPolicy, train_on_repertoire
 from shared import handclient, schemas
+from shared.outbox import Recent
 from shared.reward import RewardConfig, reward
 from shared.runner import Service, run_service
 from shared.seeding import demonstration_seed
@@ -29,6 +30,13 @@ def add_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--algorithm", choices=("sarsa", "qlearning"), default="sarsa")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--jitter", type=float, default=0.005, help="placement jitter, metres")
+    parser.add_argument(
+        "--grasp-deadline",
+        type=float,
+        default=60.0,
+        help="seconds within which a grasp interrupted by a hand that stopped answering is "
+        "run again on a live hand (default %(default)s)",
+    )
 
 
 def learning_curve(returns: np.ndarray, points: int = 100) -> list[float]:
@@ -43,24 +51,43 @@ def build(args: argparse.Namespace, svc: Service):
     keys = svc.keys
     reward_cfg = RewardConfig()
     links: dict[str, HandLink] = {}
+    done = Recent()  # antigens answered: a resent repertoire or recall is not grasped twice
+    send = svc.hand_over("memory", [keys.stored("*")])
 
-    def link() -> HandLink:
-        hands = handclient.live_instances(svc.session, keys, "hand")
-        if not hands:
-            raise HandError("no live hand simulator to execute the grasp on")
+    def link(hands: list[str]) -> HandLink:
         hand = hands[0]
         if hand not in links:
             links[hand] = HandLink(svc.session, keys, hand, svc.instance)
         return links[hand]
 
     def grasp(policy: GraspPolicy, obj: str, antigen: np.ndarray) -> tuple[dict, dict]:
+        """The grasp on the first live hand; a hand that stops answering (killed, restarting,
+        the router away) is dropped and the whole grasp runs again on whichever hand is live,
+        with backoff, until args.grasp_deadline."""
         seed = demonstration_seed(antigen, obj, purpose="grasp")  # where the object lies
-        trial, run = run_grasp(policy, link(), obj, seed, args.jitter)
-        return trial, run.to_dict() | {"first_cmd_t": run.first_cmd_t}
+        deadline = time.monotonic() + args.grasp_deadline
+        wait = 0.2
+        while True:
+            hands = handclient.live_instances(svc.session, keys, "hand")
+            try:
+                if not hands:
+                    raise HandError("no live hand simulator to execute the grasp on")
+                trial, run = run_grasp(policy, link(hands), obj, seed, args.jitter)
+                return trial, run.to_dict() | {"first_cmd_t": run.first_cmd_t}
+            except HandError as exc:
+                if hands:
+                    links.pop(hands[0]).close()
+                if time.monotonic() + wait > deadline:
+                    raise
+                log.warning("grasp: %s; trying again in %.1f s", exc, wait)
+                time.sleep(wait)
+                wait = min(2 * wait, 2.0)
 
     def on_repertoire(msg: dict) -> None:
         t0 = time.perf_counter()
         antigen_id = msg["antigen_id"]
+        if antigen_id in done:
+            return
         best_index = msg["best_index"]
         base = dict(
             antigen_id=antigen_id,
@@ -89,7 +116,7 @@ def build(args: argparse.Namespace, svc: Service):
                     success=False,
                     latency_s=time.time() - msg["t_antigen"],
                     best={},
-                    trial={"error": "empty repertoire"},
+                    trial={"error": (msg.get("stats") or {}).get("error", "empty repertoire")},
                     repertoire=repertoire,
                 )
             )
@@ -113,7 +140,21 @@ def build(args: argparse.Namespace, svc: Service):
             t_train,
             tlog.td_updates,
         )
-        trial, execution = grasp(policy, msg["object"], antigen)
+        try:
+            trial, execution = grasp(policy, msg["object"], antigen)
+        except HandError as exc:  # the teach hears why at once, not at its timeout
+            log.error("antigen %s: %s", antigen_id, exc)
+            publish(
+                base
+                | dict(
+                    success=False,
+                    latency_s=time.time() - msg["t_antigen"],
+                    best={},
+                    trial={"error": str(exc)},
+                    repertoire=repertoire,
+                )
+            )
+            return
         latency = time.time() - msg["t_antigen"]
         log.info(
             "antigen %s: grasp %s after %d steps (%.2f s from demonstration)",
@@ -150,13 +191,18 @@ def build(args: argparse.Namespace, svc: Service):
         )
 
     def on_recall(msg: dict) -> None:
-        if not msg["hit"] or not msg.get("policy"):
+        if not msg["hit"] or not msg.get("policy") or msg["antigen_id"] in done:
             return
         policy = GraspPolicy.from_message(msg["policy"])
         goal = np.asarray(msg["best"])
-        trial, execution = grasp(policy, msg["object"], msg["antigen"])
-        latency = execution["first_cmd_t"] - msg["t_antigen"]
         summary = msg.get("summary") or {}
+        try:
+            trial, execution = grasp(policy, msg["object"], msg["antigen"])
+        except HandError as exc:
+            log.error("antigen %s: %s", msg["antigen_id"], exc)
+            trial, execution = {"error": str(exc), "success": False, "damage": False}, {}
+            execution["first_cmd_t"] = time.time()
+        latency = execution["first_cmd_t"] - msg["t_antigen"]
         log.info(
             "antigen %s: secondary response from class %s, first command after %.1f ms",
             msg["antigen_id"],
@@ -187,7 +233,9 @@ def build(args: argparse.Namespace, svc: Service):
         )
 
     def publish(fields: dict) -> None:
-        svc.publish(keys.outcome(fields["antigen_id"]), schemas.make("outcome", **fields))
+        antigen_id = fields["antigen_id"]
+        done.add(antigen_id)
+        send(antigen_id, keys.outcome(antigen_id), schemas.make("outcome", **fields))
 
     svc.subscribe(keys.repertoire("*"), "repertoire", on_repertoire)
     svc.subscribe(keys.recall("*"), "recall", on_recall)

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.memory.store import APPLICATION_ID, MemoryFileError, MemoryStore
+from services.memory.store import APPLICATION_ID, SCHEMA_VERSION, MemoryFileError, MemoryStore
 
 
 def _snapshot(directory: Path) -> dict[str, bytes]:
@@ -108,7 +108,7 @@ def test_new_file_carries_application_id_and_version(tmp_path: Path) -> None:
     MemoryStore(path).close()
     db = sqlite3.connect(path)
     assert db.execute("PRAGMA application_id").fetchone()[0] == APPLICATION_ID
-    assert db.execute("PRAGMA user_version").fetchone()[0] == 1
+    assert db.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION
     assert db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
     db.close()
     assert not [p for p in path.parent.iterdir() if p.name.startswith(".")]
