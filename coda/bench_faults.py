@@ -1,8 +1,8 @@
 """`coda bench faults`: kill one part in the middle of a teach and see what is lost.
 
-One `coda up --hands 2` runs throughout. For each fault a demonstration of its own is handed
-in (distinct objects, so each is a primary response), the part is killed with SIGKILL as the
-cloner's batch comes out (the evaluator is then running trials), and the row records what
+Each fault gets a `coda up --hands 2` of its own with an empty memory, so the demonstration
+handed in is a primary response; the part is killed with SIGKILL as the cloner's batch comes
+out (the evaluator is then running trials), and the row records what
 the teach reported, how long the part took to be live again (the supervisor restarts it) and
 whether the demonstration was lost (no stored, successful outcome).
 """
@@ -105,39 +105,38 @@ def run_fault(up: UpProcess, fault: str, target: str | None, obj: str, timeout: 
             row.update(teach="error", stored=False, response=None, reason=str(exc))
         row["teach_s"] = round(time.monotonic() - t0, 2)
         deadline = time.monotonic() + 60
-        while target is not None and not recovery and time.monotonic() < deadline:
+        while killed.is_set() and not recovery and time.monotonic() < deadline:
             time.sleep(0.1)
+    if target is not None and not killed.is_set():
+        row["reason"] = "no primary response to interrupt (recalled from memory?)"
     row["recover_s"] = round(recovery[0], 2) if recovery else None
     row["lost"] = 0 if row["teach"] == "success" and row["stored"] else 1
     return row
 
 
 def bench_faults(timeout: float = 120.0, log=print) -> dict:
-    """Every fault once, in one system; rows plus the supervisor's restart counts."""
-    data_dir = Path(tempfile.mkdtemp(prefix="coda-faults-"))
-    up = UpProcess(f"faults-{os.getpid()}", data_dir, hands=2, log_path=data_dir / "up.log")
-    up.wait_ready()
-    rows = []
-    try:
-        for fault, target, obj in FAULTS:
+    """Every fault once, each in a system of its own (empty memory: a primary response)."""
+    rows, restarts = [], {}
+    for fault, target, obj in FAULTS:
+        data_dir = Path(tempfile.mkdtemp(prefix="coda-faults-"))
+        up = UpProcess(f"faults-{os.getpid()}", data_dir, hands=2, log_path=data_dir / "up.log")
+        up.wait_ready()
+        try:
             row = run_fault(up, fault, target, obj, timeout)
-            log(
-                f"{fault:<18} teach {row['teach']:<8} stored {row['stored']!s:<5} "
-                f"{row['teach_s']:>6.1f} s  recovered {row['recover_s']} s  lost {row['lost']}"
-            )
-            rows.append(row)
-            time.sleep(2.0)  # let restarts settle before the next fault
-        status = None
-        with Client(up.bus()) as client:
-            try:
-                status = client.query(client.keys.supervisor(), timeout=3.0)[0]["value"]
-            except ClientError:
-                pass
-    finally:
-        code = up.stop()
-    return {
-        "rows": rows,
-        "lost": sum(r["lost"] for r in rows),
-        "supervisor": status,
-        "up_exit": code,
-    }
+            with Client(up.bus()) as client:
+                try:
+                    status = client.query(client.keys.supervisor(), timeout=3.0)[0]["value"]
+                    row["restarts"] = sum(
+                        c.get("restarts", 0) for c in status.get("children", {}).values()
+                    )
+                except ClientError:
+                    row["restarts"] = None
+        finally:
+            row["up_exit"] = up.stop()
+        log(
+            f"{fault:<18} teach {row['teach']:<8} stored {row['stored']!s:<5} "
+            f"{row['teach_s']:>6.1f} s  recovered {row['recover_s']} s  lost {row['lost']}"
+        )
+        rows.append(row)
+        restarts[fault] = row["restarts"]
+    return {"rows": rows, "lost": sum(r["lost"] for r in rows), "hands": 2}

@@ -264,9 +264,22 @@ def _faults(args: argparse.Namespace) -> tuple[str, dict, str]:
             ("stored", "stored"),
             ("teach_s", "teach s"),
             ("recover_s", "s until live again"),
+            ("restarts", "restarts"),
             ("lost", "demonstrations lost"),
             ("reason", "what the teach said"),
         ],
+    )
+    md = (
+        "Each row: a `coda up --hands 2` of its own, one demonstration (a primary response),\n"
+        "the part killed with SIGKILL as the cloner's batch comes out; `coda up` restarts it.\n"
+        "*s until live again*: from the kill until a new process has its liveliness token (the\n"
+        "router: until clients have it again).\n\n"
+        + md
+        + "\n\nFaults that outlast a teach are not in this table but in the integration tests:\n"
+        "memory gone and not restarted ends the teach within 10 s naming memory, and the class\n"
+        "gets its outcome once memory is back (`tests/integration/test_faults.py`); a full disk\n"
+        "makes the teach return `stored: false` naming the database, and nothing stored before\n"
+        "is lost (`tests/integration/test_memory_service_faults.py`)."
     )
     return "Faults during a teach (`coda bench faults`)", data, md
 

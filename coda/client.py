@@ -213,6 +213,8 @@ class Client:
 # What a demonstration needs live until its outcome is stored (the glove only to hand it in).
 NEEDED = ("memory", "cloner", "evaluator", "trainer", "hand")
 ASK_EVERY_S = 5.0
+# How long a teach waits on a service that its supervisor says it is restarting.
+RESTART_GRACE_S = 30.0
 
 
 def _stored(outcome: dict, stored: bool, reason: str | None = None) -> dict:
@@ -236,8 +238,9 @@ def _unrecorded(ack: dict) -> dict:
 class LiveWatch:
     """Liveliness of the services a demonstration needs, as tokens come and go. A service is
     gone when none of its instances has been live for `gone_after_s` while this client has a
-    router (a supervisor restarts a child within seconds; a second hand covers the first);
-    with no router at all, the router is what is gone, after `router_grace_s`."""
+    router (a second hand covers the first), unless `coda up` says it is starting it again
+    (up to RESTART_GRACE_S: memory takes about 5 s to start); with no router at all, the
+    router is what is gone, after `router_grace_s`."""
 
     def __init__(self, client: Client, services, gone_after_s: float, router_grace_s: float):
         self.client = client
@@ -291,10 +294,30 @@ class LiveWatch:
                 with self._lock:
                     self.since.pop(service, None)
                 continue
+            if now - self.since[service] < RESTART_GRACE_S and self._restarting(service):
+                continue  # coda up is bringing it back: a slow start is not a loss
             raise ClientError(
                 f"{service} is not live: no instance for {now - self.since[service]:.0f} s "
                 "and none came back, so this demonstration cannot finish"
             )
+
+    def _restarting(self, service: str) -> bool:
+        """Does a supervisor (`coda up`) say it is starting this service again right now?"""
+        try:
+            replies = self.client.query(self.client.keys.supervisor(), timeout=1.0)
+        except (ClientError, zenoh.ZError):
+            return False  # no supervisor: nothing will bring it back
+        now = time.time()
+        for reply in replies:
+            children = (reply["value"] or {}).get("children", {}) if reply["ok"] else {}
+            for name, child in children.items():
+                if name != service and not name.startswith(service + "-"):
+                    continue
+                state = child.get("state")
+                young = now - float(child.get("started") or 0.0) < RESTART_GRACE_S
+                if state in ("starting", "restarting") or (state == "running" and young):
+                    return True
+        return False
 
     def close(self) -> None:
         try:
