@@ -130,7 +130,7 @@ class Client:
             subs.append(self.session.declare_subscriber(getattr(self.keys, kind)(ANY), on_sample))
         watch = LiveWatch(self, NEEDED, gone_after_s, router_grace_s)
         try:
-            gloves = live_instances(self.session, self.keys, "glove")
+            gloves = self._wait_instances("glove", 5.0)
             if not gloves:
                 raise ClientError(
                     f"no live glove source under {self.keys.alive_all('glove')}; "
@@ -197,6 +197,16 @@ class Client:
                 outcome = msg
                 ack_by = time.monotonic() + ack_timeout_s
                 next_ask = time.monotonic() + 2.0
+
+    def _wait_instances(self, service: str, timeout: float) -> list[str]:
+        """Live instances of `service`, asked again for up to `timeout`: a session just
+        opened on a busy router can miss the tokens on its first get."""
+        deadline = time.monotonic() + timeout
+        while True:
+            found = live_instances(self.session, self.keys, service)
+            if found or time.monotonic() > deadline:
+                return found
+            time.sleep(0.2)
 
     def _stored_record(self, antigen_id: str) -> dict | None:
         """memory/stored?antigen=ID, or None when memory does not answer."""

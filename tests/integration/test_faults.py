@@ -135,3 +135,38 @@ def test_memory_gone_mid_teach_fails_the_teach_naming_it_and_the_class_completes
             return classes and all(c.get("best_reward") is not None for c in classes)
 
         wait_for(completed, 60, "the interrupted class to get its outcome")
+
+
+def test_twenty_concurrent_teaches_of_five_demonstrations_run_five_primaries(two_hands):
+    """Through `coda teach`'s own client: repeats of a class still being learnt wait for its
+    primary response and are answered from it (memory coalesces them)."""
+    import json as _json
+    from concurrent.futures import ThreadPoolExecutor
+
+    import numpy as np
+
+    from coda.client import Client
+
+    demos = []
+    for name in ("cube", "cylinder", "hexprism", "sphere"):
+        d = _json.loads((ROOT / "data/demos" / f"{name}.json").read_text())
+        demos.append((np.column_stack([d["angles_deg"], d["forces_n"]]), d["object"]))
+    from services.glove.recording import extract
+
+    ex = extract(str(ROOT / "data/demos/hexprism-p2.csv"))
+    demos.append((ex.antigen, "hexprism:0.028x0.05"))
+
+    def teach(i: int) -> dict:
+        posture, obj = demos[i % 5]
+        with Client(two_hands.bus()) as client:
+            return client.teach(posture, obj, timeout=170.0)
+
+    with ThreadPoolExecutor(20) as pool:
+        outcomes = list(pool.map(teach, range(20)))
+    responses = [o["response"] for o in outcomes]
+    assert responses.count("primary") == 5, responses
+    assert all(o["stored"] for o in outcomes), [o.get("stored_reason") for o in outcomes]
+    by_demo = {}
+    for i, o in enumerate(outcomes):
+        by_demo.setdefault(i % 5, set()).add(o["class_id"])
+    assert all(len(ids) == 1 for ids in by_demo.values()), by_demo
