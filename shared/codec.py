@@ -11,6 +11,10 @@ import msgpack
 import numpy as np
 
 MAX_MESSAGE_BYTES = 8 * 1024 * 1024
+# The encoding every put, reply and query payload carries, so that third-party tools (zenoh
+# CLIs, the REST plugin) decode it; JSON for memory's `?format=json` replies.
+MSGPACK = "application/msgpack"
+JSON = "application/json"
 _ND = "__nd__"
 _ALLOWED_KINDS = set("biuf")
 

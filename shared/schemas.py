@@ -90,6 +90,9 @@ SCHEMAS: dict[str, dict[str, F]] = {
         "best_reward": F("float", required=False),
         "policy": F("map", required=False),
         "summary": F("map", required=False),
+        "object_kind": F("str", required=False),
+        "mature": F("map", required=False),
+        "seeds": F("array", required=False, shape=(None, 5, 2), lo=_POSTURE_LO, hi=_POSTURE_HI),
     },
     "antibodies": {
         "antigen_id": ID,
@@ -99,6 +102,7 @@ SCHEMAS: dict[str, dict[str, F]] = {
         "t_antigen": F("float"),
         "object": OBJECT,
         "seed": F("int", lo=0),
+        "mature": F("map", required=False),
     },
     "repertoire": {
         "antigen_id": ID,
@@ -121,7 +125,7 @@ SCHEMAS: dict[str, dict[str, F]] = {
     "outcome": {
         "antigen_id": ID,
         "class_id": ID,
-        "response": F("str", choices=("primary", "secondary")),
+        "response": F("str", choices=("primary", "secondary", "matured")),
         "success": F("bool"),
         "latency_s": F("float", lo=0.0),
         "best": F("map"),
@@ -134,6 +138,7 @@ SCHEMAS: dict[str, dict[str, F]] = {
         "policy": F("map", required=False),
         "execution": F("map", required=False),
         "stages": F("map", required=False),
+        "maturation": F("map", required=False),
     },
     "hand_cmd": {
         "seq": F("int", lo=0),
@@ -176,6 +181,9 @@ SCHEMAS: dict[str, dict[str, F]] = {
         "reason": F("str", required=False),
         "path": F("str", required=False),
         "t": F("float"),
+        "response": F("str", required=False),
+        "changed": F("list", required=False),
+        "maturing": F("str", required=False),
     },
     "error": {"service": ID, "reason": F("str"), "key": F("str", required=False), "t": F("float")},
 }

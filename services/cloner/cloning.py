@@ -387,3 +387,37 @@ def expand(
     which = np.arange(config.n) % len(pa)
     f = None if fitness is None else _fitness_values(fitness, pa)[which]
     return mutate(pa[which], config, rng, f)
+
+
+SEED_SHARE = 0.5
+
+
+def clone_seeded(
+    antigen: np.ndarray,
+    seeds: np.ndarray | None,
+    config: CloneConfig,
+    rng: np.random.Generator | None = None,
+    share: float = SEED_SHARE,
+) -> np.ndarray:
+    """N = config.n clones for a maturation (issue 21): a share of them from `seeds` (the
+    class's stored repertoire, best first; shared among the seeds as `expand` does, the better
+    seeds first when they do not divide evenly) and the rest from the new antigen, as `clone`
+    does. Memory cells mature from what the class already knew and from the demonstration that
+    it failed on. No seeds (or share 0): plain `clone`. Clamped, (N, 5, 2)."""
+    share = _probability("share", share)
+    sd = None if seeds is None else check_postures(seeds, "seeds")
+    n_seeded = 0 if sd is None or not len(sd) else min(config.n - 1, round(config.n * share))
+    if n_seeded <= 0:
+        return clone(antigen, config, rng)
+    rng = np.random.default_rng(config.seed) if rng is None else rng
+    ag = check_posture(antigen)
+    from_antigen = clone(ag, _with_n(config, config.n - n_seeded), rng)
+    which = np.arange(n_seeded) % len(sd)
+    from_seeds = mutate(sd[which], _with_n(config, n_seeded), rng, closeness(ag))
+    return np.concatenate([from_antigen, from_seeds])
+
+
+def _with_n(config: CloneConfig, n: int) -> CloneConfig:
+    from dataclasses import replace
+
+    return replace(config, n=int(n))

@@ -1,5 +1,8 @@
 """Cloner service: on a recall miss, clone N antibodies from the antigen (appendix line 15).
 
+A miss that matures a class (`mature` set, issue 21) also carries the class's stored repertoire
+as `seeds`: part of the batch is then cloned from them (cloning.clone_seeded).
+
 One batch array per antigen goes out on `antibodies/<antigen>`. Stateless, so several cloners
 may run; the seed is derived from the demonstration so that every cloner, on every run, produces
 the same batch.
@@ -13,7 +16,7 @@ import time
 
 import numpy as np
 
-from services.cloner.cloning import CloneConfig, clone
+from services.cloner.cloning import SEED_SHARE, CloneConfig, clone, clone_seeded
 from shared import schemas
 from shared.outbox import Recent
 from shared.runner import Service, run_service
@@ -38,6 +41,13 @@ def add_args(parser: argparse.ArgumentParser) -> None:
         help="Gaussian spread of forces, newtons",
     )
     parser.add_argument("--seed", type=int, default=0, help="base seed, mixed with what was shown")
+    parser.add_argument(
+        "--seed-share",
+        type=float,
+        default=SEED_SHARE,
+        help="share of a maturation's clones cloned from the class's stored repertoire rather"
+        " than from the new antigen (default %(default)s)",
+    )
 
 
 def antigen_seed(base: int, antigen: np.ndarray, object_spec: str | None) -> int:
@@ -64,10 +74,19 @@ def build(args: argparse.Namespace, svc: Service):
         cloned.add(msg["antigen_id"])
         seed = antigen_seed(config.seed, msg["antigen"], msg.get("object"))
         t0 = time.perf_counter()
-        batch = clone(msg["antigen"], config, np.random.default_rng(seed))
+        seeds = msg.get("seeds") if msg.get("mature") else None
+        rng = np.random.default_rng(seed)
+        if seeds is not None and len(seeds):  # a maturation: from the antigen and the class
+            batch = clone_seeded(msg["antigen"], seeds, config, rng, args.seed_share)
+        else:
+            batch = clone(msg["antigen"], config, rng)
         dt = time.perf_counter() - t0
         log.info(
-            "antigen %s: cloned %d antibodies in %.1f ms", msg["antigen_id"], len(batch), dt * 1e3
+            "antigen %s: cloned %d antibodies in %.1f ms%s",
+            msg["antigen_id"],
+            len(batch),
+            dt * 1e3,
+            f" ({len(seeds)} seeds from class {msg['class_id']})" if seeds is not None else "",
         )
         send(
             msg["antigen_id"],
@@ -81,11 +100,24 @@ def build(args: argparse.Namespace, svc: Service):
                 t_antigen=msg["t_antigen"],
                 object=msg.get("object"),
                 seed=seed,
+                mature=msg.get("mature"),
             ),
         )
 
     svc.subscribe(svc.keys.recall("*"), "recall", on_recall)
 
 
+def check_args(args: argparse.Namespace) -> None:
+    if not 0.0 <= args.seed_share <= 1.0:
+        raise ValueError(f"--seed-share must be between 0 and 1, got {args.seed_share}")
+
+
 def main(argv: list[str] | None = None) -> int:
-    return run_service("cloner", "CODA cloner: clonal expansion of antigens", build, add_args, argv)
+    return run_service(
+        "cloner",
+        "CODA cloner: clonal expansion of antigens",
+        build,
+        add_args,
+        argv,
+        check=check_args,
+    )

@@ -9,6 +9,10 @@ recordings, each reduced to its antigen by the glove source's stable-window rule
 per-person calibration residual and glove noise, for tests that need no recordings.
 
     python -m services.memory.bench [--seed N] [--synthetic]    # JSON on stdout
+    python -m services.memory.bench --scale                     # bench_memory: 10^3..10^5
+
+`bench_memory` measures memory at scale (issue 21): recall latency and re-clustering time at
+10^3..10^5 classes, and the memory's part of a secondary response with 10^4 classes stored.
 """
 
 from __future__ import annotations
@@ -21,8 +25,10 @@ from typing import Any
 
 import numpy as np
 
+from services.memory.book import MemoryBook
 from services.memory.clustering import clustering_agreement
 from services.memory.recall import MemoryConfig, recall
+from services.memory.store import MemoryStore
 from shared.affinity import pairwise_affinity
 from shared.ranges import clamp
 
@@ -245,13 +251,306 @@ def bench_recall(
     }
 
 
+# -- memory at scale (issue 21): recall latency, re-clustering, the secondary response --------
+
+SCALE_SIZES = (1_000, 10_000, 100_000)
+
+
+def scaled_antigens(n: int, seed: int = 0) -> tuple[np.ndarray, list[str]]:
+    """n synthetic class antigens (n, 5, 2) and their object specs: the four shapes at sizes
+    spread over 0.6..1.6 of the reference, each with a per-class grip offset (4 degrees,
+    0.3 N per finger), so classes crowd each other as a long-used memory's would."""
+    rng = np.random.default_rng(seed)
+    shapes = list(SHAPE_PATTERNS)
+    which = rng.integers(0, len(shapes), n)
+    scale = np.exp(rng.uniform(math.log(0.6), math.log(1.6), n))
+    angles = np.array([SHAPE_PATTERNS[s][0] for s in shapes])[which]
+    forces = np.array([SHAPE_PATTERNS[s][1] for s in shapes])[which]
+    angles = angles - 16.0 * np.log(scale)[:, None] + rng.normal(0, 4.0, (n, 5))
+    forces = forces * (1.0 + 0.3 * np.log(scale))[:, None] + rng.normal(0, 0.3, (n, 5))
+    postures = clamp(np.stack([angles, forces], axis=2))
+    base = {"cube": 0.05, "hexprism": 0.028, "sphere": 0.027, "cylinder": 0.025}
+    height = {"hexprism": "x0.05", "cylinder": "x0.06"}
+    specs = [
+        f"{shapes[w]}:{base[shapes[w]] * k:.4f}{height.get(shapes[w], '')}"
+        for w, k in zip(which, scale)
+    ]
+    return postures, specs
+
+
+def _latencies(fn, queries: np.ndarray, specs: Sequence[str | None]) -> np.ndarray:
+    import time
+
+    out = np.empty(len(queries))
+    for i, (q, spec) in enumerate(zip(queries, specs)):
+        t0 = time.perf_counter()
+        fn(q, spec)
+        out[i] = time.perf_counter() - t0
+    return out
+
+
+def _ms(values: np.ndarray) -> dict[str, float]:
+    return {
+        "median_ms": float(np.median(values) * 1e3),
+        "p99_ms": float(np.percentile(values, 99) * 1e3),
+        "max_ms": float(values.max() * 1e3),
+    }
+
+
+class _BenchService:
+    """Just enough of shared.runner.Service for services.memory.service.build in-process: what
+    it would publish is kept, nothing touches a network."""
+
+    def __init__(self) -> None:
+        from shared.keys import Keys
+
+        self.keys = Keys("bench")
+        self.handlers: dict[str, Any] = {}
+        self.sent: list[tuple[str, dict]] = []
+
+    def subscribe(self, key, schema, handler) -> None:
+        self.handlers[schema] = handler
+
+    def queryable(self, key, handler) -> None:
+        pass
+
+    def every(self, period_s, fn) -> None:
+        pass
+
+    def publish(self, key, message, block=True) -> None:
+        self.sent.append((key, message))
+
+    def reject(self, reason, key="") -> None:
+        self.sent.append((key, {"schema": "error", "reason": reason}))
+
+    def hand_over(self, consumer, settled_by):
+        def send(antigen_id, key, message) -> None:
+            self.publish(key, message)
+
+        return send
+
+
+def bench_secondary(
+    n_classes: int = 10_000, repeats: int = 200, seed: int = 0, data_dir: str | None = None
+) -> dict[str, Any]:
+    """The memory's part of a secondary response with `n_classes` stored, in-process: the
+    memory service's own antigen handler (services.memory.service.build on a stand-in for the
+    bus) against a real SQLite file (synchronous=FULL) — validation, object-scoped recall, the
+    recall written durably, the class's best pair and policy read, the recall message built
+    and validated — timed from the antigen's arrival to the recall handed to the bus. Excludes
+    the network (about 0.3 ms a hop here, docs/architecture.md) and the trainer."""
+    import argparse
+    import tempfile
+    import time
+    from pathlib import Path
+
+    from services.memory import service
+    from shared import schemas
+
+    postures, specs = scaled_antigens(n_classes, seed)
+    with tempfile.TemporaryDirectory(dir=data_dir) as tmp:
+        book = MemoryBook.open(Path(tmp) / "memory.sqlite", MemoryConfig(cluster_on_store=False))
+        try:
+            ids = book.store.add_classes(postures, specs, now=time.time())
+        finally:
+            book.close()
+        rng = np.random.default_rng(seed + 1)
+        taught = rng.choice(n_classes, size=min(repeats, n_classes), replace=False)
+        with MemoryStore(Path(tmp) / "memory.sqlite") as store:  # their primaries' outcomes
+            for i in taught:
+                store.store_outcome(
+                    ids[i],
+                    {
+                        "antibodies": np.repeat(postures[i][None], 10, axis=0),
+                        "affinity": np.zeros(10),
+                        "expected_reward": np.ones(10),
+                        "trial_success": np.ones(10),
+                        "trial_damage": np.zeros(10),
+                        "best_index": 0,
+                        "best_reward": 1.0,
+                    },
+                    {"q": np.zeros((64, 27), np.float32), "epsilon": 0.1},
+                    {"antigen_id": f"p-{i}", "success": True},
+                )
+        svc = _BenchService()
+        args = argparse.Namespace(
+            data_dir=tmp, recall_threshold=None, forget_every=60.0, primary_deadline=180.0
+        )
+        close = service.build(args, svc)
+        try:
+            times, hits = [], 0
+            for n, i in enumerate(taught):
+                antigen = postures[i] + rng.normal(0, [1.0, 0.1], (5, 2))
+                msg = schemas.make(
+                    "antigen",
+                    antigen_id=f"b-{n}",
+                    glove="bench",
+                    seq=n,
+                    t=time.time(),
+                    posture=clamp(antigen),
+                    object=specs[i],
+                )
+                svc.sent.clear()
+                t0 = time.perf_counter()
+                svc.handlers["antigen"](schemas.validate(msg, "antigen"))
+                times.append(time.perf_counter() - t0)
+                hits += any(m.get("schema") == "recall" and m.get("hit") for _, m in svc.sent)
+        finally:
+            close()
+    return {
+        "n_classes": n_classes,
+        "repeats": len(times),
+        "hits": hits,
+        **_ms(np.array(times)),
+        "what": "memory handler in-process, real SQLite file (synchronous=FULL), no network",
+    }
+
+
+def bench_memory(
+    sizes: Sequence[int] = SCALE_SIZES,
+    queries: int = 2000,
+    seed: int = 0,
+    secondary_classes: int | None = 10_000,
+    data_dir: str | None = None,
+) -> dict[str, Any]:
+    """Memory at scale (issue 21), on synthetic classes (`scaled_antigens`) in a real SQLite
+    file per size, each opened as the memory service opens it:
+
+    - recall latency (`MemoryBook.match`, noisy repeats of stored antigens): with the
+      antigen's object (only classes of its kind), without one (every class), and the linear
+      scan it replaces (`recall.recall` over every class) for comparison;
+    - re-clustering time (`MemoryBook.clusters(force=True)`: read, cluster, store labels), and
+      recall latency measured meanwhile from another thread: re-clustering never blocks recall;
+    - the recall index's build time, and opening the book (loading the index) at that size;
+    - with `secondary_classes`, the memory's part of a secondary response end to end
+      (`bench_secondary`).
+
+    Returns `{"rows": [...], "secondary": {...} | None, "markdown": str}`."""
+    import tempfile
+    import threading
+    import time
+    from pathlib import Path
+
+    import sys
+
+    from services.memory.index import RecallIndex
+    from shared.runner import SWITCH_INTERVAL_S
+
+    sys.setswitchinterval(SWITCH_INTERVAL_S)  # as every service runs (docs/architecture.md)
+    from services.memory.clustering import cluster
+
+    cluster(scaled_antigens(50, seed)[0])  # load scikit-learn first, as the service does
+    rows = []
+    for n in sizes:
+        postures, specs = scaled_antigens(n, seed)
+        rng = np.random.default_rng(seed + n)
+        pick = rng.integers(0, n, queries)
+        q = clamp(postures[pick] + rng.normal(0, [1.5, 0.15], (queries, 5, 2)))
+        q_specs = [specs[i] for i in pick]
+        with tempfile.TemporaryDirectory(dir=data_dir) as tmp:
+            path = Path(tmp) / "memory.sqlite"
+            with MemoryStore(path) as store:
+                t0 = time.perf_counter()
+                store.add_classes(postures, specs, now=0.0)
+                t_fill = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            book = MemoryBook.open(path, MemoryConfig(cluster_on_store=False))
+            t_open = time.perf_counter() - t0
+            try:
+                ids = book.class_ids
+                t0 = time.perf_counter()
+                RecallIndex(ids, postures, [None] * n)
+                t_index = time.perf_counter() - t0
+                with_obj = _latencies(lambda a, s: book.match(a, object=s), q, q_specs)
+                without = _latencies(lambda a, s: book.match(a), q, q_specs)
+                linear = _latencies(
+                    lambda a, s: recall(a, postures, ids), q[: min(queries, 300)], q_specs
+                )
+                hits = sum(book.match(a, object=s).hit for a, s in zip(q[:200], q_specs[:200]))
+                during: list[float] = []
+                done = threading.Event()
+
+                def probe() -> None:
+                    i = 0
+                    while not done.is_set():
+                        t0 = time.perf_counter()
+                        book.match(q[i % queries], object=q_specs[i % queries])
+                        during.append(time.perf_counter() - t0)
+                        i += 1
+                        time.sleep(0.001)
+
+                thread = threading.Thread(target=probe, daemon=True)
+                thread.start()
+                t0 = time.perf_counter()
+                info = book.clusters(force=True)
+                t_cluster = time.perf_counter() - t0
+                done.set()
+                thread.join(5)
+            finally:
+                book.close()
+        rows.append(
+            {
+                "n_classes": n,
+                "recall_object_ms": _ms(with_obj),
+                "recall_all_ms": _ms(without),
+                "linear_scan_ms": _ms(linear),
+                "hit_rate_repeats": hits / 200,
+                "recluster_s": t_cluster,
+                "n_clusters": info["n_clusters"],
+                "recall_during_recluster_ms": _ms(np.array(during or [0.0])),
+                "recalls_during_recluster": len(during),
+                "index_build_s": t_index,
+                "open_s": t_open,
+                "fill_s": t_fill,
+            }
+        )
+    secondary = None
+    if secondary_classes:
+        secondary = bench_secondary(secondary_classes, seed=seed, data_dir=data_dir)
+    return {"rows": rows, "secondary": secondary, "markdown": _memory_markdown(rows, secondary)}
+
+
+def _memory_markdown(rows: list[dict], secondary: dict | None) -> str:
+    lines = [
+        "| classes | recall, object (median / p99 ms) | recall, all (median / p99 ms)"
+        " | linear scan (median ms) | re-clustering (s) | recall meanwhile (median / max ms)"
+        " | index build (s) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['n_classes']:,} | {r['recall_object_ms']['median_ms']:.3f} /"
+            f" {r['recall_object_ms']['p99_ms']:.3f} | {r['recall_all_ms']['median_ms']:.3f} /"
+            f" {r['recall_all_ms']['p99_ms']:.3f} | {r['linear_scan_ms']['median_ms']:.3f}"
+            f" | {r['recluster_s']:.2f} | {r['recall_during_recluster_ms']['median_ms']:.3f} /"
+            f" {r['recall_during_recluster_ms']['max_ms']:.2f} | {r['index_build_s']:.2f} |"
+        )
+    if secondary:
+        lines += [
+            "",
+            f"Secondary response, memory's part, {secondary['n_classes']:,} classes stored"
+            f" ({secondary['what']}): median {secondary['median_ms']:.2f} ms, p99"
+            f" {secondary['p99_ms']:.2f} ms over {secondary['repeats']} repeats"
+            f" ({secondary['hits']} hits).",
+        ]
+    return "\n".join(lines)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
         "--synthetic", action="store_true", help="the synthetic stand-in instead of the teacher"
     )
+    parser.add_argument(
+        "--scale", action="store_true", help="recall and re-clustering at 10^3..10^5 classes"
+    )
     args = parser.parse_args(argv)
+    if args.scale:
+        out = bench_memory(seed=args.seed)
+        print(out.pop("markdown"))
+        print(json.dumps(out, indent=2))
+        return 0
     if not args.synthetic:
         out = {
             "source": "teacher",

@@ -38,6 +38,12 @@ from shared.affinity import ANGLE_UNIT_DEG, pairwise_affinity
 from shared.ranges import POSTURE_SHAPE
 
 SILHOUETTE_SAMPLE = 2000  # silhouette is O(n^2); past this many classes it is estimated
+# Past this many postures the clustering is fitted on a fixed sample of them (the postures
+# farthest from the mean always in it, so the diameter rule still sees the extremes) and every
+# posture takes the label of the nearest cluster centre: re-clustering grows linearly with the
+# classes (10,000 took 6.8 s and a 10,000 x 10,000 distance matrix before; 100,000 would not fit)
+FIT_SAMPLE = 3000
+_EXTREMES = 200
 # Feature units per unit of force share: a tenth of the grip moving from one finger to another
 # weighs as much as 10 degrees of flex (one Eq. 4 unit). On the glove teacher's demonstrations
 # (4 shapes x 3 sizes x 3 people; 8 sets of people, with fixed mass and with mass growing with
@@ -100,6 +106,8 @@ def cluster(
     if n == 1:
         return np.zeros(1, dtype=np.int64), {**info, "n_clusters": 1, "reason": "single"}
     p = np.asarray(postures, dtype=np.float64).reshape((-1, *POSTURE_SHAPE))
+    if n > FIT_SAMPLE:
+        return _cluster_sampled(p, x, config, info)
     diameter = float(pairwise_affinity(p, p).max())
     info["diameter"] = diameter
     if diameter <= config.cluster_single_diameter:
@@ -137,6 +145,27 @@ def cluster(
         "silhouette": best_score,
         "reason": "silhouette",
     }
+
+
+def _cluster_sampled(
+    p: np.ndarray, x: np.ndarray, config: MemoryConfig, info: dict[str, Any]
+) -> tuple[np.ndarray, dict[str, Any]]:
+    """`cluster` on FIT_SAMPLE of the postures, then every posture to its nearest centre (in
+    the feature space the clusters were fitted in). Deterministic: a seeded sample."""
+    n = len(x)
+    flat = p.reshape(n, -1) / np.tile([10.0, 1.0], 5)
+    far = np.argsort(-((flat - flat.mean(axis=0)) ** 2).sum(axis=1), kind="stable")[:_EXTREMES]
+    rest = np.setdiff1d(np.arange(n), far)
+    rng = np.random.default_rng(config.cluster_seed)
+    pick = np.sort(np.concatenate([far, rng.choice(rest, FIT_SAMPLE - len(far), replace=False)]))
+    labels_s, sub = cluster(p[pick], config)
+    info = {**info, **{k: v for k, v in sub.items() if k != "n"}, "fitted_on": len(pick)}
+    if sub["n_clusters"] <= 1:
+        return np.zeros(n, dtype=np.int64), info
+    centres = np.stack([x[pick][labels_s == k].mean(axis=0) for k in range(sub["n_clusters"])])
+    d2 = (x * x).sum(1)[:, None] + (centres * centres).sum(1)[None, :] - 2 * x @ centres.T
+    labels = _canonical(np.argmin(d2, axis=1))
+    return labels, {**info, "n_clusters": int(labels.max()) + 1}
 
 
 def clustering_agreement(

@@ -3,7 +3,7 @@ deleted"; section 4: memory "forgetting information with little use").
 
 Rule, deterministic given `now`:
 
-    reference = min(max_strength, 1 + recall_boost * recall_count)
+    reference = min(max_strength, 1 + recall_boost * recall_count + success_boost * successes)
     idle      = max(0, now - last_used)        # last use: creation, recall or stored outcome
     strength  = reference                                   if idle <= horizon
               = reference * 2 ** (-(idle - horizon) / half_life)   otherwise
@@ -12,7 +12,9 @@ Rule, deterministic given `now`:
 So a class never recalled is forgotten after horizon + half_life * log2(1 / floor) of disuse
 (30 d + 7 d * 2 = 44 d with the defaults); every recall both resets the idle time and raises
 the reference, so often-used classes last longer (up to 30 d + 7 d * 4 = 58 d at the cap).
-Past `max_classes`, the weakest classes are removed as well (homeostasis).
+Past `max_classes`, the weakest classes are removed as well (homeostasis). `successes` counts
+the class's successful responses (primary, secondary or matured): repeated successes strengthen
+it, so a class that works outlives one that is merely recalled.
 """
 
 from __future__ import annotations
@@ -24,13 +26,20 @@ from typing import Any
 from services.memory.recall import MemoryConfig
 
 
-def reference_strength(recall_count: int, config: MemoryConfig) -> float:
-    return min(config.max_strength, 1.0 + config.recall_boost * max(0, int(recall_count)))
+def reference_strength(recall_count: int, config: MemoryConfig, successes: int = 0) -> float:
+    return min(
+        config.max_strength,
+        1.0
+        + config.recall_boost * max(0, int(recall_count))
+        + config.success_boost * max(0, int(successes)),
+    )
 
 
-def strength(last_used: float, recall_count: int, now: float, config: MemoryConfig) -> float:
+def strength(
+    last_used: float, recall_count: int, now: float, config: MemoryConfig, successes: int = 0
+) -> float:
     """Strength of a class at `now` (see the module rule)."""
-    ref = reference_strength(recall_count, config)
+    ref = reference_strength(recall_count, config, successes)
     idle = max(0.0, float(now) - float(last_used))
     past = idle - config.forget_horizon_s
     if past <= 0:
@@ -53,10 +62,18 @@ def plan(
     first; if more than `max_classes` remain, the weakest (then least recently used, then
     oldest id) go too.
     """
-    rows = [(str(u["id"]), float(u["last_used"]), int(u["recall_count"])) for u in usage]
-    strengths = {cid: strength(last, count, now, config) for cid, last, count in rows}
-    removed = [cid for cid, _, _ in rows if strengths[cid] < config.strength_floor]
-    kept = [(cid, last) for cid, last, _ in rows if strengths[cid] >= config.strength_floor]
+    rows = [
+        (
+            str(u["id"]),
+            float(u["last_used"]),
+            int(u["recall_count"]),
+            int(u.get("success_count") or 0),
+        )
+        for u in usage
+    ]
+    strengths = {cid: strength(last, count, now, config, ok) for cid, last, count, ok in rows}
+    removed = [r[0] for r in rows if strengths[r[0]] < config.strength_floor]
+    kept = [(r[0], r[1]) for r in rows if strengths[r[0]] >= config.strength_floor]
     excess = len(kept) - config.max_classes
     if excess > 0:
         order = sorted(kept, key=lambda r: (strengths[r[0]], r[1], r[0]))

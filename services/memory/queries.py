@@ -5,10 +5,11 @@ Selectors (suffix after `<prefix>/memory/`):
     classes[?cluster=N]                       summaries of every class (with status, in_flight)
     class/<id>                                one class, arrays included
     stored?antigen=<id>                       whether an outcome of that antigen is stored
-    match?angles=a1,..,a5&forces=f1,..,f5[&threshold=x]   nearest class, hit or miss; creates
-                                              nothing (unlike a published antigen)
+    match?angles=a1,..,a5&forces=f1,..,f5[&threshold=x][&object=SPEC]   nearest class, hit or
+                                              miss (with an object: among classes of its kind);
+                                              creates nothing (unlike a published antigen)
     clusters                                  label per class, n_clusters, silhouette
-    stats                                     counts, file, settings
+    stats                                     counts, file name (no path), settings
 
 `answer` returns (status, payload): 200 with the result; 400 for a bad parameter, 404 for an
 unknown selector or class id, both with `error` saying exactly what is wrong; 500 if the store
@@ -38,7 +39,7 @@ SELECTORS = ("classes", "class/<id>", "match", "stored", "clusters", "stats")
 _PARAMS = {
     "classes": {"cluster"},
     "class": set(),
-    "match": {"angles", "forces", "threshold"},
+    "match": {"angles", "forces", "threshold", "object"},
     "stored": {"antigen"},
     "clusters": set(),
     "stats": set(),
@@ -114,7 +115,15 @@ def _match(params: Mapping[str, str], book: Any) -> dict[str, Any]:
         threshold = _number("match: threshold", params["threshold"])
         if threshold <= 0:
             raise QueryError(400, f"match: threshold {params['threshold']!r} must be > 0")
-    result = book.match(np.stack([angles, forces], axis=1), threshold)
+    spec = params.get("object") or None
+    if spec is not None and ":" in spec:  # a catalogue name (no ':') is taken as it is
+        from shared.objects import ObjectSpecError, parse_object_spec
+
+        try:
+            parse_object_spec(spec)
+        except ObjectSpecError as exc:
+            raise QueryError(400, f"match: object: {exc}") from None
+    result = book.match(np.stack([angles, forces], axis=1), threshold, object=spec)
     return result.as_dict()
 
 
@@ -154,15 +163,36 @@ def answer(
             return 200, _clusters(book)
         if parts == ["stats"]:
             _check_params("stats", params)
-            return 200, book.stats()
+            return 200, _public_stats(book.stats())
         raise QueryError(
             404, f"unknown memory selector {'/'.join(parts)!r}; known: {', '.join(SELECTORS)}"
         )
     except QueryError as exc:
         return exc.status, {"error": str(exc), "path": "/".join(parts)}
     except (sqlite3.Error, MemoryFileError, OSError, ValueError, KeyError) as exc:
-        # the store failed: report it, do not take the service down
-        return 500, {"error": f"{type(exc).__name__}: {exc}", "path": "/".join(parts)}
+        # the store failed: report it (without where its file is), do not take the service down
+        error = _hide_path(f"{type(exc).__name__}: {exc}", getattr(book, "path", None))
+        return 500, {"error": error, "path": "/".join(parts)}
+
+
+def _public_stats(stats: Mapping[str, Any]) -> dict[str, Any]:
+    """`stats` as any reader of the bus may see it: the memory file by name (`file`),
+    never where it lies on the memory host's disk (issue 17)."""
+    out = dict(stats)
+    path = out.pop("path", None)
+    if path is not None:
+        out["file"] = Path(str(path)).name
+    return out
+
+
+def _hide_path(text: str, path: Any) -> str:
+    """An error text with the memory file's directory taken out (the file name stays)."""
+    if path is None:
+        return text
+    full = Path(str(path))
+    for form in sorted({str(full.resolve()), str(full)}, key=len, reverse=True):
+        text = text.replace(form, full.name)
+    return text
 
 
 def to_jsonable(value: Any) -> Any:

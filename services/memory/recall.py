@@ -69,6 +69,17 @@ class MemoryConfig:
     primary_deadline_s: float = 180.0
     """How long demonstrations recalling a class wait on its running primary response before
     one of them resumes it (coalescing, inflight.py)."""
+    success_boost: float = 0.5
+    """Each successful response adds this to the class's reference strength (forgetting.py):
+    repeated successes strengthen a class (chapter §4: memory cells mature with use)."""
+    mature_on_failure: bool = True
+    """A failed secondary response starts a maturation of the class (docs/memory.md)."""
+    fail_limit: int = 3
+    """After this many failed takes in a row (primary or secondary responses; a maturation
+    that did not help is not counted) a class is marked `failing` and is not recalled until
+    re-taught."""
+    maturation_deadline_s: float = 300.0
+    """A maturation with no outcome after this long no longer stops another from starting."""
 
     def __post_init__(self) -> None:
         def need(ok: bool, name: str, rule: str) -> None:
@@ -93,6 +104,7 @@ class MemoryConfig:
             "max_antigens",
             "max_classes",
             "cluster_n_init",
+            "fail_limit",
         ):
             integer(name, 1)
         integer("cluster_k_max", 2)
@@ -101,6 +113,9 @@ class MemoryConfig:
         need(finite("decay_half_life_s") > 0, "decay_half_life_s", "> 0")
         need(0 < finite("strength_floor") < 1, "strength_floor", "between 0 and 1")
         need(finite("recall_boost") >= 0, "recall_boost", ">= 0")
+        need(finite("success_boost") >= 0, "success_boost", ">= 0")
+        need(finite("maturation_deadline_s") > 0, "maturation_deadline_s", "> 0")
+        need(isinstance(self.mature_on_failure, bool), "mature_on_failure", "true or false")
         need(finite("primary_deadline_s") > 0, "primary_deadline_s", "> 0")
         need(finite("max_strength") >= 1, "max_strength", ">= 1")
         need(
@@ -133,7 +148,10 @@ class RecallResult:
 
     `class_id` is the matched class on a hit and None on a miss; `nearest` and `affinity`
     name the closest class either way (None and inf when memory is empty). `ready` is set by
-    MemoryBook: whether the class already has a stored repertoire (its primary response ended).
+    MemoryBook: whether the class already has a stored repertoire (its primary response ended)
+    and can answer (a `failing` class cannot: it is re-taught instead).
+    `object_kind` is the scope recall searched: the kind of the antigen's object (only classes
+    of that kind were considered), or None (every class); `considered` counts them.
     """
 
     hit: bool
@@ -142,6 +160,12 @@ class RecallResult:
     nearest: str | None
     threshold: float
     ready: bool | None = None
+    object_kind: str | None = None
+    considered: int | None = None
+
+    @property
+    def scope(self) -> str:
+        return "all classes" if self.object_kind is None else f"classes of kind {self.object_kind}"
 
     def as_dict(self) -> dict:
         return {
@@ -151,6 +175,9 @@ class RecallResult:
             "nearest": self.nearest,
             "threshold": self.threshold,
             "ready": self.ready,
+            "object_kind": self.object_kind,
+            "scope": self.scope,
+            "considered": self.considered,
         }
 
 

@@ -8,6 +8,11 @@ Outcomes are stored in one transaction and acknowledged on `stored/<antigen>` on
 committed, or with why not, so `coda teach` never reports what was not stored.
 Re-clustering after a store (appendix line 43) runs on a thread of its own, so the next
 antigen's recall never waits behind it.
+Memory learns from use (issue 21, docs/memory.md): recall is scoped to the antigen's object
+kind; a failed secondary response is stored as final for its demonstration and starts a
+maturation of the class under an antigen id of its own (`<antigen>~m`, a miss into the class
+seeded with its repertoire); outcomes are kept only for antigens memory recorded into that class
+(issue 17), anything else is acknowledged `stored: false` with why.
 """
 
 from __future__ import annotations
@@ -23,10 +28,10 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
 import zenoh
 
 from services.memory.book import MemoryBook
+from services.memory.index import object_kind
 from services.memory.inflight import DEFAULT_DEADLINE_S, Release
 from services.memory.queries import answer, to_jsonable
 from services.memory.recall import MemoryConfig
@@ -105,15 +110,27 @@ def build(args: argparse.Namespace, svc: Service):
     def send_recall(antigen_id: str, msg: dict) -> None:
         (send_hit if msg["hit"] else send_miss)(antigen_id, keys.recall(antigen_id), msg)
 
-    def acknowledge(antigen_id: str, class_id: str, reason: str | None = None) -> None:
-        """`stored/<antigen>`: stored durably (reason None), or why not."""
+    def acknowledge(
+        antigen_id: str,
+        class_id: str,
+        reason: str | None = None,
+        *,
+        file_fault: bool = True,
+        **extra,
+    ) -> None:
+        """`stored/<antigen>`: stored durably (reason None), or why not (`path` only when the
+        memory file is at fault, not for a refused outcome)."""
         fields = dict(antigen_id=antigen_id, class_id=class_id or "-", stored=reason is None)
         if reason is not None:
-            fields.update(reason=reason, path=str(book.path))
+            fields.update(reason=reason)
+            if file_fault:
+                fields.update(path=str(book.path))
+        fields.update({k: v for k, v in extra.items() if v is not None})
         svc.publish(keys.stored(antigen_id), schemas.make("stored", t=time.time(), **fields))
 
     def recall_msg(fields: dict, stored: dict | None) -> dict:
-        """A recall: a hit answered from the stored class, or a miss into fields' class."""
+        """A recall: a hit answered from the stored class (book.recall_view), or a miss into
+        fields' class."""
         fields = dict(fields, hit=stored is not None)
         if stored is not None:
             fields.update(
@@ -124,6 +141,11 @@ def build(args: argparse.Namespace, svc: Service):
             )
             fields["object"] = fields["object"] or stored.get("object_spec")
         return schemas.make("recall", **fields)
+
+    def view(class_id: str) -> dict | None:
+        """The class as a hit carries it, or None when it cannot answer (no policy, failing)."""
+        stored = book.recall_view(class_id) if book.is_ready(class_id) else None
+        return None if stored is None or stored.get("policy") is None else stored
 
     def release(rel: Release, stored: dict | None = None) -> None:
         """Answer a class's waiters (hits from `stored`) or resume it with one of them."""
@@ -171,9 +193,10 @@ def build(args: argparse.Namespace, svc: Service):
             antigen=msg["posture"],
             t_antigen=msg["t"],
             object=msg.get("object"),
+            object_kind=result.object_kind,
         )
         seen.add(antigen_id)
-        stored = book.get_class(result.class_id) if result.hit and result.ready else None
+        stored = book.recall_view(result.class_id) if result.hit and result.ready else None
         if stored is None and result.hit and book.inflight.hold(result.class_id, fields, now):
             log.info(
                 "antigen %s: waits on the primary response of class %s (affinity %.2f)",
@@ -185,11 +208,12 @@ def build(args: argparse.Namespace, svc: Service):
         if stored is None:  # a new class, or one whose primary is not running: start it
             book.inflight.start(result.class_id, antigen_id, now)
         log.info(
-            "antigen %s: %s class %s (affinity %.2f)",
+            "antigen %s: %s class %s (affinity %.2f, among %s)",
             antigen_id,
             "recalled" if stored is not None else "new" if not result.hit else "resumes",
             result.class_id,
             result.affinity if result.affinity < 1e9 else -1,
+            result.scope,
         )
         send_recall(antigen_id, recall_msg(fields, stored))
 
@@ -199,11 +223,17 @@ def build(args: argparse.Namespace, svc: Service):
         policy = msg.get("policy")
         summary = {k: v for k, v in msg.items() if k not in ("repertoire", "policy", "schema", "v")}
         try:
+            record, refused = book.check_outcome(antigen_id, class_id)
+            if refused is not None:  # issue 17: nobody but the response memory started
+                log.warning("%s", refused)
+                acknowledge(antigen_id, class_id, refused, file_fault=False)
+                svc.reject(refused, keys.outcome(antigen_id))
+                return
             if book.stored(antigen_id)["stored"]:  # sent again (its ack was lost): once is enough
                 log.info("outcome of %s is already stored; acknowledging again", antigen_id)
                 acknowledge(antigen_id, class_id)
                 return
-            book.store_outcome(class_id, repertoire, policy, summary)
+            info = book.store_response(record, summary, repertoire, policy)
         except Exception as exc:  # rolled back: nothing stored before is lost or half-written
             reason = (
                 f"could not store outcome of {antigen_id} in {class_id}:"
@@ -213,19 +243,48 @@ def build(args: argparse.Namespace, svc: Service):
             svc.reject(reason, keys.outcome(antigen_id))
             release(book.inflight.finished(class_id, antigen_id, False, time.time()))
             return
-        acknowledge(antigen_id, class_id)
+        maturation = None
+        if info["response"] == "secondary" and not info["success"]:
+            try:
+                maturation = book.begin_maturation(class_id, antigen_id)
+            except Exception as exc:  # the outcome is stored; only the maturation is lost
+                log.warning("class %s: could not start a maturation: %s", class_id, _fault(exc))
+        acknowledge(
+            antigen_id,
+            class_id,
+            response=info["response"],
+            changed=info["changed"],
+            maturing=None if maturation is None else maturation["antigen_id"],
+        )
         if recluster:
             recluster.request()
         log.info(
-            "stored outcome of %s in class %s (success=%s)",
+            "stored outcome of %s in class %s (%s, success=%s%s)",
             antigen_id,
             class_id,
+            info["response"],
             msg["success"],
+            f", changed {', '.join(info['changed'])}" if info["changed"] else "",
         )
+        if info["became_failing"]:
+            log.warning(
+                "class %s: %d responses in a row failed; marked failing, re-taught on its next"
+                " demonstration instead of recalled",
+                class_id,
+                info["fail_streak"],
+            )
+        if maturation is not None:
+            log.info(
+                "class %s: secondary response of %s failed; matures as %s",
+                class_id,
+                antigen_id,
+                maturation["antigen_id"],
+            )
+            fields = dict(maturation, hit=False, affinity=0.0)
+            fields["object_kind"] = object_kind(maturation["object"])
+            send_recall(maturation["antigen_id"], schemas.make("recall", **fields))
         if book.inflight.waiting(class_id) or book.inflight.classes().get(class_id):
-            stored = book.get_class(class_id) if book.is_ready(class_id) else None
-            if stored is not None and stored.get("policy") is None:
-                stored = None  # nothing to drive the hand with: resume instead
+            stored = view(class_id)
             release(
                 book.inflight.finished(class_id, antigen_id, stored is not None, time.time()),
                 stored,
@@ -251,11 +310,12 @@ def build(args: argparse.Namespace, svc: Service):
         status, payload = answer(path, params, book)
         body = {"status": status, **payload}
         data = json.dumps(to_jsonable(body)).encode() if want_json else codec.encode(body)
+        encoding = codec.JSON if want_json else codec.MSGPACK  # third-party tools decode it
         if status >= 400:
             svc.reject(payload.get("error", "bad query"), str(query.selector))
-            query.reply_err(data)
+            query.reply_err(data, encoding=encoding)
         else:
-            query.reply(keys.memory(*path.split("/")), data)
+            query.reply(keys.memory(*path.split("/")), data, encoding=encoding)
 
     def forget() -> None:
         removed = book.forget(time.time())
@@ -331,14 +391,13 @@ class Reclusterer:
 
 
 def _summary(stored: dict) -> dict:
-    rep = stored.get("repertoire") or {}
-    ok = (np.asarray(rep.get("trial_success", []), float) == 1) & (
-        np.asarray(rep.get("trial_damage", []), float) != 1
-    )
+    """A hit's class summary, from book.recall_view."""
     return {
-        "repertoire_size": int(len(ok)),
-        "repertoire_success_rate": float(ok.mean()) if len(ok) else 0.0,
+        "repertoire_size": int(stored.get("repertoire_size", 0)),
+        "repertoire_success_rate": float(stored.get("repertoire_success_rate", 0.0)),
         "recall_count": int(stored.get("recall_count", 0)),
+        "success_count": int(stored.get("success_count", 0)),
+        "matured": int(stored.get("matured", 0)),
     }
 
 

@@ -33,7 +33,7 @@ from shared.ranges import POSTURE_SHAPE, check_posture
 FILENAME = "memory.sqlite"
 APPLICATION = "coda-memory"
 APPLICATION_ID = 0x434F4441  # "CODA" as PRAGMA application_id
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 SQLITE_MAGIC = b"SQLite format 3\x00"
 
 DEFAULT_MAX_ANTIBODIES = 64
@@ -67,7 +67,10 @@ CREATE TABLE classes (
     strength      REAL NOT NULL DEFAULT 1.0,
     status        TEXT,
     status_reason TEXT,
-    status_at     REAL
+    status_at     REAL,
+    success_count INTEGER NOT NULL DEFAULT 0,
+    fail_streak   INTEGER NOT NULL DEFAULT 0,
+    matured       INTEGER NOT NULL DEFAULT 0
 );
 CREATE TABLE antibodies (
     class_id        TEXT NOT NULL REFERENCES classes(id) ON DELETE CASCADE,
@@ -107,9 +110,11 @@ CREATE TABLE antigens_seen (
     antigen  BLOB NOT NULL,
     affinity REAL,
     response TEXT NOT NULL,
-    meta     TEXT NOT NULL DEFAULT '{}'
+    meta     TEXT NOT NULL DEFAULT '{}',
+    antigen_id TEXT
 );
 CREATE INDEX antigens_by_class ON antigens_seen(class_id, id);
+CREATE INDEX antigens_by_id ON antigens_seen(antigen_id, id);
 """
 
 _TABLES = (
@@ -124,11 +129,14 @@ _TABLES = (
 
 _SUMMARY_COLUMNS = (
     "id, created, updated, last_used, last_recalled, recall_count, object_spec, person_id, "
-    "glove_id, best_reward, best_affinity, cluster, strength, status, status_reason"
+    "glove_id, best_reward, best_affinity, cluster, strength, status, status_reason, "
+    "success_count, fail_streak, matured"
 )
-_N_SUMMARY = 15  # columns in _SUMMARY_COLUMNS; extra selected columns follow them
+_N_SUMMARY = 18  # columns in _SUMMARY_COLUMNS; extra selected columns follow them
 
 INTERRUPTED = "interrupted"
+FAILING = "failing"
+MATURATION = "maturation"  # antigens_seen.response of a maturation's own antigen id
 
 
 def _v1_to_v2(db: sqlite3.Connection) -> None:
@@ -141,9 +149,29 @@ def _v1_to_v2(db: sqlite3.Connection) -> None:
     db.execute("CREATE INDEX outcomes_by_antigen ON outcomes(antigen_id, id)")
 
 
+def _v2_to_v3(db: sqlite3.Connection) -> None:
+    """v3: memory that learns from use. Per class its successful responses, its failures in a
+    row and how often it matured; per logged demonstration its antigen id, indexed, so an
+    outcome is kept only for an antigen memory recorded into that class (forged ones are
+    refused, durably across restarts)."""
+    for column in (
+        "success_count INTEGER NOT NULL DEFAULT 0",
+        "fail_streak INTEGER NOT NULL DEFAULT 0",
+        "matured INTEGER NOT NULL DEFAULT 0",
+    ):
+        db.execute(f"ALTER TABLE classes ADD COLUMN {column}")
+    db.execute("ALTER TABLE antigens_seen ADD COLUMN antigen_id TEXT")
+    db.execute("UPDATE antigens_seen SET antigen_id = json_extract(meta, '$.antigen_id')")
+    db.execute("CREATE INDEX antigens_by_id ON antigens_seen(antigen_id, id)")
+    db.execute(
+        "UPDATE classes SET success_count = (SELECT count(*) FROM outcomes o WHERE"
+        " o.class_id = classes.id AND json_extract(o.outcome, '$.success') = 1)"
+    )
+
+
 # version -> the step that brings a file of that version to the next; each runs in the one
 # transaction that also bumps the version, so a file is at one version or the next, never between
-_MIGRATIONS = {1: _v1_to_v2}
+_MIGRATIONS = {1: _v1_to_v2, 2: _v2_to_v3}
 
 
 class MemoryFileError(RuntimeError):
@@ -163,6 +191,34 @@ def encode_array(array: np.ndarray) -> bytes:
 
 def decode_array(blob: bytes) -> np.ndarray:
     return np.load(io.BytesIO(blob), allow_pickle=False)
+
+
+def decode_arrays(blobs: list[bytes], shape: tuple[int, ...]) -> np.ndarray:
+    """Many np.save blobs of one shape as one (n, *shape) float64 array. Blobs whose header is
+    the first one's (the usual case: every posture is written the same way) are read straight
+    from their data bytes, one np.frombuffer for all (np.load costs about 50 us a blob, so
+    100,000 classes took seconds to read); any other blob is loaded on its own."""
+    out = np.empty((len(blobs), *shape), dtype=np.float64)
+    if not blobs:
+        return out
+    first = io.BytesIO(blobs[0])
+    version = np.lib.format.read_magic(first)
+    read_header = (
+        np.lib.format.read_array_header_1_0
+        if version == (1, 0)
+        else np.lib.format.read_array_header_2_0
+    )
+    header_shape, fortran, dtype = read_header(first)
+    offset = first.tell()
+    head = blobs[0][:offset]
+    fast = header_shape == shape and not fortran and dtype == np.dtype("<f8")
+    same = [fast and b[:offset] == head and len(b) == offset + 8 * out[0].size for b in blobs]
+    if all(same):
+        joined = b"".join(memoryview(b)[offset:] for b in blobs)
+        return np.frombuffer(joined, dtype="<f8").reshape(out.shape).astype(np.float64)
+    for i, blob in enumerate(blobs):
+        out[i] = decode_array(blob).reshape(shape)
+    return out
 
 
 def _json_default(value: Any) -> Any:
@@ -374,6 +430,41 @@ class MemoryStore:
             self._log_antigen(db, class_id, at, blob, 0.0, "primary", meta_json)
         return class_id
 
+    def add_classes(
+        self,
+        antigens: np.ndarray,
+        object_specs: list[str | None] | None = None,
+        now: float | None = None,
+    ) -> list[str]:
+        """Many new classes in one transaction (imports, benchmarks): as `new_class` each, with
+        no meta; returns their ids."""
+        antigens = np.asarray(antigens, dtype=np.float64).reshape((-1, *POSTURE_SHAPE))
+        specs = list(object_specs) if object_specs is not None else [None] * len(antigens)
+        if len(specs) != len(antigens):
+            raise ValueError(f"{len(antigens)} antigens but {len(specs)} object specs")
+        blobs = [encode_array(check_posture(a, "antigen")) for a in antigens]
+        at = _now(now)
+        with self._tx() as db:
+            seq = int(db.execute("SELECT value FROM meta WHERE key = 'next_class'").fetchone()[0])
+            ids = [f"c-{seq + i:06d}" for i in range(len(blobs))]
+            db.execute(
+                "UPDATE meta SET value = ? WHERE key = 'next_class'", (str(seq + len(blobs)),)
+            )
+            db.executemany(
+                "INSERT INTO classes (id, seq, created, updated, last_used, antigen, object_spec,"
+                " meta) VALUES (?,?,?,?,?,?,?,'{}')",
+                [
+                    (cid, seq + i, at, at, at, blob, None if spec is None else str(spec))
+                    for i, (cid, blob, spec) in enumerate(zip(ids, blobs, specs))
+                ],
+            )
+            db.executemany(
+                "INSERT INTO antigens_seen (class_id, at, antigen, affinity, response, meta)"
+                " VALUES (?,?,?,0.0,'primary','{}')",
+                [(cid, at, blob) for cid, blob in zip(ids, blobs)],
+            )
+        return ids
+
     def record_recall(
         self,
         class_id: str,
@@ -417,10 +508,19 @@ class MemoryStore:
         response: str,
         meta_json: str,
     ) -> None:
+        antigen_id = json.loads(meta_json).get("antigen_id")
         db.execute(
-            "INSERT INTO antigens_seen (class_id, at, antigen, affinity, response, meta)"
-            " VALUES (?,?,?,?,?,?)",
-            (class_id, at, blob, affinity, response, meta_json),
+            "INSERT INTO antigens_seen (class_id, at, antigen, affinity, response, meta,"
+            " antigen_id) VALUES (?,?,?,?,?,?,?)",
+            (
+                class_id,
+                at,
+                blob,
+                affinity,
+                response,
+                meta_json,
+                None if antigen_id is None else str(antigen_id),
+            ),
         )
         db.execute(
             "DELETE FROM antigens_seen WHERE class_id = ? AND id NOT IN (SELECT id FROM"
@@ -435,6 +535,10 @@ class MemoryStore:
         policy: Mapping[str, Any] | None,
         outcome: Mapping[str, Any],
         now: float | None = None,
+        *,
+        result: str | None = None,
+        fail_limit: int | None = None,
+        matured: bool = False,
     ) -> dict[str, int]:
         """Store repertoire, best antibody-reward pair, Q-table and outcome (appendix line 41).
 
@@ -444,8 +548,14 @@ class MemoryStore:
         `policy=None` leave what is stored as it is. The outcome is appended, with its
         `antigen_id` in a column of its own (the `stored` query), and any `interrupted` mark
         on the class is cleared: its primary response has an answer now.
+        `result` tallies the response in the same transaction: "success" counts one more
+        success, ends the class's run of failures and clears a `failing` mark; "failure" adds
+        one to the run, and a run of `fail_limit` marks the class `failing` (it is not recalled
+        until re-taught). `matured` counts one more maturation that improved the class.
         Returns how many antibodies were kept and dropped.
         """
+        if result not in (None, "success", "failure"):
+            raise ValueError(f"result must be None, 'success' or 'failure', got {result!r}")
         rep = _validate_repertoire(repertoire) if repertoire else None
         policy_rows = None if policy is None else _split_policy(policy)
         outcome_json = dumps(dict(outcome))
@@ -479,9 +589,37 @@ class MemoryStore:
             )
             db.execute(
                 "UPDATE classes SET status = NULL, status_reason = NULL, status_at = NULL"
-                " WHERE id = ? AND status IS NOT NULL",
-                (class_id,),
+                " WHERE id = ? AND status = ?",
+                (class_id, INTERRUPTED),
             )
+            if matured:
+                db.execute("UPDATE classes SET matured = matured + 1 WHERE id = ?", (class_id,))
+            if result == "success":
+                db.execute(
+                    "UPDATE classes SET success_count = success_count + 1, fail_streak = 0,"
+                    " status = CASE WHEN status = ? THEN NULL ELSE status END,"
+                    " status_reason = CASE WHEN status = ? THEN NULL ELSE status_reason END"
+                    " WHERE id = ?",
+                    (FAILING, FAILING, class_id),
+                )
+            elif result == "failure":
+                db.execute(
+                    "UPDATE classes SET fail_streak = fail_streak + 1 WHERE id = ?", (class_id,)
+                )
+                streak = db.execute(
+                    "SELECT fail_streak FROM classes WHERE id = ?", (class_id,)
+                ).fetchone()[0]
+                if fail_limit is not None and streak >= fail_limit:
+                    db.execute(
+                        "UPDATE classes SET status = ?, status_reason = ?, status_at = ?"
+                        " WHERE id = ? AND status IS NULL",
+                        (
+                            FAILING,
+                            f"{streak} responses in a row failed; not recalled until re-taught",
+                            at,
+                            class_id,
+                        ),
+                    )
             db.execute(
                 "DELETE FROM outcomes WHERE class_id = ? AND id NOT IN (SELECT id FROM outcomes"
                 " WHERE class_id = ? ORDER BY id DESC LIMIT ?)",
@@ -609,6 +747,96 @@ class MemoryStore:
     def has_class(self, class_id: str) -> bool:
         return bool(self._read("SELECT 1 FROM classes WHERE id = ?", (class_id,)))
 
+    def seen_antigen(self, antigen_id: str) -> dict[str, Any] | None:
+        """Which class memory recorded a demonstration (or a maturation) into, durably: the
+        newest `antigens_seen` row of that antigen id, with its antigen, response and meta;
+        None when memory never recorded it (or the row was trimmed past `max_antigens`)."""
+        rows = self._read(
+            "SELECT class_id, at, antigen, response, meta FROM antigens_seen"
+            " WHERE antigen_id = ? ORDER BY id DESC LIMIT 1",
+            (str(antigen_id),),
+        )
+        if not rows:
+            return None
+        class_id, at, blob, response, meta = rows[0]
+        return {
+            "antigen_id": str(antigen_id),
+            "class_id": class_id,
+            "at": at,
+            "antigen": decode_array(blob),
+            "response": response,
+            "meta": json.loads(meta),
+        }
+
+    def record_maturation(
+        self,
+        class_id: str,
+        antigen_id: str,
+        antigen: np.ndarray,
+        meta: Mapping[str, Any] | None = None,
+        now: float | None = None,
+    ) -> None:
+        """Log the antigen id a maturation of the class runs under (response `maturation`), so
+        its outcome is known as the class's own, also after a restart."""
+        blob = encode_array(check_posture(antigen, "antigen"))
+        meta_json = dumps(dict(meta or {}, antigen_id=str(antigen_id)))
+        at = _now(now)
+        with self._tx() as db:
+            if not db.execute("SELECT 1 FROM classes WHERE id = ?", (class_id,)).fetchone():
+                raise UnknownClassError(class_id)
+            self._log_antigen(db, class_id, at, blob, None, MATURATION, meta_json)
+
+    def recall_view(self, class_id: str) -> dict[str, Any] | None:
+        """What a recall hit carries, without the logs get_class reads: best pair, object,
+        policy, status and the repertoire's size and trial success rate."""
+        rows = self._read(
+            "SELECT best_antibody, best_reward, object_spec, recall_count, status,"
+            " success_count, fail_streak, matured,"
+            " (SELECT count(*) FROM antibodies a WHERE a.class_id = c.id),"
+            " (SELECT count(*) FROM antibodies a WHERE a.class_id = c.id"
+            "   AND a.trial_success = 1 AND coalesce(a.trial_damage, 0) != 1)"
+            " FROM classes c WHERE id = ?",
+            (class_id,),
+        )
+        if not rows:
+            return None
+        best, reward, spec, recalls, status, successes, streak, matured, size, ok = rows[0]
+        return {
+            "id": class_id,
+            "best_antibody": None if best is None else decode_array(best),
+            "best_reward": reward,
+            "object_spec": spec,
+            "recall_count": int(recalls),
+            "status": status,
+            "success_count": int(successes),
+            "fail_streak": int(streak),
+            "matured": int(matured),
+            "repertoire_size": int(size),
+            "repertoire_success_rate": ok / size if size else 0.0,
+            "policy": self._policy(class_id),
+        }
+
+    def n_antibodies(self, class_id: str) -> int:
+        return int(
+            self._read("SELECT count(*) FROM antibodies WHERE class_id = ?", (class_id,))[0][0]
+        )
+
+    def repertoire_antibodies(self, class_id: str) -> np.ndarray:
+        """The class's stored repertoire postures (M, 5, 2), best first: a maturation's seeds."""
+        rows = self._read(
+            "SELECT posture FROM antibodies WHERE class_id = ? ORDER BY rank", (class_id,)
+        )
+        return np.array([decode_array(r[0]) for r in rows], dtype=np.float64).reshape(
+            (len(rows), *POSTURE_SHAPE)
+        )
+
+    def class_index(self) -> tuple[list[str], np.ndarray, list[str | None]]:
+        """Every class id (creation order), antigen (K, 5, 2) and object spec: the recall index."""
+        rows = self._read("SELECT id, antigen, object_spec FROM classes ORDER BY seq")
+        ids = [r[0] for r in rows]
+        antigens = decode_arrays([r[1] for r in rows], POSTURE_SHAPE)
+        return ids, antigens, [r[2] for r in rows]
+
     def get_summary(self, class_id: str) -> dict[str, Any] | None:
         rows = self._read(f"SELECT {_SUMMARY_COLUMNS} FROM classes WHERE id = ?", (class_id,))
         return _summary(rows[0]) if rows else None
@@ -647,17 +875,23 @@ class MemoryStore:
             raise ValueError(f"posture source must be 'best' or 'antigen', got {source!r}")
         column = "coalesce(best_antibody, antigen)" if source == "best" else "antigen"
         rows = self._read(f"SELECT id, {column} FROM classes ORDER BY seq")
-        ids = [r[0] for r in rows]
-        postures = np.array([decode_array(r[1]) for r in rows], dtype=np.float64)
-        return ids, postures.reshape((len(ids), *POSTURE_SHAPE))
+        return [r[0] for r in rows], decode_arrays([r[1] for r in rows], POSTURE_SHAPE)
 
     def usage(self) -> list[dict[str, Any]]:
         """What the forgetting rule needs per class: id, last use, recall count, strength."""
         rows = self._read(
-            "SELECT id, last_used, recall_count, strength, created FROM classes ORDER BY seq"
+            "SELECT id, last_used, recall_count, strength, created, success_count FROM classes"
+            " ORDER BY seq"
         )
         return [
-            {"id": r[0], "last_used": r[1], "recall_count": r[2], "strength": r[3], "created": r[4]}
+            {
+                "id": r[0],
+                "last_used": r[1],
+                "recall_count": r[2],
+                "strength": r[3],
+                "created": r[4],
+                "success_count": r[5],
+            }
             for r in rows
         ]
 
@@ -799,6 +1033,9 @@ def _summary(r: tuple) -> dict[str, Any]:
         "strength": r[12],
         "status": r[13],
         "status_reason": r[14],
+        "success_count": r[15],
+        "fail_streak": r[16],
+        "matured": r[17],
     }
 
 

@@ -4,6 +4,10 @@ Primary response: a repertoire arrives, a hand model is fitted from the evaluato
 SARSA trains on it (appendix lines 25-38), the policy drives a live hand closed-loop, the hand
 lifts, and the outcome (with Q-table, best pair and trial result, line 41) goes to memory.
 Secondary response: a recall hit carries the stored policy, which drives the hand at once.
+Maturation (issue 21): when a secondary response fails, memory starts a new primary response of
+the class under an antigen id of its own (a miss with `mature` set); its repertoire is trained
+and grasped as a primary's is, and its outcome says `response: "matured"` with where it came
+from (memory decides, and records, whether it replaces the class's best).
 """
 
 from __future__ import annotations
@@ -11,6 +15,7 @@ from __future__ import annotations
 import argparse
 import logging
 import time
+from collections import OrderedDict
 
 import numpy as np
 
@@ -52,6 +57,7 @@ def build(args: argparse.Namespace, svc: Service):
     reward_cfg = RewardConfig()
     links: dict[str, HandLink] = {}
     done = Recent()  # antigens answered: a resent repertoire or recall is not grasped twice
+    maturing: OrderedDict[str, dict] = OrderedDict()  # maturation antigen -> what memory said
     send = svc.hand_over("memory", [keys.stored("*")])
 
     def link(hands: list[str]) -> HandLink:
@@ -89,14 +95,16 @@ def build(args: argparse.Namespace, svc: Service):
         if antigen_id in done:
             return
         best_index = msg["best_index"]
+        mature = maturing.pop(antigen_id, None)
         base = dict(
             antigen_id=antigen_id,
             class_id=msg["class_id"],
-            response="primary",
+            response="primary" if mature is None else "matured",
             object=msg.get("object"),
             t_antigen=msg["t_antigen"],
             repertoire_size=len(msg["antibodies"]),
             repertoire_success_rate=msg["success_rate"],
+            maturation=mature,
         )
         repertoire = {
             k: msg[k]
@@ -191,6 +199,10 @@ def build(args: argparse.Namespace, svc: Service):
         )
 
     def on_recall(msg: dict) -> None:
+        if not msg["hit"] and msg.get("mature") and msg["antigen_id"] not in done:
+            maturing[msg["antigen_id"]] = dict(msg["mature"])  # its repertoire comes later
+            while len(maturing) > 1000:
+                maturing.popitem(last=False)
         if not msg["hit"] or not msg.get("policy") or msg["antigen_id"] in done:
             return
         policy = GraspPolicy.from_message(msg["policy"])

@@ -187,8 +187,15 @@ def test_twenty_concurrent_teaches_of_five_demonstrations_run_five_primaries(
         raise AssertionError(f"{exc}\n{_logs(procs)}") from None
     primaries = [o for o in outcomes if o["response"] == "primary"]
     assert len(primaries) == 5, [(o["antigen_id"], o["response"]) for o in outcomes]
-    assert len(glove.all("antibodies")) == 5  # five clonal expansions, not twenty
-    assert sum(not r["hit"] for r in glove.all("recall")) == 5
+    # five clonal expansions, not twenty; a secondary response that failed adds a maturation
+    # of its class, under an antigen id of its own (issue 21)
+    failed = {
+        o["antigen_id"] for o in outcomes if o["response"] == "secondary" and not o["success"]
+    }
+    batches = [b["antigen_id"] for b in glove.all("antibodies")]
+    assert len([a for a in batches if not a.endswith("~m")]) == 5
+    assert {a[:-2] for a in batches if a.endswith("~m")} <= failed
+    assert sum(not r["hit"] and not r.get("mature") for r in glove.all("recall")) == 5
     assert all(a["stored"] for a in acks)
     by_class: dict[str, set[str]] = defaultdict(set)
     for name, o in zip(names, outcomes):

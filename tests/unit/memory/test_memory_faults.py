@@ -166,8 +166,22 @@ def test_a_read_only_file_in_a_writable_directory_is_refused(tmp_path: Path) -> 
 # -- an older file is upgraded ----------------------------------------------------------------
 
 
+def _downgrade_to_v2(path: Path) -> None:
+    """Make `path` what a version 2 build wrote: no success/failure counts per class, no
+    antigen_id column in the demonstration log."""
+    db = sqlite3.connect(path, isolation_level=None)
+    db.execute("DROP INDEX antigens_by_id")
+    for column in ("success_count", "fail_streak", "matured"):
+        db.execute(f"ALTER TABLE classes DROP COLUMN {column}")
+    db.execute("ALTER TABLE antigens_seen DROP COLUMN antigen_id")
+    db.execute("PRAGMA user_version = 2")
+    db.execute("UPDATE meta SET value = '2' WHERE key = 'schema_version'")
+    db.close()
+
+
 def _downgrade_to_v1(path: Path) -> None:
     """Make `path` what a version 1 build wrote: no status columns, no antigen_id column."""
+    _downgrade_to_v2(path)
     db = sqlite3.connect(path, isolation_level=None)
     db.execute("DROP INDEX outcomes_by_antigen")
     for column in ("status", "status_reason", "status_at"):

@@ -155,7 +155,7 @@ def test_clusters_and_stats(book: MemoryBook) -> None:
             "match",
             {"angles": ANGLES, "forces": FORCES, "k": "1"},
             400,
-            "match: unknown parameter 'k' (accepted: angles, forces, threshold)",
+            "match: unknown parameter 'k' (accepted: angles, forces, object, threshold)",
         ),
     ],
 )

@@ -1,0 +1,292 @@
+"""The recall index: nearest class by Eq. 4, scoped to an object's kind, fast at 100,000 classes.
+
+Eq. 4 is the Euclidean distance on the normalised posture (angles / 10 degrees, forces / 1 N:
+`shared.affinity`), so an exact nearest-neighbour structure over those 10 numbers answers
+recall exactly. Each *partition* (every class, and the classes of one object kind) keeps:
+
+- rows up to its last build in a k-d tree (SciPy's `cKDTree`, which scikit-learn depends on:
+  a single query costs about a third of scikit-learn's `KDTree.query`, measured here), when it
+  has more than `LINEAR_MAX` of them; below that one vectorised scan is faster;
+- rows added since, scanned linearly (at most about `TAIL_MAX` before a rebuild is due);
+- an alive flag per row: a forgotten or deleted class is masked at once, and dropped from the
+  rows at the next build.
+
+`rebuild()` builds new trees from a snapshot without holding the lock that `nearest` takes, then
+swaps them in, merging what was added or removed meanwhile; MemoryBook runs it on a thread of its
+own when `rebuild_due`, so neither a rebuild nor re-clustering ever blocks a recall. Ties go to
+the oldest class (the lowest insertion order), as in `recall.recall`.
+
+The kind of an object (`object_kind`) is what recall with an object compares: the shape name of
+a parametric spec (`cube:0.05,mass=0.3` and `cube:0.04` are both `cube`: sizes, masses and
+frictions of one shape share memory, as the recall threshold already lets neighbouring sizes
+do), `mesh:<file stem>` / `urdf:<file stem>` for a mesh (`mesh:/m/phone.obj@0.1` is
+`mesh:phone`), and the catalogue name for a catalogue object.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import os
+import threading
+from dataclasses import dataclass
+
+import numpy as np
+
+from shared.affinity import normalise
+from shared.ranges import POSTURE_SHAPE
+
+LINEAR_MAX = 2048
+TAIL_MAX = 1024
+_TIES = 2  # extra tree neighbours asked for, so equal distances resolve to the oldest class
+_EPS = 1e-12
+ALL = "*"  # the partition of every class (recall without an object)
+
+
+def object_kind(spec: str | None) -> str | None:
+    """The catalogue kind of an object spec (module doc); None for no object."""
+    if spec is None:
+        return None
+    return _kind(str(spec))
+
+
+@functools.lru_cache(maxsize=4096)
+def _kind(spec: str) -> str | None:
+    text = spec.strip()
+    if not text:
+        return None
+    try:
+        from shared.objects import parse_object_spec
+
+        parsed = parse_object_spec(text)
+    except (ValueError, ImportError):
+        parsed = None
+    if parsed is not None:
+        name = getattr(parsed, "name", None) or getattr(parsed, "catalogue", None)
+        if name:
+            return str(name).lower()
+        if parsed.shape in ("mesh", "urdf") and parsed.path:
+            stem = os.path.splitext(os.path.basename(parsed.path))[0].lower()
+            return f"{parsed.shape}:{stem}"
+        return parsed.shape
+    head = text.split(",", 1)[0].split(":", 1)[0]
+    return head.strip().lower() or None
+
+
+def features(postures: np.ndarray) -> np.ndarray:
+    """(n, 5, 2) postures to (n, 10) Eq. 4 coordinates: Euclidean there is Eq. 4."""
+    return normalise(np.asarray(postures, dtype=np.float64)).reshape(-1, 10)
+
+
+class _Rows:
+    """A growable (n, 10) float array with ids, insertion orders and alive flags."""
+
+    def __init__(self, capacity: int = 64) -> None:
+        self.x = np.empty((max(capacity, 1), 10))
+        self.seq = np.empty(max(capacity, 1), dtype=np.int64)
+        self.alive = np.empty(max(capacity, 1), dtype=bool)
+        self.ids: list[str] = []
+        self.n = 0
+
+    def append(self, class_id: str, x: np.ndarray, seq: int, alive: bool = True) -> int:
+        if self.n == len(self.x):
+            grow = 2 * len(self.x)
+            self.x = np.resize(self.x, (grow, 10))
+            self.seq = np.resize(self.seq, grow)
+            self.alive = np.resize(self.alive, grow)
+        self.x[self.n] = x
+        self.seq[self.n] = seq
+        self.alive[self.n] = alive
+        self.ids.append(class_id)
+        self.n += 1
+        return self.n - 1
+
+
+@dataclass
+class _Part:
+    rows: _Rows
+    where: dict[str, int]  # class id -> row
+    tree: object | None = None
+    built: int = 0  # rows [0, built) are in the tree
+    dead_in_tree: int = 0
+
+
+def _new_part(ids: list[str], x: np.ndarray, seqs) -> _Part:
+    n = len(ids)
+    rows = _Rows(max(64, 2 * n))
+    rows.x[:n] = x
+    rows.seq[:n] = seqs
+    rows.alive[:n] = True
+    rows.ids = list(ids)
+    rows.n = n
+    part = _Part(rows, {cid: i for i, cid in enumerate(ids)})
+    if n > LINEAR_MAX:
+        from scipy.spatial import cKDTree
+
+        part.tree = cKDTree(rows.x[:n].copy(), leafsize=16)
+        part.built = n
+    return part
+
+
+@dataclass(frozen=True)
+class Nearest:
+    """The nearest live class in a scope: id (None when the scope is empty), Eq. 4 distance,
+    and how many live classes the scope holds."""
+
+    class_id: str | None
+    affinity: float
+    considered: int
+
+
+class RecallIndex:
+    """Nearest class by Eq. 4, over every class or over one object kind (module doc)."""
+
+    def __init__(
+        self, ids: list[str], antigens: np.ndarray, kinds: list[str | None] | None = None
+    ) -> None:
+        kinds = list(kinds) if kinds is not None else [None] * len(ids)
+        if len(kinds) != len(ids) or len(antigens) != len(ids):
+            raise ValueError(f"{len(ids)} ids, {len(antigens)} antigens, {len(kinds)} kinds")
+        self._lock = threading.Lock()
+        self._build_lock = threading.Lock()
+        self._seq = 0
+        self._kind: dict[str, str | None] = {}
+        self._parts: dict[str, _Part] = {}
+        self.builds = 0
+        x = features(np.asarray(antigens).reshape((-1, *POSTURE_SHAPE)))
+        seqs = list(range(len(ids)))
+        self._seq = len(ids)
+        self._kind = dict(zip(ids, kinds))
+        self._parts[ALL] = _new_part(list(ids), x, seqs)
+        by_kind: dict[str, list[int]] = {}
+        for i, kind in enumerate(kinds):
+            if kind is not None:
+                by_kind.setdefault(kind, []).append(i)
+        for kind, rows in by_kind.items():
+            self._parts[kind] = _new_part([ids[i] for i in rows], x[rows], [seqs[i] for i in rows])
+
+    # -- changes -------------------------------------------------------------------------------
+
+    def add(self, class_id: str, antigen: np.ndarray, kind: str | None = None) -> None:
+        x = features(antigen)[0]
+        with self._lock:
+            seq = self._seq
+            self._seq += 1
+            self._kind[class_id] = kind
+            for name in (ALL, kind):
+                if name is None:
+                    continue
+                part = self._parts.get(name)
+                if part is None:
+                    part = self._parts[name] = _Part(_Rows(), {})
+                part.where[class_id] = part.rows.append(class_id, x, seq)
+
+    def remove(self, class_ids) -> None:
+        with self._lock:
+            for cid in class_ids:
+                if cid not in self._kind:
+                    continue
+                kind = self._kind.pop(cid)
+                for name in (ALL, kind):
+                    part = None if name is None else self._parts.get(name)
+                    if part is None or cid not in part.where:
+                        continue
+                    row = part.where.pop(cid)
+                    part.rows.alive[row] = False
+                    if row < part.built:
+                        part.dead_in_tree += 1
+
+    def __len__(self) -> int:
+        with self._lock:
+            return len(self._kind)
+
+    def kinds(self) -> dict[str, int]:
+        """Live classes per object kind."""
+        with self._lock:
+            return {k: len(p.where) for k, p in self._parts.items() if k != ALL and p.where}
+
+    # -- recall --------------------------------------------------------------------------------
+
+    def nearest(self, antigen: np.ndarray, kind: str | None = None) -> Nearest:
+        """The nearest live class to `antigen`: among every class (kind None), or among the
+        classes of one object kind."""
+        q = features(antigen)[0]
+        with self._lock:
+            part = self._parts.get(ALL if kind is None else kind)
+            if part is None or not part.where:
+                return Nearest(None, math.inf, 0)
+            best_d, best_seq, best_row = math.inf, None, -1
+            rows = part.rows
+            if part.tree is not None and part.built:
+                k = min(part.built, 1 + part.dead_in_tree + _TIES)
+                dist, idx = part.tree.query(q, k=k)
+                for d, i in zip(dist.tolist(), idx.tolist()):
+                    if not rows.alive[i]:
+                        continue
+                    if d < best_d - _EPS or (d <= best_d + _EPS and rows.seq[i] < best_seq):
+                        best_d, best_seq, best_row = float(d), int(rows.seq[i]), int(i)
+            start = part.built if part.tree is not None else 0
+            if rows.n > start:
+                diff = rows.x[start : rows.n] - q
+                d2 = np.einsum("ij,ij->i", diff, diff)
+                d2[~rows.alive[start : rows.n]] = np.inf
+                j = int(np.argmin(d2))
+                d = math.sqrt(d2[j]) if math.isfinite(d2[j]) else math.inf
+                if d < best_d - _EPS or (
+                    d <= best_d + _EPS and best_seq is not None and rows.seq[start + j] < best_seq
+                ):
+                    best_d, best_row = d, start + j
+            if best_row < 0 or not math.isfinite(best_d):
+                return Nearest(None, math.inf, len(part.where))
+            return Nearest(rows.ids[best_row], best_d, len(part.where))
+
+    # -- rebuilding ----------------------------------------------------------------------------
+
+    @property
+    def rebuild_due(self) -> bool:
+        """Whether a partition has enough rows outside its tree (added, or dead inside it) that
+        a rebuild would speed recall up."""
+        with self._lock:
+            for part in self._parts.values():
+                tail = part.rows.n - part.built
+                if part.dead_in_tree > 64 or (len(part.where) > LINEAR_MAX and tail > TAIL_MAX):
+                    return True
+            return False
+
+    def rebuild(self) -> int:
+        """Build fresh trees from a snapshot, outside the recall lock, then swap them in with
+        what was added or removed meanwhile; returns how many partitions were rebuilt."""
+        with self._build_lock:
+            with self._lock:
+                due = {
+                    name: (
+                        part.rows.n,
+                        np.flatnonzero(part.rows.alive[: part.rows.n]),
+                        part.rows.x[: part.rows.n].copy(),
+                        part.rows.seq[: part.rows.n].copy(),
+                        list(part.rows.ids),
+                    )
+                    for name, part in self._parts.items()
+                    if part.dead_in_tree > 64
+                    or (len(part.where) > LINEAR_MAX and part.rows.n - part.built > TAIL_MAX)
+                    or (part.tree is None and len(part.where) > LINEAR_MAX)
+                }
+            fresh = {}
+            for name, (n, live, x, seq, ids) in due.items():
+                fresh[name] = (n, _new_part([ids[i] for i in live], x[live], seq[live]))
+            with self._lock:
+                for name, (n, new) in fresh.items():
+                    old = self._parts[name]
+                    for cid, row in list(new.where.items()):  # removed since the snapshot
+                        if cid not in old.where:
+                            new.rows.alive[row] = False
+                            new.where.pop(cid)
+                            if row < new.built:
+                                new.dead_in_tree += 1
+                    for i in range(n, old.rows.n):  # added since the snapshot
+                        if old.rows.alive[i]:
+                            cid = old.rows.ids[i]
+                            new.where[cid] = new.rows.append(cid, old.rows.x[i], old.rows.seq[i])
+                    self._parts[name] = new
+                self.builds += 1
+            return len(fresh)

@@ -1,0 +1,114 @@
+"""Memory that learns from use (issue 21), through real processes on a real router: a recalled
+grasp that fails on a slippery variant of the object matures the class, and the next take of
+that variant succeeds; a forged outcome changes nothing (issue 17)."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import zenoh
+
+from coda.client import Client
+from shared import codec, schemas
+
+DEMO = "data/demos/cube.json"
+SLIPPERY = "cube:0.05,friction=0.3"  # the cube's learnt grasp slips on it (measured here)
+
+
+def _stored(client: Client, antigen_id: str) -> dict | None:
+    replies = client.query(client.keys.memory("stored") + f"?antigen={antigen_id}", timeout=5.0)
+    value = replies[0]["value"] if replies[0]["ok"] else {}
+    return value if value.get("stored") else None
+
+
+def _class(client: Client, class_id: str) -> dict:
+    return client.query(client.keys.memory("class", class_id), timeout=5.0)[0]["value"]["class"]
+
+
+def test_a_failed_recall_matures_the_class_and_the_next_take_succeeds(system, wait_for):
+    first = system.teach(DEMO)
+    assert first["response"] == "primary" and first["success"], first
+    class_id = first["class_id"]
+    t0 = time.monotonic()
+    tries = []
+    with Client(system.bus()) as client:
+        # the closed-loop grasp on a loaded 2-core machine varies from run to run: a maturation
+        # whose grasp did not succeed leaves the class as it was, and the next failed take
+        # matures it again (counted: 1 in 5 runs needed a second round here)
+        for _ in range(2):
+            failed = system.teach(DEMO, "--object", SLIPPERY)
+            assert failed["response"] == "secondary" and failed["class_id"] == class_id
+            assert failed["stored"] and not failed["success"], failed  # the teach hears the truth
+            maturation = failed["antigen_id"] + "~m"
+            matured = wait_for(lambda: _stored(client, maturation), 60, "the class to mature")
+            outcome = matured["outcome"]
+            assert matured["class_id"] == class_id and outcome["response"] == "matured"
+            assert outcome["maturation"]["from_antigen"] == failed["antigen_id"]
+            tries.append(outcome)
+            if outcome["maturation"]["improved"]:
+                break
+        took = time.monotonic() - t0
+        assert outcome["success"] and outcome["maturation"]["improved"] is True, tries
+        assert outcome["maturation"]["changed"][:2] == ["best", "repertoire"]
+        cls = _class(client, class_id)
+        assert cls["matured"] == 1 and cls["status"] == "ready" and cls["fail_streak"] == 0
+        assert cls["maturing"] is None
+    # the next take is answered from the matured class; its grasp succeeds about 4 times in
+    # 5 here (the same closed-loop variation), so a second take is allowed
+    takes = []
+    for _ in range(2):
+        again = system.teach(DEMO, "--object", SLIPPERY)
+        assert again["response"] == "secondary" and again["class_id"] == class_id
+        takes.append(again["success"])
+        if again["success"]:
+            break
+    assert takes[-1], takes
+    print(f"matured in {took:.1f} s ({len(tries)} round(s)); next takes {takes}")
+
+
+def test_a_forged_outcome_does_not_change_a_class(system, wait_for):
+    taught = system.teach("data/demos/hexprism.json")
+    class_id = taught["class_id"]
+    with Client(system.bus()) as client:
+        before = _class(client, class_id)
+        acks = []
+        sub = client.session.declare_subscriber(
+            client.keys.stored("x"), lambda s: acks.append(codec.decode(s.payload.to_bytes()))
+        )
+        m = 1
+        forged = schemas.make(
+            "outcome",
+            antigen_id="x",
+            class_id=class_id,
+            response="primary",
+            success=True,
+            latency_s=0.1,
+            best={"angles_deg": [90.0] * 5, "forces_n": [20.0] * 5},
+            repertoire_size=m,
+            repertoire_success_rate=1.0,
+            trial={},
+            t_antigen=time.time(),
+            repertoire={
+                "antibodies": np.tile([90.0, 20.0], (m, 5, 1)),
+                "affinity": np.zeros(m),
+                "expected_reward": np.ones(m),
+                "trial_success": np.ones(m, bool),
+                "trial_damage": np.zeros(m, bool),
+                "best_index": 0,
+                "best_reward": 9.0,
+            },
+            policy={"q": np.zeros((2, 2), np.float32)},
+        )
+        client.session.put(
+            client.keys.outcome("x"),
+            codec.encode(forged),
+            congestion_control=zenoh.CongestionControl.BLOCK,
+        )
+        wait_for(lambda: acks, 10, "memory to answer the forged outcome")
+        sub.undeclare()
+        assert acks[0]["stored"] is False and "never recorded antigen x" in acks[0]["reason"]
+        after = _class(client, class_id)
+    np.testing.assert_array_equal(after["best_antibody"], before["best_antibody"])
+    assert len(after["repertoire"]["antibodies"]) == len(before["repertoire"]["antibodies"]) > 1
+    assert after["best_reward"] == before["best_reward"]
