@@ -84,7 +84,8 @@ class Client:
     ) -> list[dict]:
         """Every reply to a get, decoded; ClientError when the reply set is empty."""
         out = []
-        for reply in self.session.get(selector, timeout=timeout, payload=payload):
+        extra = {"encoding": codec.MSGPACK} if payload is not None else {}
+        for reply in self.session.get(selector, timeout=timeout, payload=payload, **extra):
             if reply.ok is not None:
                 out.append(
                     {

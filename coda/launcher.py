@@ -20,6 +20,7 @@ import collections
 import ctypes
 import errno
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -502,6 +503,52 @@ def service_argv(
     ]
 
 
+@dataclass
+class Settings:
+    """The Zenoh settings each child of `coda up` gets: the user's --zenoh-config and --cfg,
+    and under --secure its own credentials (a file per child, never on a command line)."""
+
+    zenoh_file: str | None = None
+    cfg: list[tuple[str, str]] = field(default_factory=list)
+    secure: object | None = None  # coda.secure.Profile
+
+    def argv(self, user: str) -> list[str]:
+        """The passthrough flags of child `user` (`router` for the router)."""
+        path = self.zenoh_file
+        if self.secure is not None:
+            path = str(
+                self.secure.router_config if user == "router" else self.secure.client_config(user)
+            )
+        out = ["--zenoh-config", path] if path else []
+        for key, value in self.cfg:
+            out += ["--cfg", f"{key}:{value}"]
+        return out
+
+
+def secure_profile(args: argparse.Namespace, wanted: dict[str, list[str]]):
+    """`coda up --secure`: credentials for every child, the CLI (`client`) and this
+    supervisor, the router's password dictionary and access control, all owner-only in
+    DATA_DIR/secure. Passwords of an earlier run are kept, so the CLI's file stays valid."""
+    from coda import secure
+
+    directory = Path(args.data_dir) / secure.SECURE_DIR
+    members = secure.up_members(wanted)
+    profile = secure.write_profile(
+        directory,
+        args.prefix,
+        members,
+        passwords=secure.read_passwords(directory),
+        base=args.zenoh_config,
+    )
+    if args.zenoh_config:  # each child's file starts from the user's settings too
+        for m in members:
+            path = profile.client_config(m.user)
+            path.write_text(
+                secure.client_json5(m.user, profile.passwords[m.user], args.zenoh_config)
+            )
+    return profile
+
+
 def policy_from_args(args: argparse.Namespace) -> RestartPolicy:
     return RestartPolicy(
         backoff_initial_s=args.backoff_initial,
@@ -533,11 +580,34 @@ def up(args: argparse.Namespace) -> int:
 
     setup_logging("up")
     listen = args.listen or "tcp/127.0.0.1:7447"
+    wanted = {
+        "memory": 1,
+        "hand": args.hands,
+        "cloner": 1,
+        "evaluator": args.evaluators,
+        "trainer": 1,
+        "glove": 1,
+    }
+    instances = {
+        s: [f"{s}-{i + 1}" if wanted[s] > 1 else s for i in range(wanted[s])] for s in SERVICE_ORDER
+    }
     try:
         policy = policy_from_args(args)
         problem = None if args.no_router else listen_problem(listen)
-        bus = BusConfig(connect=[listen], prefix=args.prefix)
-    except ValueError as exc:
+        cfg = list(getattr(args, "cfg", None) or [])
+        user_file = getattr(args, "zenoh_config", None)
+        BusConfig(connect=[listen], prefix=args.prefix, zenoh_file=user_file, cfg=cfg)
+        settings = Settings(user_file, cfg)
+        if getattr(args, "secure", False):
+            settings.secure = secure_profile(args, instances)
+        own = settings.argv("supervisor")
+        bus = BusConfig(
+            connect=[listen],
+            prefix=args.prefix,
+            zenoh_file=own[1] if own[:1] == ["--zenoh-config"] else None,
+            cfg=cfg,
+        )
+    except (ValueError, OSError) as exc:
         print(f"coda up: {exc}", file=sys.stderr)
         return 2
     if problem:
@@ -547,14 +617,6 @@ def up(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, stop.set)
     signal.signal(signal.SIGTERM, stop.set)
     sup = Supervisor(policy)
-    wanted = {
-        "memory": 1,
-        "hand": args.hands,
-        "cloner": 1,
-        "evaluator": args.evaluators,
-        "trainer": 1,
-        "glove": 1,
-    }
     ready = False
     client = None
     code = 0
@@ -571,14 +633,22 @@ def up(args: argparse.Namespace) -> int:
                     listen,
                     "--prefix",
                     args.prefix,
+                    *settings.argv("router"),
                 ],
             )
             code = _wait_router(sup, listen, min(args.ready_timeout, 15.0), stop)
         if not code and not stop.is_set():
+            if settings.secure is not None:
+                print(
+                    f"coda up: secure profile in {settings.secure.directory}; clients log in "
+                    f"with --zenoh-config {settings.secure.client_config('client')} "
+                    "(or CODA_ZENOH_CONFIG)",
+                    flush=True,
+                )
             for service in SERVICE_ORDER:
-                for i in range(wanted[service]):
+                for instance in instances[service]:
                     extra = ["--data-dir", args.data_dir] if service == "memory" else []
-                    instance = f"{service}-{i + 1}" if wanted[service] > 1 else service
+                    extra += settings.argv(instance)
                     sup.start(instance, service_argv(service, args.prefix, listen, instance, extra))
             from coda.client import Client
 
@@ -588,7 +658,7 @@ def up(args: argparse.Namespace) -> int:
             def on_status(query) -> None:
                 status = sup.status(prefix=args.prefix, router=listen, ready=ready)
                 try:
-                    query.reply(key, codec.encode(status))
+                    query.reply(key, codec.encode(status), encoding=codec.MSGPACK)
                 except Exception as exc:  # a zenoh thread: report, never raise into it
                     print(f"coda up: status reply failed: {exc}", file=sys.stderr, flush=True)
 
@@ -673,26 +743,42 @@ def router(args: argparse.Namespace) -> int:
     """A Zenoh session in router mode: the local router (there is no zenohd on PyPI)."""
     import logging
 
-    from shared.bus import BusConfig, BusError, open_session
+    from shared.bus import BusConfig, BusError, access_control_on, open_session
     from shared.runner import setup_logging
 
-    setup_logging("router")
     listen = args.listen or "tcp/127.0.0.1:7447"
     stop = StopFlag()
     signal.signal(signal.SIGINT, stop.set)
     signal.signal(signal.SIGTERM, stop.set)
     try:
         bus = BusConfig(
-            mode="router", connect=list(args.connect or []), listen=[listen], prefix=args.prefix
+            mode="router",
+            connect=list(args.connect or []),
+            listen=[listen],
+            prefix=args.prefix,
+            zenoh_file=getattr(args, "zenoh_config", None),
+            cfg=list(getattr(args, "cfg", None) or []),
         )
+        guarded = access_control_on(bus.zenoh_config())
+    except ValueError as exc:
+        print(f"coda router: {exc}", file=sys.stderr, flush=True)
+        return 3
+    if guarded:
+        log_denials()
+    setup_logging("router")
+    try:
         problem = listen_problem(listen)
         if problem:
             raise BusError(problem)
         session = open_session(bus)
-    except (ValueError, BusError) as exc:
+    except BusError as exc:
         print(f"coda router: {exc}", file=sys.stderr, flush=True)
         return 3
-    logging.getLogger("coda").info("router listening on %s", listen)
+    logging.getLogger("coda").info(
+        "router listening on %s%s",
+        listen,
+        " (authentication and access control on; denials are logged)" if guarded else "",
+    )
     while not stop.wait(0.2):
         pass
     session.close()
@@ -701,6 +787,92 @@ def router(args: argparse.Namespace) -> int:
     except OSError:  # `coda up` died and took the pipe with it: exit all the same
         pass
     os._exit(0)
+
+
+# Zenoh logs what its access control refuses at TRACE (zenoh::net::routing::interceptor::
+# access_control: "... Username(hand-1) ... is unauthorized to Put (ingress) on coda/outcome/x")
+# and a refused login at DEBUG (zenoh_transport::unicast::establishment::accept: "UsrPwd
+# extension - Recv OpenSyn. Invalid password."), each among many lines of the same level.
+DENIAL_LOG = (
+    "warn,zenoh::net::routing::interceptor::access_control=trace,"
+    "zenoh_transport::unicast::establishment::accept=debug"
+)
+_DENIED = ("is unauthorized to", "UsrPwd extension - Recv")
+_CACHING = re.compile(r"(ThreadId\(\d+\)).*ACL \((\w+)\): caching permissions for `([^`]*)`")
+_DECISION = re.compile(r"(ThreadId\(\d+\)).* is (?:un)?authorized to .* \((\w+)\) on (\S+)$")
+_FACE = re.compile(r"\b([0-9a-f]{8,32}) on (\S+) is (?:un)?authorized")
+_CACHED = re.compile(r"Using cached result: ([0-9a-f]{8,32}) is")
+_KINDS = 9  # message kinds Zenoh evaluates when it fills its cache for one key and flow
+
+
+class DenialFilter:
+    """What the router's log shows of Zenoh's lines: each denial once, as `denied: ...`,
+    warnings and errors as they are, nothing else.
+
+    When Zenoh first sees a key on a face it evaluates every message kind for it and logs
+    each verdict (`caching permissions for ...` and nine lines after it, in that thread);
+    those are not messages that were dropped, so they are skipped."""
+
+    def __init__(self) -> None:
+        self._cache: dict[tuple[str, str, str], int] = {}
+        self._faces: dict[str, str] = {}  # zid -> "Interface(lo)+Username(hand-1)+..."
+
+    def __call__(self, line: str) -> str | None:
+        text = re.sub(r"\x1b\[[0-9;]*m", "", line).rstrip()
+        face = _FACE.search(text)
+        if face:
+            self._faces[face.group(1)] = face.group(2)
+        else:  # a verdict from Zenoh's cache names the zid only: say who it is
+            text = _CACHED.sub(
+                lambda m: f"{m.group(1)} on {self._faces.get(m.group(1), '?')} is", text
+            )
+        m = _CACHING.search(text)
+        if m:
+            self._cache[m.groups()] = _KINDS
+            return None
+        m = _DECISION.search(text)
+        if m and self._cache.get(m.groups()):
+            self._cache[m.groups()] -= 1
+            return None
+        if any(mark in text for mark in _DENIED):
+            what = text.split(": ", 1)[-1] if ": " in text else text
+            return "coda router: denied: " + re.sub(r"\s*at /\S+\.rs:\d+\.?", "", what)
+        if " WARN " in text or " ERROR " in text:
+            return text
+        return None
+
+
+def log_denials() -> None:
+    """Route Zenoh's own log (fds 1 and 2) through a DenialFilter, so that every refused login and
+    every message access control drops is one line of the router's log. RUST_LOG, when
+    set, is used as it is and not filtered."""
+    import zenoh
+
+    if os.environ.get("RUST_LOG"):
+        zenoh.init_log_from_env_or("warn")
+        return
+    read_fd, write_fd = os.pipe()
+    saved_out, saved_err = os.dup(1), os.dup(2)
+    for fd in (1, 2):  # Zenoh's log goes to stdout; Python's own output keeps its streams
+        os.dup2(write_fd, fd)
+    os.close(write_fd)
+    sys.stdout = os.fdopen(saved_out, "w", buffering=1)
+    sys.stderr = os.fdopen(saved_err, "w", buffering=1)
+
+    def pump() -> None:
+        shown_line = DenialFilter()
+        with os.fdopen(read_fd, errors="replace") as lines:
+            for line in lines:
+                shown = shown_line(line)
+                if shown:
+                    try:
+                        sys.stderr.write(shown + "\n")
+                    except OSError:
+                        pass
+
+    threading.Thread(target=pump, name="zenoh-log", daemon=True).start()
+    os.environ["RUST_LOG"] = DENIAL_LOG
+    zenoh.init_log_from_env_or("warn")
 
 
 def free_port() -> int:

@@ -2,7 +2,13 @@
 
 Defaults: client mode connecting to the local router on tcp/127.0.0.1:7447, multicast
 scouting off, a short reconnect retry so services come back on their own after a router
-restart. Environment: CODA_PREFIX, CODA_CONNECT, CODA_LISTEN, CODA_MODE.
+restart. Environment: CODA_PREFIX, CODA_CONNECT, CODA_LISTEN, CODA_MODE, CODA_ZENOH_CONFIG.
+
+Any other Zenoh setting passes through as zenoh-python's examples do: `--zenoh-config FILE`
+(a Zenoh JSON5 configuration, applied first), then CODA's own flags, then each
+`--cfg KEY:VALUE` in order (KEY a Zenoh config path such as `transport/auth/usrpwd/user`,
+VALUE JSON5), so a `--cfg` overrides everything before it. Credentials of the secure profile
+(deploy/secure/) travel in a `--zenoh-config` file, never on a command line.
 """
 
 from __future__ import annotations
@@ -33,6 +39,8 @@ class BusConfig:
     multicast: bool = False
     timeout_ms: int = 3000
     retry_ms: int = 200
+    zenoh_file: str | None = None  # a Zenoh JSON5 configuration, applied first
+    cfg: list[tuple[str, str]] = field(default_factory=list)  # (KEY, JSON5 VALUE), applied last
 
     def __post_init__(self) -> None:
         if self.mode not in ("client", "peer", "router"):
@@ -41,13 +49,30 @@ class BusConfig:
         for endpoint in [*self.connect, *self.listen]:
             if "/" not in endpoint:
                 raise ValueError(f"endpoint {endpoint!r} must look like tcp/HOST:PORT")
+        if self.zenoh_file is not None and not os.path.isfile(self.zenoh_file):
+            raise ValueError(f"--zenoh-config {self.zenoh_file}: no such file")
+        self.cfg = [parse_cfg(c) if isinstance(c, str) else tuple(c) for c in self.cfg]
+
+    def child_args(self) -> list[str]:
+        """The passthrough flags, as a child process of `coda up` takes them."""
+        out = ["--zenoh-config", self.zenoh_file] if self.zenoh_file else []
+        for key, value in self.cfg:
+            out += ["--cfg", f"{key}:{value}"]
+        return out
 
     @property
     def keys(self) -> Keys:
         return Keys(self.prefix)
 
     def zenoh_config(self) -> zenoh.Config:
+        """The file (if any), then CODA's settings, then each --cfg; ValueError names a bad
+        file or setting."""
         conf = zenoh.Config()
+        if self.zenoh_file:
+            try:
+                conf = zenoh.Config.from_file(self.zenoh_file)
+            except zenoh.ZError as exc:
+                raise ValueError(f"--zenoh-config {self.zenoh_file}: {zenoh_reason(exc)}") from None
         conf.insert_json5("mode", json.dumps(self.mode))
         conf.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast))
         conf.insert_json5("connect/endpoints", json.dumps(self.connect))
@@ -62,7 +87,30 @@ class BusConfig:
         conf.insert_json5("connect/retry", json.dumps(retry))
         if self.mode == "router":
             conf.insert_json5("connect/exit_on_failure", "false")
+        for key, value in self.cfg:
+            try:
+                conf.insert_json5(key, value)
+            except zenoh.ZError as exc:
+                raise ValueError(f"--cfg {key}:{value}: {zenoh_reason(exc)}") from None
         return conf
+
+
+def parse_cfg(text: str) -> tuple[str, str]:
+    """`KEY:VALUE` (zenoh-python's examples' --cfg) as (KEY, VALUE); ValueError if no colon.
+
+    VALUE is JSON5: `--cfg 'transport/auth/usrpwd/user:"hand-1"'`, `--cfg id:'"aa01"'`."""
+    key, sep, value = str(text).partition(":")
+    if not sep or not key.strip() or not value.strip():
+        raise ValueError(f"--cfg {text!r} must look like KEY:VALUE (VALUE in JSON5)")
+    return key.strip().strip("/"), value.strip()
+
+
+def access_control_on(conf: zenoh.Config) -> bool:
+    """Whether a configuration enables Zenoh's access control (the router logs denials)."""
+    try:
+        return json.loads(conf.get_json("access_control/enabled")) is True
+    except (zenoh.ZError, ValueError):
+        return False
 
 
 def add_bus_args(parser: argparse.ArgumentParser) -> None:
@@ -95,6 +143,34 @@ def add_bus_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--multicast", action="store_true", help="enable multicast scouting (off by default)"
     )
+    add_zenoh_args(parser)
+
+
+def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
+    """--zenoh-config and --cfg: any Zenoh setting (TLS, credentials, access control...)."""
+    parser.add_argument(
+        "--zenoh-config",
+        metavar="FILE.json5",
+        default=os.environ.get("CODA_ZENOH_CONFIG") or None,
+        help="a Zenoh configuration file applied before the other flags (env "
+        "CODA_ZENOH_CONFIG); e.g. the client.json5 that `coda up --secure` writes",
+    )
+    parser.add_argument(
+        "--cfg",
+        metavar="KEY:VALUE",
+        action="append",
+        default=[],
+        type=_cfg_arg,
+        help="any Zenoh setting, applied last, repeatable; VALUE is JSON5, e.g. "
+        "--cfg 'transport/auth/usrpwd/user:\"me\"'",
+    )
+
+
+def _cfg_arg(text: str) -> tuple[str, str]:
+    try:
+        return parse_cfg(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _split(values: list[str] | None, env_name: str, default: list[str]) -> list[str]:
@@ -115,6 +191,8 @@ def config_from_args(args: argparse.Namespace) -> BusConfig:
         listen=_split(args.listen, "CODA_LISTEN", []),
         prefix=args.prefix,
         multicast=args.multicast,
+        zenoh_file=getattr(args, "zenoh_config", None),
+        cfg=list(getattr(args, "cfg", None) or []),
     )
 
 
@@ -132,7 +210,11 @@ def zenoh_reason(exc: Exception) -> str:
 def open_session(config: BusConfig) -> zenoh.Session:
     """zenoh.open, with a one-sentence error that names the endpoint (no Rust paths)."""
     try:
-        return zenoh.open(config.zenoh_config())
+        conf = config.zenoh_config()
+    except ValueError as exc:
+        raise BusError(str(exc)) from None
+    try:
+        return zenoh.open(conf)
     except zenoh.ZError as exc:
         where = ", ".join(config.listen if config.mode == "router" else config.connect)
         reason = zenoh_reason(exc)
@@ -145,9 +227,27 @@ def open_session(config: BusConfig) -> zenoh.Session:
                 f"could not reach a Zenoh router at {where} within {config.timeout_ms / 1000:g} s;"
                 " is `coda up` or `coda router` running?"
             )
+            if _port_open(where.split(",")[0].strip()):
+                message = (
+                    f"the Zenoh router at {where} refused this session (wrong or missing "
+                    "credentials? a secure system needs --zenoh-config "
+                    "DATA_DIR/secure/client.json5, see deploy/secure/README.md)"
+                )
         else:
             message = (
                 f"could not reach a Zenoh router at {where} ({reason}); "
                 "is `coda up` or `coda router` running?"
             )
         raise BusError(message) from None
+
+
+def _port_open(endpoint: str) -> bool:
+    """Something listens at a tcp/tls endpoint: a refused session is then not a missing router."""
+    import socket
+
+    try:
+        host, port = endpoint.split("/", 1)[1].rsplit(":", 1)
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=0.2):
+            return True
+    except (OSError, ValueError, IndexError):
+        return False

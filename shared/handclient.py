@@ -36,7 +36,12 @@ def live_instances(
 
 
 def _ask(session: zenoh.Session, keys: Keys, hand: str, request: dict, timeout: float):
-    return session.get(keys.hand_trial(hand), payload=codec.encode(request), timeout=timeout)
+    return session.get(
+        keys.hand_trial(hand),
+        payload=codec.encode(request),
+        encoding=codec.MSGPACK,
+        timeout=timeout,
+    )
 
 
 def run_trials(
@@ -104,15 +109,7 @@ def _one_round(session, keys, hands, todo, request, results, timeout, attempt) -
             pending.append((hand, idx, ()))
     failed: list[int] = []
     for hand, idx, replies in pending:
-        got = None
-        for reply in replies:
-            if reply.ok is None:
-                log.warning("hand %s refused trials: %s", hand, _err_text(reply))
-                continue
-            try:
-                got = schemas.parse(reply.ok.payload.to_bytes(), "trial_reply")["results"]
-            except schemas.MessageError as exc:
-                log.warning("hand %s sent a bad trial reply: %s", hand, exc)
+        got = claimed_results(keys, hand, replies)
         if got is None or len(got) != len(idx):
             log.warning(
                 "hand %s did not answer %d trials (attempt %d); retrying elsewhere",
@@ -125,6 +122,52 @@ def _one_round(session, keys, hands, todo, request, results, timeout, attempt) -
         for i, result in zip(idx, got):
             results[int(i)] = dict(result, hand=hand)
     return failed
+
+
+def claimed_results(keys: Keys, hand: str, replies) -> list[dict] | None:
+    """The trial results of `hand` from the replies to a get on its trial key, or None.
+
+    A reply counts only when it comes from that hand's own key (`hand/<id>/trial`) and
+    its message names that hand: a queryable on `hand/*/trial` (a forged hand, or one
+    serving another's id) is not taken for it. Answers from two different repliers are
+    ambiguous: none is taken, the chunk goes to another round (and the warning names both)."""
+    want = keys.hand_trial(hand)
+    found: dict[str, list[dict]] = {}
+    for reply in replies:
+        if reply.ok is None:
+            log.warning("hand %s refused trials: %s", hand, _err_text(reply))
+            continue
+        key = str(reply.ok.key_expr)
+        try:
+            msg = schemas.parse(reply.ok.payload.to_bytes(), "trial_reply")
+        except schemas.MessageError as exc:
+            log.warning("hand %s sent a bad trial reply: %s", hand, exc)
+            continue
+        if key != want or msg["hand"] != hand:
+            log.warning(
+                "ignored trial results for hand %s from key %s claiming hand %s",
+                hand,
+                key,
+                msg["hand"],
+            )
+            continue
+        found[_replier(reply)] = msg["results"]
+    if len(found) > 1:
+        log.warning(
+            "hand %s: trial results from %d repliers (%s); taking none",
+            hand,
+            len(found),
+            ", ".join(sorted(found)),
+        )
+        return None
+    return next(iter(found.values()), None)
+
+
+def _replier(reply: zenoh.Reply) -> str:
+    try:
+        return str(reply.replier_id)
+    except Exception:  # no replier id (an older zenoh): one replier as far as we can tell
+        return "?"
 
 
 def _err_text(reply: zenoh.Reply) -> str:

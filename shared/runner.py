@@ -33,6 +33,7 @@ from shared.bus import BusConfig, BusError, add_bus_args, config_from_args, open
 from shared.outbox import Outbox
 
 log = logging.getLogger("coda")
+MSGPACK = zenoh.Encoding(codec.MSGPACK)  # on every put and reply (shared/codec.py)
 QUEUE_SIZE = 4096
 QUEUE_WAIT_S = 2.0
 # A thread waiting for the GIL gets it after this long (Python's default is 5 ms): a
@@ -180,7 +181,7 @@ class Service:
         if hold and self.bus.mode == "client" and not self._has_router():
             self._wait_router(key)
         cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
-        self.session.put(key, codec.encode(message), congestion_control=cc)
+        self.session.put(key, codec.encode(message), congestion_control=cc, encoding=MSGPACK)
 
     def _has_router(self) -> bool:
         try:
@@ -202,7 +203,7 @@ class Service:
         """send(message) for one key published over and over (a hand's states): a declared
         publisher, so the key is resolved once rather than with every message."""
         cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
-        pub = self.session.declare_publisher(key, congestion_control=cc)
+        pub = self.session.declare_publisher(key, congestion_control=cc, encoding=MSGPACK)
         self._declared.append(pub)
         self._publishers.append(pub)
         return lambda message: pub.put(codec.encode(message))
@@ -218,11 +219,12 @@ class Service:
             log.exception("could not publish rejection")
 
     def reply(self, query: zenoh.Query, message: dict) -> None:
-        query.reply(query.key_expr, codec.encode(message))
+        query.reply(query.key_expr, codec.encode(message), encoding=MSGPACK)
 
     def reply_error(self, query: zenoh.Query, reason: str) -> None:
         self.reject(reason, str(query.key_expr))
-        query.reply_err(codec.encode(schemas.error_report(self.name, reason, str(query.key_expr))))
+        report = schemas.error_report(self.name, reason, str(query.key_expr))
+        query.reply_err(codec.encode(report), encoding=MSGPACK)
 
     # running -------------------------------------------------------------------
     def _deliver(self, item: tuple) -> None:
@@ -328,8 +330,7 @@ class Service:
                 self.keys.alive(self.name, self.instance)
             )
             log.info(
-                "%s %s ready on %s (prefix %s)",
-                self.name,
+                "ready as %s on %s (prefix %s)",  # the log line already names the service
                 self.instance,
                 ",".join(self.bus.connect or self.bus.listen),
                 self.bus.prefix,

@@ -29,7 +29,9 @@ class HandLink:
         self.seq = int(time.time() * 1000) % 1_000_000_000
         self._sub = session.declare_subscriber(keys.hand_state(hand), self._on_state)
         self._cmd = session.declare_publisher(
-            keys.hand_cmd(hand), congestion_control=zenoh.CongestionControl.BLOCK
+            keys.hand_cmd(hand),
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            encoding=codec.MSGPACK,
         )
 
     def _on_state(self, sample: zenoh.Sample) -> None:
@@ -45,7 +47,10 @@ class HandLink:
     def scene(self, action: str, **fields) -> dict:
         request = schemas.make("scene", action=action, **fields)
         for reply in self.session.get(
-            self.keys.hand_scene(self.hand), payload=codec.encode(request), timeout=self.timeout
+            self.keys.hand_scene(self.hand),
+            payload=codec.encode(request),
+            encoding=codec.MSGPACK,
+            timeout=self.timeout,
         ):
             if reply.ok is not None:
                 return schemas.parse(reply.ok.payload.to_bytes(), "scene_reply")["result"]
