@@ -1,9 +1,15 @@
 # `docker compose up`: the eclipse/zenoh router (REST plugin on port 8000, so curl can query
 # the memory store) and the six CODA services, each its own container from one image.
+# Where the eclipse/zenoh image cannot be pulled, add docker-compose.local.yml (the router is
+# `coda router` from the project's own image); CODA_BASE and CODA_WHEELHOUSE build the image
+# without a registry (README, "Docker"). Every port is published on 127.0.0.1 only.
 x-service: &service
   build:
     context: .
     dockerfile: Dockerfile
+    args:
+      BASE: ${CODA_BASE:-python:3.11-slim}
+      WHEELHOUSE: ${CODA_WHEELHOUSE:-}
   image: coda-grasp:latest
   restart: unless-stopped
   environment:
@@ -11,7 +17,7 @@ x-service: &service
     CODA_PREFIX: coda
   depends_on:
     zenoh:
-      condition: service_started
+      condition: service_healthy
   healthcheck:
     test: ["CMD", "python", "-m", "coda.health", "--service", "any"]
     interval: 10s
@@ -24,8 +30,8 @@ services:
     image: eclipse/zenoh:1.10.0
     command: ["--rest-http-port", "8000", "-l", "tcp/0.0.0.0:7447"]
     ports:
-      - "127.0.0.1:7447:7447"
-      - "127.0.0.1:8000:8000"
+      - "127.0.0.1:${CODA_PORT:-7447}:7447"
+      - "127.0.0.1:${CODA_REST_PORT:-8000}:8000"
     restart: unless-stopped
     healthcheck:
       test: ["CMD-SHELL", "wget -qO- http://127.0.0.1:8000/@/local/router >/dev/null 2>&1 || exit 1"]

@@ -257,9 +257,16 @@ def bench_grasp(
         objects = objects or (QUICK_OBJECTS if quick else OBJECTS)
         sets = list(sets or (SETS[:2] if quick else SETS))
         cases = [(o, s, seeds, r) for o in objects for s in sets for r in range(repertoires)]
+    from coda.progress import step
+
     t0 = time.perf_counter()
+    rows = []
     with mp.get_context("spawn").Pool(min(workers, len(cases))) as pool:
-        rows = [r for case in pool.map(_case, cases) for r in case]
+        step(f"{len(cases)} cases on {min(workers, len(cases))} processes", total=len(cases) + 1)
+        for case, out in zip(cases, pool.imap(_case, cases)):
+            step(f"{case[0]} {case[1]}" + (f", repertoire {case[3]}" if repertoires > 1 else "")
+                 + " done")
+            rows.extend(out)
     return {
         "rows": _mean_over_repertoires(rows) if repertoires > 1 else rows,
         "repertoires": repertoires,
@@ -342,16 +349,29 @@ def grasp_markdown(data: dict) -> str:
         )
         + (
             "\n\nPer shape (both sizes, all three demonstration sets):\n\n"
-            if data["sets"] == list(SETS)
-            else f"\n\nPer shape (over {', '.join(data['sets'])}):\n\n"
+            if data["sets"] == list(SETS) and data["objects"] == OBJECTS
+            else f"\n\nPer shape ({_ran(data['objects'])}; over {', '.join(data['sets'])}):\n\n"
         )
         + by_shape
-        + "\n\nPer demonstration set, the four shapes (cube, hexagonal prism, sphere, "
-        "cylinder; both sizes); `coda above baselines` compares `coda` with each of the four "
-        "baselines:\n\n"
+        + "\n\nPer demonstration set, "
+        + _ran([o for o in data["objects"] if not o.startswith("mesh:")])
+        + "; `coda above baselines` compares `coda` with the best of the baselines (`tie` "
+        "when equal as printed):\n\n"
         + by_set_shapes
         + "\n\nPer demonstration set, all objects (the meshes included):\n\n"
         + by_set
+    )
+
+
+def _ran(objects: list[str]) -> str:
+    """What actually ran, for the table captions: 'the shapes cube (2 sizes), sphere'."""
+    if not objects:
+        return "no primitive shapes"
+    shapes: dict[str, int] = {}
+    for o in objects:
+        shapes[_shape_of(o)] = shapes.get(_shape_of(o), 0) + 1
+    return "the objects " + ", ".join(
+        f"{shape} ({n} sizes)" if n > 1 else shape for shape, n in shapes.items()
     )
 
 
@@ -374,8 +394,8 @@ def _group_table(data: dict, key, name: str) -> str:
         baselines = [means[m] for m in METHODS[1:] if m in means]
         if "coda" in means and baselines:
             # compared as printed (0.1 %), so that a tie in the table reads as a tie
-            above = round(1000 * means["coda"]) > round(1000 * max(baselines))
-            row["above"] = "yes" if above else "no"
+            coda, best = round(1000 * means["coda"]), round(1000 * max(baselines))
+            row["above"] = "yes" if coda > best else "tie" if coda == best else "no"
         table.append(row)
     cols = [(name, name)] + [(m, m) for m in METHODS]
     if name == "set":

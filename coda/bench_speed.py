@@ -315,14 +315,18 @@ def latencies(demos: list[str], hands: int = 2, repeats: int = 1) -> dict:
 
     from coda.launcher import UpProcess
 
+    from coda.progress import step
+
     up = UpProcess(f"speed-{os.getpid()}", Path("/tmp") / f"coda-speed-{os.getpid()}", hands)
     rows = []
     try:
+        step(f"starting coda up with {hands} hand simulators")
         up.wait_ready(90)
         with Client(up.bus()) as client:
             for demo in demos:
                 ex = extract(demo)
-                for _ in range(1 + repeats):
+                for i in range(1 + repeats):
+                    step(f"teach {os.path.basename(demo)} ({'first' if i == 0 else 'repeat'})")
                     t0 = time.perf_counter()
                     msg = client.teach(
                         ex.antigen,
@@ -393,16 +397,23 @@ def bench_speed(
     repeats: int = 1,
     round_trips: int = 2000,
 ) -> dict:
+    from coda.progress import step
+
     endpoint, prefix = f"tcp/127.0.0.1:{free_port()}", f"bus-{os.getpid()}"
     router = _router(endpoint)
     try:
-        bus = {
-            "closed_loop": closed_loop(endpoint, prefix, round_trips),
-            "hand_state": pubsub(endpoint, prefix, "hand_state", messages),
-            "antibodies_500": pubsub(endpoint, prefix, "antibodies", max(200, messages // 4)),
-            "get": get_roundtrip(endpoint, prefix, gets),
-        }
+        bus = {}
+        step(f"bus: closed loop, {round_trips} round trips", total=6 + len(demos) * (1 + repeats))
+        bus["closed_loop"] = closed_loop(endpoint, prefix, round_trips)
+        step(f"bus: hand_state stream, {messages} messages")
+        bus["hand_state"] = pubsub(endpoint, prefix, "hand_state", messages)
+        step(f"bus: 500-antibody batch stream, {max(200, messages // 4)} messages")
+        bus["antibodies_500"] = pubsub(endpoint, prefix, "antibodies", max(200, messages // 4))
+        step(f"bus: get round trips, {gets}")
+        bus["get"] = get_roundtrip(endpoint, prefix, gets)
     finally:
         router.send_signal(signal.SIGINT)
         router.wait(10)
-    return {"bus": bus, "stages": stage_throughput(), "latency": latencies(demos, repeats=repeats)}
+    step("per-stage throughput (pure logic)")
+    stages = stage_throughput()
+    return {"bus": bus, "stages": stages, "latency": latencies(demos, repeats=repeats)}

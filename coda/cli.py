@@ -7,7 +7,7 @@ import json
 import os
 import sys
 
-from shared.bus import BusError, add_bus_args, config_from_args
+from shared.bus import BusError, add_bus_args, add_zenoh_args, config_from_args
 
 
 def _teach(args: argparse.Namespace) -> int:
@@ -24,15 +24,41 @@ def _teach(args: argparse.Namespace) -> int:
     except (RecordingError, ObjectSpecError) as exc:
         print(f"coda teach: {exc}", file=sys.stderr)
         return 2
+    import time
+
     from coda.demo import describe
 
     progress = sys.stderr if args.json else sys.stdout
+    live = None
+    if args.view:
+        from coda.view import LiveView, ViewError, open_recording
+
+        try:
+            live = LiveView(open_recording(args.rrd, args.viewer_url), camera=args.camera)
+        except ViewError as exc:
+            print(f"coda teach: {exc}", file=sys.stderr)
+            return 2
+    elif args.rrd or args.viewer_url or args.camera:
+        print("coda teach: --rrd, --viewer-url and --camera go with --view", file=sys.stderr)
+        return 2
+    t0 = time.monotonic()
+    print(
+        f"teach {os.path.basename(args.demo)} on {spec}: waiting for memory, cloner, evaluator "
+        f"and trainer (at most {args.timeout:g} s)",
+        file=progress,
+        flush=True,
+    )
 
     def on_event(kind: str, msg: dict) -> None:
-        print(describe(kind, msg), file=progress, flush=True)
+        print(f"{time.monotonic() - t0:6.1f} s  {describe(kind, msg)}", file=progress, flush=True)
+        if live is not None and kind in ("recall", "antibodies", "repertoire", "outcome"):
+            live.handle(kind, msg)
 
+    subs = []
     try:
         with Client(config_from_args(args)) as client:
+            if live is not None:
+                subs = _view_hand_states(client, live)
             msg = client.teach(
                 ex.antigen,
                 spec,
@@ -41,10 +67,22 @@ def _teach(args: argparse.Namespace) -> int:
                 person=ex.person,
                 source=os.path.basename(args.demo),
             )
+            for sub in subs:
+                sub.undeclare()
     except (BusError, ClientError) as exc:
         print(f"coda teach: {exc}", file=sys.stderr)
         return 1
+    finally:
+        if live is not None:
+            live.close()
+            print(
+                f"view: logged {live.summary()} to {args.rrd or args.viewer_url or 'the viewer'}",
+                file=progress,
+            )
     view = outcome_view(msg)
+    best = view.get("best")
+    if isinstance(best, dict) and "affinity" in best:
+        best["affinity_distance"] = best["affinity"]  # Eq. 4 is a distance: 0 = identical
     if args.json:
         print(json.dumps(view, indent=2))
     elif view.get("response") is None:  # memory could not even record the demonstration
@@ -66,6 +104,27 @@ def _teach(args: argparse.Namespace) -> int:
                 + " N"
             )
     return 0 if msg["success"] else 1
+
+
+def _view_hand_states(client, live) -> list:
+    """Hand states into the live view while a teach runs (its other messages come as events:
+    the view is handed them in the order the teach sees them)."""
+    import threading
+
+    from shared import schemas
+    from shared.keys import ANY
+
+    lock = threading.Lock()
+
+    def on_state(sample) -> None:
+        try:
+            msg = schemas.parse(sample.payload.to_bytes(), "hand_state")
+        except schemas.MessageError:
+            return
+        with lock:
+            live.hand_state(msg)
+
+    return [client.session.declare_subscriber(client.keys.hand_state(ANY), on_state)]
 
 
 def _replay(args: argparse.Namespace) -> int:
@@ -149,9 +208,11 @@ def _router(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from coda import cli_bench, cli_glove, cli_sim, report
+    from coda import cli_bench, cli_glove, cli_sim, report, view
+    from coda.argparsing import CodaParser
+    from coda.view import add_view_args as view_args
 
-    parser = argparse.ArgumentParser(prog="coda", description="CODA one-shot grasp learning")
+    parser = CodaParser(prog="coda", description="CODA one-shot grasp learning")
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser(
@@ -186,6 +247,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="seconds for every service to become live (default %(default)s)",
     )
     p.add_argument("--no-router", action="store_true", help="use a router that is already running")
+    p.add_argument(
+        "--secure",
+        action="store_true",
+        help="the secure profile (deploy/secure/README.md): a Zenoh user per process, "
+        "passwords and access control written owner-only to DATA_DIR/secure; clients log in "
+        "with --zenoh-config DATA_DIR/secure/client.json5",
+    )
+    add_zenoh_args(p)
     restart = p.add_argument_group("restart policy (a child that exits after ready)")
     restart.add_argument(
         "--backoff-initial",
@@ -229,22 +298,56 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--connect", action="append", help="other routers to connect to")
     p.add_argument("--prefix", default=os.environ.get("CODA_PREFIX", "coda"))
+    add_zenoh_args(p)
     p.set_defaults(func=_router)
 
-    p = sub.add_parser("teach", help="teach one demonstration to a running system")
+    p = sub.add_parser(
+        "teach",
+        help="teach one demonstration to a running system",
+        description="Hands DEMO to the running system's glove source and waits for its "
+        "outcome, printing each stage as it happens; --view also shows them in Rerun.",
+    )
     p.add_argument("demo", metavar="DEMO", help="JSON antigen, or CSV/JSONL glove recording")
     p.add_argument("--object", metavar="SPEC", help="object spec (default: the one in DEMO)")
-    p.add_argument("--timeout", type=float, default=180.0)
-    p.add_argument("--json", action="store_true")
+    p.add_argument(
+        "--timeout",
+        type=float,
+        default=180.0,
+        metavar="S",
+        help="seconds to wait for the outcome (default %(default)g)",
+    )
+    p.add_argument(
+        "--json",
+        action="store_true",
+        help="print the outcome as JSON on stdout (the stages go to stderr)",
+    )
+    p.add_argument(
+        "--view",
+        action="store_true",
+        help="show this teach live in Rerun: the hand, clones, repertoire, rewards, learning",
+    )
+    view_args(p, "with --view: ")
     add_bus_args(p)
     p.set_defaults(func=_teach)
 
     p = sub.add_parser("query", help="a Zenoh get on a running system; replies as JSON")
-    p.add_argument("selector", metavar="SELECTOR", help="e.g. memory/classes or coda/memory/stats")
-    p.add_argument("--timeout", type=float, default=5.0)
-    p.add_argument("--json", action="store_true")
+    p.add_argument(
+        "selector",
+        metavar="SELECTOR",
+        help="key expression below the prefix, with parameters after '?' separated by '&' or "
+        "';', e.g. memory/classes or 'memory/match?angles=40,50,50,50,50&forces=2,1,1,1,1'",
+    )
+    p.add_argument(
+        "--timeout",
+        type=float,
+        default=5.0,
+        metavar="S",
+        help="seconds to wait for replies (default %(default)g)",
+    )
+    p.add_argument("--json", action="store_true", help="print the replies as one JSON list")
     add_bus_args(p)
     p.set_defaults(func=_query)
+    view.register(sub)
 
     cli_sim.register(sub)
     cli_bench.register(sub)
@@ -254,8 +357,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file", metavar="FILE", help="JSON antigen, CSV or JSONL recording")
     p.add_argument("--object", metavar="SPEC", help="object spec (default: the one in FILE)")
     p.add_argument("--wait", action="store_true", help="wait for the outcome and print it")
-    p.add_argument("--timeout", type=float, default=180.0)
-    p.add_argument("--json", action="store_true")
+    p.add_argument(
+        "--timeout",
+        type=float,
+        default=180.0,
+        metavar="S",
+        help="with --wait: seconds to wait for the outcome (default %(default)g)",
+    )
+    p.add_argument("--json", action="store_true", help="print the reply (or outcome) as JSON")
+    p.set_defaults(view=False, rrd=None, viewer_url=None, camera=False)
     add_bus_args(p)
     p.set_defaults(func=_replay)
     p = glove.add_parser(

@@ -1,5 +1,17 @@
-"""`coda bench {sim,immune,sarsa,grasp,speed,faults} [--json FILE]`: JSON plus a Markdown table, and
-the section of docs/RESULTS.md that quotes them."""
+"""`coda bench NAME`: one subcommand per benchmark, each with only its own options; JSON plus
+a Markdown table, written under runs/ unless `--results docs/RESULTS.md` asks for the
+project's own tables.
+
+Adding a benchmark is a function returning (title, data, markdown) and one decorator:
+
+    def _memory_options(p):
+        p.add_argument("--classes", type=int, default=1000, help="classes stored")
+
+    @bench("memory", "memory store: recall and clustering", _memory_options)
+    def _memory(args):
+        data = bench_memory(args.classes)
+        return "Memory (`coda bench memory`)", data, markdown_table(data["rows"], [...])
+"""
 
 from __future__ import annotations
 
@@ -7,16 +19,59 @@ import argparse
 import glob
 import json
 import re
+import sys
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 from coda.results import RESULTS, ROOT, markdown_table, write_section
 
+Options = Callable[[argparse.ArgumentParser], None]
 
+
+@dataclass(frozen=True)
+class Bench:
+    """One `coda bench NAME`: what it measures, its own options, the function that runs it."""
+
+    name: str
+    help: str
+    run: Callable[[argparse.Namespace], tuple[str, dict, str]]
+    options: Options
+
+
+BENCHES: dict[str, Bench] = {}
+
+
+def bench(name: str, help: str, options: Options | None = None):
+    """Register `fn(args) -> (title, data, markdown)` as `coda bench NAME`."""
+
+    def add(fn):
+        BENCHES[name] = Bench(name, help, fn, options or (lambda p: None))
+        return fn
+
+    return add
+
+
+def _sim_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--trials", type=int, default=40, help="trials per measurement (default %(default)s)"
+    )
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="10 trials per measurement, the cube only (a smoke run, not a result)",
+    )
+
+
+@bench("sim", "hand simulator: grasp trials/s, one and two processes, over the bus", _sim_options)
 def _sim(args: argparse.Namespace) -> tuple[str, dict, str]:
-    from services.hand.bench import bench_sim
+    from services.hand.bench import OBJECTS, bench_sim
 
-    data = bench_sim(n=args.trials)
+    if args.quick:
+        data = bench_sim(n=min(args.trials, 10), objects=OBJECTS[:1])
+    else:
+        data = bench_sim(n=args.trials)
     md = [
         "### One process",
         markdown_table(
@@ -57,10 +112,25 @@ def _sim(args: argparse.Namespace) -> tuple[str, dict, str]:
     return "Hand simulator (`coda bench sim`)", data, "\n".join(md)
 
 
+def _immune_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--trials",
+        type=int,
+        default=40,
+        help="grasp trials for the one- and two-simulator rates (default %(default)s)",
+    )
+    p.add_argument(
+        "--quick", action="store_true", help="N = 500 and 10,000 only, 10 trials (a smoke run)"
+    )
+
+
+@bench("immune", "immune stages: clones/s and affinity+reward evaluations/s", _immune_options)
 def _immune(args: argparse.Namespace) -> tuple[str, dict, str]:
     from services.cloner.bench import bench_immune
 
-    data = bench_immune(n_values=(500, 1_000_000))
+    if args.quick:
+        args.trials = min(args.trials, 10)
+    data = bench_immune(n_values=(500, 10_000) if args.quick else (500, 1_000_000))
     md = markdown_table(
         data["results"],
         [
@@ -84,16 +154,67 @@ def _immune(args: argparse.Namespace) -> tuple[str, dict, str]:
     return "Immune stages (`coda bench immune`)", data, md
 
 
+def _sarsa_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--seed", type=int, default=0, help="random seed (default %(default)s)")
+    p.add_argument(
+        "--quick", action="store_true", help="skip the pybullet closed-loop part (a smoke run)"
+    )
+
+
+@bench("sarsa", "SARSA trainer: TD updates/s, closed-loop reach and damage", _sarsa_options)
 def _sarsa(args: argparse.Namespace) -> tuple[str, dict, str]:
     from services.trainer.bench import bench_sarsa
 
-    data = bench_sarsa(seed=args.seed)
+    data = bench_sarsa(seed=args.seed, sim=not args.quick)
     md = data.pop("markdown", None)
     if not md:
         md = "```json\n" + json.dumps(data, indent=2, default=str) + "\n```"
     return "SARSA trainer (`coda bench sarsa`)", data, md
 
 
+def _grasp_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--seeds",
+        type=int,
+        default=20,
+        help="placement-jitter seeds per case (default %(default)s)",
+    )
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="two objects (cube:0.05, sphere:0.027) and two demonstration sets (clean, noisy)",
+    )
+    p.add_argument(
+        "--object",
+        action="append",
+        metavar="SPEC",
+        help="an object to run on instead of the built-in ten (repeatable)",
+    )
+    p.add_argument(
+        "--demo",
+        action="append",
+        metavar="FILE",
+        help="a glove recording (CSV/JSONL/JSON) to run instead of the synthetic sets "
+        "(repeatable); on its recorded object, or on --object",
+    )
+    p.add_argument("--sets", help="demonstration sets, comma-separated: clean,noisy,other-person")
+    p.add_argument(
+        "--repertoires",
+        type=int,
+        default=1,
+        metavar="N",
+        help="run each case from N repertoire seeds (other clones and trials from the "
+        "same demonstration) and average; written to its own section",
+    )
+    p.add_argument(
+        "--section",
+        metavar="grasp-NAME",
+        help="the RESULTS section (and JSON name) this run writes, so a run on other "
+        "objects or demonstrations can sit beside the benchmark's own tables",
+    )
+
+
+@bench("grasp", "grasp quality against the baselines, per object and demonstration", _grasp_options)
 def _grasp(args: argparse.Namespace) -> tuple[str, dict, str]:
     from coda.bench_grasp import bench_grasp, grasp_markdown
 
@@ -127,11 +248,38 @@ def _bus_row(what: str, m: dict, field: str, unit: str) -> dict:
     return row
 
 
+def _speed_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--messages", type=int, default=20000, help="messages per bus test (default %(default)s)"
+    )
+    p.add_argument(
+        "--repeats",
+        type=int,
+        default=1,
+        help="repeats of each demonstration (secondary responses; default %(default)s)",
+    )
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="2,000 messages, 200 round trips and gets, the cube demonstration only",
+    )
+
+
+@bench("speed", "latency of a teach, and the bus's cost against raw zenoh-python", _speed_options)
 def _speed(args: argparse.Namespace) -> tuple[str, dict, str]:
     from coda.bench_speed import bench_speed
 
     demos = sorted(glob.glob(str(ROOT / "data" / "demos" / "*-p1.csv")))
-    data = bench_speed(demos, messages=args.messages, repeats=args.repeats)
+    if args.quick:
+        data = bench_speed(
+            demos[:1],
+            messages=min(args.messages, 2000),
+            gets=200,
+            repeats=args.repeats,
+            round_trips=200,
+        )
+    else:
+        data = bench_speed(demos, messages=args.messages, repeats=args.repeats)
     lat, bus = data["latency"], data["bus"]
     md = [
         markdown_table(
@@ -252,10 +400,25 @@ def _speed(args: argparse.Namespace) -> tuple[str, dict, str]:
     return "Speed (`coda bench speed`)", data, "\n".join(md)
 
 
+def _faults_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--timeout",
+        type=float,
+        default=120.0,
+        help="seconds each teach may take (default %(default)s)",
+    )
+
+
+@bench("faults", "kill one part in the middle of a teach and see what is lost", _faults_options)
 def _faults(args: argparse.Namespace) -> tuple[str, dict, str]:
     from coda.bench_faults import bench_faults
 
-    data = bench_faults()
+    from coda import progress
+
+    def log(line: str) -> None:
+        progress.step(line)
+
+    data = bench_faults(timeout=args.timeout, log=log)
     md = markdown_table(
         data["rows"],
         [
@@ -284,14 +447,46 @@ def _faults(args: argparse.Namespace) -> tuple[str, dict, str]:
     return "Faults during a teach (`coda bench faults`)", data, md
 
 
-BENCHES = {
-    "sim": _sim,
-    "immune": _immune,
-    "sarsa": _sarsa,
-    "grasp": _grasp,
-    "speed": _speed,
-    "faults": _faults,
-}
+def _memory_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--sizes",
+        default="1000,10000,100000",
+        help="stored classes per measurement, comma-separated (default %(default)s)",
+    )
+    p.add_argument(
+        "--queries", type=int, default=2000, help="recalls per size (default %(default)s)"
+    )
+    p.add_argument(
+        "--secondary-classes",
+        type=int,
+        default=10_000,
+        help="classes stored when timing the secondary response; 0 skips it (default %(default)s)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="synthetic classes' seed")
+
+
+@bench(
+    "memory", "memory at scale: recall latency, re-clustering, secondary response", _memory_options
+)
+def _memory(args: argparse.Namespace) -> tuple[str, dict, str]:
+    from services.memory.bench import bench_memory
+
+    try:
+        sizes = tuple(int(v) for v in args.sizes.split(","))
+    except ValueError:
+        raise SystemExit(
+            f"coda bench memory: --sizes must be whole numbers, got {args.sizes!r}"
+        ) from None
+    if not sizes or min(sizes) < 1:
+        raise SystemExit(f"coda bench memory: --sizes must be >= 1, got {args.sizes!r}")
+    data = bench_memory(
+        sizes=sizes,
+        queries=args.queries,
+        seed=args.seed,
+        secondary_classes=args.secondary_classes or None,
+    )
+    md = data.pop("markdown")
+    return "Memory at scale (`coda bench memory`)", data, md
 
 
 def _custom(args: argparse.Namespace) -> bool:
@@ -305,9 +500,9 @@ def _section(args: argparse.Namespace) -> str:
     the one --section names (a grasp run on other objects or demonstrations)."""
     name = getattr(args, "section", None)
     if name is None:
-        return "grasp-repertoires" if args.which == "grasp" and args.repertoires > 1 else args.which
-    if args.which != "grasp":
-        raise SystemExit("coda bench: --section is for grasp runs only")
+        if args.which == "grasp" and args.repertoires > 1:
+            return "grasp-repertoires"
+        return args.which
     if not re.fullmatch(r"grasp-[a-z0-9][a-z0-9-]*", name) or name == "grasp-repertoires":
         raise SystemExit(
             f"coda bench grasp: --section must be grasp-NAME (lower-case letters, digits, "
@@ -316,66 +511,64 @@ def _section(args: argparse.Namespace) -> str:
     return name
 
 
+def _results_path(args: argparse.Namespace) -> Path:
+    """--results FILE, or a RESULTS.md of this run's own under runs/ (the project's
+    docs/RESULTS.md is written only when asked for by name)."""
+    if args.results:
+        return Path(args.results)
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    return Path("runs") / f"bench-{args.which}-{stamp}" / "RESULTS.md"
+
+
 def _run(args: argparse.Namespace) -> int:
-    results = Path(args.results) if args.results else None
-    if results is None and _custom(args):  # the project's own tables stay as measured
-        results = (
-            Path("runs") / f"bench-{args.which}-{time.strftime('%Y%m%d-%H%M%S')}" / "RESULTS.md"
-        )
-    results = results or RESULTS
-    title, data, md = BENCHES[args.which](args)
-    section = _section(args)
+    from coda import progress
+
+    results = _results_path(args)
+    section = _section(args)  # a bad --section fails before the benchmark runs, not after
+    what = "quick run" if getattr(args, "quick", False) else "full run"
+    with progress.job(f"bench {args.which}"):
+        title, data, md = BENCHES[args.which].run(args)
+    if getattr(args, "quick", False):
+        title += " (quick run)"
+        data["quick"] = True
     json_path = args.json or str(results.parent / "results" / f"{section}.json")
     out = write_section(section, title, md, data, json_path, results=results)
     print(md)
-    print(f"\nJSON: {out}\nRESULTS: {results}")
+    print(f"\ncoda bench {args.which} ({what}): JSON {out}; section {section!r} of {results}")
+    if results.resolve() != RESULTS.resolve():
+        print(
+            "(the project's docs/RESULTS.md is left as it was; "
+            "--results docs/RESULTS.md writes there)",
+            file=sys.stderr,
+        )
     return 0
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("bench", help="benchmarks: JSON, a Markdown table, docs/RESULTS.md")
-    p.add_argument("which", choices=sorted(BENCHES))
+def _common_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
-        "--json", metavar="FILE", help="where the JSON goes (default docs/results/NAME.json)"
-    )
-    p.add_argument("--trials", type=int, default=40, help="trials per measurement (sim, immune)")
-    p.add_argument("--seeds", type=int, default=20, help="placement-jitter seeds per grasp (grasp)")
-    p.add_argument("--quick", action="store_true", help="grasp: fewer objects and demo sets")
-    p.add_argument(
-        "--object",
-        action="append",
-        metavar="SPEC",
-        help="grasp: an object to run on instead of the built-in ten (repeatable)",
-    )
-    p.add_argument(
-        "--demo",
-        action="append",
+        "--json",
         metavar="FILE",
-        help="grasp: a glove recording (CSV/JSONL/JSON) to run instead of the synthetic sets "
-        "(repeatable); on its recorded object, or on --object",
-    )
-    p.add_argument("--sets", help="grasp: demonstration sets, from clean,noisy,other-person")
-    p.add_argument(
-        "--repertoires",
-        type=int,
-        default=1,
-        metavar="N",
-        help="grasp: run each case from N repertoire seeds (other clones and trials from the "
-        "same demonstration) and average; written to its own section",
-    )
-    p.add_argument(
-        "--section",
-        metavar="grasp-NAME",
-        help="grasp: the RESULTS section (and JSON name) this run writes, so a run on other "
-        "objects or demonstrations can sit beside the benchmark's own tables",
+        help="where the JSON goes (default: results/NAME.json beside the Markdown)",
     )
     p.add_argument(
         "--results",
         metavar="FILE",
-        help="where the Markdown goes (default docs/RESULTS.md; runs/bench-*/ for a grasp run "
-        "with --object, --demo or --sets)",
+        help="the Markdown file whose section this run rewrites (default: "
+        "runs/bench-NAME-TIME/RESULTS.md; the project's tables: --results docs/RESULTS.md)",
     )
-    p.add_argument("--messages", type=int, default=20000, help="speed: messages per bus test")
-    p.add_argument("--repeats", type=int, default=1, help="speed: repeats of each demonstration")
-    p.add_argument("--seed", type=int, default=0)
-    p.set_defaults(func=_run)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "bench",
+        help="benchmarks: JSON and a Markdown table, under runs/ unless --results says where",
+        description="One subcommand per benchmark, each with its own options (coda bench NAME "
+        "--help). Output goes to runs/bench-NAME-TIME/ unless --results FILE is given; the "
+        "project's figures are regenerated with --results docs/RESULTS.md.",
+    )
+    sub = p.add_subparsers(dest="which", required=True, metavar="NAME")
+    for b in BENCHES.values():
+        q = sub.add_parser(b.name, help=b.help, description=b.help)
+        b.options(q)
+        _common_options(q)
+        q.set_defaults(func=_run)

@@ -79,7 +79,9 @@ def register(subparsers: argparse._SubParsersAction) -> argparse._SubParsersActi
         help="guided calibration of a serial glove (open hand, fist, known weights)",
     )
     cal.add_argument("--port", required=True, metavar="DEV", help="serial device or pyserial URL")
-    cal.add_argument("--baud", type=int, default=DEFAULT_BAUD, help="default %(default)s")
+    cal.add_argument(
+        "--baud", type=int, default=DEFAULT_BAUD, help="serial baud rate (default %(default)s)"
+    )
     cal.add_argument("--out", required=True, metavar="FILE", help="calibration JSON to write")
     cal.add_argument(
         "--weights",
@@ -87,7 +89,13 @@ def register(subparsers: argparse._SubParsersAction) -> argparse._SubParsersActi
         metavar="N,N,..",
         help="known weights in newtons (default 100, 200, 500 g)",
     )
-    cal.add_argument("--fist-angle", type=float, default=90.0, metavar="DEG")
+    cal.add_argument(
+        "--fist-angle",
+        type=float,
+        default=90.0,
+        metavar="DEG",
+        help="flex angle a closed fist counts as (default %(default)g deg)",
+    )
     cal.add_argument(
         "--seconds",
         type=float,

@@ -2,16 +2,28 @@
 
 from __future__ import annotations
 
-import argparse
 import json
+import os
 import sys
 
 import numpy as np
 
 from shared.objects import ObjectSpecError, parse_object_spec
-from shared.ranges import FINGERS, N_FINGERS
+from shared.ranges import (
+    ANGLE_MAX_DEG,
+    ANGLE_MIN_DEG,
+    FINGERS,
+    FORCE_MAX_N,
+    FORCE_MIN_N,
+    N_FINGERS,
+)
 
 DEFAULT_OBJECT = "cube:0.05"
+MAX_JITTER_M = 0.05  # the trial request's limit (shared/schemas.py, trial_request.jitter_m)
+RANGES = {
+    "angles": (ANGLE_MIN_DEG, ANGLE_MAX_DEG, "deg", "angle"),
+    "forces": (FORCE_MIN_N, FORCE_MAX_N, "N", "force limit"),
+}
 
 
 class PostureError(ValueError):
@@ -19,7 +31,10 @@ class PostureError(ValueError):
 
 
 def parse_posture(text: str) -> np.ndarray:
-    """'A1,..,A5' -> (5,) angles; 'A1,..,A5:F1,..,F5' -> (5, 2) [angle, force]."""
+    """'A1,..,A5' -> (5,) angles; 'A1,..,A5:F1,..,F5' -> (5, 2) [angle, force].
+
+    A value outside the servo or force range (shared/ranges.py) is an error naming the finger,
+    the value and the range: nothing is clamped behind the user's back."""
     parts = text.strip().split(":")
     if len(parts) > 2:
         raise PostureError(f"posture {text!r}: expected A1,..,A5[:F1,..,F5] (one ':' at most)")
@@ -37,6 +52,13 @@ def parse_posture(text: str) -> np.ndarray:
             raise PostureError(f"posture {text!r}: {what} must be numbers") from None
         if not all(np.isfinite(values)):
             raise PostureError(f"posture {text!r}: {what} must be finite")
+        lo, hi, unit, name = RANGES[what]
+        for finger, value in zip(FINGERS, values):
+            if not lo <= value <= hi:
+                raise PostureError(
+                    f"posture {text!r}: {finger} {name} {value:g} {unit} is outside the range "
+                    f"{lo:g}..{hi:g} {unit}"
+                )
         rows.append(values)
     if len(rows) == 1:
         return np.array(rows[0])
@@ -47,6 +69,18 @@ def _inputs(args) -> tuple:
     try:
         spec = parse_object_spec(args.object)
         posture = parse_posture(args.posture)
+        if args.seed < 0:
+            raise PostureError(f"--seed must be 0 or more, got {args.seed}")
+        jitter = getattr(args, "jitter", 0.0)
+        if not 0.0 <= jitter <= MAX_JITTER_M:
+            raise PostureError(f"--jitter {jitter:g} m is outside the range 0..{MAX_JITTER_M:g} m")
+        png = getattr(args, "png", None)
+        if png is not None:
+            folder = os.path.dirname(os.path.abspath(png))
+            if not os.path.isdir(folder):
+                raise PostureError(f"--png {png}: no such directory {folder}")
+            if not png.lower().endswith(".png"):
+                raise PostureError(f"--png {png}: the file name must end in .png")
     except (ObjectSpecError, PostureError) as exc:
         print(f"coda sim {args.sim_command}: {exc}", file=sys.stderr)
         return None
@@ -95,6 +129,7 @@ def run_snapshot(args) -> int:
     inputs = _inputs(args)
     if inputs is None:
         return 2
+    import services.hand.sim  # noqa: F401  (first: it imports pybullet without its banner)
     from services.hand.snapshot import snapshot
 
     spec, posture = inputs
@@ -104,6 +139,11 @@ def run_snapshot(args) -> int:
         print(f"coda sim snapshot: {exc}", file=sys.stderr)
         return 2
     print(path)
+    print(
+        f"rendered {spec} at posture {args.posture}, seed {args.seed}, "
+        f"{'after the lift' if args.lifted else 'closed, before the lift'}, {args.view} view",
+        file=sys.stderr,
+    )
     return 0
 
 
@@ -111,29 +151,49 @@ def register(subparsers) -> None:
     """Add `sim trial` and `sim snapshot` to the top-level `coda` parser."""
     sim = subparsers.add_parser("sim", help="hand simulator: one grasp trial or a snapshot")
     sub = sim.add_subparsers(dest="sim_command", required=True)
-    posture_help = "A1,..,A5[:F1,..,F5] flex degrees (thumb..little), optional force limits N"
+    posture_help = (
+        f"A1,..,A5[:F1,..,F5]: flex angles in degrees ({ANGLE_MIN_DEG:g}..{ANGLE_MAX_DEG:g}, "
+        f"thumb..little), optionally ':' and force limits in newtons "
+        f"({FORCE_MIN_N:g}..{FORCE_MAX_N:g}); a value outside its range is an error"
+    )
 
     trial = sub.add_parser("trial", help="run one grasp trial and print the result")
     trial.add_argument("--object", default=DEFAULT_OBJECT, help="object SPEC, e.g. cube:0.05")
     trial.add_argument("--posture", required=True, help=posture_help)
-    trial.add_argument("--seed", type=int, default=0, help="placement jitter seed")
-    trial.add_argument("--jitter", type=float, default=0.005, help="placement jitter, metres")
+    trial.add_argument(
+        "--seed", type=int, default=0, help="placement jitter seed, 0 or more (default 0)"
+    )
+    trial.add_argument(
+        "--jitter",
+        type=float,
+        default=0.005,
+        help=f"placement jitter in metres, 0..{MAX_JITTER_M:g} (default %(default)g)",
+    )
     trial.add_argument("--json", action="store_true", help="print the result as JSON")
     trial.set_defaults(func=run_trial)
 
     snap = sub.add_parser("snapshot", help="render a grasp to a PNG (headless TinyRenderer)")
     snap.add_argument("--object", default=DEFAULT_OBJECT, help="object SPEC, e.g. cube:0.05")
     snap.add_argument("--posture", required=True, help=posture_help)
-    snap.add_argument("--seed", type=int, default=0, help="placement jitter seed")
-    snap.add_argument("--png", required=True, help="output PNG file")
+    snap.add_argument(
+        "--seed", type=int, default=0, help="placement jitter seed, 0 or more (default 0)"
+    )
+    snap.add_argument("--png", required=True, help="output PNG file; its directory must exist")
     snap.add_argument("--lifted", action="store_true", help="render after the lift test")
-    snap.add_argument("--view", choices=("side", "front", "below"), default="side")
+    snap.add_argument(
+        "--view",
+        choices=("side", "front", "below"),
+        default="side",
+        help="camera direction (default %(default)s)",
+    )
     snap.set_defaults(func=run_snapshot)
 
 
 def main(argv=None) -> int:
     """Stand-alone entry for manual testing: `python -m coda.cli_sim sim trial ...`."""
-    parser = argparse.ArgumentParser(prog="coda")
+    from coda.argparsing import CodaParser
+
+    parser = CodaParser(prog="coda")
     register(parser.add_subparsers(dest="command", required=True))
     args = parser.parse_args(argv)
     return args.func(args)

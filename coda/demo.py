@@ -17,9 +17,15 @@ DEMOS = ["cube-p1.csv", "hexprism-p1.csv", "sphere-p1.csv", "cylinder-p1.csv"]
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m coda.demo")
+    parser = argparse.ArgumentParser(
+        prog="python -m coda.demo",
+        description="make demo: start everything locally, teach the shipped demonstrations, "
+        "repeat the first (a secondary response), save outcomes, logs and a report, stop.",
+    )
     parser.add_argument("--run-dir", default=None, help="where results go (default runs/demo-TIME)")
-    parser.add_argument("--hands", type=int, default=2)
+    parser.add_argument(
+        "--hands", type=int, default=2, help="hand simulators to start (default %(default)s)"
+    )
     parser.add_argument("--verbose", action="store_true", help="show every service log line")
     args = parser.parse_args(argv)
     run_dir = Path(args.run_dir or ROOT / "runs" / time.strftime("demo-%Y%m%d-%H%M%S"))
@@ -49,10 +55,14 @@ def main(argv: list[str] | None = None) -> int:
     code = 0
     try:
         with Client(up.bus()) as client:
+            t_start = time.monotonic()
             for index, (demo, why) in enumerate(plan):
                 ex = extract(ROOT / "data" / "demos" / demo)
+                elapsed = time.monotonic() - t_start
+                eta = f", about {elapsed / index * (len(plan) - index):.0f} s left" if index else ""
                 print(
-                    f"\n== teach {demo} ({why}): object {ex.object}, antigen angles "
+                    f"\n== [{index + 1}/{len(plan)}, {elapsed:.0f} s so far{eta}] "
+                    f"teach {demo} ({why}): object {ex.object}, antigen angles "
                     + ", ".join(f"{a:.0f}" for a in ex.antigen[:, 0])
                     + " deg",
                     flush=True,
@@ -60,9 +70,12 @@ def main(argv: list[str] | None = None) -> int:
 
                 events: dict = {}
 
-                def on_event(kind: str, msg: dict) -> None:
+                t_teach = time.monotonic()
+
+                def on_event(kind: str, msg: dict, t_teach=t_teach) -> None:
                     events[kind] = msg
-                    print("   " + describe(kind, msg), flush=True)
+                    took = time.monotonic() - t_teach
+                    print(f"   {took:5.1f} s  " + describe(kind, msg), flush=True)
 
                 msg = client.teach(
                     ex.antigen,
@@ -73,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
                     source=demo,
                 )
                 view = outcome_view(msg) | {"demo": demo}
-                save_record(run_dir, index, demo, events, msg)
+                save_record(run_dir, index, demo, events, msg, person=ex.person)
                 outcomes.append(view)
                 print(
                     f"   => response {view['response']}, success {view['success']}, "
@@ -102,8 +115,10 @@ def main(argv: list[str] | None = None) -> int:
     if outcomes:
         from coda.report import report
 
+        print("demo: drawing the report (figures and grasp renders) ...", flush=True)
         written = report(run_dir)
         print(f"demo: report written to {run_dir}: {', '.join(p.name for p in written)}")
+        print(f"demo: open {run_dir / 'index.html'} to see it")
     return code
 
 
@@ -112,7 +127,10 @@ def describe(kind: str, msg: dict) -> str:
         return f"glove     published antigen {msg['antigen_id']}"
     if kind == "recall":
         if msg["hit"]:
-            return f"memory    recalled class {msg['class_id']} (affinity {msg['affinity']:.2f})"
+            return (
+                f"memory    recalled class {msg['class_id']} (affinity distance "
+                f"{msg['affinity']:.2f}, Eq. 4; 0 is an identical repeat)"
+            )
         return f"memory    no match: new class {msg['class_id']}"
     if kind == "antibodies":
         return f"cloner    cloned {len(msg['antibodies'])} antibodies"

@@ -40,9 +40,12 @@ def bench_immune(
     {"seed", "repeats", "results": [{"n", "clone_s", "clones_per_s", "eval_s",
     "evals_per_s"}, ...]}; each *_s is the median wall time of one whole batch.
     """
+    from coda.progress import step
+
     reward_cfg = RewardConfig()
     results = []
     for n in n_values:
+        step(f"clone and evaluate N = {n:,} ({repeats} repeats)", total=len(n_values))
         cfg = CloneConfig(n=int(n), seed=seed)
         rng = np.random.default_rng(seed)
         clone_s = _median_time(lambda cfg=cfg, rng=rng: clone(BENCH_ANTIGEN, cfg, rng), repeats)

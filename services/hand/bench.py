@@ -138,12 +138,22 @@ def service_overhead(n: int, obj: str = "cube:0.05") -> dict:
 
 
 def bench_sim(n: int = 40, objects=OBJECTS) -> dict:
-    one = [trials_per_s(o, n) for o in objects]
-    two = [two_processes(o, n) for o in objects[:2]]
+    from coda.progress import step
+
+    total = len(objects) + len(objects[:2]) + 1
+    one = []
+    for o in objects:
+        step(f"{n} trials in one process, {o}", total=total)
+        one.append(trials_per_s(o, n))
+    two = []
+    for o in objects[:2]:
+        step(f"{n} trials in each of two processes, {o}")
+        two.append(two_processes(o, n))
+    step(f"{n} trials through the hand service over the bus, {objects[0]}")
     for row in two:
         base = next(r for r in one if r["object"] == row["object"])
         row["speedup"] = row["trials_per_s"] / base["trials_per_s"]
-    return {"one_process": one, "two_processes": two, "service": service_overhead(n)}
+    return {"one_process": one, "two_processes": two, "service": service_overhead(n, objects[0])}
 
 
 def _worker() -> None:

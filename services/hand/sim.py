@@ -20,13 +20,44 @@ from dataclasses import asdict, dataclass, field
 from typing import Self
 
 import numpy as np
-import pybullet as p
 
-from shared.objects import ObjectSpec
-from shared.ranges import ANGLE_MAX_DEG, ANGLE_MIN_DEG, DAMAGE_FORCE_N, N_FINGERS
 
-from .model import ARM_JOINTS, HandParams, finger_joint_names, hand_urdf
-from .objects import aabb, as_spec, load_object
+def _import_pybullet_quietly():
+    """pybullet writes "pybullet build time: ..." to stderr from C on import, in every process
+    that loads it; it says nothing a user needs, so file descriptor 2 points at /dev/null while
+    the module loads (C stdio flushed before it is restored)."""
+    import ctypes
+    import sys
+
+    if "pybullet" in sys.modules:
+        return sys.modules["pybullet"]
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError, AttributeError):  # no usable stderr: nothing to silence
+        import pybullet
+
+        return pybullet
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 2)
+        import pybullet
+
+        ctypes.CDLL(None).fflush(None)
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(devnull)
+    return pybullet
+
+
+p = _import_pybullet_quietly()
+
+from shared.objects import ObjectSpec  # noqa: E402
+from shared.ranges import ANGLE_MAX_DEG, ANGLE_MIN_DEG, DAMAGE_FORCE_N, N_FINGERS  # noqa: E402
+
+from .model import ARM_JOINTS, HandParams, finger_joint_names, hand_urdf  # noqa: E402
+from .objects import aabb, as_spec, load_object  # noqa: E402
 
 PARK_X_M = 5.0  # idle cached objects wait this far away, static and collision-free
 PARK_SPACING_M = 1.0

@@ -199,9 +199,14 @@ def bench_sarsa(seed: int = 0, sim: bool = True) -> dict[str, Any]:
     """All three parts; JSON-ready. `sim=False` skips the pybullet part (a few seconds)."""
     t0 = time.perf_counter()
     out: dict[str, Any] = {"seed": seed, "config": GraspConfig().to_dict()}
+    from coda.progress import step
+
+    step("SARSA on the cliff-walking check", total=3 if sim else 2)
     out["cliff"] = bench_cliff()
+    step("training and closed loop on fitted hand models")
     out["models"] = bench_models(seed)
     if sim:
+        step(f"closed loop on the pybullet hand ({', '.join(SIM_OBJECTS)})")
         try:
             out["sim"] = bench_sim(seed)
         except ImportError as exc:  # pybullet missing: the other parts still stand

@@ -67,6 +67,55 @@ def test_build_contexts_and_dockerfile_exist(config):
         dockerfile = context / build.get("dockerfile", "Dockerfile")
         assert context.is_dir() and dockerfile.is_file()
         text = dockerfile.read_text()
-        assert "FROM python:3.11" in text
-        for copied in ("shared", "services", "coda", "pyproject.toml"):
+        assert "ARG BASE=python:3.11" in text
+        for copied in ("shared", "services", "coda", "pyproject.toml", "requirements.runtime.lock"):
             assert (context / copied).exists() and copied in text
+
+
+def _pins(path: Path) -> dict[str, set[str]]:
+    import re
+
+    pins: dict[str, set[str]] = {}
+    for name, version in re.findall(r"^([A-Za-z0-9_.-]+)==([^ ;\\]+)", path.read_text(), re.M):
+        pins.setdefault(name.lower(), set()).add(version)
+    return pins
+
+
+def test_the_image_lock_pins_exactly_what_the_tests_run_against():
+    full, runtime = _pins(ROOT / "requirements.lock"), _pins(ROOT / "requirements.runtime.lock")
+    assert runtime, "requirements.runtime.lock pins nothing"
+    assert {n: v for n, v in runtime.items() if full.get(n) != v} == {}
+    assert "pytest" not in runtime and "zenoh" not in runtime and "eclipse-zenoh" in runtime
+    project = (ROOT / "pyproject.toml").read_text()
+    assert "rerun-sdk" in project and "rerun-sdk" in runtime
+
+
+def test_the_dockerfile_takes_its_base_and_wheelhouse_as_arguments():
+    text = (ROOT / "Dockerfile").read_text()
+    assert "ARG BASE=python:3.11-slim" in text and "FROM ${BASE}" in text
+    assert "--require-hashes -r requirements.runtime.lock" in text
+    assert "--no-index --find-links /wheels" in text
+
+
+def test_the_local_profile_runs_the_router_from_the_project_image():
+    done = subprocess.run(
+        [
+            str(BINARY),
+            "-f",
+            str(ROOT / "docker-compose.yml"),
+            "-f",
+            str(ROOT / "docker-compose.local.yml"),
+            "config",
+            "--format",
+            "json",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=60,
+    )
+    assert done.returncode == 0, done.stderr
+    zenoh = json.loads(done.stdout)["services"]["zenoh"]
+    assert zenoh["image"] == "coda-grasp:latest"
+    assert zenoh["command"][:4] == ["python", "-m", "coda.cli", "router"]
+    assert [p["host_ip"] for p in zenoh["ports"]] == ["127.0.0.1"]

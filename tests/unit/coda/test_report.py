@@ -51,11 +51,50 @@ def test_report_writes_every_picture_into_the_run_directory(tmp_path):
     _records(tmp_path)
     run = _report(str(tmp_path))
     assert run.returncode == 0, run.stderr
-    names = {"teach-00-clones.png", "teach-01-clones.png", "rewards.png", "learning.png",
-             "teach-00-grasp.png"}  # one snapshot per object
-    assert {Path(line).name for line in run.stdout.split()} == names
+    # the secondary response gets its own picture; one grasp render per object
+    names = {"teach-00-clones.png", "teach-01-recall.png", "rewards.png", "learning.png",
+             "teach-00-grasp.png"}
+    assert {Path(line).name for line in run.stdout.split()} == names | {"index.html"}
     for name in names:
         assert (tmp_path / name).read_bytes()[:8] == PNG, name
+
+
+def test_index_html_references_only_valid_pngs_and_the_numbers(tmp_path):
+    import re
+    import struct
+
+    _records(tmp_path)
+    run = _report(str(tmp_path))
+    assert run.returncode == 0, run.stderr
+    page = (tmp_path / "index.html").read_text()
+    images = re.findall(r'<img src="([^"]+)"', page)
+    assert len(images) == 5
+    for name in images:
+        data = (tmp_path / name).read_bytes()
+        assert data[:8] == PNG and data[12:16] == b"IHDR", name
+        width, height = struct.unpack(">II", data[16:24])
+        assert width > 100 and height > 100, name
+        assert b"IEND" in data[-12:], name  # not cut short
+    assert "cube-p1.csv" in page and "primary" in page and "secondary" in page
+    assert "affinity distance" in page
+
+
+def test_captions_name_object_person_response_and_outcome():
+    from coda.report import caption, robust_limits
+
+    text = caption({"demo": "cube-p1.csv", "object": "cube:0.05", "person": "p1",
+                    "response": "secondary", "success": False})
+    assert text == "cube-p1.csv: cube:0.05, person p1, secondary response, grasp failed"
+    values = np.r_[np.full(100, 2.0) + np.linspace(0, 1, 100), 19.5]  # one outlier at 19.5 N
+    lo, hi = robust_limits(values, 0.0, 20.0, 0.5)
+    assert hi < 5 and lo >= 0.0
+    lo, hi = robust_limits(np.array([45.0]), 0.0, 90.0, 3.0)  # one square, not a 1-deg zoom
+    assert hi - lo == 6.0
+
+
+def test_report_on_a_missing_directory_names_it(tmp_path):
+    run = _report(str(tmp_path / "gone"), "--no-snapshots")
+    assert run.returncode == 2 and "no such directory" in run.stderr
 
 
 def test_report_without_records_says_so(tmp_path):

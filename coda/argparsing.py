@@ -1,0 +1,22 @@
+"""The `coda` command's argument parser: negative numbers are values, never options.
+
+argparse takes `--posture -10,20,30,40,50` for an option named `-10,...` and answers
+"expected one argument"; here any token that starts with `-` and a digit (or `-.` and a digit)
+is a value, so the command can say what is wrong with the number itself.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+
+NEGATIVE_VALUE = re.compile(r"^-\.?\d")
+
+
+class CodaParser(argparse.ArgumentParser):
+    """ArgumentParser whose subparsers are CodaParsers too (add_subparsers uses the type)."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        # argparse (3.11) reads this to tell a negative number from an option
+        self._negative_number_matcher = NEGATIVE_VALUE
