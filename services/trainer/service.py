@@ -117,17 +117,14 @@ def build(args: argparse.Namespace, svc: Service):
                 "best_index",
             )
         }
+
+        def failed(error: str) -> None:
+            """An outcome that says why no grasp ran, so the teach ends at once."""
+            fields = dict(success=False, best={}, trial={"error": error}, repertoire=repertoire)
+            publish(base | fields | {"latency_s": time.time() - msg["t_antigen"]})
+
         if best_index < 0:
-            publish(
-                base
-                | dict(
-                    success=False,
-                    latency_s=time.time() - msg["t_antigen"],
-                    best={},
-                    trial={"error": (msg.get("stats") or {}).get("error", "empty repertoire")},
-                    repertoire=repertoire,
-                )
-            )
+            failed((msg.get("stats") or {}).get("error", "empty repertoire"))
             return
         antigen = msg["antigen"]
         policy, tlog, pick, model = train_on_repertoire(
@@ -152,16 +149,7 @@ def build(args: argparse.Namespace, svc: Service):
             trial, execution = grasp(policy, msg["object"], antigen)
         except HandError as exc:  # the teach hears why at once, not at its timeout
             log.error("antigen %s: %s", antigen_id, exc)
-            publish(
-                base
-                | dict(
-                    success=False,
-                    latency_s=time.time() - msg["t_antigen"],
-                    best={},
-                    trial={"error": str(exc)},
-                    repertoire=repertoire,
-                )
-            )
+            failed(str(exc))
             return
         latency = time.time() - msg["t_antigen"]
         log.info(

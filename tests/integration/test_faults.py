@@ -127,7 +127,6 @@ def test_memory_gone_mid_teach_fails_the_teach_naming_it_and_the_class_completes
     from coda.client import Client
 
     with Client(procs.bus()) as client:
-
         client.wait_alive({"memory": 1}, 30.0)
 
         def completed():
@@ -170,3 +169,24 @@ def test_twenty_concurrent_teaches_of_five_demonstrations_run_five_primaries(two
     for i, o in enumerate(outcomes):
         by_demo.setdefault(i % 5, set()).add(o["class_id"])
     assert all(len(ids) == 1 for ids in by_demo.values()), by_demo
+
+
+def test_a_batch_no_hand_can_try_ends_the_teach_with_why_before_its_deadline(procs, tmp_path):
+    """The evaluator retries trials until the batch's deadline, then hands on an empty
+    repertoire naming why; the trainer's outcome says so, and memory still stores it."""
+    procs.service("memory", "memory", "--data-dir", str(tmp_path / "data"))
+    procs.service("evaluator", "evaluator", "--batch-deadline", "2")
+    for service in ("cloner", "trainer", "glove"):
+        procs.service(service, service)
+    from coda.client import Client
+
+    demo = json.loads((ROOT / DEMO).read_text())
+    posture = [list(p) for p in zip(demo["angles_deg"], demo["forces_n"])]
+    with Client(procs.bus()) as client:
+        client.wait_alive({s: 1 for s in ("memory", "cloner", "evaluator", "trainer", "glove")}, 60)
+        t0 = time.monotonic()
+        # the hand's absence is what is tested: the teach must not give up on it first
+        out = client.teach(posture, demo["object"], timeout=60.0, gone_after_s=60.0)
+    assert out["success"] is False and out["stored"] is True, out
+    assert "no live hand simulator ran" in out["trial"]["error"]
+    assert time.monotonic() - t0 < 30.0
