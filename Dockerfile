@@ -22,7 +22,7 @@ COPY services ./services
 COPY coda ./coda
 COPY data ./data
 RUN pip install --quiet --no-index --no-deps --no-build-isolation . \
- && pip freeze --exclude coda-grasp > /app/installed.txt
+ && pip freeze --all --exclude coda-grasp --exclude pip > /app/installed.txt
 # Services connect to the router by name; the memory store keeps its file on a volume.
 ENV CODA_CONNECT=tcp/zenoh:7447 CODA_PREFIX=coda CODA_DATA_DIR=/data MPLBACKEND=Agg
 VOLUME ["/data"]
