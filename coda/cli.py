@@ -248,6 +248,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--no-router", action="store_true", help="use a router that is already running")
     p.add_argument(
+        "--view",
+        action="store_true",
+        help="also run `coda view` once ready: the hand, clones, repertoire, rewards and "
+        "learning curve in a Rerun viewer (or --rrd FILE)",
+    )
+    p.add_argument(
+        "--rrd", metavar="FILE", help="with --view: save the recording to FILE, no display needed"
+    )
+    p.add_argument(
         "--secure",
         action="store_true",
         help="the secure profile (deploy/secure/README.md): a Zenoh user per process, "

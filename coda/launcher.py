@@ -593,6 +593,11 @@ def up(args: argparse.Namespace) -> int:
     }
     try:
         policy = policy_from_args(args)
+        rrd = getattr(args, "rrd", None)
+        if rrd and not getattr(args, "view", False):
+            raise ValueError("--rrd FILE goes with --view")
+        if rrd and not Path(rrd).resolve().parent.is_dir():
+            raise ValueError(f"--rrd {rrd}: no such directory {Path(rrd).resolve().parent}")
         problem = None if args.no_router else listen_problem(listen)
         cfg = list(getattr(args, "cfg", None) or [])
         user_file = getattr(args, "zenoh_config", None)
@@ -666,6 +671,23 @@ def up(args: argparse.Namespace) -> int:
             code = _wait_ready(sup, client, wanted, args.ready_timeout, stop)
         if not code and not stop.is_set():
             ready = True
+            if getattr(args, "view", False):  # a child like the others: it dies with coda up
+                view = ["--rrd", args.rrd] if getattr(args, "rrd", None) else []
+                sup.start(
+                    "view",
+                    [
+                        sys.executable,
+                        "-m",
+                        "coda.cli",
+                        "view",
+                        "--prefix",
+                        args.prefix,
+                        "--connect",
+                        listen,
+                        *view,
+                        *settings.argv("client"),
+                    ],
+                )
             names = ", ".join(c.name for c in sup.children.values())
             print(
                 f"coda up: ready, {len(sup.children)} processes ({names}) under "
