@@ -12,10 +12,12 @@ import math
 import os
 
 import numpy as np
-import pybullet as p
 import pybullet_data
 
+from services.hand.quiet import import_pybullet_quietly
 from shared.objects import ObjectSpec, ObjectSpecError, parse_object_spec
+
+p = import_pybullet_quietly()
 
 OBJECT_RGBA = (0.25, 0.5, 0.9, 1.0)
 
