@@ -168,10 +168,12 @@ class RecallResult:
         return "all classes" if self.object_kind is None else f"classes of kind {self.object_kind}"
 
     def as_dict(self) -> dict:
+        distance = None if math.isinf(self.affinity) else self.affinity
         return {
             "hit": self.hit,
             "class_id": self.class_id,
-            "affinity": None if math.isinf(self.affinity) else self.affinity,
+            "affinity": distance,  # kept for old readers; it is a distance (Eq. 4)
+            "affinity_distance": distance,
             "nearest": self.nearest,
             "threshold": self.threshold,
             "ready": self.ready,
