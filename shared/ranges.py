@@ -51,3 +51,17 @@ def check_posture(posture: np.ndarray, name: str = "antigen") -> np.ndarray:
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} contains non-finite values")
     return arr
+
+
+def damaged(force_n, threshold_n=None, per_finger: bool = False):
+    """The chapter's hand damage (section 7): a fingertip force strictly past its threshold.
+
+    The one damage check: the hand simulator, the trainer (its training lanes and its closed
+    loop) and the benchmark all use it, so a force exactly at the threshold is safe everywhere.
+    `force_n` is (5,) or (..., 5) against DAMAGE_FORCE_N, or any shape against `threshold_n`
+    (broadcast: the trainer's lanes pass each lane's finger threshold). Returns whether any
+    value is past its threshold, or with `per_finger` the element-wise bools.
+    """
+    limit = DAMAGE_FORCE_N if threshold_n is None else threshold_n
+    over = np.asarray(force_n, dtype=np.float64) > limit
+    return over if per_finger else bool(np.any(over))

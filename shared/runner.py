@@ -18,11 +18,13 @@ import argparse
 import logging
 import os
 import queue
+import re
 import signal
 import sys
 import threading
 import time
 import uuid
+from dataclasses import dataclass
 from typing import Any
 from collections.abc import Callable, Iterable
 
@@ -45,6 +47,38 @@ SWITCH_INTERVAL_S = 0.0005
 ROUTER_WAIT_S = 20.0
 
 
+@dataclass(frozen=True)
+class QueryRequest:
+    """A query that carries its request in the selector: the key it asked for and its
+    parameters (`a=1;b=2`, or `a=1&b=2` as URLs write them)."""
+
+    key: str
+    params: dict[str, str]
+
+
+@dataclass(frozen=True)
+class Reply:
+    """A reply in a format of the handler's own (memory answers JSON for curl): the bytes, their
+    encoding, the key to reply on (default: the query's); with `error` set, an error reply
+    (the reason is reported on the errors key)."""
+
+    payload: bytes
+    encoding: str
+    key: str | None = None
+    error: str | None = None
+
+
+def query_params(text: Any) -> dict[str, str]:
+    """Selector parameters split on Zenoh's `;` and also on `&`, which URLs (curl through the
+    REST plugin) and the docs' examples use: Zenoh alone reads `a=1&b=2` as a single `a`."""
+    out = {}
+    for part in re.split("[;&]", str(text or "")):
+        if part:
+            key, _, value = part.partition("=")
+            out[key] = value
+    return out
+
+
 def setup_logging(service: str) -> None:
     logging.basicConfig(
         level=os.environ.get("CODA_LOG", "INFO").upper(),
@@ -58,7 +92,275 @@ def service_parser(service: str, description: str) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=f"python -m services.{service}", description=description)
     add_bus_args(parser)
     parser.add_argument("--id", default=None, help="instance id (default: host-pid)")
+    parser.add_argument(
+        "--config",
+        metavar="FILE",
+        help="settings from a JSON or TOML file: each key is a flag of this service without its "
+        "dashes (`seed = 3`), tables are the dotted groups (`[grasp.squeeze]` `enabled = false` "
+        "for --grasp.squeeze.enabled); flags given on the command line win",
+    )
     return parser
+
+
+# -- settings: dataclass fields as flags and as keys of a --config file ----------------------
+# One mechanism for every service (docs/architecture.md, *Settings*): add_config_args(parser,
+# "grasp", GraspConfig) adds --grasp.<field>[.<field>] VALUE for every (nested) field, and
+# config_from_flags(args, "grasp", GraspConfig) builds the dataclass from the defaults, the
+# --config file and the flags, in that order; a bad value is an error naming the flag or key.
+
+_ORIGIN = "_config_origin"  # args attribute: dest -> "config file F key K" for file values
+
+
+def add_config_args(parser: argparse.ArgumentParser, section: str, cls: type) -> None:
+    """One flag per leaf field of the dataclass `cls`: --section.field VALUE, nested dataclass
+    fields dotted (--grasp.squeeze.steps 4). Booleans read true/false (yes/no, on/off, 1/0),
+    tuples comma-separated (`1,2,3.5`; pairs inside them as `8x1,4x2`), optional values
+    `none`. Unset flags leave the attribute absent (the file or the default decides)."""
+    group = parser.add_argument_group(f"{section} settings ({cls.__name__})")
+    for path, hint, default in _leaves(cls, cls()):
+        dest = ".".join((section, *path))
+        group.add_argument(
+            f"--{dest}",
+            dest=dest,
+            type=_converter(hint, f"--{dest}"),
+            default=argparse.SUPPRESS,
+            metavar=_metavar(hint),
+            help=f"default {_show(default)}",
+        )
+
+
+def config_from_flags(args: argparse.Namespace, section: str, cls: type, base: Any = None) -> Any:
+    """`cls` (or `base`) with every --section.* flag and config-file key given applied.
+    ValueError names the flag (or the file and key) whose value the dataclass refused."""
+    origin = getattr(args, _ORIGIN, {}) or {}
+    given = {
+        tuple(dest.split(".")[1:]): value
+        for dest, value in vars(args).items()
+        if dest.startswith(section + ".")
+    }
+    start = cls() if base is None else base
+    try:
+        return _apply(start, given)
+    except (ValueError, TypeError) as exc:
+        for path, value in given.items():  # which one: the first that fails on its own
+            try:
+                _apply(start, {path: value})
+            except (ValueError, TypeError) as alone:
+                dest = ".".join((section, *path))
+                where = origin.get(dest, "--" + dest)
+                raise ValueError(f"{where} {_show(value)}: {alone}") from None
+        raise ValueError(f"{section} settings: {exc}") from None
+
+
+def load_config_file(path: str, parser: argparse.ArgumentParser) -> dict[str, Any]:
+    """The file's settings as parser defaults {dest: value}, each converted as its flag would
+    be; ValueError names the file and the key at fault."""
+    import json
+    import tomllib
+    from pathlib import Path
+
+    try:
+        text = Path(path).read_text()
+    except OSError as exc:
+        raise ValueError(f"--config {path}: {exc.strerror or exc}") from None
+    try:
+        if path.endswith(".toml"):
+            data = tomllib.loads(text)
+        elif path.endswith(".json"):
+            data = json.loads(text)
+        else:
+            try:
+                data = json.loads(text)
+            except json.JSONDecodeError:
+                data = tomllib.loads(text)
+    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise ValueError(f"config file {path}: not JSON or TOML: {exc}") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"config file {path}: expected a map of settings")
+    actions = {a.dest: a for a in parser._actions if a.dest not in ("help", "config")}
+    out: dict[str, Any] = {}
+    origin: dict[str, str] = {}
+    for key, value in _flatten(data):
+        dest = key if key in actions else key.replace("-", "_")
+        action = actions.get(dest)
+        if action is None:
+            raise ValueError(f"config file {path}: unknown key {key!r} (no --{key} flag here)")
+        where = f"config file {path} key {key}"
+        try:
+            out[dest] = _file_value(action, value)
+        except (ValueError, TypeError, argparse.ArgumentTypeError) as exc:
+            raise ValueError(f"{where}: {exc}") from None
+        if action.choices is not None and out[dest] not in action.choices:
+            choices = ", ".join(map(str, action.choices))
+            raise ValueError(f"{where}: {value!r} is not one of {choices}")
+        origin[dest] = where
+    out[_ORIGIN] = origin
+    return out
+
+
+def parse_service_args(
+    parser: argparse.ArgumentParser, argv: list[str] | None
+) -> argparse.Namespace:
+    """Parse the flags over the --config file's settings (the flags win)."""
+    pre, _ = parser.parse_known_args(argv)
+    if getattr(pre, "config", None):
+        try:
+            parser.set_defaults(**load_config_file(pre.config, parser))
+        except ValueError as exc:
+            parser.error(str(exc))
+    return parser.parse_args(argv)
+
+
+def _flatten(data: dict, prefix: str = "") -> list[tuple[str, Any]]:
+    out = []
+    for key, value in data.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            out += _flatten(value, name + ".")
+        else:
+            out.append((name, value))
+    return out
+
+
+def _file_value(action: argparse.Action, value: Any) -> Any:
+    if action.nargs == 0:  # store_true / store_false
+        if not isinstance(value, bool):
+            raise ValueError(f"expected true or false, got {value!r}")
+        return value if action.const is True else not value
+    convert = action.type
+    if convert is None:
+        return value if isinstance(value, str) else str(value)
+    if getattr(convert, "native", False) or isinstance(value, str):
+        return convert(value)
+    if isinstance(value, bool):
+        raise ValueError(f"expected {_metavar(convert)}, got {value!r}")
+    text = ",".join(map(str, value)) if isinstance(value, list) else str(value)
+    return convert(text)
+
+
+def _leaves(cls: type, obj: Any, path: tuple = ()) -> list[tuple[tuple, Any, Any]]:
+    import dataclasses
+    import typing
+
+    hints = typing.get_type_hints(cls)
+    out = []
+    for f in dataclasses.fields(cls):
+        value = getattr(obj, f.name)
+        if dataclasses.is_dataclass(value):
+            out += _leaves(type(value), value, path + (f.name,))
+        else:
+            out.append((path + (f.name,), hints[f.name], value))
+    return out
+
+
+def _apply(obj: Any, given: dict[tuple, Any]) -> Any:
+    import dataclasses
+
+    tree: dict[str, Any] = {}
+    for path, value in given.items():
+        node = tree
+        for part in path[:-1]:
+            node = node.setdefault(part, {})
+        node[path[-1]] = value
+
+    def build(o: Any, changes: dict[str, Any]) -> Any:
+        fields = {}
+        for name, value in changes.items():
+            fields[name] = build(getattr(o, name), value) if isinstance(value, dict) else value
+        return dataclasses.replace(o, **fields)
+
+    return build(obj, tree)
+
+
+def _show(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if value is None:
+        return "none"
+    if isinstance(value, tuple):
+        return ",".join("x".join(map(str, v)) if isinstance(v, tuple) else str(v) for v in value)
+    return str(value)
+
+
+def _metavar(hint: Any) -> str:
+    import types
+    import typing
+
+    if hint is bool:
+        return "true|false"
+    if hint is int:
+        return "INT"
+    if hint is float:
+        return "X"
+    args = typing.get_args(hint)
+    if isinstance(hint, types.UnionType) or typing.get_origin(hint) is typing.Union:
+        inner = [a for a in args if a is not type(None)]
+        return f"{_metavar(inner[0])}|none"
+    if typing.get_origin(hint) is tuple:
+        return "A,B,..."
+    return "VALUE"
+
+
+def _converter(hint: Any, name: str) -> Callable[[Any], Any]:
+    """A function that reads one value of type `hint` from flag text or from a file's native
+    value (bool, number, list), raising argparse.ArgumentTypeError naming what it expected."""
+    import types
+    import typing
+
+    bad = argparse.ArgumentTypeError
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+
+    def conv(value: Any) -> Any:
+        if hint is bool:
+            if isinstance(value, bool):
+                return value
+            text = str(value).strip().lower()
+            if text in ("true", "yes", "on", "1"):
+                return True
+            if text in ("false", "no", "off", "0"):
+                return False
+            raise bad(f"expected true or false, got {value!r}")
+        if hint is int:
+            if isinstance(value, int) and not isinstance(value, bool):
+                return value
+            try:
+                return int(str(value).strip())
+            except ValueError:
+                raise bad(f"expected a whole number, got {value!r}") from None
+        if hint is float:
+            if isinstance(value, (int, float)) and not isinstance(value, bool):
+                return float(value)
+            try:
+                return float(str(value).strip())
+            except ValueError:
+                raise bad(f"expected a number, got {value!r}") from None
+        if isinstance(hint, types.UnionType) or origin is typing.Union:
+            if value is None or str(value).strip().lower() in ("none", "null"):
+                return None
+            inner = [a for a in args if a is not type(None)]
+            return _converter(inner[0], name)(value)
+        if origin is tuple:
+            if isinstance(value, str):
+                text = value.strip()
+                items: list = [] if text.lower() in ("", "none", "off") else text.split(",")
+                if args and typing.get_origin(args[0]) is tuple:
+                    items = [p.lower().split("x") for p in items]
+            elif isinstance(value, (list, tuple)):
+                items = list(value)
+            else:
+                raise bad(f"expected a list, got {value!r}")
+            if len(args) == 2 and args[1] is Ellipsis:
+                kinds = [args[0]] * len(items)
+            else:
+                if len(items) != len(args):
+                    raise bad(f"expected {len(args)} values, got {len(items)}")
+                kinds = list(args)
+            return tuple(_converter(k, name)(v) for k, v in zip(kinds, items))
+        return value
+
+    conv.native = True  # type: ignore[attr-defined]  # reads file values as they are
+    conv.__name__ = _metavar(hint)
+    return conv
 
 
 class Service:
@@ -105,13 +407,72 @@ class Service:
 
         self._declared.append(self.session.declare_subscriber(key, on_sample))
 
-    def queryable(self, key: str, handler: Callable[[zenoh.Query], None]) -> None:
-        """Queries on `key` to handler(query), which replies."""
+    def queryable(
+        self,
+        key: str,
+        schema: str | Callable[[zenoh.Query], None] | None = None,
+        handler: Callable[[Any], dict | Reply] | None = None,
+    ) -> None:
+        """Queries on `key`, parsed as `subscribe` parses messages, one handler at a time.
+
+        * `queryable(key, schema, handler)`: the query's payload is decoded and validated as
+          `schema`; handler(message) returns the reply message (sent as msgpack).
+        * `queryable(key, handler=handler)`: a query that carries its request in the
+          selector (`memory/match?angles=...`): handler(QueryRequest(key, params)) returns the
+          reply message or a `Reply` of a format of its own.
+        A query without the payload its schema needs, a payload that fails it, or a handler
+        that raises gets an error reply naming the field (and the reason on the errors key);
+        it never takes the service down and never leaves the caller waiting for its timeout.
+        `queryable(key, fn)`, fn(query) replying itself, is the bare form (coda.bench_peer
+        measures the bus with it).
+        """
+        if handler is None and callable(schema):
+            raw = schema
+        else:
+            raw = self._query_handler(schema, handler)
 
         def on_query(query: zenoh.Query) -> None:
-            self._deliver(("query", None, handler, str(query.key_expr), query))
+            self._deliver(("query", None, raw, str(query.key_expr), query))
 
         self._declared.append(self.session.declare_queryable(key, on_query, complete=False))
+
+    def _query_handler(
+        self, schema: str | None, handler: Callable[[Any], dict | Reply]
+    ) -> Callable[[zenoh.Query], None]:
+        def answer(query: zenoh.Query) -> None:
+            self.answer(query, schema, handler)
+
+        return answer
+
+    def answer(self, query: Any, schema: str | None, handler: Callable[[Any], dict | Reply]):
+        """Parse one query, run its handler, send the reply (or the error reply). `query` needs
+        only zenoh.Query's key_expr, selector, parameters, payload, reply and reply_err, so
+        tests drive it with a stand-in."""
+        try:
+            if schema is None:
+                request: Any = QueryRequest(str(query.key_expr), query_params(query.parameters))
+            else:
+                if query.payload is None:
+                    raise schemas.MessageError(f"{schema}: the query carries no payload")
+                request = schemas.parse(query.payload.to_bytes(), schema)
+            result = handler(request)
+        except schemas.MessageError as exc:
+            self.reply_error(query, str(exc))
+            return
+        except Exception as exc:
+            log.exception("query handler failed")
+            self.reply_error(query, f"{type(exc).__name__}: {exc}")
+            return
+        if isinstance(result, Reply):
+            if result.error is not None:
+                self.reject(result.error, str(query.selector))
+                query.reply_err(result.payload, encoding=result.encoding)
+            else:
+                query.reply(result.key or query.key_expr, result.payload, encoding=result.encoding)
+        elif result is None:
+            self.reply_error(query, f"{schema or str(query.key_expr)}: no reply")
+        else:
+            self.reply(query, result)
 
     def watch_alive(self, service: str, on_change: Callable[[str, bool], None]) -> None:
         """on_change(instance, alive) on the worker thread as tokens of `service` come and go."""
@@ -397,7 +758,7 @@ def run_service(
     parser = service_parser(name, description)
     if add_args:
         add_args(parser)
-    args = parser.parse_args(argv)
+    args = parse_service_args(parser, argv)
     if check:
         try:
             check(args)

@@ -2,6 +2,13 @@
 
 `make(name, **fields)` builds a message and checks it before it leaves; `parse(payload, name)`
 decodes and validates one on arrival and raises MessageError naming the field at fault.
+
+Maps nested inside messages have schemas of their own too (RECORDS: a grasp `trial` result,
+the outcome's `best` pair, a trainer `policy`), validated wherever they travel (`F(..., of=)`);
+an error names the path (`repertoire.trials[3].held: expected true/false, got str`). A message
+drops fields its schema does not list; a record keeps them (they were open maps, and a field a
+new hand adds travels before its schema lists it), and fills in the defaults of optional
+fields it lacks.
 """
 
 from __future__ import annotations
@@ -19,6 +26,10 @@ from shared import codec, ranges
 MAX_BATCH = 200_000
 MAX_TEXT = 512
 MAX_LIST = 10_000
+# The grasp trial's placement jitter (DESIGN.md section 4): the default every stage places the
+# object with (evaluator, trainer, benchmarks), and the most a trial request may ask for.
+PLACEMENT_JITTER_M = 0.005
+MAX_JITTER_M = 0.05
 
 
 class MessageError(ValueError):
@@ -37,6 +48,9 @@ class F:
     hi: Any = None
     choices: tuple | None = None
     check: Callable[[Any], None] | None = None
+    of: str | None = None  # map: a record of RECORDS; list: each item one
+    default: Any = None  # records: the value a missing optional field reads as
+    cast: bool = True  # float arrays: to float64 (False keeps a float32 Q-table float32)
 
 
 _POSTURE_LO = ranges.LOWER
@@ -58,6 +72,73 @@ ANGLES5 = F("array", shape=(5,), lo=ranges.ANGLE_MIN_DEG, hi=ranges.ANGLE_MAX_DE
 FORCES5 = F("array", shape=(5,), lo=0.0, hi=1000.0)
 ID = F("str")
 OBJECT = F("str", required=False, check=_object_spec)
+
+# Records: maps nested in messages (a trial result, a best pair, a policy).
+RECORDS: dict[str, dict[str, F]] = {
+    # one grasp trial (DESIGN section 4; services/hand/sim.py TrialResult.to_dict), as the
+    # hands reply it, the evaluator keeps it in a repertoire and the trainer reports its grasp
+    "trial": {
+        "success": F("bool", required=False, default=False),
+        "damage": F("bool", required=False, default=False),
+        "held": F("bool", required=False, default=False),
+        "broken": F("bool", required=False, default=False),
+        "object_force_n": F("floats", required=False, shape=(5,), lo=0.0, default=(0.0,) * 5),
+        "flex_deg": F("floats", required=False, shape=(5,)),
+        "fsr_n": F("floats", required=False, shape=(5,)),
+        "peak_force_n": F("floats", required=False, shape=(5,), lo=0.0),
+        "lift_m": F("float", required=False),
+        "slip_m": F("float", required=False),
+        "palm_force_n": F("float", required=False),
+        "seed": F("int", required=False, lo=0),
+        "object": F("str", required=False),
+        "in_hand": F("bool", required=False),
+        "stalled": F("list", required=False),
+        "posture": F("list", required=False),
+        "jitter": F("floats", required=False, shape=(3,)),
+        "hand": F("str", required=False),
+        "error": F("str", required=False),
+        "sensed_reward": F("float", required=False),
+        "confirm_readings": F("list", required=False),
+        "confirm_trials": F("int", required=False, lo=0),
+        "confirm_passed": F("int", required=False, lo=0),
+    },
+    # the outcome's best antibody-reward pair; empty when no grasp ran
+    "best": {
+        "angles_deg": F("floats", required=False, shape=(5,), lo=ranges.ANGLE_MIN_DEG,
+                        hi=ranges.ANGLE_MAX_DEG),
+        "forces_n": F("floats", required=False, shape=(5,), lo=ranges.FORCE_MIN_N,
+                      hi=ranges.FORCE_MAX_N),
+        "reward": F("float", required=False),
+        "affinity": F("float", required=False, lo=0.0),
+        "index": F("int", required=False, lo=0),
+    },
+    # a trainer policy (services/trainer/policy.py GraspPolicy.to_message; docs/sarsa.md
+    # *Messages*): each field typed and shaped per finger where present; that all are present
+    # and agree with `config` is GraspPolicy.from_message's check (memory stores any table)
+    "policy": {
+        "schema": F("str", required=False, choices=("coda.grasp_policy",)),
+        "v": F("int", required=False, lo=1),
+        "algorithm": F("str", required=False),
+        "q": F("array", cast=False),
+        "goal": F("array", required=False, shape=(5, 2)),
+        "target": F("array", required=False, shape=(5, 2)),
+        "contact": F("array", required=False, shape=(5,), dtype="b"),
+        "flex_edges": F("array", required=False, shape=(5, None)),
+        "force_edges": F("array", required=False, shape=(5, None)),
+        "deltas": F("array", required=False, shape=(5, None)),
+        "shield_k": F("array", required=False, shape=(5,)),
+        "safe_n": F("array", required=False, shape=(5,)),
+        "contact_deg": F("array", required=False, shape=(5,)),
+        "flex_per_n": F("array", required=False, shape=(5,)),
+        "shield": F("bool", required=False),
+        "action_names": F("list", required=False),
+        "config": F("map", required=False),
+        "model": F("map", required=False),
+    },
+}
+TRIAL = F("map", of="trial")
+TRIALS = F("list", of="trial")
+POLICY = F("map", required=False, of="policy")
 
 SCHEMAS: dict[str, dict[str, F]] = {
     "antigen": {
@@ -88,7 +169,7 @@ SCHEMAS: dict[str, dict[str, F]] = {
         "object": OBJECT,
         "best": F("array", required=False, shape=(5, 2)),
         "best_reward": F("float", required=False),
-        "policy": F("map", required=False),
+        "policy": POLICY,
         "summary": F("map", required=False),
         "object_kind": F("str", required=False),
         "mature": F("map", required=False),
@@ -115,7 +196,7 @@ SCHEMAS: dict[str, dict[str, F]] = {
         "expected_reward": F("array", shape=(None,)),
         "trial_success": F("array", shape=(None,), dtype="b"),
         "trial_damage": F("array", shape=(None,), dtype="b"),
-        "trials": F("list"),
+        "trials": TRIALS,
         "best_index": F("int", lo=-1),
         "success_rate": F("float", lo=0, hi=1),
         "generations": F("int", lo=0),
@@ -128,14 +209,14 @@ SCHEMAS: dict[str, dict[str, F]] = {
         "response": F("str", choices=("primary", "secondary", "matured")),
         "success": F("bool"),
         "latency_s": F("float", lo=0.0),
-        "best": F("map"),
+        "best": F("map", of="best"),
         "repertoire_size": F("int", lo=0),
         "repertoire_success_rate": F("float", lo=0, hi=1),
-        "trial": F("map"),
+        "trial": TRIAL,
         "object": OBJECT,
         "t_antigen": F("float"),
         "repertoire": F("map", required=False),
-        "policy": F("map", required=False),
+        "policy": POLICY,
         "execution": F("map", required=False),
         "stages": F("map", required=False),
         "maturation": F("map", required=False),
@@ -163,14 +244,14 @@ SCHEMAS: dict[str, dict[str, F]] = {
         "object": F("str", check=_object_spec),
         "postures": POSTURES,
         "seeds": F("array", shape=(None,), dtype="iu"),
-        "jitter_m": F("float", lo=0.0, hi=0.05),
+        "jitter_m": F("float", lo=0.0, hi=MAX_JITTER_M),
     },
-    "trial_reply": {"hand": ID, "results": F("list")},
+    "trial_reply": {"hand": ID, "results": TRIALS},
     "scene": {
         "action": F("str", choices=("place", "lift", "open")),
         "object": OBJECT,
         "seed": F("int", required=False, lo=0),
-        "jitter_m": F("float", required=False, lo=0, hi=0.05),
+        "jitter_m": F("float", required=False, lo=0, hi=MAX_JITTER_M),
     },
     "scene_reply": {"hand": ID, "action": F("str"), "result": F("map")},
     "demo_reply": {"antigen_id": ID, "glove": ID, "seq": F("int", lo=0), "t": F("float")},
@@ -237,6 +318,8 @@ def _check_number(schema: str, name: str, spec: F, value: Any) -> Any:
 def _check_map(schema: str, name: str, spec: F, value: Any) -> Any:
     if not isinstance(value, dict):
         _fail(schema, name, f"expected a map, got {type(value).__name__}")
+    if spec.of is not None:
+        return _record(value, spec.of, f"{schema}.{name}")
     return value
 
 
@@ -245,7 +328,57 @@ def _check_list(schema: str, name: str, spec: F, value: Any) -> Any:
         _fail(schema, name, f"expected a list, got {type(value).__name__}")
     if len(value) > MAX_LIST:
         _fail(schema, name, f"more than {MAX_LIST} items")
+    if spec.of is not None:
+        out = []
+        for i, item in enumerate(value):
+            if not isinstance(item, dict):
+                _fail(schema, f"{name}[{i}]", f"expected a map, got {type(item).__name__}")
+            out.append(_record(item, spec.of, f"{schema}.{name}[{i}]"))
+        return out
     return value
+
+
+def _check_floats(schema: str, name: str, spec: F, value: Any) -> Any:
+    """A list of finite numbers (JSON-able readings such as a trial's flex_deg), of the
+    spec's length, within [lo, hi]; numpy arrays pass as they are."""
+    items = value.tolist() if isinstance(value, np.ndarray) else value
+    if not isinstance(items, (list, tuple)):
+        _fail(schema, name, f"expected a list of numbers, got {type(value).__name__}")
+    if spec.shape is not None and len(items) != spec.shape[0]:
+        _fail(schema, name, f"expected {spec.shape[0]} numbers, got {len(items)}")
+    for v in items:
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            _fail(schema, name, f"expected finite numbers, got {v!r}")
+        if spec.lo is not None and v < spec.lo:
+            _fail(schema, name, f"{v} is below {spec.lo}")
+        if spec.hi is not None and v > spec.hi:
+            _fail(schema, name, f"{v} is above {spec.hi}")
+    return value
+
+
+def _record(value: dict, record: str, where: str) -> dict:
+    """A nested map checked against RECORDS[record]: a new map with the declared fields
+    checked, the defaults of missing optional ones filled in, other fields kept as they are."""
+    out = dict(value)
+    for field, spec in RECORDS[record].items():
+        v = value.get(field)
+        if v is None:
+            if spec.required:
+                raise MessageError(f"{where}.{field}: missing")
+            if spec.default is not None:
+                d = spec.default
+                out[field] = list(d) if isinstance(d, tuple) else d
+            continue
+        out[field] = _check_field(where, field, spec, v)
+    return out
+
+
+def validate_record(value: Any, record: str, where: str | None = None) -> dict:
+    """Check one nested map (a trial result, a best pair, a policy) against RECORDS[record];
+    MessageError names the field (`where.field`, `where` defaulting to the record's name)."""
+    if not isinstance(value, dict):
+        raise MessageError(f"{where or record}: expected a map, got {type(value).__name__}")
+    return _record(value, record, where or record)
 
 
 def _check_any(schema: str, name: str, spec: F, value: Any) -> Any:
@@ -274,7 +407,7 @@ def _check_array(schema: str, name: str, spec: F, value: Any) -> np.ndarray:
         if value.ndim and value.shape[0] > MAX_BATCH:
             _fail(schema, name, f"{value.shape[0]} rows exceed the limit of {MAX_BATCH}")
     if kind == "f":
-        if value.dtype is not _F64:
+        if value.dtype is not _F64 and spec.cast:
             value = value.astype(np.float64)
         if value.size:
             _check_range(schema, name, spec, value)
@@ -288,6 +421,7 @@ _CHECKS: dict[str, Callable[[str, str, F, Any], Any]] = {
     "float": _check_number,
     "map": _check_map,
     "list": _check_list,
+    "floats": _check_floats,
     "array": _check_array,
     "any": _check_any,
 }
@@ -348,7 +482,7 @@ def _quick(spec: F) -> Callable[[Any], bool] | None:
     """A predicate true only for values the full check would pass unchanged, in a few
     operations (every message on the bus passes here); anything it does not pass, or a field
     it has none for, gets the full check, which names what is wrong."""
-    if spec.check is not None:
+    if spec.check is not None or spec.of is not None or not spec.cast:
         return None
     kind = spec.kind
     lo = -_HUGE if spec.lo is None or kind == "array" else spec.lo

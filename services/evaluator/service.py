@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import logging
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -18,33 +19,65 @@ from services.evaluator.sharing import owner
 from shared import handclient, schemas
 from shared.outbox import Recent
 from shared.reward import RewardConfig
-from shared.runner import Service, run_service
+from shared.runner import Service, add_config_args, config_from_flags, run_service
 
 log = logging.getLogger("coda")
 
 
+# The evaluator's first flags, kept: flag dest -> SelectionConfig field. Every field, these
+# included, is also --selection.<field> (and a [selection] key of --config); given, these win.
+SHORT_FLAGS = {
+    "affinity_threshold": "affinity_threshold",
+    "top_k": "top_k",
+    "trial_budget": "trial_budget",
+    "generations": "max_generations",
+    "patience": "patience",
+    "confirm_rounds": "confirm_rounds",
+    "robust_radius": "robust_radius",
+    "closure_step": "closure_step_deg",
+}
+
+
 def add_args(parser: argparse.ArgumentParser) -> None:
     d = SelectionConfig()
-    parser.add_argument("--affinity-threshold", type=float, default=d.affinity_threshold)
-    parser.add_argument("--top-k", type=int, default=d.top_k, help="trials per generation")
-    parser.add_argument("--trial-budget", type=int, default=d.trial_budget)
-    parser.add_argument("--generations", type=int, default=d.max_generations)
-    parser.add_argument("--patience", type=int, default=d.patience)
+    unset = argparse.SUPPRESS  # absent unless given: --selection.* and --config apply then
+    parser.add_argument(
+        "--affinity-threshold", type=float, default=unset, help=f"default {d.affinity_threshold}"
+    )
+    parser.add_argument(
+        "--top-k", type=int, default=unset, help=f"trials per generation (default {d.top_k})"
+    )
+    parser.add_argument("--trial-budget", type=int, default=unset, help=f"default {d.trial_budget}")
+    parser.add_argument(
+        "--generations", type=int, default=unset, help=f"default {d.max_generations}"
+    )
+    parser.add_argument("--patience", type=int, default=unset, help=f"default {d.patience}")
     parser.add_argument(
         "--confirm-rounds",
         type=_rounds,
-        default=d.confirm_rounds,
+        default=unset,
         metavar="KxN,...",
         help="confirmation: K candidates on N fresh placements per round "
         f"(default {','.join(f'{k}x{n}' for k, n in d.confirm_rounds)}; 'none' switches it off)",
     )
     parser.add_argument(
-        "--robust-radius", type=float, default=d.robust_radius, help="Eq. 4 units"
+        "--robust-radius",
+        type=float,
+        default=unset,
+        help=f"Eq. 4 units (default {d.robust_radius})",
     )
     parser.add_argument(
-        "--closure-step", type=float, default=d.closure_step_deg, help="degrees; 0: no drift"
+        "--closure-step",
+        type=float,
+        default=unset,
+        help=f"degrees; 0: no drift (default {d.closure_step_deg})",
     )
-    parser.add_argument("--jitter", type=float, default=0.005, help="placement jitter, metres")
+    parser.add_argument(
+        "--jitter",
+        type=float,
+        default=schemas.PLACEMENT_JITTER_M,
+        help="placement jitter, metres (default %(default)s)",
+    )
     parser.add_argument(
         "--trial-timeout", type=float, default=120.0, help="seconds one hand may take per get"
     )
@@ -56,15 +89,14 @@ def add_args(parser: argparse.ArgumentParser) -> None:
         "live hands (a hand restarting, a router outage); past it the batch gets an empty "
         "repertoire naming why (default %(default)s)",
     )
+    add_config_args(parser, "selection", SelectionConfig)  # all 19 fields
 
 
 def _rounds(text: str) -> tuple[tuple[int, int], ...]:
     if text.strip().lower() in ("", "none", "off"):
         return ()
     try:
-        rounds = tuple(
-            tuple(int(v) for v in part.lower().split("x")) for part in text.split(",")
-        )
+        rounds = tuple(tuple(int(v) for v in part.lower().split("x")) for part in text.split(","))
     except ValueError:
         rounds = ((),)
     if any(len(r) != 2 or min(r) < 1 for r in rounds):
@@ -76,17 +108,11 @@ def _rounds(text: str) -> tuple[tuple[int, int], ...]:
 
 
 def selection_config(args: argparse.Namespace) -> SelectionConfig:
-    """The flags as a SelectionConfig; ValueError names a bad one (checked before starting)."""
-    return SelectionConfig(
-        affinity_threshold=args.affinity_threshold,
-        top_k=args.top_k,
-        trial_budget=args.trial_budget,
-        max_generations=args.generations,
-        patience=args.patience,
-        confirm_rounds=args.confirm_rounds,
-        robust_radius=args.robust_radius,
-        closure_step_deg=args.closure_step,
-    )
+    """The flags as a SelectionConfig: defaults, then the --config file, then --selection.*,
+    then the short flags; ValueError names a bad one (checked before starting)."""
+    base = config_from_flags(args, "selection", SelectionConfig)
+    short = {f: getattr(args, dest) for dest, f in SHORT_FLAGS.items() if hasattr(args, dest)}
+    return replace(base, **short)
 
 
 def build(args: argparse.Namespace, svc: Service):

@@ -14,7 +14,6 @@ import time
 import uuid
 
 import numpy as np
-import zenoh
 
 from services.glove.recording import RecordingError, extract, extract_recording
 from shared import schemas
@@ -72,14 +71,7 @@ class GloveSource:
 def build(args: argparse.Namespace, svc: Service):
     source = GloveSource(svc, svc.instance)
 
-    def on_demo(query: zenoh.Query) -> None:
-        try:
-            if query.payload is None:
-                raise schemas.MessageError("demo_request: the query carries no payload")
-            req = schemas.parse(query.payload.to_bytes(), "demo_request")
-        except schemas.MessageError as exc:
-            svc.reply_error(query, str(exc))
-            return
+    def on_demo(req: dict) -> dict:
         msg = source.publish(
             req["posture"],
             req.get("object"),
@@ -87,18 +79,15 @@ def build(args: argparse.Namespace, svc: Service):
             source=req.get("source"),
             window=req.get("window"),
         )
-        svc.reply(
-            query,
-            schemas.make(
-                "demo_reply",
-                antigen_id=msg["antigen_id"],
-                glove=source.glove,
-                seq=msg["seq"],
-                t=msg["t"],
-            ),
+        return schemas.make(
+            "demo_reply",
+            antigen_id=msg["antigen_id"],
+            glove=source.glove,
+            seq=msg["seq"],
+            t=msg["t"],
         )
 
-    svc.queryable(svc.keys.glove_demo(source.glove), on_demo)
+    svc.queryable(svc.keys.glove_demo(source.glove), "demo_request", on_demo)
 
     def once(fn):
         fired = []

@@ -13,7 +13,6 @@ import logging
 import time
 
 import numpy as np
-import zenoh
 
 from services.hand.sim import HandSim
 from shared import schemas
@@ -69,43 +68,23 @@ def build(args: argparse.Namespace, svc: Service):
         live.step(live.params.steps(1.0 / args.rate))
         publish_state()
 
-    def parse_query(query: zenoh.Query, schema: str) -> dict | None:
-        try:
-            if query.payload is None:
-                raise schemas.MessageError(f"{schema}: the query carries no payload")
-            return schemas.parse(query.payload.to_bytes(), schema)
-        except schemas.MessageError as exc:
-            svc.reply_error(query, str(exc))
-            return None
-
-    def on_trial(query: zenoh.Query) -> None:
-        msg = parse_query(query, "trial_request")
-        if msg is None:
-            return
+    def on_trial(msg: dict) -> dict:
         if len(msg["seeds"]) != len(msg["postures"]):
-            svc.reply_error(
-                query,
+            raise schemas.MessageError(
                 f"trial_request.seeds: {len(msg['seeds'])} seeds for "
-                f"{len(msg['postures'])} postures",
+                f"{len(msg['postures'])} postures"
             )
-            return
         t0 = time.perf_counter()
         try:
             results = trials.trials(msg["object"], msg["postures"], msg["seeds"], msg["jitter_m"])
         except (ObjectSpecError, ValueError) as exc:
-            svc.reply_error(query, f"trial_request.object: {exc}")
-            return
+            raise schemas.MessageError(f"trial_request.object: {exc}") from None
         log.info(
             "ran %d trials on %s in %.2f s", len(results), msg["object"], time.perf_counter() - t0
         )
-        svc.reply(
-            query, schemas.make("trial_reply", hand=hand_id, results=[r.to_dict() for r in results])
-        )
+        return schemas.make("trial_reply", hand=hand_id, results=[r.to_dict() for r in results])
 
-    def on_scene(query: zenoh.Query) -> None:
-        msg = parse_query(query, "scene")
-        if msg is None:
-            return
+    def on_scene(msg: dict) -> dict:
         action = msg["action"]
         result: dict = {}
         try:
@@ -125,15 +104,15 @@ def build(args: argparse.Namespace, svc: Service):
                 live.command(np.zeros(5))
                 live.step(live.params.steps(0.3))
         except (ObjectSpecError, ValueError) as exc:
-            svc.reply_error(query, str(exc))
-            return
+            raise schemas.MessageError(str(exc)) from None
         state["cmd_seq"] = -1
-        svc.reply(query, schemas.make("scene_reply", hand=hand_id, action=action, result=result))
-        publish_state()
+        reply = schemas.make("scene_reply", hand=hand_id, action=action, result=result)
+        publish_state()  # the scene's new state (cmd_seq -1: it answers no command)
+        return reply
 
     svc.subscribe(keys.hand_cmd(hand_id), "hand_cmd", on_cmd)
-    svc.queryable(keys.hand_trial(hand_id), on_trial)
-    svc.queryable(keys.hand_scene(hand_id), on_scene)
+    svc.queryable(keys.hand_trial(hand_id), "trial_request", on_trial)
+    svc.queryable(keys.hand_scene(hand_id), "scene", on_scene)
     svc.every(1.0 / args.rate, tick)
 
     def close() -> None:

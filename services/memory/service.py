@@ -21,14 +21,12 @@ import argparse
 import json
 import logging
 import os
-import re
 import sqlite3
 import threading
 import time
 from dataclasses import replace
 from pathlib import Path
 
-import zenoh
 
 from services.memory.book import MemoryBook
 from services.memory.index import object_kind
@@ -38,7 +36,7 @@ from services.memory.recall import MemoryConfig
 from services.memory.store import MemoryFileError, UnknownClassError
 from shared import codec, schemas
 from shared.outbox import Recent
-from shared.runner import Service, run_service
+from shared.runner import QueryRequest, Reply, Service, query_params, run_service
 
 log = logging.getLogger("coda")
 
@@ -301,10 +299,10 @@ def build(args: argparse.Namespace, svc: Service):
             except sqlite3.Error as exc:
                 log.warning("class %s: could not mark it interrupted: %s", rel.class_id, exc)
 
-    def on_query(query: zenoh.Query) -> None:
-        params = _params(str(query.parameters))
+    def on_query(request: QueryRequest) -> Reply:
+        params = dict(request.params)
         want_json = params.pop("format", "msgpack") == "json"
-        path = keys.memory_path(str(query.key_expr))
+        path = keys.memory_path(request.key)
         if path in ("", "*", "**"):
             path = "stats"  # a wildcard get on memory/** gets the overview
         status, payload = answer(path, params, book)
@@ -312,10 +310,8 @@ def build(args: argparse.Namespace, svc: Service):
         data = json.dumps(to_jsonable(body)).encode() if want_json else codec.encode(body)
         encoding = codec.JSON if want_json else codec.MSGPACK  # third-party tools decode it
         if status >= 400:
-            svc.reject(payload.get("error", "bad query"), str(query.selector))
-            query.reply_err(data, encoding=encoding)
-        else:
-            query.reply(keys.memory(*path.split("/")), data, encoding=encoding)
+            return Reply(data, encoding, error=payload.get("error", "bad query"))
+        return Reply(data, encoding, key=keys.memory(*path.split("/")))
 
     def forget() -> None:
         removed = book.forget(time.time())
@@ -326,7 +322,7 @@ def build(args: argparse.Namespace, svc: Service):
 
     svc.subscribe(keys.antigens(), "antigen", on_antigen)
     svc.subscribe(keys.outcome("*"), "outcome", on_outcome)
-    svc.queryable(keys.memory("**"), on_query)
+    svc.queryable(keys.memory("**"), handler=on_query)
     svc.every(args.forget_every, forget)
     svc.every(min(1.0, args.primary_deadline / 4), check_deadlines)
 
@@ -338,15 +334,7 @@ def build(args: argparse.Namespace, svc: Service):
     return close
 
 
-def _params(text: str) -> dict[str, str]:
-    """Selector parameters split on Zenoh's `;` and also on `&`, which URLs (curl through the
-    REST plugin) and the docs' examples use: Zenoh alone reads `a=1&b=2` as a single `a`."""
-    out = {}
-    for part in re.split("[;&]", text):
-        if part:
-            key, _, value = part.partition("=")
-            out[key] = value
-    return out
+_params = query_params  # the selector's parameters (shared.runner.query_params)
 
 
 def _fault(exc: Exception) -> str:

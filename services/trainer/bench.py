@@ -17,21 +17,18 @@ Pure logic, no bus. Wall times are time.perf_counter.
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
-from services.trainer.grasp import (
-    GraspConfig,
-    HandModel,
-    fit_hand_model,
-    run_closed_loop,
-    train_grasp_policy,
-)
-from services.trainer.td import TDConfig, greedy_path, train
-from shared.ranges import DAMAGE_FORCE_N
-
-ALGORITHMS = ("sarsa", "qlearning")
+from services.trainer.config import GraspConfig
+from services.trainer.execute import execute
+from services.trainer.handmodel import HandModel, fit_hand_model
+from services.trainer.td import ALGORITHMS, TDConfig, greedy_path, train
+from services.trainer.training import train_grasp_policy
+from shared.ranges import DAMAGE_FORCE_N, damaged
+from shared.schemas import PLACEMENT_JITTER_M
 # Synthetic hands (contact deg, stiffness N/deg, compliance) and a goal for each.
 HANDS = {
     "stiff": (HandModel([35, 45, 48, 47, 44], [0.3, 0.25, 0.22, 0.25, 0.2], 0.05),
@@ -86,13 +83,13 @@ def _closed_loop_on_models(policy, model: HandModel, runs: int, seed: int) -> di
     for _ in range(runs):
         hand = model.perturbed(rng, contact_jitter_deg=5.0, stiffness_jitter=0.3)
         limit = np.minimum(90.0, hand.contact_deg + 0.8 * DAMAGE_FORCE_N / hand.stiffness)
-        out = run_closed_loop(policy, hand.step, rng.uniform(0.0, limit))
-        reached.append(out["reached"])
-        n_steps += out["steps"] + 1
-        if out["reached"]:
-            steps.append(out["steps"])
-        damage += int(out["damage"])
-        peak = max(peak, float(np.max(out["peak_force_n"] / DAMAGE_FORCE_N)))
+        out = execute(policy, hand, start_cmd=rng.uniform(0.0, limit))
+        reached.append(out.reached)
+        n_steps += out.steps
+        if out.reached:
+            steps.append(out.steps - 1)  # moves to the goal: the last step finds it reached
+        damage += int(damaged(out.peak_force_n))
+        peak = max(peak, float(np.max(out.peak_force_n / DAMAGE_FORCE_N)))
     wall = time.perf_counter() - t0
     return {"runs": runs, "reach_rate": float(np.mean(reached)),
             "mean_steps_to_goal": float(np.mean(steps)) if steps else None,
@@ -103,7 +100,8 @@ def _closed_loop_on_models(policy, model: HandModel, runs: int, seed: int) -> di
 def _train_row(name: str, model: HandModel, goal: np.ndarray, algorithm: str, seed: int,
                runs: int) -> dict[str, Any]:
     policy, log = train_grasp_policy(goal, model, algorithm=algorithm, seed=seed)
-    _, raw = train_grasp_policy(goal, model, GraspConfig(shield_in_training=False),
+    unshielded = replace(GraspConfig(), shield=replace(GraspConfig().shield, in_training=False))
+    _, raw = train_grasp_policy(goal, model, unshielded,
                                 algorithm=algorithm, seed=seed)
     return {
         "model": name, "algorithm": algorithm,
@@ -146,7 +144,7 @@ def bench_sim(seed: int = 0, trials: int = 16, runs: int = 50, lifts: int = 6,
     (`grasp`: execute, hold at the target forces, lift and shake).
     """
     from services.hand.sim import HandSim
-    from services.trainer.execute import SimHand, execute, grasp
+    from services.trainer.execute import SimHand, grasp
     from shared.reward import RewardConfig, reward
 
     rng = np.random.default_rng(seed)
@@ -159,7 +157,7 @@ def bench_sim(seed: int = 0, trials: int = 16, runs: int = 50, lifts: int = 6,
             for j in range(trials):
                 posture = SIM_DEMO + np.c_[rng.normal(0, 8, 5), rng.normal(0, 0.5, 5)]
                 posture = np.clip(posture, [0, 0], [90, 20])
-                results.append(sim.trial(obj, posture, seed=seed + j, jitter_m=0.005))
+                results.append(sim.trial(obj, posture, seed=seed + j, jitter_m=PLACEMENT_JITTER_M))
             trial_s = time.perf_counter() - t0
             dicts = [{"posture": r.posture, "flex_deg": r.flex_deg, "fsr_n": r.fsr_n}
                      for r in results]
@@ -173,9 +171,10 @@ def bench_sim(seed: int = 0, trials: int = 16, runs: int = 50, lifts: int = 6,
                 starts = np.random.default_rng(seed + 11)
                 execs = []
                 for r in range(runs):
-                    sim.place(obj, seed=seed + 100 + r, jitter_m=0.005)
+                    sim.place(obj, seed=seed + 100 + r, jitter_m=PLACEMENT_JITTER_M)
                     execs.append(execute(policy, hand, start_cmd=starts.uniform(0, 25, 5)))
-                grasps = [grasp(policy, hand, obj, seed + 500 + r, 0.005) for r in range(lifts)]
+                grasps = [grasp(policy, hand, obj, seed + 500 + r, PLACEMENT_JITTER_M)
+                          for r in range(lifts)]
                 steps = [e.steps for e in execs if e.reached]
                 row.update({
                     "object": obj, "trials": trials, "trial_s": trial_s,

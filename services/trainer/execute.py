@@ -1,21 +1,50 @@
-"""Closed-loop execution of a grasp policy on a hand (appendix line 42).
+"""Closed-loop execution of a grasp policy on a hand (appendix line 42): the one controller.
 
 Each step sends a servo command, waits for the state that answers it, and asks the policy for
-the next command from the sensed flex and force. The hand is a small object with `command` and
-`scene`: `HandLink` drives a hand over the bus (a simulator or a serial-bridged InMoov),
-`SimHand` an in-process simulator (benchmarks), through the very same loop. This module
-has no bus import; `services.trainer.handlink` is the bus side.
+the next command from the sensed flex and force. The hand is anything with the `Hand`
+protocol's `command`: `HandLink` drives a hand over the bus (a simulator or a serial-bridged
+InMoov), `SimHand` an in-process simulator (benchmarks), `HandModel` the fitted hinge model
+(tests, `coda bench sarsa`), all through this very loop, squeeze included; `grasp` also needs
+`scene` (place, lift, open: `TrialHand`). This module has no bus import;
+`services.trainer.handlink` is the bus side.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from services.trainer.grasp import GraspPolicy
-from shared.ranges import DAMAGE_FORCE_N
+from services.trainer.policy import GraspPolicy
+from shared.ranges import ANGLE_MAX_DEG, ANGLE_MIN_DEG, damaged
+
+# What the object physics issue adds to a lift's result; a trial passes them on when present.
+LIFT_FIELDS = ("held", "broken", "object_force_n")
+
+
+@runtime_checkable
+class Hand(Protocol):
+    """A hand the controller can drive: send one servo command (degrees, (5,)), with optional
+    per-finger force limits (newtons, (5,); NaN or None: none), and return the state that
+    answers it, a mapping with "flex_deg" and "fsr_n" ((5,) each)."""
+
+    def command(
+        self, angles: np.ndarray, force_limit: np.ndarray | None = None
+    ) -> Mapping[str, Any]: ...
+
+
+@runtime_checkable
+class TrialHand(Hand, Protocol):
+    """A hand a whole grasp trial runs on: `Hand`, plus scene actions ("place" with object,
+    seed and jitter_m; "lift" -> success, lift_m, slip_m, peak_force_n, ...; "open") and the
+    hand's id."""
+
+    hand: str
+
+    def scene(self, action: str, **fields: Any) -> dict: ...
 
 
 @dataclass
@@ -75,10 +104,11 @@ class SimHand:
 
 
 def grasp(
-    policy: GraspPolicy, hand, obj: str, seed: int, jitter_m: float
+    policy: GraspPolicy, hand: TrialHand, obj: str, seed: int, jitter_m: float
 ) -> tuple[dict, Execution]:
     """Place, drive to the goal closed-loop, squeeze, hold with the target forces as limits,
-    lift, open."""
+    lift, open. `hand` is a TrialHand; damage is shared.ranges.damaged over the run's and the
+    lift's peak forces."""
     hand.scene("place", object=obj, seed=seed, jitter_m=jitter_m)
     run = execute(policy, hand)
     squeeze(policy, hand, run)
@@ -87,7 +117,7 @@ def grasp(
     peak = np.maximum(run.peak_force_n, lifted.get("peak_force_n", 0.0))
     trial = {
         "success": bool(lifted["success"]),
-        "damage": bool(np.any(peak > DAMAGE_FORCE_N)),
+        "damage": damaged(peak),
         "lift_m": lifted["lift_m"],
         "slip_m": lifted["slip_m"],
         "peak_force_n": peak.tolist(),
@@ -97,16 +127,17 @@ def grasp(
         "seed": int(seed),
         "object": obj,
     }
+    trial.update({k: lifted[k] for k in LIFT_FIELDS if k in lifted})
     hand.scene("open")
     return trial, run
 
 
 def squeeze(policy: GraspPolicy, hand, run: Execution) -> Execution:
-    """Close the fingers that `execute` left light (`GraspPolicy.squeeze`), under the hold's
-    force limits; `run` is updated in place."""
+    """Close the fingers that `execute` left light (`GraspPolicy.squeeze`, rule `squeeze`),
+    under the hold's force limits; `run` is updated in place."""
     cmd = run.final_cmd
     state = {"flex_deg": run.final_flex_deg, "fsr_n": run.final_fsr_n}
-    for _ in range(policy.config.squeeze_steps):
+    for _ in range(policy.config.squeeze.steps):
         cmd, done = policy.squeeze(state["flex_deg"], state["fsr_n"], cmd)
         if done:
             break
@@ -118,34 +149,37 @@ def squeeze(policy: GraspPolicy, hand, run: Execution) -> Execution:
 
 def execute(
     policy: GraspPolicy,
-    hand,
+    hand: Hand,
     max_steps: int | None = None,
     start_cmd: np.ndarray | None = None,
 ) -> Execution:
-    """Drive the hand from `start_cmd` (open by default) to the policy's goal, one sensed step
-    at a time."""
+    """Drive the hand from `start_cmd` (open by default; clipped to the servo range) to the
+    policy's goal, one sensed step at a time, for at most max_steps policy steps (default
+    config.exec_max_steps). `steps` counts the policy's steps, the last one included (a run
+    that starts at its goal takes 1); the peak force covers every state read."""
     policy.reset()
     limit = max_steps or policy.config.exec_max_steps
     run = Execution()
     cmd = np.zeros(5) if start_cmd is None else np.asarray(start_cmd, float)
+    cmd = np.clip(cmd, ANGLE_MIN_DEG, ANGLE_MAX_DEG)
     run.first_cmd_t = time.time()
     state = hand.command(cmd)
+    run.peak_force_n = np.maximum(run.peak_force_n, state["fsr_n"])
     for _ in range(limit):
-        flex, fsr = state["flex_deg"], state["fsr_n"]
-        run.peak_force_n = np.maximum(run.peak_force_n, fsr)
-        cmd, done = policy.act(flex, fsr, cmd)
+        cmd, done = policy.act(state["flex_deg"], state["fsr_n"], cmd)
         run.steps += 1
         if done:
             run.reached = True
             break
         state = hand.command(cmd)
+        run.peak_force_n = np.maximum(run.peak_force_n, state["fsr_n"])
     return _ended(run, cmd, state)
 
 
 def _ended(run: Execution, cmd: np.ndarray, state: dict) -> Execution:
     """Record where a run of commands left the hand."""
     run.final_cmd = cmd
-    run.crossed_damage = bool(np.any(run.peak_force_n > DAMAGE_FORCE_N))
+    run.crossed_damage = damaged(run.peak_force_n)
     run.final_flex_deg = np.asarray(state["flex_deg"]).tolist()
     run.final_fsr_n = np.asarray(state["fsr_n"]).tolist()
     return run

@@ -19,22 +19,30 @@ from collections import OrderedDict
 
 import numpy as np
 
-from services.trainer.handlink import HandError, HandLink
+from services.trainer.config import GraspConfig
 from services.trainer.execute import grasp as run_grasp
-from services.trainer.grasp import GraspPolicy, train_on_repertoire
+from services.trainer.handlink import HandError, HandLink
+from services.trainer.policy import GraspPolicy
+from services.trainer.td import ALGORITHMS
+from services.trainer.training import train_on_repertoire
 from shared import handclient, schemas
 from shared.outbox import Recent
 from shared.reward import RewardConfig, reward
-from shared.runner import Service, run_service
+from shared.runner import Service, add_config_args, config_from_flags, run_service
 from shared.seeding import demonstration_seed
 
 log = logging.getLogger("coda")
 
 
 def add_args(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--algorithm", choices=("sarsa", "qlearning"), default="sarsa")
+    parser.add_argument("--algorithm", choices=ALGORITHMS, default="sarsa")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--jitter", type=float, default=0.005, help="placement jitter, metres")
+    parser.add_argument(
+        "--jitter",
+        type=float,
+        default=schemas.PLACEMENT_JITTER_M,
+        help="placement jitter, metres (default %(default)s)",
+    )
     parser.add_argument(
         "--grasp-deadline",
         type=float,
@@ -42,6 +50,13 @@ def add_args(parser: argparse.ArgumentParser) -> None:
         help="seconds within which a grasp interrupted by a hand that stopped answering is "
         "run again on a live hand (default %(default)s)",
     )
+    add_config_args(parser, "grasp", GraspConfig)  # --grasp.squeeze.enabled false, ...
+
+
+def grasp_config(args: argparse.Namespace) -> GraspConfig:
+    """The --grasp.* flags and the --config file's [grasp] keys as a GraspConfig; ValueError
+    names a bad one (checked before the service starts)."""
+    return config_from_flags(args, "grasp", GraspConfig)
 
 
 def learning_curve(returns: np.ndarray, points: int = 100) -> list[float]:
@@ -54,6 +69,7 @@ def learning_curve(returns: np.ndarray, points: int = 100) -> list[float]:
 
 def build(args: argparse.Namespace, svc: Service):
     keys = svc.keys
+    config = grasp_config(args)
     reward_cfg = RewardConfig()
     links: dict[str, HandLink] = {}
     done = Recent()  # antigens answered: a resent repertoire or recall is not grasped twice
@@ -135,6 +151,7 @@ def build(args: argparse.Namespace, svc: Service):
             args.algorithm,
             args.seed,
             task_reward=lambda postures: reward(postures, antigen, reward_cfg),
+            config=config,
         )
         goal = msg["antibodies"][pick]
         t_train = time.perf_counter() - t0
@@ -249,5 +266,10 @@ def build(args: argparse.Namespace, svc: Service):
 
 def main(argv: list[str] | None = None) -> int:
     return run_service(
-        "trainer", "CODA trainer: SARSA and closed-loop grasping", build, add_args, argv
+        "trainer",
+        "CODA trainer: SARSA and closed-loop grasping",
+        build,
+        add_args,
+        argv,
+        check=grasp_config,
     )

@@ -45,3 +45,68 @@ def test_a_bad_flag_is_named_before_the_service_starts(argv, says, capsys):
         main(argv + ["--connect", "tcp/127.0.0.1:9"])
     assert exc.value.code == 2
     assert says in capsys.readouterr().err
+
+
+def test_every_selection_field_has_a_flag():
+    from dataclasses import fields
+
+    parser = argparse.ArgumentParser()
+    add_args(parser)
+    dests = {a.dest for a in parser._actions}
+    assert {f"selection.{f.name}" for f in fields(SelectionConfig)} <= dests
+    assert len(fields(SelectionConfig)) == 19
+
+
+def test_the_generic_flags_reach_the_config_and_the_short_ones_win():
+    cfg = selection_config(_parse(
+        "--selection.suppression_radius", "0.25", "--selection.stop_when_all_pass", "true",
+        "--selection.min_expected_reward", "0.3", "--selection.drift_levels", "0,1.5",
+        "--selection.confirm_rounds", "3x1,1x2", "--selection.repertoire_size", "none",
+        "--selection.top_k", "7", "--top-k", "9",
+    ))
+    assert (cfg.suppression_radius, cfg.stop_when_all_pass, cfg.min_expected_reward) == (
+        0.25, True, 0.3)
+    assert cfg.drift_levels == (0.0, 1.5) and cfg.confirm_rounds == ((3, 1), (1, 2))
+    assert cfg.repertoire_size is None and cfg.top_k == 9
+
+
+def test_a_config_file_sets_the_evaluator_and_the_flags_win(tmp_path, capsys):
+    from shared.runner import parse_service_args, service_parser
+
+    path = tmp_path / "evaluator.toml"
+    path.write_text('jitter = 0.002\n[selection]\ntop_k = 6\nconfirm_rounds = [[2, 1]]\n'
+                    'stop_when_all_pass = true\n')
+    parser = service_parser("evaluator", "test")
+    add_args(parser)
+    args = parse_service_args(parser, ["--config", str(path), "--selection.top_k", "5"])
+    cfg = selection_config(args)
+    assert args.jitter == 0.002 and cfg.top_k == 5 and cfg.confirm_rounds == ((2, 1),)
+    assert cfg.stop_when_all_pass is True
+    path.write_text('[selection]\nsensed_weight = 2.0\n')
+    args = parse_service_args(parser, ["--config", str(path)])
+    with pytest.raises(ValueError, match=f"config file {path} key selection.sensed_weight 2.0"):
+        selection_config(args)
+
+
+@pytest.mark.parametrize("text, says", [
+    ('{"selection": {"top_k": "many"}}', "key selection.top_k: expected a whole number"),
+    ('{"selection": {"no_such": 1}}', "unknown key 'selection.no_such'"),
+    ('{"jiter": 0.1}', "unknown key 'jiter'"),
+    ("not = [valid", "not JSON or TOML"),
+])
+def test_a_bad_config_file_is_named_before_the_service_starts(tmp_path, text, says, capsys):
+    path = tmp_path / "bad.conf"
+    path.write_text(text)
+    with pytest.raises(SystemExit) as exc:
+        main(["--config", str(path), "--connect", "tcp/127.0.0.1:9"])
+    assert exc.value.code == 2
+    assert says in capsys.readouterr().err
+
+
+def test_a_bad_generic_flag_is_named(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["--selection.patience", "0", "--connect", "tcp/127.0.0.1:9"])
+    assert exc.value.code == 2 and "--selection.patience 0: " in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["--selection.best_from_pool", "maybe", "--connect", "tcp/127.0.0.1:9"])
+    assert "expected true or false, got 'maybe'" in capsys.readouterr().err

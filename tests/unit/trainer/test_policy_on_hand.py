@@ -9,8 +9,12 @@ import pytest
 
 from services.hand.sim import HandSim
 from services.trainer.execute import SimHand, execute, grasp
-from services.trainer.grasp import GraspConfig, GraspPolicy, fit_hand_model, train_grasp_policy
+from services.trainer.config import GraspConfig
+from services.trainer.handmodel import fit_hand_model
+from services.trainer.policy import GraspPolicy
+from services.trainer.training import train_grasp_policy
 from shared.ranges import DAMAGE_FORCE_N
+from shared.schemas import PLACEMENT_JITTER_M
 
 GOAL = np.array([[45.0, 3.0], [45.0, 1.0], [45.0, 1.0], [45.0, 1.0], [45.0, 1.0]])
 
@@ -41,7 +45,7 @@ def test_policy_reaches_goal_from_random_starts_without_damage(sim, obj):
     runs = 100
     reached = 0
     for i in range(runs):
-        sim.place(obj, seed=i, jitter_m=0.005)
+        sim.place(obj, seed=i, jitter_m=PLACEMENT_JITTER_M)
         start = rng.uniform(0.0, 25.0, 5)  # seeded random start, short of contact
         run = execute(policy, hand, start_cmd=start)
         reached += run.reached
@@ -52,12 +56,12 @@ def test_policy_reaches_goal_from_random_starts_without_damage(sim, obj):
 
 def test_the_executed_grasp_lifts_the_object(sim):
     policy = _fitted_policy(sim, "cube:0.05")
-    trial, run = grasp(policy, SimHand(sim), "cube:0.05", seed=5, jitter_m=0.005)
+    trial, run = grasp(policy, SimHand(sim), "cube:0.05", seed=5, jitter_m=PLACEMENT_JITTER_M)
     assert run.reached and trial["success"] and not trial["damage"]
     # the squeeze leaves no contact finger pressing lighter than the inner half of its band
     cfg, spec = policy.config, policy.spec
-    light = spec.contact & (np.asarray(trial["fsr_n"]) < spec.target[:, 1] - cfg.squeeze_below_n)
-    assert not light.any() or run.squeeze_steps == cfg.squeeze_steps, trial["fsr_n"]
+    light = spec.contact & (np.asarray(trial["fsr_n"]) < spec.target[:, 1] - cfg.squeeze.below_n)
+    assert not light.any() or run.squeeze_steps == cfg.squeeze.steps, trial["fsr_n"]
     assert run.squeeze_steps > 0 and run.to_dict()["squeeze_steps"] == run.squeeze_steps
 
 

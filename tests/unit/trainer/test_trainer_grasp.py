@@ -1,9 +1,11 @@
 """The grasp MDP: hand-model fit, SARSA on the model, closed-loop execution, policy messages.
 
-Closed-loop runs use hands that differ from the model the policy was trained on (contact
-angles +-5 deg, stiffness +-30 %) and start from random commands, as the appendix's random
-start states (line 27) do. Goal tolerance: force within +-0.5 N for a finger that touches,
-flex within +-3 deg for a free finger (GraspConfig.tol_force_n, tol_angle_deg).
+Closed-loop runs go through the one controller the live hand runs (services.trainer.execute:
+execute, over the Hand protocol that HandModel implements) on hands that differ from the model
+the policy was trained on (contact angles +-5 deg, stiffness +-30 %) and start from random
+commands, as the appendix's random start states (line 27) do. Goal tolerance: force within
++-0.5 N for a finger that touches, flex within +-3 deg for a free finger
+(GraspConfig.tol_force_n, tol_angle_deg).
 """
 
 from __future__ import annotations
@@ -13,24 +15,24 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from services.trainer.grasp import (
-    DEFAULT_STIFFNESS_N_PER_DEG,
+from services.trainer.config import (
+    BalanceRule,
     GraspConfig,
-    GraspPolicy,
-    HandModel,
-    _pushed_floor,
-    _remember,
-    _shield,
-    choose_goal,
-    fit_hand_model,
-    make_goal_spec,
-    run_closed_loop,
-    sensed_goal,
-    train_grasp_policy,
-    train_on_repertoire,
-    trial_rows,
-    wrapped_fingers,
+    PushFloorRule,
+    SqueezeRule,
+    WrapRule,
+    ablate,
 )
+from services.trainer.execute import execute
+from services.trainer.goals import choose_goal, make_goal_spec, sensed_goal, wrapped_fingers
+from services.trainer.handmodel import (
+    DEFAULT_STIFFNESS_N_PER_DEG,
+    HandModel,
+    fit_hand_model,
+    trial_rows,
+)
+from services.trainer.policy import GraspPolicy, _pushed_floor, _remember, _shield
+from services.trainer.training import train_grasp_policy, train_on_repertoire
 from shared.ranges import DAMAGE_FORCE_N
 
 # A stiff hand (N/deg a few tenths) and one like services/hand's simulator (fingers ~0.045).
@@ -59,7 +61,7 @@ def _closed_loop(policy, model, runs=RUNS, seed=11, from_open=False):
         hand = model.perturbed(rng, contact_jitter_deg=5.0, stiffness_jitter=0.3)
         limit = np.minimum(90.0, hand.contact_deg + 0.8 * DAMAGE_FORCE_N / hand.stiffness)
         start = np.zeros(5) if from_open else rng.uniform(0.0, limit)
-        out.append((hand, run_closed_loop(policy, hand.step, start)))
+        out.append((hand, execute(policy, hand, start_cmd=start)))
     return out
 
 
@@ -77,18 +79,18 @@ def test_policy_reaches_goal_on_varied_hands_without_damage(policies, name):
     policy, _ = policies[name]
     runs = _closed_loop(policy, model)
     assert all(_reachable(policy, hand) for hand, _ in runs)
-    reached = np.mean([r["reached"] for _, r in runs])
+    reached = np.mean([r.reached for _, r in runs])
     assert reached >= 0.99, f"{name}: reached goal in {reached:.1%} of runs"
-    assert not any(r["damage"] for _, r in runs)
-    peak = np.max([r["peak_force_n"] / DAMAGE_FORCE_N for _, r in runs])
+    assert not any(r.crossed_damage for _, r in runs)
+    peak = np.max([r.peak_force_n / DAMAGE_FORCE_N for _, r in runs])
     assert peak < 1.0
-    assert np.median([r["steps"] for _, r in runs if r["reached"]]) <= 15
+    assert np.median([r.steps for _, r in runs if r.reached]) <= 15
 
 
 def test_policy_reaches_goal_from_the_open_hand(policies):
     policy, _ = policies["soft-power"]
     runs = _closed_loop(policy, SOFT, runs=50, from_open=True)
-    assert all(r["reached"] and not r["damage"] for _, r in runs)
+    assert all(r.reached and not r.crossed_damage for _, r in runs)
 
 
 @pytest.mark.parametrize("late", [8.0, 14.0])
@@ -107,9 +109,9 @@ def test_policy_copes_with_contact_far_from_the_fit(late):
         c = model.contact_deg + sign * late * rng.uniform(0.7, 1.0, 5)
         hand = HandModel(c, model.stiffness * rng.uniform(0.8, 1.2, 5), model.compliance,
                          0.5, 0.05, seed=i)
-        r = run_closed_loop(policy, hand.step, rng.uniform(0.0, np.minimum(25.0, c - 2.0)))
-        assert r["reached"] and not r["damage"], (i, c.round(1), r["fsr_n"].round(2))
-        steps.append(r["steps"])
+        r = execute(policy, hand, start_cmd=rng.uniform(0.0, np.minimum(25.0, c - 2.0)))
+        assert r.reached and not r.crossed_damage, (i, c.round(1), r.final_fsr_n)
+        steps.append(r.steps)
     assert np.median(steps) <= 10
 
 
@@ -138,14 +140,15 @@ def test_final_state_is_within_tolerance(policies):
     policy, _ = policies["stiff-free-little"]
     cfg = policy.config
     for _, r in _closed_loop(policy, STIFF, runs=50, seed=3):
-        assert r["reached"]
+        assert r.reached
         t = policy.target
         contact = policy.spec.contact
-        force_err = np.abs(r["fsr_n"] - t[:, 1])
-        angle_err = np.abs(r["flex_deg"] - t[:, 0])
+        fsr, flex = np.asarray(r.final_fsr_n), np.asarray(r.final_flex_deg)
+        force_err = np.abs(fsr - t[:, 1])
+        angle_err = np.abs(flex - t[:, 0])
         assert np.all(force_err[contact] <= cfg.tol_force_n)
         assert np.all(angle_err[~contact] <= cfg.tol_angle_deg)
-        assert np.all(r["fsr_n"][~contact] < cfg.touch_force_n)
+        assert np.all(fsr[~contact] < cfg.touch_force_n)
 
 
 def test_training_log_counts(policies):
@@ -164,14 +167,14 @@ def test_training_log_counts(policies):
 
 def test_unshielded_training_counts_damage_and_still_learns():
     model, goal = GOALS["stiff-power"]
-    cfg = GraspConfig(shield_in_training=False)
+    cfg = GraspConfig(shield=replace(GraspConfig().shield, in_training=False))
     for algorithm in ("sarsa", "qlearning"):
         policy, log = train_grasp_policy(goal, model, cfg, algorithm=algorithm, seed=1)
         assert policy.algorithm == algorithm
         assert log.counters["damage"] > 0  # exploration meets the threshold and learns from it
         runs = _closed_loop(policy, model, runs=100)
-        assert np.mean([r["reached"] for _, r in runs]) >= 0.95
-        assert not any(r["damage"] for _, r in runs)
+        assert np.mean([r.reached for _, r in runs]) >= 0.95
+        assert not any(r.crossed_damage for _, r in runs)
 
 
 def test_training_is_deterministic():
@@ -216,10 +219,10 @@ def test_message_round_trip_is_exact(policies):
     rng = np.random.default_rng(0)
     hand = STIFF.perturbed(rng, seed=9)
     twin = STIFF.perturbed(np.random.default_rng(0), seed=9)
-    a = run_closed_loop(policy, hand.step, np.full(5, 10.0))
-    b = run_closed_loop(back, twin.step, np.full(5, 10.0))
-    np.testing.assert_array_equal(a["cmd"], b["cmd"])
-    assert a["steps"] == b["steps"]
+    a = execute(policy, hand, start_cmd=np.full(5, 10.0))
+    b = execute(back, twin, start_cmd=np.full(5, 10.0))
+    np.testing.assert_array_equal(a.final_cmd, b.final_cmd)
+    assert a.steps == b.steps
 
 
 def test_message_survives_plain_lists(policies):
@@ -319,8 +322,8 @@ def test_goal_spec_reconciles_goal_with_model():
     spec = make_goal_spec(goal, STIFF, cfg)
     assert spec.contact.tolist() == [True, True, False, False, True]
     # the thumb is held to what the touching fingers push back (2 N + 1 N)
-    assert spec.target[0, 1] == pytest.approx(cfg.balance_fraction * 3.0)
-    unbalanced = make_goal_spec(goal, STIFF, GraspConfig(balance_fraction=10.0))
+    assert spec.target[0, 1] == pytest.approx(cfg.balance.fraction * 3.0)
+    unbalanced = make_goal_spec(goal, STIFF, ablate(cfg, ["balance"]))
     assert unbalanced.target[0, 1] == pytest.approx(0.9 * DAMAGE_FORCE_N[0] - 1.0)  # capped
     assert spec.target[2, 0] == 30.0  # free and short of contact: as asked
     assert spec.target[3, 0] == STIFF.contact_deg[3] - cfg.free_margin_deg  # kept off it
@@ -344,14 +347,27 @@ def test_shield_caps_closing_moves():
     assert np.all(_shield(np.full(5, -2.0), flex, force, cmd, k, safe, 0.3) <= -2.0)
 
 
-@pytest.mark.parametrize("bad", [
-    {"tol_force_n": 0.0}, {"safe_fraction": 1.5}, {"flex_edges_deg": (1.0, 0.0)},
-    {"fine_step_bounds_deg": (3.0, 1.0)}, {"stiffness_jitter": 1.0}, {"parallel": 0},
-    {"squeeze_steps": -1}, {"squeeze_steps": 2.5}, {"give_way_deg": -0.1},
+@pytest.mark.parametrize("bad, says", [
+    ({"tol_force_n": 0.0}, "grasp.tol_force_n"), ({"safe_fraction": 1.5}, "safe_fraction"),
+    ({"flex_edges_deg": (1.0, 0.0)}, "flex_edges_deg"),
+    ({"fine_step_bounds_deg": (3.0, 1.0)}, "fine_step_bounds_deg"),
+    ({"stiffness_jitter": 1.0}, "stiffness_jitter"), ({"parallel": 0}, "grasp.parallel"),
 ])
-def test_grasp_config_is_validated(bad):
-    with pytest.raises(ValueError):
+def test_grasp_config_is_validated(bad, says):
+    with pytest.raises(ValueError, match=says):
         GraspConfig(**bad)
+
+
+@pytest.mark.parametrize("rule, bad, says", [
+    (SqueezeRule, {"steps": -1}, "squeeze.steps"), (SqueezeRule, {"steps": 2.5}, "squeeze.steps"),
+    (SqueezeRule, {"give_way_deg": -0.1}, "squeeze.give_way_deg"),
+    (BalanceRule, {"fraction": 0.0}, "balance.fraction"),
+    (WrapRule, {"allowed_fingers": 6}, "wrap.allowed_fingers"),
+    (PushFloorRule, {"enabled": "no"}, "push_floor.enabled"),
+])
+def test_rule_groups_are_validated(rule, bad, says):
+    with pytest.raises(ValueError, match=says):
+        rule(**bad)
 
 
 def test_config_round_trips():
@@ -399,7 +415,7 @@ def test_a_finger_pushed_open_by_the_object_does_not_open_further():
     assert got[0] == 30.0
     # free fingers open as asked; a finger above its flex opens down to flex - margin at most
     assert got[1] == got[2] == 22.0
-    assert got[3] == 36.0 - cfg.push_margin_deg
+    assert got[3] == 36.0 - cfg.push_floor.margin_deg
     # at the safe force the shield's opening wins
     assert got[4] == 22.0
 
@@ -419,7 +435,7 @@ def test_squeeze_closes_light_fingers_into_the_inner_band(policies):
     policy.reset()
     assert policy.act(flex, force, cmd)[1]  # the loop counts this as reached
     sent = 0
-    for _ in range(policy.config.squeeze_steps):
+    for _ in range(policy.config.squeeze.steps):
         cmd, done = policy.squeeze(flex, force, cmd)
         if done:
             break
@@ -427,7 +443,7 @@ def test_squeeze_closes_light_fingers_into_the_inner_band(policies):
         sent += 1
     assert done and sent > 0
     t = policy.target[:, 1]
-    below = policy.config.squeeze_below_n
+    below = policy.config.squeeze.below_n
     assert np.all(force >= t - below) and np.all(force <= t + policy.config.tol_force_n)
 
 
@@ -457,7 +473,7 @@ def test_squeeze_lets_go_of_a_finger_that_moves_the_object(policies):
     assert np.all(moved > 0)
     # fingers 0-3 flex by a third of their move (pressing); finger 4 by more than its servo moved
     flex2 = flex + moved / 3
-    flex2[4] = flex[4] + moved[4] + 2 * policy.config.give_way_deg
+    flex2[4] = flex[4] + moved[4] + 2 * policy.config.squeeze.give_way_deg
     second, _ = policy.squeeze(flex2, force + 0.05, first)
     assert second[4] == first[4] and np.all(second[:4] > first[:4])
 
