@@ -12,16 +12,21 @@ from shared.bus import BusError, add_bus_args, add_zenoh_args, config_from_args
 
 def _teach(args: argparse.Namespace) -> int:
     from coda.client import Client, ClientError, outcome_view
-    from services.glove.recording import RecordingError, extract
+    from services.glove.options import ReadOptions, read_options
+    from services.glove.recording import RecordingError
     from shared.objects import ObjectSpecError, parse_object_spec
 
     try:
-        ex = extract(args.demo)
+        # `coda glove replay --wait` comes here too, without the reading flags
+        options = read_options(args) if hasattr(args, "window_choose") else ReadOptions()
+        ex = options.extract(
+            args.demo, warn=lambda text: print(f"warning: {text}", file=sys.stderr)
+        )
         spec = args.object or ex.object
         if not spec:
             raise ObjectSpecError(f"{args.demo} names no object; pass --object SPEC")
         spec = str(parse_object_spec(spec))
-    except (RecordingError, ObjectSpecError) as exc:
+    except (RecordingError, ObjectSpecError, ValueError) as exc:
         print(f"coda teach: {exc}", file=sys.stderr)
         return 2
     import time
@@ -336,6 +341,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="show this teach live in Rerun: the hand, clones, repertoire, rewards, learning",
     )
     view_args(p, "with --view: ")
+    from services.glove.options import add_window_options
+
+    add_window_options(p)
     add_bus_args(p)
     p.set_defaults(func=_teach)
 

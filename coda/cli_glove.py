@@ -1,4 +1,4 @@
-"""`coda glove ...`: read a recording's antigen, calibrate a serial glove.
+"""`coda glove ...`: read a recording's antigen, make a synthetic one, calibrate a serial glove.
 
 `register(subparsers)` adds the `glove` command and returns its own subparsers, so that the
 bus-side `glove replay` can be added beside `extract` and `calibrate`.
@@ -14,13 +14,8 @@ import time
 import numpy as np
 
 from services.glove.calibration import DEFAULT_WEIGHTS_N, CalibrationError, calibrate
-from services.glove.recording import (
-    ColumnMapping,
-    Extraction,
-    RecordingError,
-    StableWindowConfig,
-    extract,
-)
+from services.glove.options import add_window_options, read_options
+from services.glove.recording import Extraction, RecordingError
 from services.glove.serial_glove import DEFAULT_BAUD, GloveTimeout, SerialGlove
 from shared.ranges import FINGERS
 
@@ -32,7 +27,6 @@ def register(subparsers: argparse._SubParsersAction) -> argparse._SubParsersActi
     """Add `glove extract` and `glove calibrate`; return the glove command's subparsers."""
     glove = subparsers.add_parser("glove", help="glove recordings, antigens and calibration")
     sub = glove.add_subparsers(dest="glove_command", required=True)
-    defaults = StableWindowConfig()
 
     ext = sub.add_parser(
         "extract",
@@ -42,37 +36,32 @@ def register(subparsers: argparse._SubParsersAction) -> argparse._SubParsersActi
     )
     ext.add_argument("file", metavar="FILE", help="JSON antigen, CSV or JSONL recording")
     ext.add_argument("--json", action="store_true", help="print the extraction as JSON")
-    ext.add_argument("--mapping", metavar="MAP.json", help="column mapping for another glove")
     ext.add_argument(
-        "--threshold",
-        type=float,
-        default=defaults.angle_threshold_deg,
-        metavar="DEG",
-        help="max std of each angle within a window (default %(default)g deg)",
+        "--object", metavar="SPEC", help="the object grasped (written into the antigen)"
     )
-    ext.add_argument(
-        "--force-threshold",
-        type=float,
-        default=defaults.force_threshold_n,
-        metavar="N",
-        help="max std of each force within a window (default %(default)g N)",
-    )
-    ext.add_argument(
-        "--min-duration",
-        type=float,
-        default=defaults.min_duration_s,
-        metavar="S",
-        help="how long the readings must stay stable (default %(default)g s)",
-    )
-    ext.add_argument(
-        "--grip-force",
-        type=float,
-        default=defaults.grip_force_n,
-        metavar="N",
-        help="min total fingertip force that counts as gripping; 0 for a glove without "
-        "force sensors (default %(default)g N)",
-    )
+    add_window_options(ext)
     ext.set_defaults(func=run_extract)
+
+    syn = sub.add_parser(
+        "synth",
+        help="write one synthetic demonstration (CSV) from the teacher",
+        description="A seeded person grasps the object as people do: the grasp type and the "
+        "force follow the object; the recording has a rest, a reach, a drifting hold and "
+        "sometimes a release. `coda glove extract FILE` reads it back to the hold.",
+    )
+    syn.add_argument("--object", required=True, metavar="NAME|SPEC", help="object name or spec")
+    syn.add_argument("--person", required=True, type=int, metavar="SEED", help="person seed")
+    syn.add_argument("--out", required=True, metavar="FILE", help="CSV recording to write")
+    syn.add_argument(
+        "--seed", type=int, default=0, metavar="N", help="demonstration seed (default 0)"
+    )
+    syn.add_argument(
+        "--format",
+        choices=("coda", "vmg30"),
+        default="coda",
+        help="this project's CSV (default) or a VMG30 text export",
+    )
+    syn.set_defaults(func=run_synth)
 
     cal = sub.add_parser(
         "calibrate",
@@ -109,27 +98,59 @@ def register(subparsers: argparse._SubParsersAction) -> argparse._SubParsersActi
     return sub
 
 
+def _warn(text: str) -> None:
+    print(f"warning: {text}", file=sys.stderr)
+
+
 def run_extract(args: argparse.Namespace) -> int:
     try:
-        config = StableWindowConfig(
-            angle_threshold_deg=args.threshold,
-            force_threshold_n=args.force_threshold,
-            min_duration_s=args.min_duration,
-            grip_force_n=args.grip_force,
-        )
-    except ValueError as exc:
-        print(f"coda glove extract: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    try:
-        mapping = ColumnMapping.load(args.mapping) if args.mapping else None
-        extraction = extract(args.file, config, mapping)
-    except RecordingError as exc:
+        options = read_options(args)
+        extraction = options.extract(args.file, object=args.object, warn=_warn)
+        if args.object:
+            from shared.objects import ObjectSpecError, parse_object_spec
+
+            try:
+                parse_object_spec(args.object)
+            except ObjectSpecError as exc:
+                raise ValueError(f"--object: {exc}") from None
+    except (RecordingError, ValueError) as exc:
         print(f"coda glove extract: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     if args.json:
         print(json.dumps(extraction.to_dict(), indent=2))
     else:
         print(describe(extraction))
+    return 0
+
+
+def run_synth(args: argparse.Namespace) -> int:
+    from services.glove.recording import write_csv
+    from services.glove.teacher import Person, demonstrate
+    from services.glove.vmg30 import write_vmg30
+    from shared.objects import ObjectSpecError, parse_object_spec
+
+    try:
+        spec = parse_object_spec(args.object)
+    except ObjectSpecError as exc:
+        print(f"coda glove synth: --object: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    person = Person.from_seed(args.person)
+    rec = demonstrate(spec, person, seed=args.seed)
+    try:
+        (write_vmg30 if args.format == "vmg30" else write_csv)(rec, args.out)
+    except OSError as exc:
+        print(f"coda glove synth: --out {args.out}: {exc.strerror or exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    hold = rec.meta["hold_glove"]
+    print(
+        f"wrote {args.out}: {spec} by {person.name} (seed {args.seed}), "
+        f"{len(rec)} frames at {person.rate_hz:g} Hz; "
+        f"{rec.meta['grasp']} grasp, hold "
+        + ", ".join(f"{a:.0f}" for a in hold[:, 0])
+        + " deg, "
+        + ", ".join(f"{f:.1f}" for f in hold[:, 1])
+        + " N"
+    )
     return 0
 
 
@@ -146,9 +167,12 @@ def describe(extraction: Extraction) -> str:
     )
     lines = [f"{extraction.source}" + (f" ({about})" if about else "")]
     w = extraction.window
+    hold = extraction.hold
     if w is None:
         lines.append("JSON antigen (no frames)")
     else:
+        if hold is not None:
+            lines.append(hold.why)
         lines.append(
             f"stable window {w.start_s:.2f}..{w.end_s:.2f} s ({w.duration_s:.2f} s), "
             f"frames {w.start_index}..{w.end_index} of {extraction.frames}; "

@@ -23,7 +23,7 @@ import json
 import math
 import re
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -49,7 +49,19 @@ FRAME_WIDTH = len(FIELDS)  # time + 5 angles + 5 forces
 
 # Keys a JSON antigen may carry besides the posture and META_KEYS: what `Extraction.to_dict`
 # adds, so that `coda glove extract --json` output is itself a valid antigen file.
-_JSON_INFO_KEYS = ("schema", "v", "window", "frames", "source", "note")
+_JSON_INFO_KEYS = (
+    "schema",
+    "v",
+    "window",
+    "frames",
+    "source",
+    "note",
+    "rest_s",
+    "contact_s",
+    "baseline",
+    "dropped_frames",
+    "why",
+)
 _GROUP_FIELDS = {"angles": ANGLE_FIELDS, "forces": FORCE_FIELDS}
 _META_LINE = re.compile(r"^#\s*(object|person|glove)\s*:\s*(.*?)\s*$", re.IGNORECASE)
 
@@ -70,7 +82,11 @@ class RecordingError(ValueError):
 
 @dataclass(frozen=True, eq=False)
 class Recording:
-    """Glove frames (n, 11): time in s, five angles in deg, five forces in N, FIELDS order."""
+    """Glove frames (n, 11): time in s, five angles in deg, five forces in N, FIELDS order.
+
+    `lines`, when read from a file, is each frame's line number there, so that a dropped
+    glitch frame can be named by its line.
+    """
 
     frames: np.ndarray
     source: str = ""
@@ -78,6 +94,7 @@ class Recording:
     person: str | None = None
     glove: str | None = None
     meta: dict[str, Any] = field(default_factory=dict)
+    lines: np.ndarray | None = None
 
     @property
     def t(self) -> np.ndarray:
@@ -95,52 +112,90 @@ class Recording:
         return len(self.frames)
 
 
+# Each window option's command-line flag: errors and explanations name the flag, which is
+# what a person at the glove types (`services.glove.options` defines the flags).
+FLAGS = {
+    "window_s": "--window",
+    "angle_threshold_deg": "--threshold",
+    "force_threshold_n": "--force-threshold",
+    "min_duration_s": "--min-duration",
+    "grip_force_n": "--grip-force",
+    "rest_s": "--rest",
+    "leave_deg": "--leave",
+    "max_drift_deg_s": "--max-drift",
+    "max_bad_share": "--max-bad",
+    "choose": "--choose",
+}
+CHOICES = ("longest", "last", "first")
+
+
 @dataclass(frozen=True)
 class StableWindowConfig:
-    """When readings count as stable: the spread over every `window_s` slice of the window
-    stays below the thresholds for at least `min_duration_s`, while the hand grips.
+    """How the hold is found in a recording (`find_hold`); each field has its flag in FLAGS.
 
     Defaults suit a 50-100 Hz glove and a human hold: tremor and sensor noise give a windowed
-    std well under 1 deg and 0.1 N, closing the hand gives several degrees.
+    std well under 1 deg and 0.1 N, closing the hand gives several degrees; a hold drifts at
+    most a few degrees per second, a reach moves tens of degrees per second.
     """
 
-    window_s: float = 0.25
-    angle_threshold_deg: float = 1.5
-    force_threshold_n: float = 0.3
+    window_s: float = 0.3  # the sliding window the spread and drift are judged over
+    angle_threshold_deg: float = 1.5  # max detrended std of each angle
+    force_threshold_n: float = 0.3  # max detrended std of each force (or force_rel x it)
+    force_rel: float = 0.12  # ... a force's allowed std grows with its level
     min_duration_s: float = 0.5
+    grip_force_n: float = 0.8  # a finger's force rise above its rest baseline: contact
+    rest_s: float = 0.3  # the start of the recording that is the rest baseline; 0: none
+    leave_deg: float = 3.0  # flex this far from the rest posture has left it
+    max_drift_deg_s: float = 12.0  # a hold drifts slower than this; a reach moves faster
+    max_drift_n_s: float = 3.0  # ... forces (or drift_rel x the level per second)
+    drift_rel: float = 0.6
+    hold_share: float = 0.3  # the hold carries at least this share of its contact's peak force
+    max_bad_share: float = 0.2  # glitch frames allowed, of all frames and of the window's
     spike_kernel: int = 5
-    grip_force_n: float = 0.5
+    spike_deg: float = 8.0  # a sample this far from its running median is a spike
+    spike_n: float = 1.0  # ... (plus 30 % of the force's level)
     min_frames: int = 10
     choose: str = "longest"
 
     def __post_init__(self):
-        for name in ("window_s", "angle_threshold_deg", "force_threshold_n", "min_duration_s"):
+        def fail(name: str, want: str, value) -> None:
+            raise ValueError(f"{FLAGS.get(name, name)} must be {want}, got {value!r}")
+
+        for name in (
+            "window_s",
+            "angle_threshold_deg",
+            "force_threshold_n",
+            "min_duration_s",
+            "leave_deg",
+            "max_drift_deg_s",
+            "max_drift_n_s",
+            "spike_deg",
+            "spike_n",
+        ):
             value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(
-                    f"StableWindowConfig.{name} must be a positive number, got {value}"
-                )
-        if not (math.isfinite(self.grip_force_n) and self.grip_force_n >= 0):
-            raise ValueError(
-                f"StableWindowConfig.grip_force_n must be >= 0, got {self.grip_force_n}"
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                fail(name, "a positive number", value)
+        for name in ("grip_force_n", "rest_s", "force_rel", "drift_rel", "hold_share"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                fail(name, "a number >= 0", value)
+        if not (math.isfinite(self.max_bad_share) and 0 <= self.max_bad_share < 1):
+            fail(
+                "max_bad_share", "a share from 0 to below 1 (e.g. 0.1 for 10 %)", self.max_bad_share
             )
         if self.spike_kernel < 1 or self.spike_kernel % 2 == 0:
-            raise ValueError(
-                f"StableWindowConfig.spike_kernel must be odd and >= 1, got {self.spike_kernel}"
-            )
+            fail("spike_kernel", "odd and >= 1", self.spike_kernel)
         if self.min_frames < 3:
-            raise ValueError(f"StableWindowConfig.min_frames must be >= 3, got {self.min_frames}")
-        if self.choose not in ("longest", "last"):
-            raise ValueError(
-                f"StableWindowConfig.choose must be 'longest' or 'last', got {self.choose!r}"
-            )
+            fail("min_frames", ">= 3", self.min_frames)
+        if self.choose not in CHOICES:
+            fail("choose", " or ".join(CHOICES), self.choose)
 
 
 @dataclass(frozen=True)
 class Window:
     """The stable window: frames start_index..end_index inclusive, times start_s..end_s.
 
-    spread_deg and spread_n are the largest windowed std met inside it (the rule's measure).
+    spread_deg and spread_n are the largest windowed (detrended) std met inside it.
     """
 
     start_s: float
@@ -171,6 +226,36 @@ class Window:
 
 
 @dataclass(frozen=True, eq=False)
+class Hold:
+    """What `find_hold` found: the phases of the grasp, the window and its antigen, and why.
+
+    rest_s: the still start before the hand moves; contact_s: the contact phase the window
+    lies in (forces above the rest baseline); baseline: the rest posture (5, 2);
+    dropped: indices of the glitch frames left out (out of range or isolated spikes).
+    """
+
+    window: Window
+    antigen: np.ndarray
+    rest_s: tuple[float, float] | None
+    contact_s: tuple[float, float]
+    baseline: np.ndarray
+    dropped: np.ndarray
+    why: str
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "rest_s": list(self.rest_s) if self.rest_s else None,
+            "contact_s": list(self.contact_s),
+            "baseline": {
+                "angles_deg": [round(float(a), 3) for a in self.baseline[:, 0]],
+                "forces_n": [round(float(f), 4) for f in self.baseline[:, 1]],
+            },
+            "dropped_frames": int(len(self.dropped)),
+            "why": self.why,
+        }
+
+
+@dataclass(frozen=True, eq=False)
 class Extraction:
     """An antigen (5, 2) and where it came from; a JSON antigen has no window and no frames."""
 
@@ -181,12 +266,17 @@ class Extraction:
     object: str | None = None
     person: str | None = None
     glove: str | None = None
+    hold: Hold | None = None
+
+    @property
+    def dropped_frames(self) -> int:
+        return 0 if self.hold is None else int(len(self.hold.dropped))
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able, and itself a valid JSON antigen file (angles_deg, forces_n at the top)."""
-        return {
+        data = {
             "schema": "coda.glove.extraction",
-            "v": 1,
+            "v": 2,
             "angles_deg": [float(a) for a in self.antigen[:, 0]],
             "forces_n": [float(f) for f in self.antigen[:, 1]],
             "object": self.object,
@@ -196,6 +286,9 @@ class Extraction:
             "frames": self.frames,
             "window": self.window.to_dict() if self.window else None,
         }
+        if self.hold is not None:
+            data.update(self.hold.to_dict())
+        return data
 
 
 @dataclass(frozen=True)
@@ -303,23 +396,32 @@ _LIMITS = {
     **{f: (ANGLE_MIN_DEG, ANGLE_MAX_DEG, "deg") for f in ANGLE_FIELDS},
     **{f: (FORCE_MIN_N, FORCE_MAX_N, "N") for f in FORCE_FIELDS},
 }
+_LO = np.array([_LIMITS[f][0] for f in FIELDS[1:]])
+_HI = np.array([_LIMITS[f][1] for f in FIELDS[1:]])
 
 
 def _check_frame(path: str, line: int | None, values: np.ndarray, last_t: float | None) -> None:
-    """Finite, in range, and later than the previous frame; else RecordingError at `line`."""
+    """Finite, and later than the previous frame; else RecordingError at `line`.
+
+    A value outside the physical range is not a fault of the file: it is a glitch frame, left
+    out (and counted) when the hold is found (`find_hold`).
+    """
     for name, value in zip(FIELDS, values, strict=True):
         if not math.isfinite(value):
             raise RecordingError(path, f"{name} is {value} (not a finite number)", line)
-        if name in _LIMITS:
-            lo, hi, unit = _LIMITS[name]
-            if not lo <= value <= hi:
-                raise RecordingError(
-                    path, f"{name} = {value:g} {unit} is outside {lo:g}..{hi:g} {unit}", line
-                )
     if last_t is not None and values[0] <= last_t:
         raise RecordingError(
             path, f"time {values[0]:g} s is not after the previous frame's {last_t:g} s", line
         )
+
+
+def out_of_range(frame: np.ndarray) -> str | None:
+    """What is outside the physical range in one (11,) frame, or None."""
+    for name, value in zip(FIELDS[1:], frame[1:], strict=True):
+        lo, hi, unit = _LIMITS[name]
+        if not lo <= value <= hi:
+            return f"{name} = {value:g} {unit} is outside {lo:g}..{hi:g} {unit}"
+    return None
 
 
 def _number(path: str, line: int, name: str, text: Any) -> float:
@@ -408,6 +510,7 @@ def read_csv(path: str | Path, mapping: ColumnMapping | None = None) -> Recordin
     header: list[str] | None = None
     picks: list[int | None] = []
     rows: list[np.ndarray] = []
+    lines: list[int] = []
     last_t = None
     for lineno, line in _content_lines(path, meta):
         cells = [c.strip() for c in next(csv.reader([line], delimiter=mapping.delimiter))]
@@ -427,9 +530,10 @@ def read_csv(path: str | Path, mapping: ColumnMapping | None = None) -> Recordin
         _check_frame(src, lineno, values, last_t)
         last_t = values[0]
         rows.append(values)
+        lines.append(lineno)
     if header is None:
         raise RecordingError(src, f"no header line; expected e.g. {DEFAULT_HEADER}")
-    return _recording(path, rows, meta)
+    return _recording(path, rows, meta, lines)
 
 
 def _header_picks(src, lineno, header, wanted, mapping) -> list[int | None]:
@@ -481,6 +585,7 @@ def read_jsonl(path: str | Path, mapping: ColumnMapping | None = None) -> Record
     wanted = {name: i for i, name in enumerate(mapping.column_names().values())}
     meta: dict[str, str] = {}
     rows: list[np.ndarray] = []
+    lines: list[int] = []
     last_t = None
     for lineno, line in _content_lines(path, meta):
         try:
@@ -519,7 +624,8 @@ def read_jsonl(path: str | Path, mapping: ColumnMapping | None = None) -> Record
         _check_frame(src, lineno, values, last_t)
         last_t = values[0]
         rows.append(values)
-    return _recording(path, rows, meta)
+        lines.append(lineno)
+    return _recording(path, rows, meta, lines)
 
 
 def _reject_constant(name: str):
@@ -541,11 +647,18 @@ def _five(src: str, line: int | None, item: dict, key: str) -> list[float]:
     return [_number(src, line, f"{key}[{i}] ({FINGERS[i]})", v) for i, v in enumerate(values)]
 
 
-def _recording(path: Path, rows: list[np.ndarray], meta: dict[str, str]) -> Recording:
+def _recording(
+    path: Path, rows: list[np.ndarray], meta: dict[str, str], lines: list[int]
+) -> Recording:
     for key, value in _sidecar(path).items():
         meta.setdefault(key, value)
     frames = np.array(rows, dtype=np.float64).reshape(-1, FRAME_WIDTH)
-    return Recording(frames, source=str(path), **{k: meta.get(k) for k in META_KEYS})
+    return Recording(
+        frames,
+        source=str(path),
+        lines=np.array(lines, dtype=np.int64),
+        **{k: meta.get(k) for k in META_KEYS},
+    )
 
 
 def read_antigen_json(path: str | Path) -> Extraction:
@@ -631,43 +744,11 @@ def _kind(path: Path) -> str:
     return "csv"
 
 
-# --------------------------------------------------------------------------- stable window
+# --------------------------------------------------------------------------- the hold
 
 
-@dataclass(frozen=True)
-class _Scan:
-    """Per sliding window (start j covers frames j..j+w-1): spread and grip, for find/explain."""
-
-    w: int
-    filtered: np.ndarray  # (n, 10) spike-filtered readings
-    ratio: np.ndarray  # (m,) worst channel std / its threshold
-    worst: np.ndarray  # (m,) index of that channel
-    std: np.ndarray  # (m, 10)
-    grip: np.ndarray  # (m,) mean total fingertip force over the window
-
-
-def _scan(frames: np.ndarray, config: StableWindowConfig) -> _Scan:
-    """Median-filter spikes away, then measure every window's per-channel std.
-
-    A median of `spike_kernel` samples removes any spike up to (kernel-1)/2 samples long and
-    leaves steps (closing, releasing) in place. The std is taken over short windows
-    (`window_s`), so a slow drift adds only rate * window_s / sqrt(12) to it and a hold that
-    drifts a little still counts as stable, while closing the hand does not.
-    """
-    t = frames[:, 0]
-    readings = frames[:, 1:]
-    dt = float(np.median(np.diff(t)))
-    w = min(len(t), max(3, round(config.window_s / dt) + 1))
-    k = min(config.spike_kernel, len(t) - (len(t) % 2 == 0))
-    filtered = median_filter(readings, size=(k, 1), mode="mirror") if k > 1 else readings
-    windows = sliding_window_view(filtered, w, axis=0)  # (m, 10, w)
-    std = windows.std(axis=-1)
-    thresholds = np.r_[
-        [config.angle_threshold_deg] * N_FINGERS, [config.force_threshold_n] * N_FINGERS
-    ]
-    ratios = std / thresholds
-    grip = windows[:, N_FINGERS:, :].sum(axis=1).mean(axis=-1)
-    return _Scan(w, filtered, ratios.max(axis=1), ratios.argmax(axis=1), std, grip)
+class NoHold(ValueError):
+    """No hold in these frames; the message says what was seen and which flag relaxes it."""
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
@@ -676,138 +757,412 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1, strict=True))
 
 
-def stable_antigen(
-    frames: np.ndarray, config: StableWindowConfig | None = None
-) -> tuple[Window, np.ndarray] | None:
-    """The stable window of (n, 11) frames and its antigen (5, 2), or None.
+def _bridge(mask: np.ndarray, gap: int) -> np.ndarray:
+    """`mask` with False gaps of at most `gap` samples between True runs filled in."""
+    out = mask.copy()
+    runs = _runs(mask)
+    for (_, a_last), (b_first, _) in zip(runs, runs[1:], strict=False):
+        if b_first - a_last - 1 <= gap:
+            out[a_last + 1 : b_first] = True
+    return out
 
-    Stable: every window_s slice inside it has each angle's std <= angle_threshold_deg and each
-    force's std <= force_threshold_n (after spike filtering); during the grasp: the mean total
-    fingertip force of each slice is >= grip_force_n, so the still open hand before the reach
-    and after the release never counts. Of the stretches lasting >= min_duration_s, the
-    longest is the hold of the grasp (ties: the later); `choose="last"` takes the last one.
-    The antigen is the mean of the spike-filtered readings inside the window.
+
+def glitch_frames(frames: np.ndarray, config: StableWindowConfig | None = None) -> np.ndarray:
+    """Boolean mask of the frames to drop: a value outside the physical range (a flex of 108
+    deg where the range is 0..90), or an isolated spike on any channel (a sample further than
+    spike_deg / spike_n from the running median of its neighbours, which a loose connector
+    gives and a hand cannot)."""
+    config = config or StableWindowConfig()
+    readings = frames[:, 1:]
+    bad = np.any((readings < _LO - 1e-9) | (readings > _HI + 1e-9), axis=1)
+    good = np.flatnonzero(~bad)
+    k = min(config.spike_kernel, len(good) - (len(good) % 2 == 0))
+    if k >= 3:
+        kept = readings[good]
+        med = median_filter(kept, size=(k, 1), mode="nearest")
+        limit = np.r_[[config.spike_deg] * N_FINGERS, [config.spike_n] * N_FINGERS]
+        limit = limit + np.r_[[0.0] * N_FINGERS, [0.3] * N_FINGERS] * np.abs(med)
+        spike = np.any(np.abs(kept - med) > limit, axis=1)
+        bad[good[spike]] = True
+    return bad
+
+
+@dataclass(frozen=True)
+class _Scan:
+    """Per sliding window (start j covers kept frames j..j+w-1): detrended spread, drift and
+    level, measured on the spike-filtered readings."""
+
+    w: int
+    filtered: np.ndarray  # (n, 10)
+    std: np.ndarray  # (m, 10) residual std after a linear fit
+    slope: np.ndarray  # (m, 10) per second
+    level: np.ndarray  # (m, 10) mean
+
+
+def _scan(t: np.ndarray, readings: np.ndarray, config: StableWindowConfig) -> _Scan:
+    """A linear fit per channel and window: its residual std is the spread (so a slow drift
+    does not count against a hold), its slope the drift (so a smooth reach, which a short
+    window also sees as a line, does)."""
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 1.0
+    w = min(len(t), max(3, round(config.window_s / dt) + 1))
+    k = min(config.spike_kernel, len(t) - (len(t) % 2 == 0))
+    filtered = median_filter(readings, size=(k, 1), mode="nearest") if k > 1 else readings
+    x = sliding_window_view(filtered, w, axis=0)  # (m, 10, w)
+    tw = sliding_window_view(t, w)[:, None, :]  # (m, 1, w)
+    tc = tw - tw.mean(axis=-1, keepdims=True)
+    level = x.mean(axis=-1)
+    xc = x - level[..., None]
+    stt = (tc**2).sum(axis=-1)
+    slope = (tc * xc).sum(axis=-1) / np.maximum(stt, 1e-12)
+    resid = xc - slope[..., None] * tc
+    return _Scan(w, filtered, resid.std(axis=-1), slope, level)
+
+
+def _rest(t, filtered, config):
+    """The rest baseline (5, 2) from the start of the recording: the median over rest_s."""
+    if config.rest_s <= 0:
+        return None
+    n = max(3, int(np.searchsorted(t, t[0] + config.rest_s, side="right")))
+    base = np.median(filtered[:n], axis=0)
+    return np.column_stack([base[:N_FINGERS], base[N_FINGERS:]])
+
+
+def _fmt_fingers(values: np.ndarray, unit: str, digits: int = 2) -> str:
+    shown = [f"{FINGERS[i]} {values[i]:.{digits}f}" for i in range(N_FINGERS) if values[i] > 0]
+    return (", ".join(shown) or "none") + f" {unit}"
+
+
+def find_hold(frames: np.ndarray, config: StableWindowConfig | None = None) -> Hold:
+    """The hold of a grasp in (n, 11) frames, found as a person would find it.
+
+    1. Glitch frames (`glitch_frames`) are left out; more than max_bad_share of them refuses.
+    2. Rest: the median of the first rest_s is the rest baseline (a real glove's pressure
+       sensors read a little at rest: the VMG30's thumb 0.5..1.3 N).
+    3. Contact: a fingertip force rises above its rest baseline by grip_force_n, after the
+       flex has left the rest posture by leave_deg. No contact: refused, saying what was seen.
+    4. The window: inside a contact phase, the stretch where every window_s slice is still
+       after removing its linear trend (angle std <= angle_threshold_deg, force std <=
+       force_threshold_n or force_rel of its level), drifts slower than max_drift_deg_s (a
+       reach is fast), and carries at least hold_share of the phase's peak force. Of those
+       lasting min_duration_s, the longest (or `choose` last, first); gaps of one window_s
+       are bridged. The antigen is the mean of the spike-filtered readings inside it.
+
+    Raises NoHold whose message names the flags that relax the rule.
     """
     config = config or StableWindowConfig()
-    if len(frames) < config.min_frames:
-        return None
-    scan = _scan(frames, config)
-    ok = (scan.ratio <= 1.0) & (scan.grip >= config.grip_force_n)
-    t = frames[:, 0]
-    best = None
-    for first, last in _runs(ok):
-        duration = t[last + scan.w - 1] - t[first]
-        if duration + 1e-9 < config.min_duration_s:
-            continue
-        if best is None or config.choose == "last" or duration >= best[2] - 1e-9:
-            best = (first, last, duration)
-    if best is None:
-        return None
-    first, last, _ = best
-    end = last + scan.w - 1
-    std = scan.std[first : last + 1]
+    frames = np.asarray(frames, dtype=np.float64)
+    n_all = len(frames)
+    if n_all < config.min_frames:
+        raise NoHold(f"too few frames: {n_all}, need at least {config.min_frames}")
+    bad = glitch_frames(frames, config)
+    dropped = np.flatnonzero(bad)
+    if len(dropped) > config.max_bad_share * n_all:
+        raise NoHold(
+            f"{len(dropped)} of {n_all} frames ({100 * len(dropped) / n_all:.0f} %) are glitches "
+            f"(outside the physical range or isolated spikes), more than {FLAGS['max_bad_share']} "
+            f"{config.max_bad_share:g}"
+        )
+    keep = np.flatnonzero(~bad)
+    t = frames[keep, 0]
+    if len(keep) < config.min_frames:
+        raise NoHold(f"too few good frames: {len(keep)}, need at least {config.min_frames}")
+    span = t[-1] - t[0]
+    if span < config.min_duration_s:
+        raise NoHold(
+            f"no stable window: the recording lasts {span:.2f} s, shorter than the "
+            f"{config.min_duration_s:g} s hold needed ({FLAGS['min_duration_s']})"
+        )
+    scan = _scan(t, frames[keep, 1:], config)
+    filt = scan.filtered
+    base = _rest(t, filt, config)
+    base_a = base[:, 0] if base is not None else None
+    base_f = base[:, 1] if base is not None else np.zeros(N_FINGERS)
+    rise = np.clip(filt[:, N_FINGERS:] - base_f, 0.0, None)
+    total = rise.max(axis=1)  # the most loaded finger: a drift shared by all is no grasp
+    if base_a is not None:
+        leave = np.abs(filt[:, :N_FINGERS] - base_a).max(axis=1)
+        moved_at = np.flatnonzero(leave > config.leave_deg)
+        first_move = int(moved_at[0]) if len(moved_at) else None
+    else:
+        leave, first_move = np.zeros(len(t)), 0
+    if config.grip_force_n > 0:
+        loaded = total >= config.grip_force_n
+    else:  # a glove without force sensors: contact is the flex leaving the rest posture
+        loaded = leave > config.leave_deg if base_a is not None else np.ones(len(t), bool)
+    top = int(np.unravel_index(rise.argmax(), rise.shape)[1])
+    where = (
+        f"the {base_f[top]:.2f} N rest baseline ({_fmt_fingers(base_f, 'N')} over the first "
+        f"{config.rest_s:g} s, {FLAGS['rest_s']})"
+        if base is not None
+        else "zero"
+    )
+    if not loaded.any() or first_move is None:
+        seen = (
+            f"forces never rise above {where} by {config.grip_force_n:g} N "
+            f"(the most is {FINGERS[top]} {total.max():.2f} N)"
+            if not loaded.any()
+            else f"forces rise up to {total.max():.2f} N above {where}"
+        )
+        flexed = (
+            f"flex never leaves the rest posture by more than {config.leave_deg:g} deg "
+            f"(the most is {leave.max():.1f} deg)"
+            if first_move is None
+            else f"flex leaves the rest posture by up to {leave.max():.0f} deg"
+        )
+        relax = (
+            f"lower {FLAGS['grip_force_n']} (0 for a glove without force sensors)"
+            if not loaded.any()
+            else f"lower {FLAGS['leave_deg']}"
+        )
+        raise NoHold(f"no grasp: {seen}; {flexed}; {relax} if this is a grasp")
+    loaded[: first_move or 0] = False
+    gap = max(1, round(0.1 / max(float(np.median(np.diff(t))), 1e-6)))
+    phases = _runs(_bridge(loaded, gap))
+    if not phases:
+        raise NoHold(
+            f"no grasp: forces rise above {where} only before the flex leaves the rest "
+            f"posture; lower {FLAGS['leave_deg']} or {FLAGS['rest_s']} if this is a grasp"
+        )
+    w, m = scan.w, len(scan.std)
+    std, slope, level = scan.std, scan.slope, scan.level
+    f_level = np.abs(level[:, N_FINGERS:])
+    wtotal = sliding_window_view(total, w).mean(axis=-1)
+
+    def search(loosen: float = 1.0):
+        """Candidate stretches (first, last window start, duration, phase) at thresholds x
+        `loosen`, and which windows inside a contact phase were still at all."""
+        f_thr = np.maximum(config.force_threshold_n, config.force_rel * f_level) * loosen
+        still_a = (std[:, :N_FINGERS] <= config.angle_threshold_deg * loosen) & (
+            np.abs(slope[:, :N_FINGERS]) <= config.max_drift_deg_s
+        )
+        still_f = (std[:, N_FINGERS:] <= f_thr) & (
+            np.abs(slope[:, N_FINGERS:])
+            <= np.maximum(config.max_drift_n_s, config.drift_rel * f_level)
+        )
+        still = still_a.all(axis=1) & still_f.all(axis=1)
+        found, ok_any = [], np.zeros(m, bool)
+        for p0, p1 in phases:
+            inside = np.zeros(m, bool)
+            if p1 - w + 1 >= p0:
+                inside[p0 : p1 - w + 2] = True
+            peak = float(np.percentile(total[p0 : p1 + 1], 95))
+            floor = max(config.grip_force_n, config.hold_share * peak)
+            ok = inside & still & (wtotal >= floor)
+            ok_any |= inside & still
+            bridged = _bridge(ok, max(1, w - 1)) & inside
+            for first, last in _runs(bridged):
+                found.append((first, last, t[last + w - 1] - t[first], (p0, p1)))
+        return found, ok_any
+
+    candidates, ok_any = search(1.0)
+    long_enough = [c for c in candidates if c[2] + 1e-9 >= config.min_duration_s]
+    rule = (
+        f"angle std <= {config.angle_threshold_deg:g} deg ({FLAGS['angle_threshold_deg']}), "
+        f"force std <= {config.force_threshold_n:g} N ({FLAGS['force_threshold_n']}) after "
+        f"removing the drift, drift <= {config.max_drift_deg_s:g} deg/s "
+        f"({FLAGS['max_drift_deg_s']}), for >= {config.min_duration_s:g} s "
+        f"({FLAGS['min_duration_s']})"
+    )
+    contact_text = ", ".join(f"{t[a]:.2f}..{t[b]:.2f} s" for a, b in phases)
+    if not long_enough:
+        if not ok_any.any():
+            inside_any = np.zeros(m, bool)
+            for p0, p1 in phases:
+                if p1 - w + 1 >= p0:
+                    inside_any[p0 : p1 - w + 2] = True
+            if not inside_any.any():
+                raise NoHold(
+                    f"no stable window ({rule}): the contact ({contact_text}) is shorter than "
+                    f"one {config.window_s:g} s window"
+                )
+            thresholds = np.concatenate(
+                [
+                    np.full((m, N_FINGERS), config.angle_threshold_deg),
+                    np.maximum(config.force_threshold_n, config.force_rel * f_level),
+                ],
+                axis=1,
+            )
+            ratio = np.where(inside_any, (std / thresholds).max(axis=1), np.inf)
+            j = int(ratio.argmin())
+            ch = int((std[j] / thresholds[j]).argmax())
+            unit = "deg" if ch < N_FINGERS else "N"
+            raise NoHold(
+                f"no stable window ({rule}): readings never settle during contact "
+                f"({contact_text}); the stillest window t={t[j]:.2f}..{t[j + w - 1]:.2f} s has "
+                f"{FIELDS[ch + 1]} std {std[j, ch]:.2f} {unit}, drift {slope[j, ch]:.1f} {unit}/s"
+            )
+        longest = max((c[2] for c in candidates), default=0.0)
+        raise NoHold(
+            f"no stable window ({rule}): the longest stable stretch during contact "
+            f"({contact_text}) lasts {longest:.2f} s"
+        )
+    if config.choose == "last":
+        first, last, _, phase = max(long_enough, key=lambda c: c[0])
+    elif config.choose == "first":
+        first, last, _, phase = min(long_enough, key=lambda c: c[0])
+    else:  # ties: the later
+        first, last, _, phase = max(long_enough, key=lambda c: (round(c[2], 6), c[0]))
+    end = last + w - 1
+    start_i, end_i = int(keep[first]), int(keep[end])
+    in_window = int(((dropped >= start_i) & (dropped <= end_i)).sum())
+    count = end_i - start_i + 1
+    if in_window > config.max_bad_share * count:
+        raise NoHold(
+            f"the hold t={t[first]:.2f}..{t[end]:.2f} s has {in_window} glitch frames of "
+            f"{count}, more than {FLAGS['max_bad_share']} {config.max_bad_share:g}"
+        )
     window = Window(
         start_s=float(t[first]),
         end_s=float(t[end]),
-        start_index=int(first),
-        end_index=int(end),
-        spread_deg=float(std[:, :N_FINGERS].max()),
-        spread_n=float(std[:, N_FINGERS:].max()),
+        start_index=start_i,
+        end_index=end_i,
+        spread_deg=float(std[first : last + 1, :N_FINGERS].max()),
+        spread_n=float(std[first : last + 1, N_FINGERS:].max()),
     )
-    mean = scan.filtered[first : end + 1].mean(axis=0)
-    return window, np.column_stack([mean[:N_FINGERS], mean[N_FINGERS:]])
+    mean = filt[first : end + 1].mean(axis=0)
+    antigen = np.column_stack([mean[:N_FINGERS], mean[N_FINGERS:]])
+    p0, p1 = phase
+    rest_s = (float(t[0]), float(t[first_move])) if base is not None else None
+    peak_rise = rise[p0 : p1 + 1].max(axis=0)
+    why = (
+        (
+            f"rest {rest_s[0]:.2f}..{rest_s[1]:.2f} s at {where}; "
+            if rest_s
+            else "no rest phase (--rest 0): forces count from zero; "
+        )
+        + f"contact {t[p0]:.2f}..{t[p1]:.2f} s (force rises {_fmt_fingers(peak_rise, 'N', 1)}"
+        + f" above rest); hold {window.start_s:.2f}..{window.end_s:.2f} s: the "
+        + f"{config.choose} stretch in contact with {rule}"
+        + (f"; {len(dropped)} glitch frame(s) dropped" if len(dropped) else "")
+    )
+    return Hold(
+        window=window,
+        antigen=antigen,
+        rest_s=rest_s,
+        contact_s=(float(t[p0]), float(t[p1])),
+        baseline=base if base is not None else np.zeros((N_FINGERS, 2)),
+        dropped=dropped,
+        why=why,
+    )
+
+
+def stable_antigen(
+    frames: np.ndarray, config: StableWindowConfig | None = None
+) -> tuple[Window, np.ndarray] | None:
+    """The hold's window of (n, 11) frames and its antigen (5, 2), or None (`find_hold`)."""
+    try:
+        hold = find_hold(frames, config)
+    except NoHold:
+        return None
+    return hold.window, hold.antigen
 
 
 def find_stable_window(
     frames: np.ndarray, config: StableWindowConfig | None = None
 ) -> Window | None:
-    """The stable window of (n, 11) frames (the rule of `stable_antigen`), or None."""
+    """The hold's window of (n, 11) frames (the rule of `find_hold`), or None."""
     found = stable_antigen(frames, config)
     return found[0] if found else None
 
 
 def explain_no_window(frames: np.ndarray, config: StableWindowConfig | None = None) -> str:
-    """Why `find_stable_window` found nothing, in words a person at the glove can act on."""
-    config = config or StableWindowConfig()
-    t = frames[:, 0]
-    if len(frames) < config.min_frames:
-        return f"too few frames: {len(frames)}, need at least {config.min_frames}"
-    span = t[-1] - t[0]
-    if span < config.min_duration_s:
-        return (
-            f"no stable window: the recording lasts {span:.2f} s, shorter than the "
-            f"{config.min_duration_s:g} s stable window needed"
-        )
-    scan = _scan(frames, config)
-    gripping = scan.grip >= config.grip_force_n
-    if not gripping.any():
-        return (
-            f"no stable window: the hand never grips (total fingertip force peaks at "
-            f"{scan.grip.max():.2f} N, needs >= {config.grip_force_n:g} N; "
-            "set grip_force_n=0 for a glove without force sensors)"
-        )
-    ratio = np.where(gripping, scan.ratio, np.inf)
-    j = int(ratio.argmin())
-    rule = (
-        f"angle std <= {config.angle_threshold_deg:g} deg and "
-        f"force std <= {config.force_threshold_n:g} N "
-        f"over {config.window_s:g} s for >= {config.min_duration_s:g} s"
-    )
-    if ratio[j] > 1.0:
-        channel = int(scan.worst[j])
-        unit = "deg" if channel < N_FINGERS else "N"
-        return (
-            f"no stable window ({rule}): readings never settle while gripping; the stillest "
-            f"window t={t[j]:.2f}..{t[j + scan.w - 1]:.2f} s has {FIELDS[channel + 1]} std "
-            f"{scan.std[j, channel]:.2f} {unit}"
-        )
-    longest = max(t[last + scan.w - 1] - t[first] for first, last in _runs(ratio <= 1.0))
-    return (
-        f"no stable window ({rule}): the longest stable stretch while gripping "
-        f"lasts {longest:.2f} s"
-    )
+    """Why `find_hold` found nothing, in words a person at the glove can act on."""
+    try:
+        find_hold(frames, config)
+    except NoHold as exc:
+        return str(exc)
+    return "a hold was found"
 
 
 # --------------------------------------------------------------------------- extract
 
 
-def extract_recording(recording: Recording, config: StableWindowConfig | None = None) -> Extraction:
-    """The antigen of an in-memory recording (e.g. from the teacher or a live glove)."""
+def _glitch_note(recording: Recording, dropped: np.ndarray) -> str:
+    """`dropped 2 glitch frames (line 57: middle_deg = 108 deg is outside 0..90 deg; ...)`."""
+    shown = []
+    for i in dropped[:3]:
+        what = out_of_range(recording.frames[i]) or "an isolated spike"
+        where = (
+            f"line {int(recording.lines[i])}"
+            if recording.lines is not None and len(recording.lines) == len(recording)
+            else f"frame {int(i)}"
+        )
+        shown.append(f"{where}: {what}")
+    more = f"; and {len(dropped) - 3} more" if len(dropped) > 3 else ""
+    return f"dropped {len(dropped)} glitch frame(s) ({'; '.join(shown)}{more})"
+
+
+def extract_recording(
+    recording: Recording, config: StableWindowConfig | None = None, warn=None
+) -> Extraction:
+    """The antigen of an in-memory recording (e.g. from the teacher or a live glove).
+
+    `warn(text)` is told about dropped glitch frames (the CLI prints it on stderr).
+    """
     config = config or StableWindowConfig()
     src = recording.source or "recording"
     frames = validate_frames(recording.frames, src)
-    found = stable_antigen(frames, config)
-    if found is None:
-        raise RecordingError(src, explain_no_window(frames, config))
-    window, antigen = found
+    try:
+        hold = find_hold(frames, config)
+    except NoHold as exc:
+        raise RecordingError(src, str(exc)) from None
+    if len(hold.dropped) and warn is not None:
+        warn(f"{src}: {_glitch_note(recording, hold.dropped)}")
     return Extraction(
-        antigen=antigen,
-        window=window,
+        antigen=hold.antigen,
+        window=hold.window,
         frames=len(frames),
         source=src,
         object=recording.object,
         person=recording.person,
         glove=recording.glove,
+        hold=hold,
     )
+
+
+GLOVES = ("auto", "coda", "vmg30")
 
 
 def extract(
     path: str | Path,
     config: StableWindowConfig | None = None,
     mapping: ColumnMapping | dict | str | Path | None = None,
+    *,
+    glove: str | None = None,
+    calibration: Any = None,
+    object: str | None = None,
+    warn=None,
 ) -> Extraction:
-    """The antigen the glove source publishes for a file: a JSON antigen as is, a CSV or JSONL
-    recording through its stable window. `mapping`: a ColumnMapping, its dict, or its file."""
+    """The antigen the glove source publishes for a file: a JSON antigen as is, a recording
+    through its hold (`find_hold`).
+
+    `mapping`: a ColumnMapping, its dict, or its file (this project's CSV/JSONL layout
+    otherwise). `glove`: "coda" (this project's CSV/JSONL), "vmg30" (a VMG30 text export,
+    `services.glove.vmg30`, read with `calibration`: a `Vmg30Calibration`, its dict or file),
+    or None/"auto": a VMG30 export is recognised by its shape. `object` overrides the object
+    the file names. `warn(text)` hears about dropped glitch frames.
+    """
+    from services.glove import vmg30
+
     path = Path(path)
+    glove = glove or "auto"
+    if glove not in GLOVES:
+        raise RecordingError(path, f"--glove {glove!r}: use one of {', '.join(GLOVES)}")
     if isinstance(mapping, dict):
         mapping = ColumnMapping.from_dict(mapping)
     elif isinstance(mapping, (str, Path)):
         mapping = ColumnMapping.load(mapping)
     if not path.is_file():
         raise RecordingError(path, "no such file" if not path.exists() else "not a file")
-    if _kind(path) == "json":
-        return read_antigen_json(path)
-    return extract_recording(read_recording(path, mapping), config)
+    if glove == "vmg30" or (glove == "auto" and mapping is None and vmg30.looks_like_vmg30(path)):
+        if mapping is not None:
+            raise RecordingError(path, "--mapping is for CSV/JSONL layouts, not --glove vmg30")
+        ex = extract_recording(vmg30.read_vmg30(path, calibration), config, warn)
+    elif _kind(path) == "json":
+        ex = read_antigen_json(path)
+    else:
+        ex = extract_recording(read_recording(path, mapping), config, warn)
+    return replace(ex, object=object) if object else ex
 
 
 def write_csv(recording: Recording, path: str | Path) -> None:

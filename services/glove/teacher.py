@@ -29,7 +29,7 @@ may let go. What the glove reports is shaped by four things, all seeded:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -37,6 +37,7 @@ from services.glove.recording import Recording, write_csv
 from shared.objects import ObjectSpec, parse_object_spec
 from shared.ranges import (
     ANGLE_MAX_DEG,
+    DAMAGE_FORCE_N,
     ANGLE_MIN_DEG,
     FORCE_MAX_N,
     FORCE_MIN_N,
@@ -82,19 +83,22 @@ FLEX_RANGE_DEG = (5.0, 85.0)
 class Grasp:
     """How a hand wraps one kind of object: the pattern across the fingers (thumb..little).
 
-    flex = wrap[i] * the finger's sweep flex (after `pair`/`even`); forces: the grip force
-    `grip` x (1.5 N + 1.5 m g / mu) shared as `share` (index..little) over the fingers that
-    touch, the thumb pressing `thumb_ratio` x their sum.
+    flex = wrap[i] * the finger's sweep flex (after `pair`/`even`), index..little; the thumb's
+    flex is the person's (`Person.thumb_wrap`, drawn per person, not written per grasp).
+    Forces: what the object needs (`grip_needed_n`) x the person's margin, shared as `share`
+    over index..little (0: the finger does not touch and curls `curl` of a full close), the
+    thumb pressing `thumb_ratio` x their sum.
     """
 
     name: str
-    wrap: tuple[float, float, float, float, float]
+    wrap: tuple[float, float, float, float]
     share: tuple[float, float, float, float]
     thumb_ratio: float
     grip: float = 1.0
     even: float = 0.0  # pull index..little towards their mean flex (one radius wraps them all)
     pair: bool = False  # index+middle and ring+little settle on one flat each: equal flex
     latitude_deg: tuple[float, float, float, float] | None = None  # sphere: where each touches
+    curl: float = 0.0  # a finger that does not touch: this share of a full close (+ habit)
 
 
 # The person's typical grasp of each primitive shape. Size enters through the sweep flex (all
@@ -115,7 +119,7 @@ GRASPS: dict[str, Grasp] = {
     # palm: a firmer grip (1.1), the thumb opposing all of it (1.0).
     "cube": Grasp(
         "prismatic on flats",
-        wrap=(0.30, 0.72, 0.76, 0.80, 1.30),
+        wrap=(0.72, 0.76, 0.80, 1.30),
         share=(0.36, 0.34, 0.20, 0.10),
         thumb_ratio=1.0,
         grip=1.1,
@@ -126,7 +130,7 @@ GRASPS: dict[str, Grasp] = {
     # the far side (0.55); the palm takes part of the load, so the thumb presses least (0.65).
     "cylinder": Grasp(
         "medium wrap",
-        wrap=(0.55, 1.40, 1.40, 1.40, 1.40),
+        wrap=(1.40, 1.40, 1.40, 1.40),
         share=(0.27, 0.27, 0.25, 0.21),
         thumb_ratio=0.65,
         even=0.8,
@@ -139,7 +143,7 @@ GRASPS: dict[str, Grasp] = {
     # wraps over the top (0.58, more than on a flat).
     "sphere": Grasp(
         "power sphere",
-        wrap=(0.58, 1.15, 0.90, 1.15, 1.15),
+        wrap=(1.15, 0.90, 1.15, 1.15),
         share=(0.22, 0.40, 0.24, 0.14),
         thumb_ratio=0.9,
         grip=1.05,
@@ -152,7 +156,7 @@ GRASPS: dict[str, Grasp] = {
     # corners press into the ring and little fingers (shares 0.30, 0.22).
     "hexprism": Grasp(
         "wrap on flats",
-        wrap=(0.45, 0.80, 0.80, 1.45, 1.45),
+        wrap=(0.80, 0.80, 1.45, 1.45),
         share=(0.24, 0.24, 0.30, 0.22),
         thumb_ratio=0.8,
         grip=1.1,
@@ -161,8 +165,48 @@ GRASPS: dict[str, Grasp] = {
 }
 # Meshes and URDFs: a plain reach with the thumb 0.7 of a wrap, forces shared by contact.
 DEFAULT_GRASP = Grasp(
-    "reach", wrap=(0.70, 1.0, 1.0, 1.0, 1.0), share=(0.35, 0.33, 0.20, 0.12), thumb_ratio=0.8
+    "reach", wrap=(1.0, 1.0, 1.0, 1.0), share=(0.35, 0.33, 0.20, 0.12), thumb_ratio=0.8
 )
+# Precision and lateral grasps (shared.objects.grasp_type: small, thin or flat objects):
+# only some pads touch; the other fingers curl out of the way, unloaded.
+PRECISION_GRASPS: dict[str, Grasp] = {
+    # thumb and index pads; middle..little tucked towards the palm
+    "pinch": Grasp("pinch", wrap=(1.0, 1.0, 1.0, 1.0), share=(1.0, 0, 0, 0), thumb_ratio=1.0,
+                   curl=0.55),
+    # thumb, index and middle pads (a pen, a marker held to write); ring and little curled
+    "tripod": Grasp("tripod", wrap=(1.0, 1.0, 1.0, 1.0), share=(0.55, 0.45, 0, 0),
+                    thumb_ratio=1.0, curl=0.6),
+    # the thumb pad presses the object onto the side of the curled index (a key, a card)
+    "lateral": Grasp("lateral", wrap=(1.6, 1.0, 1.0, 1.0), share=(1.0, 0, 0, 0),
+                     thumb_ratio=1.0, curl=0.7),
+}
+FULL_CLOSE_DEG = 85.0  # a finger closed on nothing
+BREAK_SHARE = 0.6  # people stay well below what crushes an object: at most this share of it
+DAMAGE_SHARE = 0.85  # ... and below the robot hand's damage threshold (shared.ranges)
+
+
+def grasp_for(obj: ObjectSpec) -> tuple[str, Grasp]:
+    """The grasp type people use for the object (shared.objects.grasp_type) and its pattern:
+    a power grasp wraps as the shape asks (GRASPS), the others are PRECISION_GRASPS."""
+    kind = _grasp_type(obj)
+    if kind in PRECISION_GRASPS:
+        return kind, PRECISION_GRASPS[kind]
+    return kind, GRASPS.get(obj.shape, DEFAULT_GRASP)
+
+
+def _grasp_type(obj: ObjectSpec) -> str:
+    try:
+        from shared.objects import grasp_type
+    except ImportError:  # an objects module without grasp types: everything is a wrap
+        return "power"
+    return grasp_type(obj)
+
+
+def grip_needed_n(obj: ObjectSpec) -> float:
+    """The thumb's normal force that holds the object's weight by friction on both sides of
+    it (two contacts, m g / (2 mu)), plus the newton people use on even the lightest object."""
+    friction = max(obj.friction, 0.2)
+    return 1.0 + obj.mass * GRAVITY / (2 * friction)
 
 
 def sweep_flex_deg(half_width_m: float, finger_length_m: float, gap_share: float = 1.0) -> float:
@@ -197,6 +241,9 @@ class Person:
     close_s: float  # time to close the hand
     repeat_deg: float = 0.0  # trial-to-trial variation of the hold, std per finger (deg)
     repeat_n: float = 0.0  # ... and of each loaded fingertip's force (N)
+    thumb_wrap: float = 0.55  # how far the thumb opposes: a share of its sweep flex
+    margin: float = 1.6  # grip force over what the object needs (people: 1.3..2.2)
+    rest_n: np.ndarray = field(default_factory=lambda: np.zeros(N_FINGERS))  # pressure at rest
 
     @classmethod
     def from_seed(cls, seed: int) -> Person:
@@ -232,17 +279,37 @@ class Person:
             # each finger's flex by about 2 deg and its force by a tenth or two of a newton.
             repeat_deg=float(rng.uniform(1.5, 2.2)),
             repeat_n=float(rng.uniform(0.1, 0.2)),
+            **_mismatch(int(seed)),
         )
 
     def glove_reading(
         self, angles: np.ndarray, forces: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
-        """What this person's glove reports for true angles and forces, saturated at the range."""
+        """What this person's glove reports for true angles and forces, saturated at the range:
+        the calibration residual, and the pressure its sensors read with no load (`rest_n`)."""
         read_angles = np.clip(
             self.angle_gain * angles + self.angle_offset_deg, ANGLE_MIN_DEG, ANGLE_MAX_DEG
         )
-        read_forces = np.clip(self.force_gain * forces, FORCE_MIN_N, FORCE_MAX_N)
+        read_forces = np.clip(self.force_gain * forces + self.rest_n, FORCE_MIN_N, FORCE_MAX_N)
         return read_angles, read_forces
+
+
+def _mismatch(seed: int) -> dict:
+    """The person-robot mismatch beyond hand size, drawn from its own stream (so that the other
+    draws of a seed stay as they were): thumb opposition, grip margin, glove pressure at rest.
+
+    Thumb opposition: people oppose the thumb from barely (0.35 of its sweep) to fully (1.3);
+    the robot's thumb needs about 30..40 deg, so some people's raw demonstration reaches it
+    and most do not. Margin: 1.3..2.2 x the force an object needs (grip-force studies put a
+    person's safety margin there). Pressure at rest: a real glove's thumb sensor reads
+    0.3..1.0 N with the hand open (a VMG30 does), the others up to 0.15 N.
+    """
+    rng = np.random.default_rng([seed, 0x6D69736D])
+    return {
+        "thumb_wrap": float(rng.uniform(0.35, 1.3)),
+        "margin": float(rng.uniform(1.3, 2.2)),
+        "rest_n": np.r_[rng.uniform(0.3, 1.0), rng.uniform(0.0, 0.15, N_FINGERS - 1)],
+    }
 
 
 def _contact(obj: ObjectSpec, person: Person) -> np.ndarray:
@@ -258,9 +325,12 @@ def _contact(obj: ObjectSpec, person: Person) -> np.ndarray:
 def hold_posture(obj: ObjectSpec, person: Person) -> np.ndarray:
     """The (5, 2) posture, flex deg and force N, this person typically holds the object with.
 
-    One demonstration varies around it by the person's `repeat_deg`/`repeat_n` (`demonstrate`).
+    The grasp type follows the object (`grasp_for`); the force follows what the object needs
+    (`grip_needed_n`) times the person's margin, capped well below its break force and the
+    robot hand's damage threshold. One demonstration varies around it by the person's
+    `repeat_deg`/`repeat_n` (`demonstrate`).
     """
-    grasp = GRASPS.get(obj.shape, DEFAULT_GRASP)
+    kind, grasp = grasp_for(obj)
     half_width = np.full(N_FINGERS, obj.half_width)
     if grasp.latitude_deg is not None:
         half_width[1:] = obj.size[0] * np.cos(np.radians(grasp.latitude_deg))
@@ -274,23 +344,28 @@ def hold_posture(obj: ObjectSpec, person: Person) -> np.ndarray:
         flex[1:3] = flex[1:3].mean()
         flex[3:5] = flex[3:5].mean()
     flex[1:] = (1 - grasp.even) * flex[1:] + grasp.even * flex[1:].mean()
-    flex *= np.array(grasp.wrap)
-    # A pad a quarter on the object (at an edge) grips as well as one fully on it; a finger
-    # past the edge curls further, unloaded.
-    hold = np.clip(_contact(obj, person) / FULL_CONTACT, 0.0, 1.0)
-    flex[1:] += (1 - hold) * FREE_CURL_DEG
+    flex[1:] *= np.array(grasp.wrap)
+    flex[0] *= person.thumb_wrap
+    share = np.array(grasp.share, dtype=float)
+    if kind == "power":
+        # A pad a quarter on the object (at an edge) grips as well as one fully on it; a
+        # finger past the edge curls further, unloaded.
+        hold = np.clip(_contact(obj, person) / FULL_CONTACT, 0.0, 1.0)
+        flex[1:] += (1 - hold) * FREE_CURL_DEG
+        share = share * hold
+    touch = share > 0
+    flex[1:] = np.where(touch, flex[1:], grasp.curl * FULL_CLOSE_DEG)
     flex = np.clip(flex + person.flex_habit_deg, *FLEX_RANGE_DEG)
 
-    touch = hold > 0
-    share = np.array(grasp.share) * hold
     share = share / share.sum() if share.sum() > 0 else np.array(grasp.share)
-    friction = max(obj.friction, 0.2)
-    grip_total = person.grip * grasp.grip * (1.5 + 1.5 * obj.mass * GRAVITY / friction)
+    thumb = person.margin * grip_needed_n(obj) * grasp.grip
     forces = np.zeros(N_FINGERS)
-    forces[1:] = np.where(
-        touch, np.clip(grip_total * share, MIN_FINGER_FORCE_N, MAX_FINGER_FORCE_N), 0.0
-    )
-    forces[0] = np.clip(grasp.thumb_ratio * forces[1:].sum(), MIN_FINGER_FORCE_N, MAX_THUMB_FORCE_N)
+    forces[1:] = np.where(touch, np.maximum(thumb / grasp.thumb_ratio * share, 0.3), 0.0)
+    forces[0] = grasp.thumb_ratio * forces[1:].sum()
+    cap = DAMAGE_SHARE * DAMAGE_FORCE_N
+    if getattr(obj, "break_n", None) is not None:
+        cap = np.minimum(cap, BREAK_SHARE * obj.break_n)
+    forces = np.minimum(forces, cap)
     return np.column_stack([flex, forces])
 
 
@@ -337,7 +412,7 @@ def demonstrate(
     flex_hold, force_hold = target[:, 0], target[:, 1]
     relaxed = rng.uniform(12.0, 18.0, N_FINGERS)
     opened = rng.uniform(2.0, 6.0, N_FINGERS)
-    t_open = rng.uniform(0.4, 0.7)
+    t_open = rng.uniform(0.8, 1.8)  # a still rest first, as real captures start
     t_close = t_open + 0.3
     close_s = person.close_s * rng.uniform(0.9, 1.1)
     delay = rng.uniform(0.0, 0.06, N_FINGERS)
@@ -356,6 +431,12 @@ def demonstrate(
     flex = flex + (flex_hold - squeeze_deg - opened) * _min_jerk((t - t_close - delay) / close_s)
     flex = flex + squeeze_deg * _min_jerk((t - t_contact) / squeeze_s)
     force = force_hold * _min_jerk((t - t_contact) / squeeze_s)
+    # the overshoot after the reach: the hand closes a little past the hold, then settles
+    over_deg = rng.uniform(1.0, 5.0, N_FINGERS)
+    over_share = rng.uniform(0.05, 0.25)
+    bump = np.exp(-0.5 * ((t - t_contact - 0.8 * squeeze_s) / rng.uniform(0.05, 0.09)) ** 2)
+    flex = flex + over_deg * bump
+    force = force * (1 + over_share * bump)
     if release:
         flex = flex + (relaxed - flex_hold) * _min_jerk((t - t_release - 0.1) / 0.45)
         force = force * (1 - _min_jerk((t - t_release) / 0.15))
@@ -374,9 +455,9 @@ def demonstrate(
 
     angles, forces = person.glove_reading(flex, force)
     angles = angles + rng.normal(0.0, person.noise_deg, angles.shape)
-    forces = forces + rng.normal(0.0, person.noise_n, forces.shape) * (forces > 0)
+    forces = forces + rng.normal(0.0, person.noise_n, forces.shape)
     _add_spikes(rng, person, angles, 8.0, 20.0)
-    _add_spikes(rng, person, forces, 1.0, 3.0, only=forces > 0)
+    _add_spikes(rng, person, forces, 1.0, 3.0, only=force > 0)
     angles = np.clip(angles, ANGLE_MIN_DEG, ANGLE_MAX_DEG)
     forces = np.clip(forces, FORCE_MIN_N, FORCE_MAX_N)
 
@@ -384,8 +465,10 @@ def demonstrate(
     frames = np.column_stack([t[:, 0], angles, forces])
     meta = {
         "seed": int(seed),
+        "grasp": grasp_for(obj)[0],
         "rate_hz": person.rate_hz,
         "phases_s": {
+            "rest": [0.0, float(t_open)],
             "open": float(t_open),
             "close": float(t_close),
             "hold": t_hold,

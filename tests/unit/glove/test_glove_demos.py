@@ -83,7 +83,7 @@ def test_cli_extract_table_and_json(capsys):
     code, glove_sub = cli(["glove", "extract", str(DEMOS / "cube-p2.csv")])
     out = capsys.readouterr().out
     assert code == 0 and "stable window" in out and "thumb" in out and "cube:0.05" in out
-    assert set(glove_sub.choices) == {"extract", "calibrate"}
+    assert set(glove_sub.choices) == {"extract", "synth", "calibrate"}
     code, _ = cli(["glove", "extract", str(DEMOS / "cube-p2.csv"), "--json", "--threshold", "2"])
     data = json.loads(capsys.readouterr().out)
     assert code == 0 and len(data["angles_deg"]) == 5 and data["window"]["duration_s"] > 1

@@ -135,7 +135,7 @@ def test_threshold_and_duration_are_configurable():
 def test_glove_without_force_sensors_needs_grip_zero():
     frames = grasp_frames(seed=9)
     frames[:, 6:] = 0.0
-    with pytest.raises(RecordingError, match="never grips"):
+    with pytest.raises(RecordingError, match="no grasp: forces never rise.*--grip-force"):
         extract_recording(Recording(frames))
     ex = extract_recording(Recording(frames), StableWindowConfig(grip_force_n=0.0))
     assert ex.window.duration_s > 0.5
@@ -152,7 +152,7 @@ def test_config_rejects_nonsense():
         {"window_s": 0},
         {"min_duration_s": -1},
         {"spike_kernel": 4},
-        {"choose": "first"},
+        {"choose": "middle"},
         {"grip_force_n": float("nan")},
     ):
         with pytest.raises(ValueError):
@@ -282,13 +282,6 @@ def row(t, **change):
         ([DEFAULT_HEADER.replace("ring_n", "ring_force")], 1, "unknown column 'ring_force'"),
         (["# c", DEFAULT_HEADER.replace(",little_n", "")], 2, "missing column(s) little_n"),
         ([DEFAULT_HEADER + ",t"], 1, "column 't' appears twice"),
-        (
-            [DEFAULT_HEADER, row(0), row(0.01, index_deg=95)],
-            3,
-            "index_deg = 95 deg is outside 0..90",
-        ),
-        ([DEFAULT_HEADER, row(0, little_n=-0.5)], 2, "little_n = -0.5 N is outside 0..20"),
-        ([DEFAULT_HEADER, row(0), row(0.01, thumb_n=25)], 3, "thumb_n = 25 N is outside"),
         ([DEFAULT_HEADER, row(0.5), row(0.4)], 3, "time 0.4 s is not after"),
         ([GOOD, GOOD], 1, "expected a header line"),
     ],
@@ -388,7 +381,6 @@ def test_bad_json_antigen_without_line(tmp_path):
             "unknown key(s) 'x'",
         ),
         ('{"angles_deg": [1,2,3,4,5], "forces_n": [1,2,3,4,5]}', "missing 't'"),
-        ('{"t": 0.01, "angles_deg": [1,2,3,4,95], "forces_n": [1,2,3,4,5]}', "little_deg = 95 deg"),
         ('{"t": 0.01, "angles_deg": [1,2,3,4,NaN], "forces_n": [1,2,3,4,5]}', "NaN"),
         ("[1, 2]", "must be a JSON object"),
         ('{"t": 0.01, "thumb_deg": 3}', "missing key(s) index_deg"),

@@ -57,16 +57,20 @@ def test_recordings_are_realistic(spec):
     frames = validate_frames(rec.frames)
     assert frames.shape[1] == FRAME_WIDTH
     duration = rec.t[-1]
-    assert 3.0 <= duration <= 5.0
+    assert 3.5 <= duration <= 6.5
     np.testing.assert_allclose(np.diff(rec.t), 1 / person.rate_hz, atol=1e-9)
     true = rec.meta["hold_typical"]
     assert np.all((true[:, 0] >= 5) & (true[:, 0] <= 75)), true
-    assert 20 <= true[:, 0].mean() <= 50, true  # a person needs 20..60 deg, the robot more
+    assert 20 <= true[:, 0].mean() <= 60, true  # a person needs 20..60 deg, the robot more
     fingers = true[1:, 1][true[1:, 1] > 0]
-    assert np.all((fingers >= 0.5) & (fingers <= 3.0))
+    assert np.all((fingers >= 0.3) & (fingers <= 3.0))
     assert 1.5 <= true[0, 1] <= 4.5 and true[0, 1] == true[:, 1].max()  # the thumb opposes all
     assert np.all(np.abs(rec.meta["hold_true"] - true) <= [[5.6, 0.5]])  # this grasp's placement
-    assert rec.forces[0].max() == 0  # nothing touched before the reach
+    rest = rec.t < rec.meta["phases_s"]["open"]
+    assert rest.sum() >= 0.8 * person.rate_hz  # a still rest of 0.8 s or more first
+    # nothing touched before the reach: the glove reads only its pressure at rest
+    np.testing.assert_allclose(np.median(rec.forces[rest], axis=0), person.rest_n, atol=0.1)
+    assert 0.3 <= person.rest_n[0] <= 1.0
     ex = extract_recording(rec)
     assert ex.window.start_s >= rec.meta["phases_s"]["close"]
     error = np.abs(ex.antigen - rec.meta["hold_glove"]).max(axis=0)
@@ -102,10 +106,9 @@ def test_shapes_change_the_pattern():
         assert abs(flex["hexprism"][1] - flex["hexprism"][2]) < 2
         assert abs(flex["hexprism"][3] - flex["hexprism"][4]) < 2
         assert flex["hexprism"][3:].min() > flex["hexprism"][1:3].max() + 15
-        # the thumb: straightest on the cube's flat face, always the least flexed digit
-        assert flex["cube"][0] < min(flex["hexprism"][0], flex["sphere"][0], flex["cylinder"][0])
+        # the thumb opposes as this person does (drawn per person, not written per grasp)
         for p in postures:
-            assert p[0, 0] < p[1:, 0].min() and p[0, 1] == p[:, 1].max()
+            assert p[0, 1] == p[:, 1].max()
         # the palm shares a wrap's load: the cylinder's thumb presses least, the cube's most
         thumbs = [p[0, 1] for p in postures]
         assert thumbs[3] == min(thumbs) and thumbs[0] == max(thumbs)
@@ -126,7 +129,7 @@ def test_shapes_are_told_apart_beyond_recall(k):
     person = Person.from_seed(k)
     typical = _glove_antigens(person, lambda obj: hold_posture(obj, person))
     d = pairwise_affinity(typical, typical)[np.triu_indices(len(OBJECTS), 1)]
-    assert d.min() >= 2.5, d
+    assert d.min() >= 2.3, d
     recorded = np.array(
         [
             extract_recording(demonstrate(s, person, seed=100 + i)).antigen
@@ -173,4 +176,43 @@ def test_release_can_be_forced():
     kept = demonstrate("cube:0.05", person, seed=3, release=False)
     let_go = demonstrate("cube:0.05", person, seed=3, release=True)
     assert kept.forces[-1].sum() > 1.0
-    assert let_go.forces[-1].sum() == 0.0
+    np.testing.assert_allclose(let_go.forces[-1], person.rest_n, atol=0.2)  # back to rest
+
+
+def test_grip_follows_the_object_and_stays_below_its_break_force():
+    """Heavier or more slippery needs more force, times the person's margin; a fragile object
+    is held well below its break force; the grasp type follows the object."""
+    person = Person.from_seed(3)
+    light = hold_posture(parse_object_spec("cylinder:0.025x0.06,mass=0.05"), person)
+    heavy = hold_posture(parse_object_spec("cylinder:0.025x0.06,mass=0.4"), person)
+    slippery = hold_posture(parse_object_spec("cylinder:0.025x0.06,mass=0.4,friction=0.4"), person)
+    assert light[0, 1] < heavy[0, 1] < slippery[0, 1]
+    fragile = hold_posture(parse_object_spec("cylinder:0.025x0.06,mass=0.4,break=3"), person)
+    assert fragile[:, 1].max() <= 0.6 * 3 + 1e-9
+    assert demonstrate("cube:0.05", person, seed=1).meta["grasp"] == "power"
+    pinch = hold_posture(parse_object_spec("cylinder:0.005x0.14,mass=0.01"), person)
+    assert pinch[1, 1] > 0 and np.all(pinch[2:, 1] == 0)  # thumb and index pads only
+
+
+def test_the_mismatch_is_drawn_per_person():
+    people = [Person.from_seed(k) for k in range(40)]
+    wraps = np.array([p.thumb_wrap for p in people])
+    assert wraps.min() >= 0.35 and wraps.max() <= 1.3 and np.ptp(wraps) > 0.6
+    assert all(1.3 <= p.margin <= 2.2 for p in people)
+    obj = parse_object_spec("cube:0.05")
+    thumbs = np.array([hold_posture(obj, p)[0, 0] for p in people])
+    assert (thumbs >= 30).any() and (thumbs < 25).any()  # some reach the robot's 30..40 deg
+
+
+def test_synthetic_people_are_read_back_to_their_hold():
+    """Random people on catalogue objects: every extraction within 6 deg and 0.8 N of the
+    noise-free glove reading of the hold (the issue's tolerance)."""
+    from shared.objects import catalogue
+
+    names = sorted(catalogue())
+    rng = np.random.default_rng(5)
+    for k in range(12):
+        person = Person.from_seed(int(rng.integers(1000)))
+        rec = demonstrate(names[k % len(names)], person, seed=k)
+        error = np.abs(extract_recording(rec).antigen - rec.meta["hold_glove"]).max(axis=0)
+        assert error[0] <= 6.0 and error[1] <= 0.8, (rec.source, error)

@@ -1,0 +1,119 @@
+"""One option surface for reading a demonstration: the same flags on `coda glove extract`,
+`coda teach` and `coda bench grasp --demo`, one conversion from flags to the reader's
+settings, and errors that name the flags (`services.glove.recording.FLAGS`)."""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from services.glove.recording import (
+    CHOICES,
+    FLAGS,
+    GLOVES,
+    ColumnMapping,
+    Extraction,
+    RecordingError,
+    StableWindowConfig,
+    extract,
+)
+
+_DEFAULTS = StableWindowConfig()
+# flag -> (config field, type, metavar, help)
+_WINDOW_FLAGS = (
+    ("angle_threshold_deg", float, "DEG", "max std of each angle in a window, drift removed"),
+    ("force_threshold_n", float, "N", "max std of each force in a window, drift removed"),
+    ("min_duration_s", float, "S", "how long the hold must stay stable"),
+    (
+        "grip_force_n",
+        float,
+        "N",
+        "force rise above the rest baseline that counts as contact; 0 for a glove "
+        "without force sensors",
+    ),
+    ("rest_s", float, "S", "the start of the recording that is the rest baseline; 0: none"),
+    ("leave_deg", float, "DEG", "flex this far from the rest posture has left it"),
+    ("max_drift_deg_s", float, "DEG/S", "a hold drifts slower than this; a reach is faster"),
+    ("max_bad_share", float, "SHARE", "glitch frames allowed, of all frames and of the hold"),
+)
+
+
+def add_window_options(parser: argparse.ArgumentParser) -> None:
+    """Add --glove, --mapping, --calibration and every hold option (not --object: the commands
+    already have their own)."""
+    group = parser.add_argument_group("reading the demonstration")
+    group.add_argument(
+        "--glove",
+        choices=GLOVES,
+        default="auto",
+        help="file layout: this project's CSV/JSONL (coda), a VMG30 text export (vmg30), "
+        "or recognised by its shape (auto, the default)",
+    )
+    group.add_argument(
+        "--mapping", metavar="MAP.json", help="column mapping for another glove's CSV/JSONL"
+    )
+    group.add_argument(
+        "--calibration",
+        metavar="FILE",
+        help="VMG30 scaling (JSON or TOML, docs/glove.md) instead of the default",
+    )
+    for name, kind, metavar, text in _WINDOW_FLAGS:
+        group.add_argument(
+            FLAGS[name],
+            dest=f"window_{name}",
+            type=kind,
+            default=getattr(_DEFAULTS, name),
+            metavar=metavar,
+            help=f"{text} (default %(default)g)",
+        )
+    group.add_argument(
+        "--choose",
+        dest="window_choose",
+        choices=CHOICES,
+        default=_DEFAULTS.choose,
+        help="of several stable stretches in contact, which is the hold (default %(default)s)",
+    )
+
+
+def window_config(args: argparse.Namespace) -> StableWindowConfig:
+    """The hold rule the flags ask for; ValueError naming the flag for a bad value."""
+    values = {name: getattr(args, f"window_{name}") for name, *_ in _WINDOW_FLAGS}
+    return StableWindowConfig(**values, choose=args.window_choose)
+
+
+@dataclass(frozen=True)
+class ReadOptions:
+    """How to read a demonstration file: layout, mapping, calibration and hold rule."""
+
+    config: StableWindowConfig = _DEFAULTS
+    glove: str = "auto"
+    mapping: ColumnMapping | None = None
+    calibration: Any = None
+
+    def extract(self, path: str | Path, object: str | None = None, warn=None) -> Extraction:
+        return extract(
+            path,
+            self.config,
+            self.mapping,
+            glove=self.glove,
+            calibration=self.calibration,
+            object=object,
+            warn=warn,
+        )
+
+
+def read_options(args: argparse.Namespace) -> ReadOptions:
+    """The ReadOptions of the flags `add_window_options` added.
+
+    Raises ValueError (a bad value, naming its flag) or RecordingError (a mapping or
+    calibration file that cannot be read, naming the file)."""
+    from services.glove.vmg30 import Vmg30Calibration
+
+    config = window_config(args)
+    mapping = ColumnMapping.load(args.mapping) if args.mapping else None
+    calibration = Vmg30Calibration.load(args.calibration) if args.calibration else None
+    if calibration is not None and args.glove == "coda":
+        raise RecordingError(args.calibration, "--calibration is for --glove vmg30")
+    return ReadOptions(config, args.glove, mapping, calibration)
