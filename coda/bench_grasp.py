@@ -1,19 +1,29 @@
 """`coda bench grasp`: grasp quality from one demonstration per object, against baselines run
 through the same grasp trial with the same trial budget (DESIGN §6).
 
-Per object and demonstration set (clean; noisy glove; another person's calibration):
-- raw: the demonstration itself commanded on the robot hand;
-- coda-no-sarsa: clonal selection, then the best antibody commanded directly;
+Splits (`--split`): `dev` and `test` are catalogue objects (shared/catalogue.toml) demonstrated
+by synthetic people (services.glove.teacher) of disjoint person seeds; `dev` is the only split
+any rule, threshold or hyperparameter is chosen on (docs/RESULTS.md lists each choice), `test`
+is never used to choose anything; `easy` is the ten primitive and mesh objects of the first
+benchmark, under the clean, noisy and other-person demonstration sets.
+
+Methods, each executed over the same `seeds` placement-jitter seeds:
 - coda: clonal selection, SARSA trained on the fitted hand model, closed-loop execution;
+- coda-no-sarsa: clonal selection, then the best antibody commanded directly;
+- raw: the demonstration itself commanded on the robot hand;
+- fixed: one posture and force limits for every object, chosen on dev (`coda bench baselines`);
+- posture-only: the demonstration's flex with its forces replaced by one constant, chosen on dev;
+- retarget: a per-finger linear map from glove to robot, fitted on dev;
 - random: uniform random postures within the servo and force ranges, best one kept;
 - cma-es: CMA-ES (the `cma` package) started from the demonstration.
-Each method's chosen grasp is then executed over `seeds` fresh placement-jitter seeds.
+random and cma-es get the trial budget CODA used; raw, fixed, posture-only and retarget use none.
 Everything runs in-process on pybullet (no bus), two worker processes in parallel.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import multiprocessing as mp
 import time
 from pathlib import Path
@@ -37,18 +47,66 @@ OBJECTS = [
 ]
 QUICK_OBJECTS = ["cube:0.05", "sphere:0.027"]
 SETS = ("clean", "noisy", "other-person")
-METHODS = ("coda", "coda-no-sarsa", "raw", "random", "cma-es")
+SPLITS = ("dev", "test", "easy")
+# Person seeds per split: disjoint, so no test demonstration comes from a person tuned on.
+PERSONS = {"dev": (1, 2, 3, 4), "test": (101, 102, 103, 104)}
+METHODS = (
+    "coda",
+    "coda-no-sarsa",
+    "raw",
+    "fixed",
+    "posture-only",
+    "retarget",
+    "random",
+    "cma-es",
+)
 EXEC_BASE_SEED = 10_000
 JITTER_M = 0.005
+BASELINES_FILE = Path(__file__).with_name("baselines.json")
+
+
+def split_objects(split: str) -> list[str]:
+    """The catalogue names of a split, in catalogue order (`easy`: the first benchmark's ten)."""
+    from shared.objects import catalogue_entries
+
+    if split == "easy":
+        return list(OBJECTS)
+    if split not in PERSONS:
+        raise ValueError(f"unknown split {split!r}; choose from {', '.join(SPLITS)}")
+    return [name for name, (_, entry) in catalogue_entries().items() if entry["split"] == split]
+
+
+def split_cases(split: str, persons: int = 1) -> list[tuple[str, int]]:
+    """(object, person seed) pairs: each object with `persons` people of the split, taken in
+    turn from its person seeds so that every person demonstrates some objects."""
+    objects, seeds = split_objects(split), PERSONS[split]
+    if not 1 <= persons <= len(seeds):
+        raise ValueError(f"--persons must be 1..{len(seeds)}, got {persons}")
+    return [
+        (obj, seeds[(i + k) % len(seeds)]) for i, obj in enumerate(objects) for k in range(persons)
+    ]
+
+
+def person_demonstration(obj: str, person_seed: int, seed: int = 1) -> np.ndarray:
+    """The antigen of one demonstration of `obj` by the teacher's person `person_seed`."""
+    from services.glove.teacher import Person
+
+    return _antigen_of(obj, Person.from_seed(person_seed), seed)
+
+
+def _antigen_of(obj: str, person, seed: int) -> np.ndarray:
+    from services.glove.recording import extract_recording
+    from services.glove.teacher import demonstrate
+    from shared.objects import parse_object_spec
+
+    rec = demonstrate(parse_object_spec(obj), person, seed=seed)
+    return extract_recording(rec).antigen
 
 
 def demonstration(obj: str, which: str, seed: int = 1) -> np.ndarray:
-    """The antigen of one synthetic demonstration of `obj` (services.glove.teacher)."""
-    from services.glove.recording import StableWindowConfig, extract_recording
-    from services.glove.teacher import Person, demonstrate
-    from shared.objects import parse_object_spec
+    """The antigen of one synthetic demonstration of `obj` in an easy-split set."""
+    from services.glove.teacher import Person
 
-    spec = parse_object_spec(obj)
     person = Person.from_seed(2 if which == "other-person" else 1)
     if which == "noisy":
         person = dataclasses.replace(
@@ -58,12 +116,7 @@ def demonstration(obj: str, which: str, seed: int = 1) -> np.ndarray:
             spike_rate=person.spike_rate * 5 + 0.005,
             tremor_deg=person.tremor_deg * 2,
         )
-    rec = demonstrate(spec, person, seed=seed)
-    try:
-        return extract_recording(rec).antigen
-    except ValueError:
-        lenient = StableWindowConfig(angle_threshold_deg=4.0, force_threshold_n=0.8)
-        return extract_recording(rec, lenient).antigen
+    return _antigen_of(obj, person, seed)
 
 
 def _trial_fn(sim, obj: str, counter: list):
@@ -83,17 +136,54 @@ def _measured_score(result: dict, antigen: np.ndarray) -> float:
     return (
         float(result["success"])
         - 2.0 * float(result["damage"])
+        - 1.0 * float(result.get("broken", False))
         + 0.5 * float(reward(np.clip(sensed, LOWER, UPPER), antigen))
     )
 
 
 def _execute(sim, obj: str, posture: np.ndarray, seeds: int) -> dict:
     results = [sim.trial(obj, posture, EXEC_BASE_SEED + s, JITTER_M) for s in range(seeds)]
-    ok = [r.success and not r.damage for r in results]
+    return _outcomes(
+        [r.success for r in results], [r.broken for r in results], [r.damage for r in results]
+    )
+
+
+def _outcomes(ok: list, broken: list, damage: list) -> dict:
     return {
         "executed_success": float(np.mean(ok)),
-        "damage": float(np.mean([r.damage for r in results])),
+        "broken": float(np.mean(broken)),
+        "damage": float(np.mean(damage)),
+        "outcomes": [bool(v) for v in ok],
     }
+
+
+def load_baselines(path: Path | None = None) -> dict:
+    """The dev-fitted baselines (`coda bench baselines` writes them)."""
+    path = path or BASELINES_FILE
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(
+            f"{path} is missing: run `coda bench baselines` (it fits them on dev)"
+        ) from None
+
+
+def fixed_posture(baselines: dict) -> np.ndarray:
+    return np.asarray(baselines["fixed"]["posture"], float)
+
+
+def posture_only(antigen: np.ndarray, baselines: dict) -> np.ndarray:
+    """The demonstration's flex, every force limit the dev-chosen constant."""
+    out = np.array(antigen, float)
+    out[:, 1] = baselines["posture-only"]["force_n"]
+    return out
+
+
+def retarget(antigen: np.ndarray, baselines: dict) -> np.ndarray:
+    """robot = gain * glove + offset, per finger and per column, as fitted on dev."""
+    fit = baselines["retarget"]
+    out = np.asarray(fit["gain"], float) * antigen + np.asarray(fit["offset"], float)
+    return np.clip(out, LOWER, UPPER)
 
 
 def _random_search(sim, obj, antigen, budget, rng) -> tuple[np.ndarray, int]:
@@ -128,9 +218,9 @@ def _cma_es(sim, obj, antigen, budget, seed) -> tuple[np.ndarray, int]:
     return best, used
 
 
-def run_case(
-    obj: str, which: str, seeds: int, seed: int = 0, antigen: np.ndarray | None = None
-) -> list[dict]:
+def run_case(case: dict) -> list[dict]:
+    """Every method on one case (object, demonstration, repertoire seed): one row per method,
+    each with its per-placement `outcomes`."""
     from services.cloner.cloning import CloneConfig, clone
     from services.evaluator.selection import SelectionConfig, select
     from services.hand.sim import HandSim
@@ -138,36 +228,36 @@ def run_case(
     from services.trainer.grasp import train_on_repertoire
     from shared.reward import reward
 
+    obj, seeds, seed = case["object"], case["seeds"], case["repertoire"]
+    methods, antigen, baselines = case["methods"], case["antigen"], case.get("baselines")
     sim = HandSim()
-    if antigen is None:  # a synthetic set; a demonstration file's antigen comes extracted
-        antigen = demonstration(obj, which)
-    rng = np.random.default_rng(seed)
     rows = []
-    sel_cfg = SelectionConfig()
+    base = {
+        "object": obj,
+        "set": case["set"],
+        "repertoire": seed,
+        "antigen_angles": antigen[:, 0].round(1).tolist(),
+        "antigen_forces": antigen[:, 1].round(2).tolist(),
+    }
     t0 = time.perf_counter()
     rep = select(
         antigen,
-        clone(antigen, CloneConfig(), rng),
+        clone(antigen, CloneConfig(), np.random.default_rng(seed)),
         _trial_fn(sim, obj, [seed * 1_000_000]),  # another seed, other trial placements too
-        sel_cfg,
+        SelectionConfig(),
         None,
         np.random.default_rng(seed),
     )
     t_sel = time.perf_counter() - t0
     budget = max(rep.trials_used, 1)
-    base = {"object": obj, "set": which, "antigen_angles": antigen[:, 0].round(1).tolist()}
-    if rep.best_index >= 0:
+    coda = {"trials": rep.trials_used, "repertoire_success_rate": rep.success_rate}
+    if rep.best_index >= 0 and "coda-no-sarsa" in methods:
         goal = rep.antibodies[rep.best_index]
         rows.append(
-            base
-            | {
-                "method": "coda-no-sarsa",
-                "trials": rep.trials_used,
-                "repertoire_success_rate": rep.success_rate,
-                "select_s": t_sel,
-            }
+            base | {"method": "coda-no-sarsa", "select_s": t_sel} | coda
             | _execute(sim, obj, goal, seeds)
         )
+    if rep.best_index >= 0 and "coda" in methods:
         policy, _, pick, _ = train_on_repertoire(
             rep.antibodies,
             rep.trial_results,
@@ -178,42 +268,55 @@ def run_case(
             task_reward=lambda p: reward(p, antigen),
         )
         hand = SimHand(sim)
-        outcomes = [grasp(policy, hand, obj, EXEC_BASE_SEED + s, JITTER_M)[0] for s in range(seeds)]
+        ok, broken, damage = [], [], []
+        for s in range(seeds):
+            outcome = grasp(policy, hand, obj, EXEC_BASE_SEED + s, JITTER_M)[0]
+            broken.append(sim.broken)
+            damage.append(bool(outcome["damage"]))
+            ok.append(bool(outcome["success"]) and not damage[-1] and not broken[-1])
         rows.append(
             base
-            | {
-                "method": "coda",
-                "trials": rep.trials_used,
-                "repertoire_success_rate": rep.success_rate,
-                "goal_index": int(pick),  # the antibody trained on (best_index unless wrapped)
-                "best_index": int(rep.best_index),
-                "executed_success": float(
-                    np.mean([o["success"] and not o["damage"] for o in outcomes])
-                ),
-                "damage": float(np.mean([o["damage"] for o in outcomes])),
-            }
+            | {"method": "coda", "goal_index": int(pick), "best_index": int(rep.best_index)}
+            | coda
+            | _outcomes(ok, broken, damage)
         )
-    rows.append(base | {"method": "raw", "trials": 0} | _execute(sim, obj, antigen, seeds))
-    best, used = _random_search(sim, obj, antigen, budget, np.random.default_rng(seed + 7))
-    rows.append(base | {"method": "random", "trials": used} | _execute(sim, obj, best, seeds))
-    best, used = _cma_es(sim, obj, antigen, budget, seed)
-    rows.append(base | {"method": "cma-es", "trials": used} | _execute(sim, obj, best, seeds))
+    for method in ("coda", "coda-no-sarsa"):  # no passing antibody: the method failed here
+        if method in methods and rep.best_index < 0:
+            rows.append(base | {"method": method} | coda | _outcomes([False] * seeds, [], []))
+    fixed = {"raw": lambda: antigen}
+    if baselines is not None:
+        fixed |= {
+            "fixed": lambda: fixed_posture(baselines),
+            "posture-only": lambda: posture_only(antigen, baselines),
+            "retarget": lambda: retarget(antigen, baselines),
+        }
+    for method, posture in fixed.items():
+        if method in methods:
+            executed = _execute(sim, obj, posture(), seeds)
+            rows.append(base | {"method": method, "trials": 0} | executed)
+    if "random" in methods:
+        best, used = _random_search(sim, obj, antigen, budget, np.random.default_rng(seed + 7))
+        rows.append(base | {"method": "random", "trials": used} | _execute(sim, obj, best, seeds))
+    if "cma-es" in methods:
+        best, used = _cma_es(sim, obj, antigen, budget, seed)
+        rows.append(base | {"method": "cma-es", "trials": used} | _execute(sim, obj, best, seeds))
     sim.close()
     return rows
 
 
-def _case(args):
-    return run_case(*args)
-
-
-def demo_cases(paths: list[str], obj: str | None = None) -> list[tuple[str, str, np.ndarray]]:
-    """(object, set label, antigen) per demonstration file: its recorded object unless `obj`."""
-    from services.glove.recording import extract
+def demo_cases(
+    paths: list[str], obj: str | None = None, reading=None
+) -> list[tuple[str, str, np.ndarray]]:
+    """(object, set label, antigen) per demonstration file: its recorded object unless `obj`;
+    read with `reading` (services.glove.options.ReadOptions: the --glove, --mapping and hold
+    flags), else the defaults."""
+    from services.glove.options import ReadOptions
     from shared.objects import parse_object_spec
 
+    reading = reading or ReadOptions()
     cases = []
     for path in paths:
-        ex = extract(path)  # RecordingError names the file and what is wrong with it
+        ex = reading.extract(path)  # RecordingError names the file and what is wrong with it
         spec = obj or ex.object
         if not spec:
             raise ValueError(f"{path}: the recording names no object; pass --object SPEC")
@@ -222,60 +325,129 @@ def demo_cases(paths: list[str], obj: str | None = None) -> list[tuple[str, str,
 
 
 def bench_grasp(
-    seeds: int = 20,
+    seeds: int = 10,
     quick: bool = False,
     workers: int = 2,
     objects: list[str] | None = None,
     sets: list[str] | None = None,
     demos: list[str] | None = None,
-    repertoires: int = 1,
+    repertoires: int = 3,
+    split: str = "easy",
+    persons: int = 1,
+    methods: list[str] | None = None,
+    reading=None,
 ) -> dict:
-    """The table over objects x demonstration sets, or over demonstration files (`demos`,
-    each on its recorded object, or on the one object of `objects`). With `repertoires` > 1
-    each case is run from that many repertoire seeds (other clones, other trials, so another
-    repertoire and policy from the same demonstration), each over all placement seeds, and
-    the rates are the means over all of them."""
+    """The table over a split's cases (or over demonstration files, `demos`, each on its
+    recorded object or on the one object of `objects`), each case run from `repertoires`
+    repertoire seeds, each executed over `seeds` placements; summary rates with bootstrap
+    intervals and paired CODA-minus-baseline intervals."""
     from shared.objects import parse_object_spec
 
     if repertoires < 1:
         raise ValueError(f"--repertoires must be at least 1, got {repertoires}")
-
+    if seeds < 1:
+        raise ValueError(f"--seeds must be at least 1, got {seeds}")
+    if split not in SPLITS:
+        raise ValueError(f"unknown split {split!r}; choose from {', '.join(SPLITS)}")
+    methods = list(methods or METHODS)
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown:
+        raise ValueError(f"unknown method(s) {unknown}; choose from {', '.join(METHODS)}")
     if sets is not None:
         unknown = [s for s in sets if s not in SETS]
         if unknown:
             raise ValueError(f"unknown demonstration set(s) {unknown}; choose from {list(SETS)}")
+    needs_fit = {"fixed", "posture-only", "retarget"} & set(methods)
+    baselines = load_baselines() if needs_fit else None
+    demos_of: list[tuple[str, str, np.ndarray]] = []
     if demos:
         if objects and len(objects) > 1:
             raise ValueError("with demonstration files, give at most one --object")
-        cases = [
-            (o, label, seeds, r, antigen)
-            for o, label, antigen in demo_cases(demos, objects[0] if objects else None)
-            for r in range(repertoires)
-        ]
-    else:
+        demos_of = demo_cases(demos, objects[0] if objects else None, reading)
+    elif split == "easy":
         objects = [str(parse_object_spec(o)) for o in objects] if objects else None
         objects = objects or (QUICK_OBJECTS if quick else OBJECTS)
-        sets = list(sets or (SETS[:2] if quick else SETS))
-        cases = [(o, s, seeds, r) for o in objects for s in sets for r in range(repertoires)]
+        chosen = list(sets or (SETS[:2] if quick else SETS))
+        demos_of = [(o, s, demonstration(o, s)) for o in objects for s in chosen]
+    else:
+        pairs = split_cases(split, persons)
+        if objects:
+            names = [str(parse_object_spec(o)) for o in objects]
+            pairs = [(o, p) for o in names for p in PERSONS[split][:persons]]
+        demos_of = [(o, f"p{p}", person_demonstration(o, p)) for o, p in pairs]
+    cases = [
+        {"object": o, "set": label, "antigen": antigen, "seeds": seeds, "repertoire": r,
+         "methods": methods, "baselines": baselines}
+        for o, label, antigen in demos_of
+        for r in range(repertoires)
+    ]
     from coda.progress import step
 
     t0 = time.perf_counter()
     rows = []
-    with mp.get_context("spawn").Pool(min(workers, len(cases))) as pool:
-        step(f"{len(cases)} cases on {min(workers, len(cases))} processes", total=len(cases) + 1)
-        for case, out in zip(cases, pool.imap(_case, cases)):
-            step(f"{case[0]} {case[1]}" + (f", repertoire {case[3]}" if repertoires > 1 else "")
-                 + " done")
+    n_proc = max(1, min(workers, len(cases)))
+    with mp.get_context("spawn").Pool(n_proc) as pool:
+        step(f"{len(cases)} cases on {n_proc} processes", total=len(cases) + 1)
+        for case, out in zip(cases, pool.imap(run_case, cases)):
+            step(f"{case['object']} {case['set']}, repertoire {case['repertoire']} done")
             rows.extend(out)
-    return {
-        "rows": _mean_over_repertoires(rows) if repertoires > 1 else rows,
+    data = {
+        "split": "demo" if demos else split,
         "repertoires": repertoires,
         "seeds": seeds,
-        "objects": list(dict.fromkeys(c[0] for c in cases)),
-        "sets": list(dict.fromkeys(c[1] for c in cases)),
+        "methods": methods,
+        "objects": list(dict.fromkeys(c["object"] for c in cases)),
+        "sets": list(dict.fromkeys(c["set"] for c in cases)),
         "wall_s": time.perf_counter() - t0,
         "jitter_m": JITTER_M,
     }
+    data["summary"] = summarise(rows, methods)
+    data["rows"] = _mean_over_repertoires(rows)
+    data["runs"] = rows
+    return data
+
+
+def outcome_array(rows: list[dict], method: str) -> np.ndarray:
+    """(cases, repertoires, placements) 0/1 of one method, cases in first-seen order."""
+    by_case: dict[tuple, dict[int, list]] = {}
+    for r in rows:
+        if r["method"] == method:
+            by_case.setdefault((r["object"], r["set"]), {})[r["repertoire"]] = r["outcomes"]
+    return np.array([[reps[k] for k in sorted(reps)] for reps in by_case.values()], float)
+
+
+def summarise(rows: list[dict], methods: list[str]) -> list[dict]:
+    """Per method: executed success with its 95 % interval, broken and damage fractions, the
+    trials used, and the paired CODA-minus-method interval."""
+    from coda.stats import interval, paired_difference
+
+    out = []
+    coda = outcome_array(rows, "coda") if "coda" in methods else None
+    for m in methods:
+        arr = outcome_array(rows, m)
+        if arr.size == 0:
+            continue
+        mean, lo, hi = interval(arr)
+        mine = [r for r in rows if r["method"] == m]
+        row = {
+            "method": m,
+            "executed_success": mean,
+            "low": lo,
+            "high": hi,
+            "broken": float(np.mean([r["broken"] for r in mine])),
+            "damage": float(np.mean([r["damage"] for r in mine])),
+            "trials": float(np.mean([r.get("trials", 0) for r in mine])),
+            "worst_case": float(np.min(arr.mean(axis=(1, 2)))),
+        }
+        if "repertoire_success_rate" in mine[0]:
+            row["repertoire_success_rate"] = float(
+                np.mean([r["repertoire_success_rate"] for r in mine])
+            )
+        if coda is not None and m != "coda" and arr.shape == coda.shape:
+            d, dlo, dhi = paired_difference(coda, arr)
+            row |= {"coda_minus": d, "coda_minus_low": dlo, "coda_minus_high": dhi}
+        out.append(row)
+    return out
 
 
 def _mean_over_repertoires(rows: list[dict]) -> list[dict]:
@@ -292,6 +464,8 @@ def _mean_over_repertoires(rows: list[dict]) -> list[dict]:
             elif isinstance(v, (int, float)) and not isinstance(v, bool):
                 row[k] = float(np.mean([g[k] for g in group]))
         row["executed_success_by_repertoire"] = [g.get("executed_success") for g in group]
+        row["outcomes"] = [g["outcomes"] for g in group]
+        row.pop("repertoire", None)
         out.append(row)
     return out
 
@@ -299,105 +473,73 @@ def _mean_over_repertoires(rows: list[dict]) -> list[dict]:
 def grasp_markdown(data: dict) -> str:
     from coda.results import markdown_table
 
+    methods = data["methods"]
     table = []
     for obj in data["objects"]:
         for which in data["sets"]:
             cell = {"object": obj, "set": which}
             for r in data["rows"]:
                 if r["object"] == obj and r["set"] == which:
-                    cell[r["method"]] = f"{100 * r['executed_success']:.0f}%"
+                    cell[r["method"]] = f"{100 * r['executed_success']:.0f}%" + (
+                        f" ({100 * r['broken']:.0f}% broken)" if r["broken"] > 0 else ""
+                    )
                     if r["method"] == "coda":
                         cell["rep"] = f"{100 * r['repertoire_success_rate']:.0f}%"
-                        cell["trials"] = r["trials"]
-            if len(cell) > 2:  # demonstration files: only their own object
+                        cell["trials"] = f"{r['trials']:.0f}"
+            if len(cell) > 2:
                 table.append(cell)
     cols = [
         ("object", "object"),
         ("set", "demonstration"),
         ("rep", "repertoire pass rate"),
         ("trials", "trial budget"),
-    ] + [(m, m) for m in METHODS]
-    by_shape = _group_table(data, _shape_of, "shape")
-    by_set = _group_table(data, None, "set")
-    primitives = {"rows": [r for r in data["rows"] if not r["object"].startswith("mesh:")]}
-    by_set_shapes = _group_table(primitives, None, "set")
+    ] + [(m, m) for m in methods]
     summary = []
-    for m in METHODS:
-        vals = [r["executed_success"] for r in data["rows"] if r["method"] == m]
-        if vals:
-            summary.append(
-                {
-                    "method": m,
-                    "mean": f"{100 * np.mean(vals):.1f}%",
-                    "min": f"{100 * np.min(vals):.0f}%",
-                }
+    for s in data["summary"]:
+        row = {
+            "method": s["method"],
+            "rate": f"{100 * s['executed_success']:.1f}% "
+            f"[{100 * s['low']:.1f}, {100 * s['high']:.1f}]",
+            "broken": f"{100 * s['broken']:.1f}%",
+            "damage": f"{100 * s['damage']:.1f}%",
+            "worst": f"{100 * s['worst_case']:.0f}%",
+            "trials": f"{s['trials']:.0f}",
+        }
+        if "coda_minus" in s:
+            row["paired"] = (
+                f"{100 * s['coda_minus']:+.1f} [{100 * s['coda_minus_low']:+.1f}, "
+                f"{100 * s['coda_minus_high']:+.1f}]"
             )
+        if "repertoire_success_rate" in s:
+            row["rep"] = f"{100 * s['repertoire_success_rate']:.1f}%"
+        summary.append(row)
+    where = {
+        "dev": "the dev split (objects and people rules are tuned on)",
+        "test": "the test split (objects and people never used to choose anything)",
+        "easy": "the easy set (the first benchmark's ten objects)",
+        "demo": "the given demonstration files",
+    }[data["split"]]
     return (
-        f"Executed-grasp success over {data['seeds']} placement-jitter seeds "
-        f"({data['jitter_m'] * 1000:.0f} mm)"
-        + (
-            f" from each of {data['repertoires']} repertoire seeds"
-            if data.get("repertoires", 1) > 1
-            else ""
-        )
-        + "; every baseline gets the trial budget CODA used.\n\n"
-        + markdown_table(table, cols)
-        + "\n\n"
+        f"On {where}: {len(data['objects'])} objects, {len(data['sets'])} demonstration "
+        f"label(s), {data['repertoires']} repertoire seeds per case, {data['seeds']} "
+        f"placement-jitter seeds ({data['jitter_m'] * 1000:.0f} mm, yaw +-15 deg) per repertoire; "
+        "random and cma-es get the trial budget CODA used. Success: lifted, held through the "
+        "1 s hold and the sideways and vertical shakes, not broken, no hand damage. Intervals "
+        "are 95 % bootstrap intervals over cases, repertoires and placements; `coda minus` is "
+        "the paired difference.\n\n"
         + markdown_table(
             summary,
-            [("method", "method"), ("mean", "mean executed success"), ("min", "worst case")],
+            [
+                ("method", "method"),
+                ("rate", "executed success [95 % CI]"),
+                ("paired", "coda minus method [95 % CI]"),
+                ("broken", "broken"),
+                ("damage", "hand damage"),
+                ("worst", "worst case"),
+                ("trials", "trials"),
+                ("rep", "repertoire pass rate"),
+            ],
         )
-        + (
-            "\n\nPer shape (both sizes, all three demonstration sets):\n\n"
-            if data["sets"] == list(SETS) and data["objects"] == OBJECTS
-            else f"\n\nPer shape ({_ran(data['objects'])}; over {', '.join(data['sets'])}):\n\n"
-        )
-        + by_shape
-        + "\n\nPer demonstration set, "
-        + _ran([o for o in data["objects"] if not o.startswith("mesh:")])
-        + "; `coda above baselines` compares `coda` with the best of the baselines (`tie` "
-        "when equal as printed):\n\n"
-        + by_set_shapes
-        + "\n\nPer demonstration set, all objects (the meshes included):\n\n"
-        + by_set
+        + "\n\nPer case (executed success over all repertoires and placements):\n\n"
+        + markdown_table(table, cols)
     )
-
-
-def _ran(objects: list[str]) -> str:
-    """What actually ran, for the table captions: 'the shapes cube (2 sizes), sphere'."""
-    if not objects:
-        return "no primitive shapes"
-    shapes: dict[str, int] = {}
-    for o in objects:
-        shapes[_shape_of(o)] = shapes.get(_shape_of(o), 0) + 1
-    return "the objects " + ", ".join(
-        f"{shape} ({n} sizes)" if n > 1 else shape for shape, n in shapes.items()
-    )
-
-
-def _shape_of(obj: str) -> str:
-    return obj if obj.startswith("mesh:") else obj.split(":")[0]
-
-
-def _group_table(data: dict, key, name: str) -> str:
-    """Mean executed success per method over the rows grouped by shape or demonstration set."""
-    from coda.results import markdown_table
-
-    groups: dict[str, dict[str, list[float]]] = {}
-    for r in data["rows"]:
-        g = key(r["object"]) if key else r["set"]
-        groups.setdefault(g, {}).setdefault(r["method"], []).append(r["executed_success"])
-    table = []
-    for g, per in groups.items():
-        means = {m: float(np.mean(v)) for m, v in per.items()}
-        row = {name: g} | {m: f"{100 * v:.1f}%" for m, v in means.items()}
-        baselines = [means[m] for m in METHODS[1:] if m in means]
-        if "coda" in means and baselines:
-            # compared as printed (0.1 %), so that a tie in the table reads as a tie
-            coda, best = round(1000 * means["coda"]), round(1000 * max(baselines))
-            row["above"] = "yes" if coda > best else "tie" if coda == best else "no"
-        table.append(row)
-    cols = [(name, name)] + [(m, m) for m in METHODS]
-    if name == "set":
-        cols.append(("above", "coda above baselines"))
-    return markdown_table(table, cols)

@@ -25,6 +25,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from coda.results import RESULTS, ROOT, markdown_table, write_section
 
 Options = Callable[[argparse.ArgumentParser], None]
@@ -174,37 +176,64 @@ def _sarsa(args: argparse.Namespace) -> tuple[str, dict, str]:
 
 def _grasp_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
+        "--split",
+        choices=("dev", "test", "easy"),
+        default="easy",
+        help="dev: catalogue objects and people for tuning; test: other objects and people, "
+        "never used to choose anything; easy: the first benchmark's ten objects "
+        "(default %(default)s)",
+    )
+    p.add_argument(
+        "--persons",
+        type=int,
+        default=1,
+        metavar="N",
+        help="on dev and test, people demonstrating each object, in turn from the split's "
+        "person seeds (default %(default)s)",
+    )
+    p.add_argument(
         "--seeds",
         type=int,
-        default=20,
-        help="placement-jitter seeds per case (default %(default)s)",
+        default=10,
+        help="placement-jitter seeds per repertoire (default %(default)s)",
+    )
+    p.add_argument(
+        "--repertoires",
+        type=int,
+        default=3,
+        metavar="N",
+        help="repertoire seeds per case (other clones and trials from the same "
+        "demonstration; default %(default)s)",
+    )
+    p.add_argument(
+        "--methods",
+        metavar="M[,M]",
+        help="methods to run, comma-separated (default all: coda, coda-no-sarsa, raw, fixed, "
+        "posture-only, retarget, random, cma-es)",
     )
     p.add_argument(
         "--quick",
         action="store_true",
-        help="two objects (cube:0.05, sphere:0.027) and two demonstration sets (clean, noisy)",
+        help="easy split only: two objects (cube:0.05, sphere:0.027) and two demonstration "
+        "sets (clean, noisy)",
     )
     p.add_argument(
         "--object",
         action="append",
         metavar="SPEC",
-        help="an object to run on instead of the built-in ten (repeatable)",
+        help="an object (spec or catalogue name) to run on instead of the split's (repeatable)",
     )
     p.add_argument(
         "--demo",
         action="append",
         metavar="FILE",
-        help="a glove recording (CSV/JSONL/JSON) to run instead of the synthetic sets "
+        help="a glove recording (CSV/JSONL/JSON) to run instead of the synthetic people "
         "(repeatable); on its recorded object, or on --object",
     )
-    p.add_argument("--sets", help="demonstration sets, comma-separated: clean,noisy,other-person")
+    p.add_argument("--sets", help="easy split: demonstration sets, comma-separated: "
+                   "clean,noisy,other-person")
     p.add_argument(
-        "--repertoires",
-        type=int,
-        default=1,
-        metavar="N",
-        help="run each case from N repertoire seeds (other clones and trials from the "
-        "same demonstration) and average; written to its own section",
+        "--workers", type=int, default=2, help="worker processes (default %(default)s)"
     )
     p.add_argument(
         "--section",
@@ -212,27 +241,39 @@ def _grasp_options(p: argparse.ArgumentParser) -> None:
         help="the RESULTS section (and JSON name) this run writes, so a run on other "
         "objects or demonstrations can sit beside the benchmark's own tables",
     )
+    from services.glove.options import add_window_options
+
+    add_window_options(p)  # how --demo files are read, as on glove extract and teach
 
 
 @bench("grasp", "grasp quality against the baselines, per object and demonstration", _grasp_options)
 def _grasp(args: argparse.Namespace) -> tuple[str, dict, str]:
     from coda.bench_grasp import bench_grasp, grasp_markdown
 
+    from services.glove.options import read_options
+    from services.glove.recording import RecordingError
+
     _section(args)  # a bad --section fails before the benchmark runs, not after
     try:
+        reading = read_options(args)
         data = bench_grasp(
+            reading=reading,
             seeds=args.seeds,
             quick=args.quick,
+            workers=args.workers,
             objects=args.object or None,
             sets=args.sets.split(",") if args.sets else None,
             demos=args.demo or None,
             repertoires=args.repertoires,
+            split=args.split,
+            persons=args.persons,
+            methods=args.methods.split(",") if args.methods else None,
         )
-    except ValueError as exc:  # a bad object spec, set name or demonstration file
+    except (ValueError, RecordingError) as exc:  # a bad object spec, set name, flag or file
         raise SystemExit(f"coda bench grasp: {exc}") from None
-    title = "Grasp quality against baselines (`coda bench grasp`)"
-    if args.repertoires > 1:
-        title = f"Grasp quality over {args.repertoires} repertoires per demonstration"
+    title = f"Grasp quality against baselines, {args.split} split (`coda bench grasp`)"
+    if args.demo:
+        title = "Grasp quality on demonstration files (`coda bench grasp --demo`)"
     if args.section:
         title = f"Grasp quality: {args.section}"
     return title, data, grasp_markdown(data)
@@ -489,24 +530,67 @@ def _memory(args: argparse.Namespace) -> tuple[str, dict, str]:
     return "Memory at scale (`coda bench memory`)", data, md
 
 
-def _custom(args: argparse.Namespace) -> bool:
-    return bool(
-        args.which == "grasp" and (args.object or args.demo or args.sets or args.repertoires > 1)
+def _baselines_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--placements",
+        type=int,
+        default=2,
+        help="placements per posture and dev object (default %(default)s)",
     )
+    p.add_argument(
+        "--workers", type=int, default=2, help="worker processes (default %(default)s)"
+    )
+
+
+@bench("baselines", "fit the fixed, posture-only and retarget baselines on the dev split",
+       _baselines_options)
+def _baselines(args: argparse.Namespace) -> tuple[str, dict, str]:
+    from coda.bench_baselines import fit_baselines, write_baselines
+
+    data = fit_baselines(placements=args.placements, workers=args.workers)
+    write_baselines(data)
+    fixed = np.asarray(data["fixed"]["posture"])
+    per_c = data["posture-only"]["dev_success_by_force"]
+    md = (
+        f"Fitted on the dev split only ({len(data['objects'])} objects, {args.placements} "
+        "placements per posture), written to coda/baselines.json.\n\n"
+        + markdown_table(
+            [
+                {"baseline": "fixed", "choice": f"flex {fixed[0, 0]:g} deg, thumb limit "
+                 f"{fixed[0, 1]:g} N, finger limits {fixed[1, 1]:g} N",
+                 "dev": f"{100 * data['fixed']['dev_success']:.1f}% of dev trials held "
+                 f"(runner-up {100 * data['fixed']['runner_up_success']:.1f}%)"},
+                {"baseline": "posture-only", "choice": f"every force limit "
+                 f"{data['posture-only']['force_n']:g} N",
+                 "dev": ", ".join(f"{k} N: {100 * v:.0f}%" for k, v in per_c.items())},
+                {"baseline": "retarget", "choice": "per-finger least squares, "
+                 f"{data['retarget']['pairs']} dev demonstrations",
+                 "dev": "flex gains " + " ".join(
+                     f"{g[0]:.2f}" for g in data["retarget"]["gain"])},
+            ],
+            [("baseline", "baseline"), ("choice", "chosen on dev"), ("dev", "dev figures")],
+        )
+    )
+    return "Baselines fitted on dev (`coda bench baselines`)", data, md
+
+
+def _custom(args: argparse.Namespace) -> bool:
+    return bool(args.which == "grasp" and (args.object or args.demo or args.sets))
 
 
 def _section(args: argparse.Namespace) -> str:
     """The RESULTS section a run rewrites: its own one for a run over several repertoires, or
     the one --section names (a grasp run on other objects or demonstrations)."""
     name = getattr(args, "section", None)
+    own = {f"grasp-{split}" for split in ("dev", "test", "easy")}
     if name is None:
-        if args.which == "grasp" and args.repertoires > 1:
-            return "grasp-repertoires"
+        if args.which == "grasp" and not _custom(args):
+            return f"grasp-{args.split}"
         return args.which
-    if not re.fullmatch(r"grasp-[a-z0-9][a-z0-9-]*", name) or name == "grasp-repertoires":
+    if not re.fullmatch(r"grasp-[a-z0-9][a-z0-9-]*", name) or name in own:
         raise SystemExit(
             f"coda bench grasp: --section must be grasp-NAME (lower-case letters, digits, "
-            f"dashes), not the benchmark's own grasp-repertoires; got {name!r}"
+            f"dashes), not one of the benchmark's own {', '.join(sorted(own))}; got {name!r}"
         )
     return name
 

@@ -91,17 +91,24 @@ def _table(result: dict) -> str:
     head = (
         f"object {result['object']}  seed {result['seed']}  "
         f"success {'yes' if result['success'] else 'no'}  "
+        f"held {'yes' if result.get('held') else 'no'}  "
+        f"broken {'YES' if result.get('broken') else 'no'}  "
         f"damage {'YES' if result['damage'] else 'no'}"
     )
     motion = (
         f"lift {result['lift_m']:.3f} m  slip {result['slip_m']:.3f} m  "
         f"palm {result['palm_force_n']:.2f} N"
     )
-    lines = [head, motion, f"{'finger':8s} {'flex deg':>9s} {'fsr N':>7s} {'peak N':>7s}"]
+    lines = [
+        head,
+        motion,
+        f"{'finger':8s} {'flex deg':>9s} {'fsr N':>7s} {'peak N':>7s} {'on object N':>12s}",
+    ]
+    on_object = result.get("object_force_n") or [0.0] * len(FINGERS)
     for i, name in enumerate(FINGERS):
         lines.append(
             f"{name:8s} {result['flex_deg'][i]:9.1f} {result['fsr_n'][i]:7.2f} "
-            f"{result['peak_force_n'][i]:7.2f}"
+            f"{result['peak_force_n'][i]:7.2f} {on_object[i]:12.2f}"
         )
     return "\n".join(lines)
 
@@ -147,9 +154,42 @@ def run_snapshot(args) -> int:
     return 0
 
 
+def run_objects(args) -> int:
+    """The catalogue: every everyday object by name, with its physics and its split."""
+    from shared.objects import catalogue_entries, format_spec
+
+    rows = []
+    for name, (spec, entry) in catalogue_entries().items():
+        rows.append({
+            "name": name,
+            "spec": format_spec(spec),
+            "mass_kg": spec.mass,
+            "friction": spec.friction,
+            "break_n": spec.break_n,
+            "grasp": spec.grasp,
+            "split": entry["split"],
+            "source": entry["source"],
+        })
+    if args.json:
+        print(json.dumps(rows, indent=1))
+        return 0
+    print(
+        f"{'name':14s} {'split':5s} {'grasp':8s} {'mass kg':>7s} {'mu':>5s} {'break N':>7s}  spec"
+    )
+    for r in rows:
+        brk = "-" if r["break_n"] is None else f"{r['break_n']:g}"
+        print(
+            f"{r['name']:14s} {r['split']:5s} {r['grasp']:8s} {r['mass_kg']:7.3f} "
+            f"{r['friction']:5.2f} {brk:>7s}  {r['spec'].split(',')[0]}"
+        )
+    return 0
+
+
 def register(subparsers) -> None:
-    """Add `sim trial` and `sim snapshot` to the top-level `coda` parser."""
-    sim = subparsers.add_parser("sim", help="hand simulator: one grasp trial or a snapshot")
+    """Add `sim trial`, `sim snapshot` and `sim objects` to the top-level `coda` parser."""
+    sim = subparsers.add_parser(
+        "sim", help="hand simulator: one grasp trial, a snapshot, the object catalogue"
+    )
     sub = sim.add_subparsers(dest="sim_command", required=True)
     posture_help = (
         f"A1,..,A5[:F1,..,F5]: flex angles in degrees ({ANGLE_MIN_DEG:g}..{ANGLE_MAX_DEG:g}, "
@@ -187,6 +227,12 @@ def register(subparsers) -> None:
         help="camera direction (default %(default)s)",
     )
     snap.set_defaults(func=run_snapshot)
+
+    objects = sub.add_parser(
+        "objects", help="list the catalogue of everyday objects (usable as --object NAME)"
+    )
+    objects.add_argument("--json", action="store_true", help="print the catalogue as JSON")
+    objects.set_defaults(func=run_objects)
 
 
 def main(argv=None) -> int:

@@ -1,19 +1,31 @@
-"""Object specifications: `cube:0.05`, `hexprism:0.028x0.05`, `sphere:0.027`,
-`cylinder:0.025x0.06`, `mesh:PATH.obj@SCALE`, `urdf:PATH@SCALE`, each with optional
-`,mass=KG` and `,friction=MU` suffixes.
+"""Object specifications: `cube:0.05`, `box:0.02x0.09x0.03`, `hexprism:0.028x0.05`,
+`sphere:0.027`, `cylinder:0.025x0.06`, `mesh:PATH.obj@SCALE`, `urdf:PATH@SCALE`, each with
+optional `,mass=KG`, `,friction=MU`, `,break=N` and `,grasp=TYPE` suffixes; or the name of an
+everyday object from the catalogue (`egg`, `bottle`, `egg,mass=0.07`; shared/catalogue.toml).
 
-Sizes are metres: cube edge; hexprism circumradius x height; sphere radius; cylinder
-radius x height. Shared because the glove's teacher, the hand simulator and the CLI all read it.
+Sizes are metres: cube edge; box x (across the thumb-finger gap) x y (along it) x z (height);
+hexprism circumradius x height; sphere radius; cylinder radius x height. `break` is the contact
+force in newtons, from any one finger, that crushes the object (none: it cannot break). Shared
+because the glove's teacher, the hand simulator and the CLI all read it.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 import os
-from dataclasses import dataclass, field
+import tomllib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
 
-SHAPES = ("cube", "hexprism", "sphere", "cylinder", "mesh", "urdf")
-_SIZE_COUNT = {"cube": 1, "hexprism": 2, "sphere": 1, "cylinder": 2}
+SHAPES = ("cube", "box", "hexprism", "sphere", "cylinder", "mesh", "urdf")
+_SIZE_COUNT = {"cube": 1, "box": 3, "hexprism": 2, "sphere": 1, "cylinder": 2}
+_SIZE_NAMES = {1: "SIZE", 2: "RADIUSxHEIGHT", 3: "XxYxZ"}
+# How a person holds it (Feix et al.'s GRASP taxonomy, coarsened): `power` wraps the fingers
+# and the thumb round it, `tripod` holds it on the thumb, index and middle pads, `pinch` between
+# the thumb and index pads, `lateral` between the thumb pad and the side of the index.
+GRASP_TYPES = ("power", "tripod", "pinch", "lateral")
+CATALOGUE_FILE = Path(__file__).with_name("catalogue.toml")
 MIN_SIZE_M = 0.005
 MAX_SIZE_M = 0.5
 DEFAULT_MASS_KG = 0.1
@@ -32,29 +44,129 @@ class ObjectSpec:
     scale: float = 1.0
     mass: float = DEFAULT_MASS_KG
     friction: float = DEFAULT_FRICTION
+    break_n: float | None = None  # crush force on the object from any one finger; None: none
+    grasp: str | None = None  # how a person holds it (GRASP_TYPES); None: from shape and size
+    name: str | None = None  # its catalogue name, if it came from there
     text: str = field(default="", compare=False)
 
     @property
     def half_width(self) -> float:
         """Half the width the fingers must span (metres); meshes report their scale."""
-        if self.shape == "cube":
+        if self.shape in ("cube", "box"):
             return self.size[0] / 2
         if self.shape in ("hexprism", "sphere", "cylinder"):
             return self.size[0] * (math.sqrt(3) / 2 if self.shape == "hexprism" else 1.0)
-        return 0.5 * self.scale
+        extent = file_extent(self)  # meshes and URDFs: across their narrower side
+        return 0.5 * min(extent[0], extent[1]) if extent else 0.5 * self.scale
 
     @property
     def height(self) -> float:
         if self.shape == "cube":
             return self.size[0]
+        if self.shape == "box":
+            return self.size[2]
         if self.shape == "sphere":
             return 2 * self.size[0]
         if self.shape in ("hexprism", "cylinder"):
             return self.size[1]
-        return self.scale
+        extent = file_extent(self)
+        return extent[2] if extent else self.scale
 
     def __str__(self) -> str:
         return self.text or format_spec(self)
+
+
+def file_extent(spec: ObjectSpec) -> tuple[float, float, float] | None:
+    """The (x, y, z) size in metres of a mesh or URDF object, from its file: an OBJ's vertex
+    bounds times the scale; a URDF's first collision geometry (a mesh with its own scale, a
+    box, a sphere or a cylinder) times the global scale. None when the file cannot be read
+    (the simulator names the file when it loads it)."""
+    if spec.shape not in ("mesh", "urdf") or not spec.path:
+        return None
+    return _file_extent(spec.shape, spec.path, spec.scale)
+
+
+def _find(path: str) -> str | None:
+    if os.path.isfile(path):
+        return path
+    if not os.path.isabs(path):
+        try:
+            import pybullet_data
+        except ImportError:
+            return None
+        candidate = os.path.join(pybullet_data.getDataPath(), path)
+        if os.path.isfile(candidate):
+            return candidate
+    return None
+
+
+def _obj_bounds(path: str) -> tuple[float, float, float] | None:
+    lo, hi = [math.inf] * 3, [-math.inf] * 3
+    try:
+        with open(path, encoding="utf-8", errors="replace") as handle:
+            for line in handle:
+                if line.startswith("v "):
+                    xyz = [float(v) for v in line.split()[1:4]]
+                    lo = [min(a, b) for a, b in zip(lo, xyz)]
+                    hi = [max(a, b) for a, b in zip(hi, xyz)]
+    except (OSError, ValueError):
+        return None
+    if not all(math.isfinite(v) for v in lo + hi):
+        return None
+    return tuple(b - a for a, b in zip(lo, hi))
+
+
+@functools.lru_cache(maxsize=256)
+def _file_extent(shape: str, path: str, scale: float) -> tuple[float, float, float] | None:
+    found = _find(path)
+    if found is None:
+        return None
+    if shape == "mesh":
+        size = _obj_bounds(found)
+        return None if size is None else tuple(scale * v for v in size)
+    import xml.etree.ElementTree as ET
+
+    try:
+        geometry = ET.parse(found).getroot().find("link/collision/geometry")
+    except (OSError, ET.ParseError):
+        return None
+    if geometry is None or len(geometry) == 0:
+        return None
+    node = geometry[0]
+    try:
+        if node.tag == "mesh":
+            mesh = _find(os.path.join(os.path.dirname(found), node.get("filename", "")))
+            size = _obj_bounds(mesh) if mesh else None
+            factors = [float(v) for v in node.get("scale", "1 1 1").split()]
+            if size is None or len(factors) != 3:
+                return None
+            return tuple(scale * f * v for f, v in zip(factors, size))
+        if node.tag == "box":
+            return tuple(scale * float(v) for v in node.get("size", "").split()[:3])
+        if node.tag == "sphere":
+            return (2 * scale * float(node.get("radius")),) * 3
+        if node.tag == "cylinder":
+            d = 2 * scale * float(node.get("radius"))
+            return (d, d, scale * float(node.get("length")))
+    except (TypeError, ValueError):
+        return None
+    return None
+
+
+def grasp_type(spec: ObjectSpec) -> str:
+    """The spec's grasp, else the one people use for its size: the pads of thumb and index
+    for what is under 2.5 cm across, three pads up to 4 cm, a wrap for anything bigger; a
+    flat box (thinner than it is wide) on its side."""
+    if spec.grasp:
+        return spec.grasp
+    width = 2 * spec.half_width
+    if spec.shape == "box" and spec.size[2] < 0.5 * min(spec.size[0], spec.size[1]):
+        return "lateral"
+    if width < 0.025:
+        return "pinch"
+    if width < 0.04:
+        return "tripod"
+    return "power"
 
 
 def format_spec(spec: ObjectSpec) -> str:
@@ -66,6 +178,10 @@ def format_spec(spec: ObjectSpec) -> str:
         body += f",mass={spec.mass:g}"
     if spec.friction != DEFAULT_FRICTION:
         body += f",friction={spec.friction:g}"
+    if spec.break_n is not None:
+        body += f",break={spec.break_n:g}"
+    if spec.grasp:
+        body += f",grasp={spec.grasp}"
     return body
 
 
@@ -83,9 +199,7 @@ def parse_object_spec(text: str) -> ObjectSpec:
     """Parse a SPEC string; raise ObjectSpecError naming the spec and what is wrong."""
     spec = text.strip()
     if ":" not in spec:
-        raise ObjectSpecError(
-            f"object spec {text!r}: expected SHAPE:SIZE with SHAPE one of {', '.join(SHAPES)}"
-        )
+        return _from_catalogue(spec, text)
     shape, rest = spec.split(":", 1)
     shape = shape.strip().lower()
     if shape not in SHAPES:
@@ -93,15 +207,7 @@ def parse_object_spec(text: str) -> ObjectSpec:
             f"object spec {text!r}: unknown shape {shape!r}; use one of {', '.join(SHAPES)}"
         )
     body, *options = rest.split(",")
-    extras: dict[str, float] = {}
-    for option in options:
-        key, sep, value = option.partition("=")
-        key = key.strip().lower()
-        if not sep or key not in ("mass", "friction"):
-            raise ObjectSpecError(
-                f"object spec {text!r}: unknown option {option!r}; use mass=KG or friction=MU"
-            )
-        extras[key] = _number(value.strip(), key, text)
+    extras = _options(options, text)
     if shape in ("mesh", "urdf"):
         path, sep, scale_text = body.rpartition("@")
         if not sep:
@@ -117,7 +223,7 @@ def parse_object_spec(text: str) -> ObjectSpec:
     if len(parts) != _SIZE_COUNT[shape]:
         raise ObjectSpecError(
             f"object spec {text!r}: {shape} takes {_SIZE_COUNT[shape]} size(s) in metres "
-            f"({'RADIUSxHEIGHT' if _SIZE_COUNT[shape] == 2 else 'SIZE'}), got {body!r}"
+            f"({_SIZE_NAMES[_SIZE_COUNT[shape]]}), got {body!r}"
         )
     size = tuple(_number(p, "size", text) for p in parts)
     for s in size:
@@ -126,3 +232,72 @@ def parse_object_spec(text: str) -> ObjectSpec:
                 f"object spec {text!r}: size {s:g} m is outside {MIN_SIZE_M:g}..{MAX_SIZE_M:g} m"
             )
     return ObjectSpec(shape, size, text=spec, **extras)
+
+
+_OPTION_FIELDS = {"mass": "mass", "friction": "friction", "break": "break_n", "grasp": "grasp"}
+
+
+def _options(options: list[str], text: str) -> dict:
+    """`mass=KG`, `friction=MU`, `break=N`, `grasp=TYPE` as ObjectSpec fields."""
+    extras: dict = {}
+    for option in options:
+        key, sep, value = option.partition("=")
+        key = key.strip().lower()
+        if not sep or key not in _OPTION_FIELDS:
+            raise ObjectSpecError(
+                f"object spec {text!r}: unknown option {option!r}; "
+                "use mass=KG, friction=MU, break=N or grasp=TYPE"
+            )
+        value = value.strip()
+        if key == "grasp":
+            if value.lower() not in GRASP_TYPES:
+                raise ObjectSpecError(
+                    f"object spec {text!r}: grasp {value!r} is not one of {', '.join(GRASP_TYPES)}"
+                )
+            extras["grasp"] = value.lower()
+        else:
+            extras[_OPTION_FIELDS[key]] = _number(value, key, text)
+    return extras
+
+
+def _from_catalogue(spec: str, text: str) -> ObjectSpec:
+    name, *options = spec.split(",")
+    name = name.strip().lower()
+    known = catalogue()
+    if name not in known:
+        raise ObjectSpecError(
+            f"object spec {text!r}: expected SHAPE:SIZE with SHAPE one of {', '.join(SHAPES)}, "
+            f"or a catalogue object ({', '.join(sorted(known))}; `coda sim objects` lists them)"
+        )
+    return replace(known[name], text=spec, **_options(options, text))
+
+
+@functools.cache
+def catalogue() -> dict[str, ObjectSpec]:
+    """The everyday objects of shared/catalogue.toml by name, each a full ObjectSpec."""
+    return {name: spec for name, (spec, _) in catalogue_entries().items()}
+
+
+@functools.cache
+def catalogue_entries() -> dict[str, tuple[ObjectSpec, dict]]:
+    """Name -> (spec, the entry's table: source notes, split) from the catalogue file."""
+    with open(CATALOGUE_FILE, "rb") as handle:
+        data = tomllib.load(handle)
+    out = {}
+    for name, entry in data.get("object", {}).items():
+        where = f"{CATALOGUE_FILE.name} [object.{name}]"
+        try:
+            base = parse_object_spec(entry["spec"])
+        except (KeyError, ObjectSpecError) as exc:
+            raise ObjectSpecError(f"{where}: {exc}") from None
+        fields = {
+            "mass": float(entry["mass_kg"]),
+            "friction": float(entry["friction"]),
+            "break_n": float(entry["break_n"]) if entry.get("break_n") else None,
+            "grasp": entry["grasp"],
+        }
+        if fields["grasp"] not in GRASP_TYPES:
+            raise ObjectSpecError(f"{where}: grasp {fields['grasp']!r} is not a grasp type")
+        spec = replace(base, name=name, text=name, **fields)
+        out[name] = (spec, dict(entry))
+    return out

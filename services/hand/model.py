@@ -95,16 +95,23 @@ class HandParams:
     # --- the grasp trial protocol (DESIGN section 4)
     approach_clearance_m: float = 0.045  # palm underside above the object's top when placed
     min_palm_height_m: float = 0.092  # ... but never so low that open fingertips touch the table
-    yaw_jitter_deg: float = 10.0  # placement yaw jitter (uniform +-) whenever jitter_m > 0
+    yaw_jitter_deg: float = 15.0  # placement yaw jitter (uniform +-) whenever jitter_m > 0
     close_s: float = 0.55
     settle_s: float = 0.15
     read_window_steps: int = 24
     lift_height_m: float = 0.08
     lift_s: float = 0.35
-    hold_s: float = 0.10
+    hold_s: float = 1.0  # held still after the lift: a grip that slowly slides lets go here
+    # The disturbance (as DexGraspNet shakes its grasps): a sideways shake, peak acceleration
+    # A (2 pi f)^2 = 0.97 g, then a vertical one, 0.8 g on top of gravity, which throws off an
+    # object that only rests on the fingers.
     shake_amplitude_m: float = 0.015
     shake_hz: float = 4.0
     shake_cycles: float = 1.5
+    vertical_shake_amplitude_m: float = 0.008
+    vertical_shake_hz: float = 5.0
+    vertical_shake_cycles: float = 1.5
+    settle_after_shake_s: float = 0.10
     arm_force_n: float = 200.0  # the arm (lift, shake) is a stiff position servo
     arm_position_gain: float = 0.3
     # Success: the object rose at least this fraction of the lift, still touches the hand, and

@@ -81,8 +81,8 @@ def _obj_centre(path: str, spec: ObjectSpec) -> list[float]:
 
 def _shapes(spec: ObjectSpec, client: int) -> tuple[int, int]:
     rgba = list(OBJECT_RGBA)
-    if spec.shape == "cube":
-        half = [spec.size[0] / 2] * 3
+    if spec.shape in ("cube", "box"):
+        half = [spec.size[0] / 2] * 3 if spec.shape == "cube" else [s / 2 for s in spec.size]
         col = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=client)
         vis = p.createVisualShape(
             p.GEOM_BOX, halfExtents=half, rgbaColor=rgba, physicsClientId=client

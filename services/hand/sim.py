@@ -26,7 +26,7 @@ from services.hand.quiet import import_pybullet_quietly
 p = import_pybullet_quietly()
 
 from shared.objects import ObjectSpec  # noqa: E402
-from shared.ranges import ANGLE_MAX_DEG, ANGLE_MIN_DEG, DAMAGE_FORCE_N, N_FINGERS  # noqa: E402
+from shared.ranges import ANGLE_MAX_DEG, ANGLE_MIN_DEG, N_FINGERS, damaged  # noqa: E402
 
 from .model import ARM_JOINTS, HandParams, finger_joint_names, hand_urdf  # noqa: E402
 from .objects import aabb, as_spec, load_object  # noqa: E402
@@ -59,7 +59,7 @@ class HandReading:
 class TrialResult:
     """Outcome of one grasp trial (DESIGN section 4)."""
 
-    success: bool
+    success: bool  # held through the lift and the disturbance, not broken, no hand damage
     damage: bool
     flex_deg: np.ndarray
     fsr_n: np.ndarray
@@ -73,6 +73,9 @@ class TrialResult:
     stalled: np.ndarray = field(default_factory=lambda: np.zeros(N_FINGERS, bool))
     posture: np.ndarray = field(default_factory=lambda: np.zeros((N_FINGERS, 2)))
     jitter: tuple[float, float, float] = (0.0, 0.0, 0.0)  # dx m, dy m, yaw deg
+    held: bool = False  # lifted and still held after the disturbance, whatever the forces
+    broken: bool = False  # some finger pressed on the object past its break force
+    object_force_n: np.ndarray = field(default_factory=lambda: np.zeros(N_FINGERS))
 
     def to_dict(self) -> dict:
         """Plain JSON-able floats, lists and bools."""
@@ -151,6 +154,7 @@ class HandSim:
         self.hand = self._load_hand()
         self._objects: dict[str, _Placed] = {}
         self.current: ObjectSpec | None = None
+        self._body = -2  # the active object's body id (none yet)
         self._rng = np.random.default_rng(noise.seed if noise else 0)
         self._reset_controller()
 
@@ -211,8 +215,10 @@ class HandSim:
         self._shake_v = 0.0
         self._fsr_buf = np.zeros((hp.fsr_window_steps, N_FINGERS))
         self._palm_buf = np.zeros(hp.fsr_window_steps)
+        self._obj_buf = np.zeros((hp.fsr_window_steps, N_FINGERS))
         self._buf_i = 0
         self.peak_force_n = np.zeros(N_FINGERS)
+        self.peak_object_force_n = np.zeros(N_FINGERS)
         self._read_joints()
 
     def close(self) -> None:
@@ -249,6 +255,7 @@ class HandSim:
         filters are not part of a saved state, so this runs before every restore.
         """
         c = self.client
+        self._body = active.body
         for placed in self._objects.values():
             on = placed is active
             for link, (mass, inertia) in enumerate(placed.dynamics, start=-1):
@@ -441,18 +448,27 @@ class HandSim:
         self.t_s += self.dt
         self._read_joints()
         tip = np.zeros(N_FINGERS)
+        on_object = np.zeros(N_FINGERS)
         palm = 0.0
+        body = self._body
         for contact in p.getContactPoints(bodyA=self.hand, physicsClientId=c):
-            link, force = contact[3], min(contact[9], hp.fsr_saturation_n)
+            link, normal = contact[3], contact[9]
+            force = min(normal, hp.fsr_saturation_n)
             if link == self._palm:
                 palm += force
             elif link in self._distal:
                 tip[self._distal.index(link)] += force
+            if contact[2] == body and link in self._link_finger:
+                on_object[self._link_finger[link]] += normal  # the object feels every phalanx
         i = self._buf_i % hp.fsr_window_steps
         self._fsr_buf[i] = tip
         self._palm_buf[i] = palm
+        self._obj_buf[i] = on_object
         self._buf_i += 1
         np.maximum(self.peak_force_n, self._fsr_buf.mean(axis=0), out=self.peak_force_n)
+        np.maximum(
+            self.peak_object_force_n, self._obj_buf.mean(axis=0), out=self.peak_object_force_n
+        )
 
     def step(self, n: int = 1) -> None:
         """Advance the physics n steps of params.timestep_s under the servo controller."""
@@ -485,14 +501,40 @@ class HandSim:
         pos, _ = self._object_pose()
         return np.array(p.multiplyTransforms(inv[0], inv[1], pos, [0, 0, 0, 1])[0])
 
+    @property
+    def broken(self) -> bool:
+        """Whether some finger has pressed on the object past its break force since placing."""
+        limit = self.current.break_n if self.current is not None else None
+        return limit is not None and bool(np.max(self.peak_object_force_n) > limit)
+
     def in_hand(self) -> bool:
         """Whether the object touches any part of the hand."""
         return bool(
             p.getContactPoints(bodyA=self.hand, bodyB=self.object_body, physicsClientId=self.client)
         )
 
+    def _shake_axis(self, axis: str, amplitude_m: float, hz: float, cycles: float) -> None:
+        """A sinusoidal shake of the arm along x (sideways) or z (vertical), from rest to rest."""
+        n = self.params.steps(cycles / hz)
+        w = 2 * math.pi * hz
+        base = self._lift
+        for i in range(n):
+            t = (i + 1) * self.dt
+            offset, speed = amplitude_m * math.sin(w * t), amplitude_m * w * math.cos(w * t)
+            if axis == "x":
+                self._shake, self._shake_v = offset, speed
+            else:
+                self._lift, self._lift_v = base + offset, speed
+            self._step_once()
+        self._shake, self._shake_v, self._lift, self._lift_v = 0.0, 0.0, base, 0.0
+
     def lift_test(self) -> dict:
-        """Lift the hand, hold, shake sideways, and judge whether the object came along."""
+        """Lift, hold, then disturb: a sideways and a vertical shake (DESIGN section 4).
+
+        `held`: the object rose with the hand, still touches it after the disturbance, and
+        moved little in the palm. `success` also asks that nothing broke and the hand was not
+        damaged, so a crushing grasp that holds is still a failure.
+        """
         hp = self.params
         z0 = self._object_pose()[0][2]
         base = self._lift
@@ -505,21 +547,28 @@ class HandSim:
         self._lift_v = 0.0
         self.step(hp.steps(hp.hold_s))
         rel0 = self._object_in_palm_frame()
-        n = hp.steps(hp.shake_cycles / hp.shake_hz)
-        w = 2 * math.pi * hp.shake_hz
-        for i in range(n):
-            t = (i + 1) * self.dt
-            self._shake = hp.shake_amplitude_m * math.sin(w * t)
-            self._shake_v = hp.shake_amplitude_m * w * math.cos(w * t)
-            self._step_once()
-        self._shake, self._shake_v = 0.0, 0.0
-        self.step(hp.steps(hp.hold_s))
+        self._shake_axis("x", hp.shake_amplitude_m, hp.shake_hz, hp.shake_cycles)
+        if hp.vertical_shake_cycles > 0:
+            self._shake_axis(
+                "z", hp.vertical_shake_amplitude_m, hp.vertical_shake_hz, hp.vertical_shake_cycles
+            )
+        self.step(hp.steps(hp.settle_after_shake_s))
         slip = float(np.linalg.norm(self._object_in_palm_frame() - rel0))
         lift = float(self._object_pose()[0][2] - z0)
-        held = self.in_hand()
-        success = held and lift >= hp.success_lift_fraction * hp.lift_height_m
-        success = success and slip <= hp.max_slip_m
-        return {"success": bool(success), "lift_m": lift, "slip_m": slip, "in_hand": held}
+        touching = self.in_hand()
+        held = touching and lift >= hp.success_lift_fraction * hp.lift_height_m
+        held = bool(held and slip <= hp.max_slip_m)
+        broken, damage = self.broken, damaged(self.peak_force_n)
+        return {
+            "success": held and not broken and not damage,
+            "held": held,
+            "broken": broken,
+            "damage": damage,
+            "lift_m": lift,
+            "slip_m": slip,
+            "in_hand": touching,
+            "object_force_n": self.peak_object_force_n.tolist(),
+        }
 
     def grasp(self, posture) -> HandReading:
         """Close to the posture (force-limited), settle, and read the sensors over the window."""
@@ -557,7 +606,7 @@ class HandSim:
         )
         return TrialResult(
             success=outcome["success"],
-            damage=bool(np.any(peak > DAMAGE_FORCE_N)),
+            damage=outcome["damage"],
             flex_deg=reading.flex_deg,
             fsr_n=reading.fsr_n,
             peak_force_n=peak,
@@ -570,6 +619,9 @@ class HandSim:
             stalled=reading.stalled,
             posture=full,
             jitter=jitter,
+            held=outcome["held"],
+            broken=outcome["broken"],
+            object_force_n=self.peak_object_force_n.copy(),
         )
 
     def trials(

@@ -202,7 +202,12 @@ def test_twenty_concurrent_teaches_of_five_demonstrations_run_five_primaries(
         by_class[o["class_id"]].add(name)
     assert sorted(map(sorted, by_class.values())) == sorted([n] for n in DEMOS)
     classes = glove.query("classes")["classes"]
-    assert len(classes) == 5 and all(c["status"] == "ready" for c in classes)
+    # a class whose every take held is ready; one with a failed take may be maturing or
+    # marked failing (issue 21), which the object-physics world makes happen now and then
+    unlucky = {o["class_id"] for o in outcomes if not o["success"]}
+    assert len(classes) == 5 and all(
+        c["status"] == "ready" for c in classes if c["id"] not in unlucky
+    ), [(c["id"], c["status"]) for c in classes]
     assert all(c["recall_count"] == 3 for c in classes)
 
 

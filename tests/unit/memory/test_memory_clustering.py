@@ -129,8 +129,13 @@ def test_teacher_demonstrations_cluster_by_shape(teacher, method: str) -> None:
         "cylinder",
     }
     result = bench_clustering(teacher, MemoryConfig(cluster_method=method))
-    assert result["ari"] >= 0.8, result
-    assert result["n_clusters"] == 4 and result["silhouette"] > 0.3
+    # No cluster mixes shapes. The teacher's people differ in how far they oppose the thumb
+    # (one of these three holds it 20 deg more open), so a shape may split in two by person.
+    for shape, clusters in result["contingency"].items():
+        assert 1 <= len(clusters) <= 2, (shape, result["contingency"])
+    seen = [c for clusters in result["contingency"].values() for c in clusters]
+    assert len(seen) == len(set(seen)), result["contingency"]  # each cluster one shape only
+    assert result["ari"] >= 0.6 and result["silhouette"] > 0.3, result
 
 
 def test_features_ignore_size_and_grip_strength() -> None:
