@@ -230,6 +230,11 @@ def run_case(case: dict) -> list[dict]:
 
     obj, seeds, seed = case["object"], case["seeds"], case["repertoire"]
     methods, antigen, baselines = case["methods"], case["antigen"], case.get("baselines")
+    grasp_cfg = None
+    if case.get("ablate"):
+        from services.trainer.config import GraspConfig, ablate
+
+        grasp_cfg = ablate(GraspConfig(), case["ablate"])
     sim = HandSim()
     rows = []
     base = {
@@ -266,6 +271,7 @@ def run_case(case: dict) -> list[dict]:
             "sarsa",
             seed,
             task_reward=lambda p: reward(p, antigen),
+            config=grasp_cfg,
         )
         hand = SimHand(sim)
         ok, broken, damage = [], [], []
@@ -336,6 +342,7 @@ def bench_grasp(
     persons: int = 1,
     methods: list[str] | None = None,
     reading=None,
+    ablate: list[str] | None = None,
 ) -> dict:
     """The table over a split's cases (or over demonstration files, `demos`, each on its
     recorded object or on the one object of `objects`), each case run from `repertoires`
@@ -357,6 +364,11 @@ def bench_grasp(
         unknown = [s for s in sets if s not in SETS]
         if unknown:
             raise ValueError(f"unknown demonstration set(s) {unknown}; choose from {list(SETS)}")
+    if ablate:
+        from services.trainer.config import GraspConfig
+        from services.trainer.config import ablate as switch_off
+
+        switch_off(GraspConfig(), ablate)  # an unknown rule group fails before any trial
     needs_fit = {"fixed", "posture-only", "retarget"} & set(methods)
     baselines = load_baselines() if needs_fit else None
     demos_of: list[tuple[str, str, np.ndarray]] = []
@@ -377,7 +389,7 @@ def bench_grasp(
         demos_of = [(o, f"p{p}", person_demonstration(o, p)) for o, p in pairs]
     cases = [
         {"object": o, "set": label, "antigen": antigen, "seeds": seeds, "repertoire": r,
-         "methods": methods, "baselines": baselines}
+         "methods": methods, "baselines": baselines, "ablate": list(ablate or [])}
         for o, label, antigen in demos_of
         for r in range(repertoires)
     ]
@@ -396,6 +408,7 @@ def bench_grasp(
         "repertoires": repertoires,
         "seeds": seeds,
         "methods": methods,
+        "ablate": list(ablate or []),
         "objects": list(dict.fromkeys(c["object"] for c in cases)),
         "sets": list(dict.fromkeys(c["set"] for c in cases)),
         "wall_s": time.perf_counter() - t0,
@@ -526,7 +539,13 @@ def grasp_markdown(data: dict) -> str:
         "random and cma-es get the trial budget CODA used. Success: lifted, held through the "
         "1 s hold and the sideways and vertical shakes, not broken, no hand damage. Intervals "
         "are 95 % bootstrap intervals over cases, repertoires and placements; `coda minus` is "
-        "the paired difference.\n\n"
+        "the paired difference."
+        + (
+            f" CODA trained with the rule group(s) {', '.join(data['ablate'])} switched off."
+            if data.get("ablate")
+            else ""
+        )
+        + "\n\n"
         + markdown_table(
             summary,
             [

@@ -212,6 +212,13 @@ def _grasp_options(p: argparse.ArgumentParser) -> None:
         "posture-only, retarget, random, cma-es)",
     )
     p.add_argument(
+        "--ablate",
+        metavar="RULE[,RULE]",
+        help="train CODA with these trainer rule groups switched off (sensed_goal, wrap, "
+        "goal_caps, balance, contact_estimate, push_floor, cycle_damping, squeeze, shield; "
+        "docs/sarsa.md)",
+    )
+    p.add_argument(
         "--quick",
         action="store_true",
         help="easy split only: two objects (cube:0.05, sphere:0.027) and two demonstration "
@@ -268,6 +275,7 @@ def _grasp(args: argparse.Namespace) -> tuple[str, dict, str]:
             split=args.split,
             persons=args.persons,
             methods=args.methods.split(",") if args.methods else None,
+            ablate=[n for n in args.ablate.split(",") if n.strip()] if args.ablate else None,
         )
     except (ValueError, RecordingError) as exc:  # a bad object spec, set name, flag or file
         raise SystemExit(f"coda bench grasp: {exc}") from None

@@ -1,15 +1,9 @@
-"""Gymnasium view of the hand: observe flex + FSR, move the five finger servos, earn grip.
+"""Gymnasium view of the hand: close the five finger servos on an object, then lift; the grasp
+trial (`HandSim.lift_test`) decides the episode.
 
-Action: Box(-1, 1, (5,)) — per-finger servo moves; each component moves that finger's commanded
-flex by `action * move_deg` (incremental, like the SARSA trainer's discrete moves), clipped to
-the servo range. Every action runs `sim_steps_per_action` physics steps.
-
-Observation: Box float32 (10,) — flex in degrees (5, clipped to 0..90) then FSR in newtons
-(5, clipped to 0..FORCE_MAX_N).
-
-Reward per step: mean over fingers of min(FSR, target_force_n) / target_force_n (grip, 0..1)
-+ 0.1 * mean commanded flex / 90 (closing), minus 1 per finger whose FSR is past its damage
-threshold. An episode terminates on damage and is truncated after `max_steps` actions.
+`HandGraspEnv`'s docstring is the reference (Gymnasium's sections, as `cartpole.py` has them);
+docs/hand.md, *Gymnasium environment*, summarises it. `make_hand_grasp_env` is the registered
+entry point of `coda/HandGrasp-v0` (see `services.hand.register_envs`).
 """
 
 from __future__ import annotations
@@ -19,53 +13,200 @@ from typing import ClassVar
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from gymnasium.error import ResetNeeded
 
-from shared.objects import ObjectSpec
-from shared.ranges import ANGLE_MAX_DEG, ANGLE_MIN_DEG, DAMAGE_FORCE_N, FORCE_MAX_N, N_FINGERS
+from shared.objects import ObjectSpec, ObjectSpecError
+from shared.ranges import (
+    ANGLE_MAX_DEG,
+    ANGLE_MIN_DEG,
+    DAMAGE_FORCE_N,
+    FORCE_MAX_N,
+    N_FINGERS,
+    damaged,
+)
+from shared.schemas import MAX_JITTER_M, PLACEMENT_JITTER_M
 
 from .model import HandParams
 from .objects import as_spec
 from .sim import HandSim
 
+N_ACTIONS = N_FINGERS + 1  # five servo moves, then the lift signal
+LIFT = N_FINGERS  # index of the lift signal in the action
+CONTACT_N = 0.1  # a finger whose FSR reads at least this touches the object
+FORCE_MARGIN = 0.6  # the force term starts at this fraction of the damage / break force
+
 
 class HandGraspEnv(gym.Env):
-    """Close the simulated hand on one object; deterministic given the reset seed."""
+    """Close the simulated InMoov hand on one object, then lift it through the grasp trial.
 
-    metadata: ClassVar[dict] = {"render_modes": ["rgb_array"], "render_fps": 10}
+    ## Description
+
+    A generated InMoov-style hand (pybullet, headless) hangs open over an object placed on a
+    table with seeded jitter. The agent closes the hand by incremental servo moves, one per
+    finger, and decides when to lift. Lifting runs the project's grasp trial
+    (`HandSim.lift_test`, docs/hand.md *The grasp trial*): the arm raises the hand 80 mm, holds
+    1 s, shakes it sideways and vertically, and judges the grasp. It succeeds when the object
+    was held through all of that (`held`), was not crushed (`broken`: some finger's contact
+    force on the object past the object's `break=N`) and the hand was not damaged (`damage`:
+    some fingertip force past `shared.ranges.DAMAGE_FORCE_N`, thumb 9 N, fingers 6 N). The
+    episode is one grasp: the reward is the trial's outcome, with potential-based shaping
+    during the closing steps.
+
+    ## Action Space
+
+    `Box(-1, 1, (6,), float32)`:
+
+    | Num | Action                                                   | Min | Max |
+    |-----|----------------------------------------------------------|-----|-----|
+    | 0-4 | servo move of thumb, index, middle, ring, little         | -1  | 1   |
+    | 5   | lift signal: `> 0` lifts now and runs the grasp trial    | -1  | 1   |
+
+    Each move changes that finger's servo command by `action * move_deg` degrees (10 by
+    default; positive closes), clipped to 0..90 (incremental, like the SARSA trainer's moves).
+    Every step then runs `sim_steps_per_action` physics steps of 1/240 s (6: 25 ms). The servo
+    slews towards its command at 240 deg/s (6 deg per default step) and stops advancing while
+    its FSR reads at its `force_limit_n`, so the command can run ahead of the finger, and in
+    contact the flex stalls while the command goes on. On a lift step the moves are applied and
+    the physics stepped first, then the trial runs holding that command.
+
+    ## Observation Space
+
+    `Box(float32, (15,))`:
+
+    | Num   | Observation                                     | Min | Max |
+    |-------|-------------------------------------------------|-----|-----|
+    | 0-4   | flex of each finger, deg (mean of its joints)   | 0   | 90  |
+    | 5-9   | fingertip FSR of each finger, N (windowed mean) | 0   | 20  |
+    | 10-14 | servo command of each finger, deg               | 0   | 90  |
+
+    Fingers in the order thumb, index, middle, ring, little. Flex and FSR are clipped to their
+    ranges; the command is the state the actions move.
+
+    ## Rewards
+
+    On the step that ends the episode (lift, or damage / break while closing):
+
+    - `+success_reward` (10) when the trial succeeds,
+    - `-broken_penalty` (5) when the object is broken,
+    - `-damage_penalty` (5) when the hand is damaged,
+    - 0 otherwise (dropped, slipped or never touched).
+
+    During the closing steps, potential-based shaping (Ng, Harada and Russell, 1999, with
+    gamma 1): each step pays `phi(s') - phi(s)` with
+
+        phi = contact_weight * (fingers whose FSR >= 0.1 N) / 5
+              - force_weight * mean over fingers of clip((r - 0.6) / 0.4, 0, 1),
+
+    where `r` is the larger of the finger's peak FSR over its damage threshold and its peak
+    contact force on the object over the object's break force (unbreakable: FSR only). So
+    making contact earns up to `contact_weight` (0.5) and pressing towards a limit costs up to
+    `force_weight` (1.0). The terminal state's potential is 0, so over a finished episode the
+    shaping sums to `-phi(start)` (0 for an open hand): it guides credit assignment without
+    changing which grasps are best, and stalling in contact earns nothing.
+
+    ## Starting State
+
+    The hand open (all commands 0 deg) over the object, placed by `HandSim.place` with a
+    placement seed drawn from `self.np_random`: x and y uniform in +-`jitter_m`, yaw uniform
+    in +-15 deg. One physics step is run before the first observation.
+
+    ## Episode End
+
+    1. Termination: the agent lifts (`action[5] > 0`); the grasp trial runs and its outcome
+       is in `info` (`success`, `is_success`, `held`, `broken`, `damage`, `lift_m`, `slip_m`,
+       `object_force_n`, `lifted` True).
+    2. Termination: the object is broken or the hand damaged while closing; no trial runs
+       (`lifted` False, `success` and `held` False, `lift_m` 0).
+    3. Truncation: by the `TimeLimit` wrapper only, after the registration's
+       `max_episode_steps` (40 actions, 1 s; `gym.make(..., max_episode_steps=N)` overrides
+       it). The env never truncates itself and cannot see the wrapper's limit, so it does not
+       lift on its own: an episode the limit cuts before the agent lifted ran no trial and has
+       no `success` key; count it as a failure.
+
+    Stepping after termination raises `gymnasium.error.ResetNeeded`.
+
+    ## Arguments
+
+    `gym.make("coda/HandGrasp-v0", obj="cube:0.05")`, keywords:
+
+    - `obj`: object spec or catalogue name (`cube:0.05`, `mesh:duck_vhacd.obj@0.035`,
+      `strawberry`, `sphere:0.02,break=5`; `shared.objects`). Built at construction, so a bad
+      spec or a missing mesh file raises `ObjectSpecError` naming the spec at `make`.
+      `reset(options={"object": SPEC})` switches the object.
+    - `sim_steps_per_action` (6), `move_deg` (10.0): physics steps per action and degrees of
+      command per unit action.
+    - `jitter_m` (`shared.schemas.PLACEMENT_JITTER_M`, 0.005): placement jitter, 0..0.05 m.
+    - `force_limit_n` (None): per-finger FSR limits (5,) at which each servo stops advancing.
+    - `success_reward` (10), `broken_penalty` (5), `damage_penalty` (5), `contact_weight`
+      (0.5), `force_weight` (1.0): the reward terms above.
+    - `params`: `HandParams` of the simulated hand.
+    - `render_mode`: None or `"rgb_array"` (a 640x480 TinyRenderer image of the scene;
+      through `gym.make` also `"rgb_array_list"`). `"human"` is refused: the simulator is
+      headless; show the `rgb_array` frames yourself.
+
+    Seeding: `reset(seed=...)` seeds `self.np_random`, the only randomness, so a seed and an
+    action sequence give the identical rollout.
+    """
+
+    metadata: ClassVar[dict] = {"render_modes": ["rgb_array"], "render_fps": 40}
 
     def __init__(
         self,
         obj: ObjectSpec | str = "cube:0.05",
-        max_steps: int = 40,
         sim_steps_per_action: int = 6,
         move_deg: float = 10.0,
-        jitter_m: float = 0.005,
-        target_force_n: float = 2.0,
+        jitter_m: float = PLACEMENT_JITTER_M,
         force_limit_n=None,
+        success_reward: float = 10.0,
+        broken_penalty: float = 5.0,
+        damage_penalty: float = 5.0,
+        contact_weight: float = 0.5,
+        force_weight: float = 1.0,
         params: HandParams | None = None,
         render_mode: str | None = None,
     ):
-        self.spec_obj = as_spec(obj)
-        self.max_steps = int(max_steps)
-        self.sim_steps_per_action = int(sim_steps_per_action)
-        self.move_deg = float(move_deg)
-        self.jitter_m = float(jitter_m)
-        self.target_force_n = float(target_force_n)
-        self.force_limit_n = None if force_limit_n is None else np.asarray(force_limit_n, float)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(_render_mode_message(render_mode))
         self.render_mode = render_mode
+        self.sim_steps_per_action = _positive_int(sim_steps_per_action, "sim_steps_per_action")
+        self.move_deg = _positive(move_deg, "move_deg")
+        self.jitter_m = float(jitter_m)
+        if not 0.0 <= self.jitter_m <= MAX_JITTER_M:
+            raise ValueError(f"jitter_m {jitter_m!r} is outside 0..{MAX_JITTER_M} m")
+        self.force_limit_n = _force_limits(force_limit_n)
+        self.success_reward = float(success_reward)
+        self.broken_penalty = float(broken_penalty)
+        self.damage_penalty = float(damage_penalty)
+        self.contact_weight = float(contact_weight)
+        self.force_weight = float(force_weight)
+        self.obj = as_spec(obj)
+        self.action_space = spaces.Box(-1.0, 1.0, (N_ACTIONS,), dtype=np.float32)
+        angle = np.full(N_FINGERS, ANGLE_MAX_DEG)
+        high = np.concatenate([angle, np.full(N_FINGERS, FORCE_MAX_N), angle])
+        self.observation_space = spaces.Box(
+            np.zeros(3 * N_FINGERS, dtype=np.float32), high.astype(np.float32), dtype=np.float32
+        )
         self.sim = HandSim(params)
-        self.action_space = spaces.Box(-1.0, 1.0, (N_FINGERS,), dtype=np.float32)
-        low = np.zeros(2 * N_FINGERS, dtype=np.float32)
-        high = np.concatenate([np.full(N_FINGERS, ANGLE_MAX_DEG), np.full(N_FINGERS, FORCE_MAX_N)])
-        self.observation_space = spaces.Box(low, high.astype(np.float32), dtype=np.float32)
+        self._build(self.obj)  # a bad spec fails here, at make, not at the first reset
         self._cmd = np.zeros(N_FINGERS)
-        self._steps = 0
+        self._phi = 0.0
+        self._done = True
 
+    def _build(self, spec: ObjectSpec) -> None:
+        """Load the object and build its reset state (cached by the simulator)."""
+        try:
+            self.sim.place(spec, seed=0, jitter_m=0.0)
+        except ObjectSpecError:
+            raise
+        except Exception as exc:  # pybullet's own errors, named
+            raise ObjectSpecError(f"object spec {str(spec)!r}: cannot be built: {exc}") from exc
+
+    # ------------------------------------------------------------------ helpers
     def _observe(self) -> tuple[np.ndarray, dict]:
         reading = self.sim.read()
         flex = np.clip(reading.flex_deg, ANGLE_MIN_DEG, ANGLE_MAX_DEG)
         fsr = np.clip(reading.fsr_n, 0.0, FORCE_MAX_N)
-        obs = np.concatenate([flex, fsr]).astype(np.float32)
+        obs = np.concatenate([flex, fsr, self._cmd]).astype(np.float32)
         info = {
             "flex_deg": reading.flex_deg.copy(),
             "fsr_n": reading.fsr_n.copy(),
@@ -74,35 +215,77 @@ class HandGraspEnv(gym.Env):
         }
         return obs, info
 
+    def _potential(self, fsr: np.ndarray) -> float:
+        contact = float(np.mean(fsr >= CONTACT_N))
+        ratio = self.sim.peak_force_n / DAMAGE_FORCE_N
+        if self.obj.break_n is not None:
+            ratio = np.maximum(ratio, self.sim.peak_object_force_n / self.obj.break_n)
+        near = np.clip((ratio - FORCE_MARGIN) / (1.0 - FORCE_MARGIN), 0.0, 1.0)
+        return self.contact_weight * contact - self.force_weight * float(np.mean(near))
+
+    def _terminal_reward(self, outcome: dict) -> float:
+        return (
+            self.success_reward * outcome["success"]
+            - self.broken_penalty * outcome["broken"]
+            - self.damage_penalty * outcome["damage"]
+        )
+
+    # ------------------------------------------------------------------ gymnasium API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         if options and "object" in options:
-            self.spec_obj = as_spec(options["object"])
+            spec = as_spec(options["object"])
+            self._build(spec)
+            self.obj = spec
         placement_seed = int(self.np_random.integers(0, 2**31 - 1))
-        self.sim.place(self.spec_obj, seed=placement_seed, jitter_m=self.jitter_m)
+        jitter = self.sim.place(self.obj, seed=placement_seed, jitter_m=self.jitter_m)
         self._cmd = np.zeros(N_FINGERS)
-        self._steps = 0
         self.sim.command(self._cmd, self.force_limit_n)
         self.sim.step(1)
         obs, info = self._observe()
+        self._phi = self._potential(info["fsr_n"])
+        self._done = False
         info["placement_seed"] = placement_seed
+        info["jitter"] = jitter
         return obs, info
 
     def step(self, action):
-        move = np.clip(np.asarray(action, dtype=float).reshape(N_FINGERS), -1.0, 1.0)
+        if self._done:
+            raise ResetNeeded("the episode has ended (or never began): call reset() first")
+        act = np.asarray(action, dtype=np.float64)
+        if act.shape != (N_ACTIONS,) or not np.all(np.isfinite(act)):
+            raise ValueError(f"action must be 6 finite values (5 moves, lift), got {action!r}")
+        move = np.clip(act[:N_FINGERS], -1.0, 1.0)
         self._cmd = np.clip(self._cmd + move * self.move_deg, ANGLE_MIN_DEG, ANGLE_MAX_DEG)
         self.sim.command(self._cmd, self.force_limit_n)
         self.sim.step(self.sim_steps_per_action)
-        self._steps += 1
+        broken, damage = self.sim.broken, damaged(self.sim.peak_force_n)
+        outcome = None
+        if broken or damage:
+            outcome = {
+                "success": False,
+                "held": False,
+                "broken": broken,
+                "damage": damage,
+                "lift_m": 0.0,
+                "slip_m": 0.0,
+                "object_force_n": self.sim.peak_object_force_n.tolist(),
+                "lifted": False,
+            }
+        elif act[LIFT] > 0.0:
+            outcome = dict(self.sim.lift_test(), lifted=True)
         obs, info = self._observe()
-        fsr = info["fsr_n"]
-        over = fsr > DAMAGE_FORCE_N
-        grip = float(np.mean(np.minimum(fsr, self.target_force_n) / self.target_force_n))
-        reward = grip + 0.1 * float(np.mean(self._cmd)) / ANGLE_MAX_DEG - float(np.sum(over))
-        terminated = bool(np.any(over))
-        truncated = self._steps >= self.max_steps
-        info["damage"] = terminated
-        return obs, reward, terminated, truncated, info
+        if outcome is None:
+            phi = self._potential(info["fsr_n"])
+            reward = phi - self._phi
+        else:
+            phi = 0.0  # the terminal state's potential
+            reward = self._terminal_reward(outcome) - self._phi
+            info.update(outcome)
+            info["is_success"] = outcome["success"]  # stable-baselines3's success key
+            self._done = True
+        self._phi = phi
+        return obs, float(reward), outcome is not None, False, info
 
     def render(self):
         if self.render_mode == "rgb_array":
@@ -113,3 +296,48 @@ class HandGraspEnv(gym.Env):
 
     def close(self):
         self.sim.close()
+
+
+def make_hand_grasp_env(render_mode: str | None = None, **kwargs) -> gym.Env:
+    """The registered entry point of `coda/HandGrasp-v0`: a `HandGraspEnv`.
+
+    A function, not the class, so that `gym.make` hands `render_mode` over as asked: given the
+    class, gymnasium turns `"human"` into `"rgb_array"` plus a `HumanRendering` wrapper that
+    fails only at reset (it needs pygame and a display). Here `"human"` is refused at `make`
+    and `"rgb_array_list"` is `RenderCollection` over `"rgb_array"`, as gymnasium would do.
+    """
+    if render_mode == "rgb_array_list":
+        return gym.wrappers.RenderCollection(HandGraspEnv(render_mode="rgb_array", **kwargs))
+    return HandGraspEnv(render_mode=render_mode, **kwargs)
+
+
+def _render_mode_message(render_mode) -> str:
+    hint = (
+        ": the simulator is headless (pybullet DIRECT, no window); use render_mode='rgb_array' "
+        "and show the frames yourself"
+        if render_mode == "human"
+        else ""
+    )
+    return f"render_mode {render_mode!r} is not supported (None or 'rgb_array'){hint}"
+
+
+def _positive(value, name: str) -> float:
+    out = float(value)
+    if not np.isfinite(out) or out <= 0:
+        raise ValueError(f"{name} must be positive, got {value!r}")
+    return out
+
+
+def _positive_int(value, name: str) -> int:
+    if isinstance(value, bool) or int(value) != value or int(value) < 1:
+        raise ValueError(f"{name} must be a whole number >= 1, got {value!r}")
+    return int(value)
+
+
+def _force_limits(force_limit_n) -> np.ndarray | None:
+    if force_limit_n is None:
+        return None
+    limits = np.asarray(force_limit_n, dtype=float)
+    if limits.shape != (N_FINGERS,) or not np.all(np.isfinite(limits)) or np.any(limits < 0):
+        raise ValueError(f"force_limit_n must be 5 finite forces >= 0 N, got {force_limit_n!r}")
+    return limits

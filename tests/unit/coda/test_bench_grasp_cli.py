@@ -56,6 +56,7 @@ def test_bad_arguments_are_named():
         (["--demo", "/no/such/file.csv"], "/no/such/file.csv"),
         (["--repertoires", "0"], "--repertoires must be at least 1"),
         (["--methods", "coda,ppo2"], "unknown method(s) ['ppo2']"),
+        (["--ablate", "squeeze,magic"], "unknown rule group 'magic'"),
         (["--split", "dev", "--persons", "9"], "--persons must be 1..4"),
         (["--section", "Unseen objects"], "--section must be grasp-NAME"),
         (["--section", "grasp-test"], "--section must be grasp-NAME"),

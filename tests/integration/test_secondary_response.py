@@ -1,0 +1,53 @@
+"""The secondary response for real (issue 16, item 5): on another take of the same grasp by
+the same person, and on a take by another person, each at a placement of its own, through real
+processes on a real router, from recordings `coda glove synth` makes."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+OBJECT = "block"  # the catalogue's 5 cm wooden block
+
+
+def _synth(tmp_path, person: int, seed: int) -> str:
+    out = tmp_path / f"{OBJECT}-p{person}-s{seed}.csv"
+    done = subprocess.run(
+        [sys.executable, "-m", "coda.cli", "glove", "synth", "--object", OBJECT,
+         "--person", str(person), "--seed", str(seed), "--out", str(out)],
+        capture_output=True, text=True, timeout=60,
+    )
+    assert done.returncode == 0, done.stderr
+    return str(out)
+
+
+@pytest.fixture(scope="module")
+def takes(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("takes")
+    return {
+        "first": _synth(tmp, 1, 1),
+        "again": _synth(tmp, 1, 2),  # the same person, another take: another antigen
+        "other": _synth(tmp, 3, 1),  # another person's hand and glove
+    }
+
+
+def test_another_take_is_recalled_and_grasped_at_its_own_placement(system, takes):
+    first = system.teach(takes["first"])
+    assert first["response"] == "primary" and first["success"], first
+    again = system.teach(takes["again"])
+    assert again["antigen_id"] != first["antigen_id"]
+    assert again["response"] == "secondary" and again["class_id"] == first["class_id"], again
+    assert again["success"], again  # the recalled policy holds the block where it now lies
+    assert again["latency_s"] < first["latency_s"]
+    # another person: recalled if their take is near enough, else a primary response of its
+    # own; either way the grasp is executed and its outcome stored
+    other = system.teach(takes["other"])
+    assert other["stored"], other
+    if other["response"] == "secondary":
+        assert other["class_id"] == first["class_id"]
+    else:
+        assert other["response"] == "primary" and other["class_id"] != first["class_id"]
+    print(f"another person's take: {other['response']}, success {other['success']}, "
+          f"affinity {other.get('best', {}).get('affinity')}")
