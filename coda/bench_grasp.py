@@ -15,8 +15,11 @@ Methods, each executed over the same `seeds` placement-jitter seeds:
 - posture-only: the demonstration's flex with its forces replaced by one constant, chosen on dev;
 - retarget: a per-finger linear map from glove to robot, fitted on dev;
 - random: uniform random postures within the servo and force ranges, best one kept;
-- cma-es: CMA-ES (the `cma` package) started from the demonstration.
-random and cma-es get the trial budget CODA used; raw, fixed, posture-only and retarget use none.
+- cma-es: CMA-ES (the `cma` package) started from the demonstration;
+- ppo (only when asked for, `pip install .[rl]`): PPO learning the object from scratch on
+  `coda/HandGrasp-v0`, no demonstration, for `ppo_steps` environment steps (coda.bench_rl).
+random and cma-es get the trial budget CODA used; raw, fixed, posture-only and retarget use none;
+ppo uses what its step budget costs, counted as trials (lifts) and environment steps.
 Everything runs in-process on pybullet (no bus), two worker processes in parallel.
 """
 
@@ -60,6 +63,7 @@ METHODS = (
     "random",
     "cma-es",
 )
+OPTIONAL_METHODS = ("ppo",)  # run only when --methods names them
 EXEC_BASE_SEED = 10_000
 JITTER_M = 0.005
 BASELINES_FILE = Path(__file__).with_name("baselines.json")
@@ -343,6 +347,7 @@ def bench_grasp(
     methods: list[str] | None = None,
     reading=None,
     ablate: list[str] | None = None,
+    ppo_steps=None,
 ) -> dict:
     """The table over a split's cases (or over demonstration files, `demos`, each on its
     recorded object or on the one object of `objects`), each case run from `repertoires`
@@ -357,9 +362,16 @@ def bench_grasp(
     if split not in SPLITS:
         raise ValueError(f"unknown split {split!r}; choose from {', '.join(SPLITS)}")
     methods = list(methods or METHODS)
-    unknown = [m for m in methods if m not in METHODS]
+    unknown = [m for m in methods if m not in METHODS + OPTIONAL_METHODS]
     if unknown:
-        raise ValueError(f"unknown method(s) {unknown}; choose from {', '.join(METHODS)}")
+        raise ValueError(
+            f"unknown method(s) {unknown}; choose from {', '.join(METHODS + OPTIONAL_METHODS)}"
+        )
+    if "ppo" in methods:
+        from coda.bench_rl import PPO_STEPS, ppo_checkpoints, require_rl
+
+        require_rl()  # the missing extra, named before any trial
+        ppo_steps = ppo_checkpoints(ppo_steps or PPO_STEPS)
     if sets is not None:
         unknown = [s for s in sets if s not in SETS]
         if unknown:
@@ -387,9 +399,10 @@ def bench_grasp(
             names = [str(parse_object_spec(o)) for o in objects]
             pairs = [(o, p) for o in names for p in PERSONS[split][:persons]]
         demos_of = [(o, f"p{p}", person_demonstration(o, p)) for o, p in pairs]
+    in_case = [m for m in methods if m not in OPTIONAL_METHODS]
     cases = [
         {"object": o, "set": label, "antigen": antigen, "seeds": seeds, "repertoire": r,
-         "methods": methods, "baselines": baselines, "ablate": list(ablate or [])}
+         "methods": in_case, "baselines": baselines, "ablate": list(ablate or [])}
         for o, label, antigen in demos_of
         for r in range(repertoires)
     ]
@@ -398,11 +411,14 @@ def bench_grasp(
     t0 = time.perf_counter()
     rows = []
     n_proc = max(1, min(workers, len(cases)))
-    with mp.get_context("spawn").Pool(n_proc) as pool:
-        step(f"{len(cases)} cases on {n_proc} processes", total=len(cases) + 1)
-        for case, out in zip(cases, pool.imap(run_case, cases)):
-            step(f"{case['object']} {case['set']}, repertoire {case['repertoire']} done")
-            rows.extend(out)
+    if in_case:
+        with mp.get_context("spawn").Pool(n_proc) as pool:
+            step(f"{len(cases)} cases on {n_proc} processes", total=len(cases) + 1)
+            for case, out in zip(cases, pool.imap(run_case, cases)):
+                step(f"{case['object']} {case['set']}, repertoire {case['repertoire']} done")
+                rows.extend(out)
+    if "ppo" in methods:
+        rows.extend(_ppo_rows(cases, seeds, repertoires, ppo_steps, workers))
     data = {
         "split": "demo" if demos else split,
         "repertoires": repertoires,
@@ -414,10 +430,42 @@ def bench_grasp(
         "wall_s": time.perf_counter() - t0,
         "jitter_m": JITTER_M,
     }
+    if "ppo" in methods:
+        from coda.bench_rl import curve_summary
+
+        data["ppo_steps"] = ppo_steps
+        data["ppo_curve"] = curve_summary([r for r in rows if r["method"] == "ppo"])
     data["summary"] = summarise(rows, methods)
     data["rows"] = _mean_over_repertoires(rows)
     data["runs"] = rows
     return data
+
+
+def _ppo_rows(cases: list[dict], seeds: int, repertoires: int, steps, workers: int) -> list[dict]:
+    """One PPO training per object and repertoire seed, its row repeated for every case of that
+    object (PPO sees no demonstration), executed under the cases' own placements."""
+    from coda.bench_rl import ppo_rows
+
+    objects = list(dict.fromkeys(c["object"] for c in cases))
+    placements = [EXEC_BASE_SEED + s for s in range(seeds)]
+    trained = ppo_rows(objects, repertoires, placements, steps, workers)
+    rows = []
+    for case in cases:
+        got = trained[(case["object"], case["repertoire"])]
+        last = got["curve"][-1]
+        rows.append(
+            {
+                "object": case["object"],
+                "set": case["set"],
+                "repertoire": case["repertoire"],
+                "method": "ppo",
+                "trials": last["trials"],
+                "env_steps": last["env_steps"],
+                "curve": got["curve"],
+            }
+            | _outcomes(last["ok"], last["broken"], last["damage"])
+        )
+    return rows
 
 
 def outcome_array(rows: list[dict], method: str) -> np.ndarray:
@@ -559,6 +607,35 @@ def grasp_markdown(data: dict) -> str:
                 ("rep", "repertoire pass rate"),
             ],
         )
+        + _ppo_markdown(data)
         + "\n\nPer case (executed success over all repertoires and placements):\n\n"
         + markdown_table(table, cols)
+    )
+
+
+def _ppo_markdown(data: dict) -> str:
+    if not data.get("ppo_curve"):
+        return ""
+    from coda.results import markdown_table
+
+    points = [
+        {
+            "steps": f"{p['env_steps']}",
+            "trials": f"{p['trials']:.0f}",
+            "rate": f"{100 * p['executed_success']:.1f}% [{100 * p['low']:.1f}, "
+            f"{100 * p['high']:.1f}]",
+            "broken": f"{100 * p['broken']:.1f}%",
+        }
+        for p in data["ppo_curve"]
+    ]
+    return "\n\nPPO from scratch (no demonstration), executed after each step budget:\n\n" + (
+        markdown_table(
+            points,
+            [
+                ("steps", "environment steps"),
+                ("trials", "trials (lifts) while learning"),
+                ("rate", "executed success [95 % CI]"),
+                ("broken", "broken"),
+            ],
+        )
     )

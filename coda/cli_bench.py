@@ -209,7 +209,14 @@ def _grasp_options(p: argparse.ArgumentParser) -> None:
         "--methods",
         metavar="M[,M]",
         help="methods to run, comma-separated (default all: coda, coda-no-sarsa, raw, fixed, "
-        "posture-only, retarget, random, cma-es)",
+        "posture-only, retarget, random, cma-es; also ppo, from scratch, with pip install "
+        "'.[rl]')",
+    )
+    p.add_argument(
+        "--ppo-steps",
+        metavar="N[,N]",
+        help="ppo: environment-step budgets, multiples of 2048; the policy is executed after "
+        "each and the last is its budget (default 2048,8192,32768)",
     )
     p.add_argument(
         "--ablate",
@@ -256,6 +263,7 @@ def _grasp_options(p: argparse.ArgumentParser) -> None:
 @bench("grasp", "grasp quality against the baselines, per object and demonstration", _grasp_options)
 def _grasp(args: argparse.Namespace) -> tuple[str, dict, str]:
     from coda.bench_grasp import bench_grasp, grasp_markdown
+    from coda.bench_rl import MissingExtra
 
     from services.glove.options import read_options
     from services.glove.recording import RecordingError
@@ -276,8 +284,9 @@ def _grasp(args: argparse.Namespace) -> tuple[str, dict, str]:
             persons=args.persons,
             methods=args.methods.split(",") if args.methods else None,
             ablate=[n for n in args.ablate.split(",") if n.strip()] if args.ablate else None,
+            ppo_steps=_ints(args.ppo_steps, "--ppo-steps") if args.ppo_steps else None,
         )
-    except (ValueError, RecordingError) as exc:  # a bad object spec, set name, flag or file
+    except (ValueError, RecordingError, MissingExtra) as exc:  # a bad spec, flag, file, extra
         raise SystemExit(f"coda bench grasp: {exc}") from None
     title = f"Grasp quality against baselines, {args.split} split (`coda bench grasp`)"
     if args.demo:
@@ -285,6 +294,45 @@ def _grasp(args: argparse.Namespace) -> tuple[str, dict, str]:
     if args.section:
         title = f"Grasp quality: {args.section}"
     return title, data, grasp_markdown(data)
+
+
+def _ints(text: str, flag: str) -> list[int]:
+    try:
+        return [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise SystemExit(f"coda bench grasp: {flag} takes whole numbers, got {text!r}") from None
+
+
+def _efficiency_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--splits", default="dev,test", help="splits, comma-separated (default %(default)s)"
+    )
+    p.add_argument(
+        "--from",
+        dest="source",
+        default=str(ROOT / "docs" / "results"),
+        metavar="DIR",
+        help="where grasp-SPLIT.json and grasp-ppo-SPLIT.json are (default docs/results)",
+    )
+
+
+@bench(
+    "efficiency",
+    "sample efficiency: executed success against trials for ppo, random, cma-es and coda",
+    _efficiency_options,
+)
+def _efficiency(args: argparse.Namespace) -> tuple[str, dict, str]:
+    from coda.bench_rl import efficiency, efficiency_markdown, figure_efficiency
+
+    try:
+        data = efficiency(args.source, [s for s in args.splits.split(",") if s.strip()])
+    except ValueError as exc:
+        raise SystemExit(f"coda bench efficiency: {exc}") from None
+    figure = args.results_path.parent / "img" / "efficiency.png"
+    figure_efficiency(data, figure)
+    data["figure"] = str(figure)
+    md = efficiency_markdown(data, "img/efficiency.png")
+    return "Sample efficiency: one demonstration against RL from scratch", data, md
 
 
 def _bus_row(what: str, m: dict, field: str, unit: str) -> dict:
@@ -616,6 +664,7 @@ def _run(args: argparse.Namespace) -> int:
     from coda import progress
 
     results = _results_path(args)
+    args.results_path = results  # where a benchmark's figures go: beside its RESULTS file
     section = _section(args)  # a bad --section fails before the benchmark runs, not after
     what = "quick run" if getattr(args, "quick", False) else "full run"
     with progress.job(f"bench {args.which}"):

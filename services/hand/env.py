@@ -108,7 +108,9 @@ class HandGraspEnv(gym.Env):
 
     The hand open (all commands 0 deg) over the object, placed by `HandSim.place` with a
     placement seed drawn from `self.np_random`: x and y uniform in +-`jitter_m`, yaw uniform
-    in +-15 deg. One physics step is run before the first observation.
+    in +-15 deg. `reset(options={"placement_seed": N})` places it as `HandSim.trial(...,
+    seed=N)` does instead, so a policy can be executed under a benchmark's placements. One
+    physics step is run before the first observation.
 
     ## Episode End
 
@@ -238,6 +240,8 @@ class HandGraspEnv(gym.Env):
             self._build(spec)
             self.obj = spec
         placement_seed = int(self.np_random.integers(0, 2**31 - 1))
+        if options and options.get("placement_seed") is not None:
+            placement_seed = _placement_seed(options["placement_seed"])
         jitter = self.sim.place(self.obj, seed=placement_seed, jitter_m=self.jitter_m)
         self._cmd = np.zeros(N_FINGERS)
         self.sim.command(self._cmd, self.force_limit_n)
@@ -326,6 +330,12 @@ def _positive(value, name: str) -> float:
     if not np.isfinite(out) or out <= 0:
         raise ValueError(f"{name} must be positive, got {value!r}")
     return out
+
+
+def _placement_seed(value) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+        raise ValueError(f"options['placement_seed'] must be a whole number >= 0, got {value!r}")
+    return int(value)
 
 
 def _positive_int(value, name: str) -> int:

@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 from coda.view import recording_contents
+from services.hand.model import HandParams
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -68,7 +69,8 @@ def test_readme_commands_run_and_coda_view_records_the_teach(system, tmp_path):
     hands = [e for e in got if re.fullmatch(r"/hand/[^/]+/flex_deg/thumb", e)]
     assert hands, sorted(got)
     flex = got[hands[0]]["Scalars:scalars"]
-    assert len(flex) > 5 and all(-1.0 <= v[0] <= 95.0 for v in flex)
+    lo, hi = HandParams().joint_limit_deg  # shakes may push a loaded finger to its stop
+    assert len(flex) > 5 and all(lo - 2.0 <= v[0] <= hi + 2.0 for v in flex)
     assert max(v[0] for v in flex) > 10.0  # the thumb closed during the grasp
     assert got[hands[0].replace("flex_deg", "fsr_n")]["Scalars:scalars"]
 

@@ -80,3 +80,19 @@ def test_a_catalogue_object_by_name_in_its_own_section(tmp_path):
     data = json.loads((tmp_path / "results" / "grasp-mine.json").read_text())
     assert {r["object"] for r in data["rows"]} == {"strawberry"}
     assert {r["method"] for r in data["rows"]} == {"raw", "fixed"}
+
+
+def test_ppo_is_optional_and_its_missing_extra_or_bad_budget_is_named():
+    import importlib.util
+
+    from coda.bench_grasp import METHODS
+
+    assert "ppo" not in METHODS  # the default run never needs the rl extra
+    run = _bench("--methods", "ppo", "--ppo-steps", "1000", "--seeds", "1")
+    assert run.returncode != 0
+    if importlib.util.find_spec("stable_baselines3") is None:
+        assert "pip install '.[rl]'" in run.stderr, run.stderr
+    else:
+        assert "--ppo-steps must be multiples of 2048" in run.stderr, run.stderr
+    run = _bench("--methods", "ppo", "--ppo-steps", "2k", "--seeds", "1")
+    assert run.returncode != 0 and "--ppo-steps takes whole numbers" in run.stderr

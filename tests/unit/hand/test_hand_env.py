@@ -202,3 +202,21 @@ def test_bad_object_specs_and_human_rendering_are_refused_at_make():
         gym.make(ENV_ID, render_mode="human")
     env = gym.make(ENV_ID, render_mode="rgb_array_list")
     env.close()
+
+
+def test_a_placement_seed_places_the_object_as_the_grasp_trial_does():
+    from services.hand.sim import HandSim
+
+    env = gym.make(ENV_ID)
+    sim = HandSim()
+    try:
+        _, info = env.reset(seed=1, options={"placement_seed": 10_003})
+        assert info["placement_seed"] == 10_003
+        assert np.allclose(info["jitter"], sim.place("cube:0.05", seed=10_003, jitter_m=0.005))
+        _, other = env.reset(seed=1)  # without the option: drawn from the env's generator
+        assert not np.allclose(other["jitter"], info["jitter"])
+        with pytest.raises(ValueError, match="placement_seed"):
+            env.reset(options={"placement_seed": -1})
+    finally:
+        env.close()
+        sim.close()
