@@ -35,3 +35,47 @@ def test_the_curve_pools_every_case_at_each_checkpoint():
     assert points[0]["executed_success"] == 0.0 and points[1]["executed_success"] == 0.75
     assert points[1]["low"] <= 0.75 <= points[1]["high"]
     assert curve_summary([]) == []
+
+
+def _summary(method, rate, trials):
+    return {"method": method, "executed_success": rate, "low": rate - 0.1, "high": rate + 0.1,
+            "broken": 0.0, "trials": trials}
+
+
+def test_efficiency_puts_ppo_beside_coda_and_names_missing_runs(tmp_path):
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[3]
+
+    def bench(*argv):
+        return subprocess.run(
+            [sys.executable, "-m", "coda.cli", "bench", "efficiency", "--splits", "dev",
+             "--from", str(tmp_path), "--results", str(tmp_path / "out" / "R.md"), *argv],
+            cwd=root, capture_output=True, text=True, timeout=120,
+        )
+
+    run = bench()
+    assert run.returncode != 0 and "grasp-dev.json is missing" in run.stderr, run.stderr
+    grasp = {"objects": ["egg", "bun"], "seeds": 10, "summary": [
+        _summary("coda", 0.7, 48), _summary("fixed", 0.8, 0), _summary("random", 0.75, 48)]}
+    (tmp_path / "grasp-dev.json").write_text(json.dumps(grasp))
+    run = bench()
+    assert run.returncode != 0 and "grasp-ppo-dev.json is missing" in run.stderr
+    assert "--methods ppo" in run.stderr  # says how to make it
+    ppo = {"objects": ["bun", "egg"], "seeds": 10, "ppo_curve": [
+        {"env_steps": 2048, "trials": 1000, "executed_success": 0.05, "low": 0.0, "high": 0.1,
+         "broken": 0.0}]}
+    (tmp_path / "grasp-ppo-dev.json").write_text(json.dumps(ppo))
+    run = bench()
+    assert run.returncode == 0, run.stderr
+    text = (tmp_path / "out" / "R.md").read_text()
+    assert "| ppo | 0 | 1000 | 2048 | 5.0% [0.0, 10.0] |" in text
+    assert "| coda | 1 | 48 |  | 70.0% [60.0, 80.0] |" in text and "| fixed |" not in text
+    assert (tmp_path / "out" / "img" / "efficiency.png").stat().st_size > 1000
+    ppo["seeds"] = 5
+    (tmp_path / "grasp-ppo-dev.json").write_text(json.dumps(ppo))
+    run = bench()
+    assert run.returncode != 0 and "other objects or placements" in run.stderr
