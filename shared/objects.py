@@ -86,7 +86,8 @@ def file_extent(spec: ObjectSpec) -> tuple[float, float, float] | None:
     return _file_extent(spec.shape, spec.path, spec.scale)
 
 
-def _find(path: str) -> str | None:
+def find_file(path: str) -> str | None:
+    """A mesh or URDF file as given, else relative to pybullet_data; None when neither is."""
     if os.path.isfile(path):
         return path
     if not os.path.isabs(path):
@@ -100,25 +101,35 @@ def _find(path: str) -> str | None:
     return None
 
 
+def obj_vertex_bounds(path: str) -> tuple[list[float], list[float]]:
+    """(min corner, max corner) of an OBJ file's vertices: OSError when it cannot be read,
+    ValueError when a vertex is not three numbers or there are fewer than four."""
+    lo, hi, count = [math.inf] * 3, [-math.inf] * 3, 0
+    with open(path, encoding="utf-8", errors="replace") as handle:
+        for line in handle:
+            if line.startswith("v "):
+                xyz = [float(v) for v in line.split()[1:4]]
+                if len(xyz) != 3 or not all(math.isfinite(v) for v in xyz):
+                    raise ValueError(f"bad vertex line {line.strip()!r}")
+                lo = [min(a, b) for a, b in zip(lo, xyz)]
+                hi = [max(a, b) for a, b in zip(hi, xyz)]
+                count += 1
+    if count < 4:
+        raise ValueError("no mesh vertices")
+    return lo, hi
+
+
 def _obj_bounds(path: str) -> tuple[float, float, float] | None:
-    lo, hi = [math.inf] * 3, [-math.inf] * 3
     try:
-        with open(path, encoding="utf-8", errors="replace") as handle:
-            for line in handle:
-                if line.startswith("v "):
-                    xyz = [float(v) for v in line.split()[1:4]]
-                    lo = [min(a, b) for a, b in zip(lo, xyz)]
-                    hi = [max(a, b) for a, b in zip(hi, xyz)]
+        lo, hi = obj_vertex_bounds(path)
     except (OSError, ValueError):
-        return None
-    if not all(math.isfinite(v) for v in lo + hi):
         return None
     return tuple(b - a for a, b in zip(lo, hi))
 
 
 @functools.lru_cache(maxsize=256)
 def _file_extent(shape: str, path: str, scale: float) -> tuple[float, float, float] | None:
-    found = _find(path)
+    found = find_file(path)
     if found is None:
         return None
     if shape == "mesh":
@@ -135,7 +146,7 @@ def _file_extent(shape: str, path: str, scale: float) -> tuple[float, float, flo
     node = geometry[0]
     try:
         if node.tag == "mesh":
-            mesh = _find(os.path.join(os.path.dirname(found), node.get("filename", "")))
+            mesh = find_file(os.path.join(os.path.dirname(found), node.get("filename", "")))
             size = _obj_bounds(mesh) if mesh else None
             factors = [float(v) for v in node.get("scale", "1 1 1").split()]
             if size is None or len(factors) != 3:

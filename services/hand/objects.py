@@ -12,10 +12,15 @@ import math
 import os
 
 import numpy as np
-import pybullet_data
 
 from services.hand.quiet import import_pybullet_quietly
-from shared.objects import ObjectSpec, ObjectSpecError, parse_object_spec
+from shared.objects import (
+    ObjectSpec,
+    ObjectSpecError,
+    find_file,
+    obj_vertex_bounds,
+    parse_object_spec,
+)
 
 p = import_pybullet_quietly()
 
@@ -30,17 +35,15 @@ def as_spec(obj: ObjectSpec | str) -> ObjectSpec:
 def resolve_path(spec: ObjectSpec) -> str:
     """The file a mesh/urdf spec names: as given, else relative to pybullet_data."""
     path = spec.path or ""
-    candidates = [path]
-    if not os.path.isabs(path):
-        candidates.append(os.path.join(pybullet_data.getDataPath(), path))
-    for candidate in candidates:
-        if os.path.isfile(candidate):
-            if not os.access(candidate, os.R_OK):
-                raise ObjectSpecError(f"object spec {str(spec)!r}: cannot read file {candidate!r}")
-            return candidate
-    raise ObjectSpecError(
-        f"object spec {str(spec)!r}: file {path!r} not found (looked as given and in pybullet_data)"
-    )
+    found = find_file(path)
+    if found is None:
+        raise ObjectSpecError(
+            f"object spec {str(spec)!r}: file {path!r} not found (looked as given and in "
+            "pybullet_data)"
+        )
+    if not os.access(found, os.R_OK):
+        raise ObjectSpecError(f"object spec {str(spec)!r}: cannot read file {found!r}")
+    return found
 
 
 def hexprism_mesh(circumradius: float, height: float) -> tuple[list, list]:
@@ -67,16 +70,14 @@ def hexprism_mesh(circumradius: float, height: float) -> tuple[list, list]:
 def _obj_centre(path: str, spec: ObjectSpec) -> list[float]:
     """Centre of the OBJ's vertex bounds; meshes are often modelled far from their origin."""
     try:
-        with open(path, encoding="utf-8", errors="replace") as handle:
-            verts = [line.split()[1:4] for line in handle if line.startswith("v ")]
-        pts = np.array(verts, dtype=float)
-    except (OSError, ValueError) as exc:
+        lo, hi = obj_vertex_bounds(path)
+    except OSError as exc:
         raise ObjectSpecError(
             f"object spec {str(spec)!r}: cannot read file {path!r}: {exc}"
         ) from None
-    if pts.ndim != 2 or len(pts) < 4 or pts.shape[1] != 3:
-        raise ObjectSpecError(f"object spec {str(spec)!r}: file {path!r} has no mesh vertices")
-    return ((pts.min(axis=0) + pts.max(axis=0)) / 2).tolist()
+    except ValueError as exc:
+        raise ObjectSpecError(f"object spec {str(spec)!r}: file {path!r}: {exc}") from None
+    return [(a + b) / 2 for a, b in zip(lo, hi)]
 
 
 def _shapes(spec: ObjectSpec, client: int) -> tuple[int, int]:

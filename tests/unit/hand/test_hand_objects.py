@@ -46,6 +46,13 @@ def test_unreadable_mesh_error_names_it(sim, tmp_path):
         sim.trial(f"mesh:{bad}@1", FIRM)
 
 
+def test_a_mesh_with_a_bad_vertex_names_the_file_and_the_line(sim, tmp_path):
+    bad = tmp_path / "torn.obj"
+    bad.write_text("v 0 0 0\nv 1 0 0\nv 0 1 nan\nv 0 0 1\nf 1 2 3\n")
+    with pytest.raises(ObjectSpecError, match="torn.obj.*bad vertex line 'v 0 1 nan'"):
+        sim.trial(f"mesh:{bad}@1", FIRM)
+
+
 def test_broken_urdf_error_names_it(tmp_path):
     bad = tmp_path / "broken.urdf"
     bad.write_text("<robot name='x'><link name=")
