@@ -35,6 +35,7 @@ import numpy as np
 
 from shared.affinity import UNITS
 from shared.ranges import LOWER, UPPER
+from shared.schemas import PLACEMENT_JITTER_M
 
 OBJECTS = [
     "cube:0.05",
@@ -65,7 +66,7 @@ METHODS = (
 )
 OPTIONAL_METHODS = ("ppo",)  # run only when --methods names them
 EXEC_BASE_SEED = 10_000
-JITTER_M = 0.005
+JITTER_M = PLACEMENT_JITTER_M
 BASELINES_FILE = Path(__file__).with_name("baselines.json")
 
 

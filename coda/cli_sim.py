@@ -17,9 +17,9 @@ from shared.ranges import (
     FORCE_MIN_N,
     N_FINGERS,
 )
+from shared.schemas import MAX_JITTER_M, PLACEMENT_JITTER_M  # the trial request's limit, default
 
 DEFAULT_OBJECT = "cube:0.05"
-MAX_JITTER_M = 0.05  # the trial request's limit (shared/schemas.py, trial_request.jitter_m)
 RANGES = {
     "angles": (ANGLE_MIN_DEG, ANGLE_MAX_DEG, "deg", "angle"),
     "forces": (FORCE_MIN_N, FORCE_MAX_N, "N", "force limit"),
@@ -206,7 +206,7 @@ def register(subparsers) -> None:
     trial.add_argument(
         "--jitter",
         type=float,
-        default=0.005,
+        default=PLACEMENT_JITTER_M,
         help=f"placement jitter in metres, 0..{MAX_JITTER_M:g} (default %(default)g)",
     )
     trial.add_argument("--json", action="store_true", help="print the result as JSON")

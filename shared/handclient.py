@@ -50,7 +50,7 @@ def run_trials(
     object_spec: str,
     postures: np.ndarray,
     seeds: np.ndarray,
-    jitter_m: float = 0.005,
+    jitter_m: float = schemas.PLACEMENT_JITTER_M,
     timeout: float = 120.0,
     deadline_s: float | None = None,
     backoff: tuple[float, float] = (0.2, 2.0),

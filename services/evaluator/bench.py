@@ -30,8 +30,9 @@ from services.cloner.cloning import CloneConfig, clone
 from services.evaluator.selection import SelectionConfig, select
 from shared.ranges import POSTURE_SHAPE
 from shared.reward import RewardConfig
+from shared.schemas import PLACEMENT_JITTER_M
 
-JITTER_M = 0.005
+JITTER_M = PLACEMENT_JITTER_M
 EXEC_SEEDS = 20
 EXEC_SEED_OFFSET = 1_000_000
 DEMO_DIR = Path(__file__).resolve().parents[2] / "data" / "demos"

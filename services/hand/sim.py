@@ -27,6 +27,7 @@ p = import_pybullet_quietly()
 
 from shared.objects import ObjectSpec  # noqa: E402
 from shared.ranges import ANGLE_MAX_DEG, ANGLE_MIN_DEG, N_FINGERS, damaged  # noqa: E402
+from shared.schemas import PLACEMENT_JITTER_M  # noqa: E402
 
 from .model import ARM_JOINTS, HandParams, finger_joint_names, hand_urdf  # noqa: E402
 from .objects import aabb, as_spec, load_object  # noqa: E402
@@ -344,7 +345,9 @@ class HandSim:
         centre = (pts[:, :2].min(axis=0) + pts[:, :2].max(axis=0)) / 2
         return centre, float(pts[:, 2].max())
 
-    def place(self, obj: ObjectSpec | str, seed: int = 0, jitter_m: float = 0.005) -> tuple:
+    def place(
+        self, obj: ObjectSpec | str, seed: int = 0, jitter_m: float = PLACEMENT_JITTER_M
+    ) -> tuple:
         """Put the object on the table under the open hand, with seeded (x, y, yaw) jitter.
 
         Returns the jitter (dx m, dy m, yaw deg). The physics is reset by restoreState, so a
@@ -589,7 +592,7 @@ class HandSim:
         )
 
     def trial(
-        self, obj: ObjectSpec | str, posture, seed: int = 0, jitter_m: float = 0.005
+        self, obj: ObjectSpec | str, posture, seed: int = 0, jitter_m: float = PLACEMENT_JITTER_M
     ) -> TrialResult:
         """THE grasp trial: place with jitter, close, settle, read, lift, hold+shake, report."""
         spec = as_spec(obj)
@@ -625,7 +628,7 @@ class HandSim:
         )
 
     def trials(
-        self, obj: ObjectSpec | str, postures, seeds=0, jitter_m: float = 0.005
+        self, obj: ObjectSpec | str, postures, seeds=0, jitter_m: float = PLACEMENT_JITTER_M
     ) -> list[TrialResult]:
         """A batch of trials on one object: postures (N,5,2) or (N,5); seeds int or (N,)."""
         batch = np.asarray(postures, dtype=float)
