@@ -183,7 +183,7 @@ def efficiency(source, splits: list[str]) -> dict:
             )
         points = [
             {"method": s["method"], "trials": s["trials"], "env_steps": None,
-             "demonstrations": 1 if s["method"].startswith("coda") else 0}
+             "demonstrations": 0 if s["method"] == "random" else 1}
             | {k: s[k] for k in RATE}
             for s in grasp["summary"]
             if s["method"] in EFFICIENCY_METHODS
@@ -197,9 +197,19 @@ def efficiency(source, splits: list[str]) -> dict:
             "points": points,
             "objects": len(grasp["objects"]),
             "seeds": grasp["seeds"],
-            "sources": [str(main), str(ppo)],
+            "sources": [_shown(main), _shown(ppo)],
         }
     return out
+
+
+def _shown(path) -> str:
+    """A path as the reader would type it: relative to the project when inside it."""
+    from coda.results import ROOT
+
+    try:
+        return str(path.resolve().relative_to(ROOT))
+    except ValueError:
+        return str(path)
 
 
 def efficiency_markdown(data: dict, figure: str) -> str:
@@ -259,17 +269,19 @@ def figure_efficiency(data: dict, path) -> None:
         err = [[100 * (p["executed_success"] - p["low"]) for p in ppo],
                [100 * (p["high"] - p["executed_success"]) for p in ppo]]
         ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label="ppo (from scratch)")
-        for p, steps in zip(ppo, x):
-            ax.annotate(f"{p['env_steps']} steps", (steps, 100 * p["executed_success"]),
-                        textcoords="offset points", xytext=(4, 6), fontsize=7)
-        for p in got["points"]:
-            if p["method"] == "ppo":
-                continue
-            ax.errorbar([max(p["trials"], 1)], [100 * p["executed_success"]],
+        for k, (p, trials) in enumerate(zip(ppo, x)):
+            ax.annotate(f"{p['env_steps']} steps", (trials, 100 * p["executed_success"]),
+                        textcoords="offset points", xytext=(-20, 8 + 11 * k), fontsize=7)
+        others = [p for p in got["points"] if p["method"] != "ppo"]
+        for k, p in enumerate(others):  # side by side: they share CODA's trial budget
+            spread = 1.0 + 0.12 * (k - (len(others) - 1) / 2)
+            ax.errorbar([max(p["trials"], 1) * spread], [100 * p["executed_success"]],
                         yerr=[[100 * (p["executed_success"] - p["low"])],
                               [100 * (p["high"] - p["executed_success"])]],
                         marker="s", capsize=3, linestyle="none", label=p["method"])
         ax.set_xscale("log")
+        every = [max(p["trials"], 1) for p in got["points"]]
+        ax.set_xlim(min(every) / 2, max(every) * 4)
         ax.set_ylim(-2, 102)
         ax.set_xlabel("grasp trials used")
         ax.set_ylabel("executed success (%)")

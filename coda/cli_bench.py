@@ -293,6 +293,8 @@ def _grasp(args: argparse.Namespace) -> tuple[str, dict, str]:
         title = "Grasp quality on demonstration files (`coda bench grasp --demo`)"
     if args.section:
         title = f"Grasp quality: {args.section}"
+    if data["methods"] == ["ppo"]:
+        title = f"RL from scratch, {data['split']} split (`coda bench grasp --methods ppo`)"
     return title, data, grasp_markdown(data)
 
 

@@ -74,6 +74,7 @@ def test_efficiency_puts_ppo_beside_coda_and_names_missing_runs(tmp_path):
     text = (tmp_path / "out" / "R.md").read_text()
     assert "| ppo | 0 | 1000 | 2048 | 5.0% [0.0, 10.0] |" in text
     assert "| coda | 1 | 48 |  | 70.0% [60.0, 80.0] |" in text and "| fixed |" not in text
+    assert "| random | 0 | 48 |" in text  # random search ignores the demonstration
     assert (tmp_path / "out" / "img" / "efficiency.png").stat().st_size > 1000
     ppo["seeds"] = 5
     (tmp_path / "grasp-ppo-dev.json").write_text(json.dumps(ppo))
