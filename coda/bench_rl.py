@@ -168,7 +168,7 @@ def efficiency(source, splits: list[str]) -> dict:
     for split in splits:
         main, ppo = Path(source) / f"grasp-{split}.json", Path(source) / f"grasp-ppo-{split}.json"
         for path, how in (
-            (main, f"coda bench grasp --split {split} --persons 3 --results docs/RESULTS.md"),
+            (main, f"coda bench grasp --split {split} --results docs/RESULTS.md"),
             (ppo, f"coda bench grasp --split {split} --methods ppo --repertoires 1 "
                   f"--section grasp-ppo-{split} --results docs/RESULTS.md"),
         ):
