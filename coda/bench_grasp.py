@@ -57,6 +57,7 @@ PERSONS = {"dev": (1, 2, 3, 4), "test": (101, 102, 103, 104)}
 METHODS = (
     "coda",
     "coda-no-sarsa",
+    "coda-table",
     "raw",
     "fixed",
     "posture-only",
@@ -153,6 +154,20 @@ def _execute(sim, obj: str, posture: np.ndarray, seeds: int) -> dict:
     )
 
 
+def _grasp_with(policy, sim, obj: str, seeds: int) -> dict:
+    """The trainer's closed loop (services.trainer.execute.grasp) over the placements."""
+    from services.trainer.execute import SimHand, grasp
+
+    hand = SimHand(sim)
+    ok, broken, damage = [], [], []
+    for s in range(seeds):
+        outcome = grasp(policy, hand, obj, EXEC_BASE_SEED + s, JITTER_M)[0]
+        broken.append(sim.broken)
+        damage.append(bool(outcome["damage"]))
+        ok.append(bool(outcome["success"]) and not damage[-1] and not broken[-1])
+    return _outcomes(ok, broken, damage)
+
+
 def _outcomes(ok: list, broken: list, damage: list) -> dict:
     return {
         "executed_success": float(np.mean(ok)),
@@ -229,17 +244,21 @@ def run_case(case: dict) -> list[dict]:
     from services.cloner.cloning import CloneConfig, clone
     from services.evaluator.selection import SelectionConfig, select
     from services.hand.sim import HandSim
-    from services.trainer.execute import SimHand, grasp
-    from services.trainer.grasp import train_on_repertoire
+    from services.trainer.training import (
+        goal_from_repertoire,
+        hand_written_policy,
+        train_on_repertoire,
+    )
     from shared.reward import reward
 
     obj, seeds, seed = case["object"], case["seeds"], case["repertoire"]
     methods, antigen, baselines = case["methods"], case["antigen"], case.get("baselines")
     grasp_cfg = None
-    if case.get("ablate"):
+    if case.get("ablate") or case.get("enable"):
         from services.trainer.config import GraspConfig, ablate
 
-        grasp_cfg = ablate(GraspConfig(), case["ablate"])
+        grasp_cfg = ablate(GraspConfig(), case.get("ablate") or [])
+        grasp_cfg = ablate(grasp_cfg, case.get("enable") or [], enabled=True)
     sim = HandSim()
     rows = []
     base = {
@@ -278,20 +297,24 @@ def run_case(case: dict) -> list[dict]:
             task_reward=lambda p: reward(p, antigen),
             config=grasp_cfg,
         )
-        hand = SimHand(sim)
-        ok, broken, damage = [], [], []
-        for s in range(seeds):
-            outcome = grasp(policy, hand, obj, EXEC_BASE_SEED + s, JITTER_M)[0]
-            broken.append(sim.broken)
-            damage.append(bool(outcome["damage"]))
-            ok.append(bool(outcome["success"]) and not damage[-1] and not broken[-1])
         rows.append(
             base
             | {"method": "coda", "goal_index": int(pick), "best_index": int(rep.best_index)}
             | coda
-            | _outcomes(ok, broken, damage)
+            | _grasp_with(policy, sim, obj, seeds)
         )
-    for method in ("coda", "coda-no-sarsa"):  # no passing antibody: the method failed here
+    if rep.best_index >= 0 and "coda-table" in methods:  # the same goal, a hand-written table
+        goal, pick, model = goal_from_repertoire(
+            rep.antibodies, rep.trial_results, rep.best_index, rep.expected_reward, seed,
+            grasp_cfg,
+        )
+        rows.append(
+            base
+            | {"method": "coda-table", "goal_index": int(pick)}
+            | coda
+            | _grasp_with(hand_written_policy(goal, model, grasp_cfg), sim, obj, seeds)
+        )
+    for method in ("coda", "coda-no-sarsa", "coda-table"):  # no passing antibody: failed here
         if method in methods and rep.best_index < 0:
             rows.append(base | {"method": method} | coda | _outcomes([False] * seeds, [], []))
     fixed = {"raw": lambda: antigen}
@@ -349,6 +372,7 @@ def bench_grasp(
     reading=None,
     ablate: list[str] | None = None,
     ppo_steps=None,
+    enable: list[str] | None = None,
 ) -> dict:
     """The table over a split's cases (or over demonstration files, `demos`, each on its
     recorded object or on the one object of `objects`), each case run from `repertoires`
@@ -377,11 +401,15 @@ def bench_grasp(
         unknown = [s for s in sets if s not in SETS]
         if unknown:
             raise ValueError(f"unknown demonstration set(s) {unknown}; choose from {list(SETS)}")
-    if ablate:
+    if ablate or enable:
         from services.trainer.config import GraspConfig
-        from services.trainer.config import ablate as switch_off
+        from services.trainer.config import ablate as switch
 
-        switch_off(GraspConfig(), ablate)  # an unknown rule group fails before any trial
+        # an unknown rule group, or one both on and off, fails before any trial
+        switch(switch(GraspConfig(), ablate or []), enable or [], enabled=True)
+        both = sorted({n.strip() for n in ablate or []} & {n.strip() for n in enable or []})
+        if both:
+            raise ValueError(f"rule group(s) {', '.join(both)} given to both --ablate and --enable")
     needs_fit = {"fixed", "posture-only", "retarget"} & set(methods)
     baselines = load_baselines() if needs_fit else None
     demos_of: list[tuple[str, str, np.ndarray]] = []
@@ -403,7 +431,8 @@ def bench_grasp(
     in_case = [m for m in methods if m not in OPTIONAL_METHODS]
     cases = [
         {"object": o, "set": label, "antigen": antigen, "seeds": seeds, "repertoire": r,
-         "methods": in_case, "baselines": baselines, "ablate": list(ablate or [])}
+         "methods": in_case, "baselines": baselines, "ablate": list(ablate or []),
+         "enable": list(enable or [])}
         for o, label, antigen in demos_of
         for r in range(repertoires)
     ]
@@ -426,6 +455,7 @@ def bench_grasp(
         "seeds": seeds,
         "methods": methods,
         "ablate": list(ablate or []),
+        "enable": list(enable or []),
         "objects": list(dict.fromkeys(c["object"] for c in cases)),
         "sets": list(dict.fromkeys(c["set"] for c in cases)),
         "wall_s": time.perf_counter() - t0,
@@ -592,6 +622,11 @@ def grasp_markdown(data: dict) -> str:
         + (
             f" CODA trained with the rule group(s) {', '.join(data['ablate'])} switched off."
             if data.get("ablate")
+            else ""
+        )
+        + (
+            f" CODA trained with the rule group(s) {', '.join(data['enable'])} switched on."
+            if data.get("enable")
             else ""
         )
         + "\n\n"

@@ -44,20 +44,21 @@ def _counting(env):
     import gymnasium as gym
 
     class TrialCounter(gym.Wrapper):
-        trials = 0
-        episodes = 0
+        def __init__(self, env):
+            super().__init__(env)
+            self.trials = self.episodes = 0
 
         def reset(self, **kwargs):
-            TrialCounter.episodes += 1
+            self.episodes += 1
             return self.env.reset(**kwargs)
 
         def step(self, action):
             out = self.env.step(action)
             if out[4].get("lifted"):
-                TrialCounter.trials += 1
+                self.trials += 1
             return out
 
-    return TrialCounter(env), TrialCounter
+    return TrialCounter(env)
 
 
 def execute_policy(model, env, placements: list[int]) -> dict:
@@ -86,7 +87,7 @@ def train_and_execute(job: dict) -> dict:
     from services.hand import ENV_ID
 
     torch.set_num_threads(1)  # one core per worker process
-    env, counter = _counting(gym.make(ENV_ID, obj=job["object"], max_episode_steps=MAX_STEPS))
+    env = _counting(gym.make(ENV_ID, obj=job["object"], max_episode_steps=MAX_STEPS))
     test_env = gym.make(ENV_ID, obj=job["object"], max_episode_steps=MAX_STEPS)
     model = PPO("MlpPolicy", env, seed=job["seed"], verbose=0, device="cpu")
     curve, done = [], 0
@@ -95,7 +96,7 @@ def train_and_execute(job: dict) -> dict:
         done = budget
         executed = execute_policy(model, test_env, job["placements"])
         curve.append(
-            {"env_steps": budget, "trials": counter.trials, "episodes": counter.episodes}
+            {"env_steps": budget, "trials": env.trials, "episodes": env.episodes}
             | executed
         )
     env.close()

@@ -208,8 +208,8 @@ def _grasp_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--methods",
         metavar="M[,M]",
-        help="methods to run, comma-separated (default all: coda, coda-no-sarsa, raw, fixed, "
-        "posture-only, retarget, random, cma-es; also ppo, from scratch, with pip install "
+        help="methods to run, comma-separated (default all: coda, coda-no-sarsa, coda-table, raw, "
+        "fixed, posture-only, retarget, random, cma-es; also ppo, from scratch, with pip install "
         "'.[rl]')",
     )
     p.add_argument(
@@ -224,6 +224,12 @@ def _grasp_options(p: argparse.ArgumentParser) -> None:
         help="train CODA with these trainer rule groups switched off (sensed_goal, wrap, "
         "goal_caps, balance, contact_estimate, push_floor, cycle_damping, squeeze, shield; "
         "docs/sarsa.md)",
+    )
+    p.add_argument(
+        "--enable",
+        metavar="RULE[,RULE]",
+        help="train CODA with these rule groups switched on, for a group off by default "
+        "(balance; docs/sarsa.md)",
     )
     p.add_argument(
         "--quick",
@@ -285,6 +291,7 @@ def _grasp(args: argparse.Namespace) -> tuple[str, dict, str]:
             methods=args.methods.split(",") if args.methods else None,
             ablate=[n for n in args.ablate.split(",") if n.strip()] if args.ablate else None,
             ppo_steps=_ints(args.ppo_steps, "--ppo-steps") if args.ppo_steps else None,
+            enable=[n for n in args.enable.split(",") if n.strip()] if args.enable else None,
         )
     except (ValueError, RecordingError, MissingExtra) as exc:  # a bad spec, flag, file, extra
         raise SystemExit(f"coda bench grasp: {exc}") from None

@@ -86,15 +86,20 @@ class Job:
             flush=True,
         )
 
-    def close(self) -> None:
-        if getattr(self, "_started", False):
+    def close(self, finished: bool = True) -> None:
+        """End the job: "done in ..." when it finished, "stopped after ..." when an error ended
+        it once it had started, nothing when it never started (a bad flag, before any work)."""
+        started = getattr(self, "_started", False)
+        if started and finished:
             self.done += 1
         if self._bar is not None:
-            self._bar.update(self._task, completed=self.done, description=f"{self.title}: done")
+            word = "done" if finished else "stopped"
+            self._bar.update(self._task, completed=self.done, description=f"{self.title}: {word}")
             self._bar.stop()
-        else:
+        elif finished or started:
+            word = "done in" if finished else "stopped after"
             print(
-                f"{self.title}: done in {_seconds(time.monotonic() - self.t0)}",
+                f"{self.title}: {word} {_seconds(time.monotonic() - self.t0)}",
                 file=self.stream,
                 flush=True,
             )
@@ -107,8 +112,12 @@ def job(title: str, total: int | None = None, stream: TextIO | None = None) -> I
     outer, _current = _current, Job(title, total, stream)
     try:
         yield _current
-    finally:
+    except BaseException:
+        _current.close(finished=False)
+        raise
+    else:
         _current.close()
+    finally:
         _current = outer
 
 

@@ -102,9 +102,11 @@ class GoalCapsRule:
 class BalanceRule:
     """balance: the thumb presses against the four fingers and cannot build more force than
     they push back, so its goal force is capped at fraction x the sum of the touching fingers'
-    goal forces (above it the thumb rolls or slides the object). Off: no cap."""
+    goal forces (above it the thumb rolls or slides the object). Off by default since the
+    object-physics world: on dev it lowered the thumb's hold below what a heavy object needs
+    (docs/RESULTS.md, *grasp-dev-ablate-balance*)."""
 
-    enabled: bool = True
+    enabled: bool = False
     fraction: float = 0.8
 
     def __post_init__(self) -> None:
@@ -325,10 +327,11 @@ class GraspConfig:
         return _build(cls, _upgrade(dict(d)))
 
 
-def ablate(config: GraspConfig, names) -> GraspConfig:
+def ablate(config: GraspConfig, names, enabled: bool = False) -> GraspConfig:
     """`config` with the rule groups `names` (RULE_GROUPS; a comma-separated string or an
-    iterable) switched off; their other fields are kept. For `coda bench grasp --ablate`.
-    ValueError names an unknown group and lists the known ones."""
+    iterable) switched off (on, with enabled=True: a group off by default); their other
+    fields are kept. For `coda bench grasp --ablate` and `--enable`. ValueError names an
+    unknown group and lists the known ones."""
     if isinstance(names, str):
         names = [n for n in names.split(",") if n.strip()]
     changes = {}
@@ -337,8 +340,8 @@ def ablate(config: GraspConfig, names) -> GraspConfig:
         if name not in RULES:
             raise ValueError(f"unknown rule group {raw!r}; known: {', '.join(RULE_GROUPS)}")
         group = getattr(config, name)
-        changes[name] = replace(group, enabled=False, **(
-            {"in_training": False} if name == "shield" else {}))
+        changes[name] = replace(group, enabled=enabled, **(
+            {"in_training": enabled} if name == "shield" else {}))
     return replace(config, **changes)
 
 

@@ -180,6 +180,17 @@ def train_grasp_policy(goal: np.ndarray, model: HandModel, config: GraspConfig |
     return policy, log
 
 
+def goal_from_repertoire(antibodies, trials: list, best_index: int, expected_reward,
+                         seed: int = 0, config: GraspConfig | None = None):
+    """Fit the hand to the repertoire's trials, choose the antibody (`choose_goal`) and read
+    it as the hand sensed it. Returns (goal (5, 2), the antibody's index, the fitted model)."""
+    cfg = config if config is not None else GraspConfig()
+    model = fit_hand_model(trial_rows(trials), cfg.touch_force_n, seed=seed, config=cfg.fit)
+    pick = choose_goal(antibodies, trials, best_index, expected_reward, model, cfg)
+    goal = sensed_goal(antibodies[pick], trials[pick] if pick < len(trials) else None, cfg)
+    return goal, pick, model
+
+
 def train_on_repertoire(antibodies, trials: list, best_index: int, expected_reward,
                         algorithm: str = "sarsa", seed: int = 0,
                         task_reward: TaskReward | None = None,
@@ -189,8 +200,38 @@ def train_on_repertoire(antibodies, trials: list, best_index: int, expected_rewa
     the antibody's index, the fitted model); the trainer service and `coda bench grasp`
     both train this way."""
     cfg = config if config is not None else GraspConfig()
-    model = fit_hand_model(trial_rows(trials), cfg.touch_force_n, seed=seed, config=cfg.fit)
-    pick = choose_goal(antibodies, trials, best_index, expected_reward, model, cfg)
-    goal = sensed_goal(antibodies[pick], trials[pick] if pick < len(trials) else None, cfg)
+    goal, pick, model = goal_from_repertoire(antibodies, trials, best_index, expected_reward,
+                                             seed, cfg)
     policy, log = train_grasp_policy(goal, model, cfg, algorithm, seed, task_reward=task_reward)
     return policy, log, pick, model
+
+
+# The hand-written table's move per force bin of a force-goal finger (free, far under ...
+# goal band ... near damage) and per flex bin of an angle-goal finger (far short ... past).
+# Action indices as ACTION_NAMES: 0-2 open big/mid/fine, 3-5 close fine/mid/big.
+_TABLE_FORCE_MOVE = (5, 4, 4, 3, 3, 3, 2, 2, 1, 0)
+_TABLE_FLEX_MOVE = (5, 5, 5, 4, 3, 3, 2, 1, 0, 0)
+
+
+def hand_written_policy(goal: np.ndarray, model: HandModel,
+                        config: GraspConfig | None = None) -> GraspPolicy:
+    """The comparison the learnt tables must beat (issue 16): the same goal, bins, moves and
+    run-time rules, with each finger's table written by hand, not learnt: a force-goal finger
+    closes while its force is under the goal band (big while free, mid far under, fine near)
+    and opens over it; an angle-goal finger closes short of its goal flex and opens past it,
+    and opens a fine step when it touches. Q is one-hot on the chosen move."""
+    cfg = config if config is not None else GraspConfig()
+    spec = make_goal_spec(goal, model, cfg)
+    n_tb, n_fb = cfg.n_force_bins, cfg.n_flex_bins
+    if (n_tb, n_fb) != (len(_TABLE_FORCE_MOVE), len(_TABLE_FLEX_MOVE)):
+        raise ValueError(f"the hand-written table is written for {len(_TABLE_FLEX_MOVE)} flex "
+                         f"and {len(_TABLE_FORCE_MOVE)} force bins, got {n_fb} and {n_tb}")
+    s = np.arange(cfg.n_states)
+    fb, tb = (s // 2) // n_tb, (s // 2) % n_tb
+    force_move = np.asarray(_TABLE_FORCE_MOVE)[tb]
+    force_move = np.where((tb == 0) & (fb >= 4), 3, force_move)  # free near or past: fine
+    flex_move = np.where(tb > 0, 2, np.asarray(_TABLE_FLEX_MOVE)[fb])
+    q = np.zeros((N_FINGERS, cfg.n_states, cfg.n_actions), dtype=np.float32)
+    for f in range(N_FINGERS):
+        q[f, s, force_move if spec.contact[f] else flex_move] = 1.0
+    return GraspPolicy(q, spec, cfg, "table", model.to_dict())

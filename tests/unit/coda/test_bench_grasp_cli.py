@@ -12,7 +12,8 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[3]
-ALL = {"coda", "coda-no-sarsa", "raw", "fixed", "posture-only", "retarget", "random", "cma-es"}
+ALL = {"coda", "coda-no-sarsa", "coda-table", "raw", "fixed", "posture-only", "retarget", "random",
+       "cma-es"}
 
 
 def _bench(*argv: str) -> subprocess.CompletedProcess:
@@ -57,6 +58,8 @@ def test_bad_arguments_are_named():
         (["--repertoires", "0"], "--repertoires must be at least 1"),
         (["--methods", "coda,ppo2"], "unknown method(s) ['ppo2']"),
         (["--ablate", "squeeze,magic"], "unknown rule group 'magic'"),
+        (["--enable", "magic"], "unknown rule group 'magic'"),
+        (["--ablate", "balance", "--enable", "balance"], "balance given to both --ablate and"),
         (["--split", "dev", "--persons", "9"], "--persons must be 1..4"),
         (["--section", "Unseen objects"], "--section must be grasp-NAME"),
         (["--section", "grasp-test"], "--section must be grasp-NAME"),
@@ -64,6 +67,7 @@ def test_bad_arguments_are_named():
     ]:
         run = _bench(*argv, "--seeds", "1")
         assert run.returncode != 0 and says in run.stderr, (argv, run.stderr)
+        assert "done in" not in run.stderr  # refused before any work
 
 
 def test_a_catalogue_object_by_name_in_its_own_section(tmp_path):

@@ -22,3 +22,20 @@ def test_steps_count_and_estimate_off_a_terminal():
 def test_step_without_a_job_is_silent(capsys):
     progress.step("nothing open")
     assert capsys.readouterr() == ("", "")
+
+
+def test_a_job_that_fails_never_says_done():
+    out = io.StringIO()
+    try:
+        with progress.job("bench x", stream=out):
+            raise SystemExit("coda bench x: --seeds must be >= 1")  # a bad flag, no step yet
+    except SystemExit:
+        pass
+    assert out.getvalue() == ""
+    try:
+        with progress.job("bench x", stream=out):
+            progress.step("first part", total=2)
+            raise ValueError("a bad spec halfway")
+    except ValueError:
+        pass
+    assert out.getvalue().splitlines()[-1].startswith("bench x: stopped after")

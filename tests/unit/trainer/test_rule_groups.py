@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from services.trainer import service
-from services.trainer.config import RULE_GROUPS, GraspConfig, ablate, enabled_rules
+from services.trainer.config import RULE_GROUPS, BalanceRule, GraspConfig, ablate, enabled_rules
 from services.trainer.goals import choose_goal, make_goal_spec, sensed_goal
 from services.trainer.handmodel import HandModel
 from services.trainer.policy import GraspPolicy, _pushed_floor, _remember
@@ -28,20 +28,24 @@ FAST = GraspConfig(td=replace(GraspConfig().td, episodes=300))
 def test_the_rule_groups_and_ablate():
     assert RULE_GROUPS == ("sensed_goal", "wrap", "goal_caps", "balance", "contact_estimate",
                            "push_floor", "cycle_damping", "squeeze", "shield")
-    cfg = GraspConfig(balance=replace(GraspConfig().balance, fraction=0.7))
+    cfg = GraspConfig(balance=BalanceRule(enabled=True, fraction=0.7))
     assert enabled_rules(cfg) == RULE_GROUPS
+    assert enabled_rules(GraspConfig()) == tuple(n for n in RULE_GROUPS if n != "balance")
     off = ablate(cfg, "balance,squeeze")
     assert enabled_rules(off) == tuple(n for n in RULE_GROUPS if n not in ("balance", "squeeze"))
     assert off.balance.fraction == 0.7 and off.tol_force_n == cfg.tol_force_n  # kept
     assert ablate(cfg, ["shield"]).shield.in_training is False
     assert enabled_rules(ablate(cfg, RULE_GROUPS)) == ()
     assert ablate(cfg, []) == cfg
+    on = ablate(GraspConfig(), "balance", enabled=True)  # --enable: a group off by default
+    assert on.balance.enabled and enabled_rules(on) == RULE_GROUPS
+    assert ablate(ablate(cfg, ["shield"]), ["shield"], enabled=True).shield.in_training is True
     with pytest.raises(ValueError, match="unknown rule group 'squeze'; known: sensed_goal"):
         ablate(cfg, ["squeze"])
 
 
 def test_goal_rules_stop_acting_when_ablated():
-    cfg = GraspConfig()
+    cfg = GraspConfig(balance=BalanceRule(enabled=True))  # off by default
     goal = np.array([[40, 12.0], [55, 2.0], [30, 0.0], [80, 0.1], [60, 1.0]])
     spec = make_goal_spec(goal, STIFF, cfg)
     assert spec.target[0, 1] == pytest.approx(cfg.balance.fraction * 3.0)

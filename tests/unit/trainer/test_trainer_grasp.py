@@ -317,7 +317,7 @@ def test_hand_model_physics_and_noise():
 
 
 def test_goal_spec_reconciles_goal_with_model():
-    cfg = GraspConfig()
+    cfg = GraspConfig(balance=BalanceRule(enabled=True))  # off by default
     goal = np.array([[40, 12.0], [55, 2.0], [30, 0.0], [80, 0.1], [60, 1.0]])
     spec = make_goal_spec(goal, STIFF, cfg)
     assert spec.contact.tolist() == [True, True, False, False, True]
