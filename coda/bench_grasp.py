@@ -312,7 +312,9 @@ def run_case(case: dict) -> list[dict]:
             base
             | {"method": "coda-table", "goal_index": int(pick)}
             | coda
-            | _grasp_with(hand_written_policy(goal, model, grasp_cfg), sim, obj, seeds)
+            | _grasp_with(
+                hand_written_policy(goal, model, grasp_cfg, rep.antibodies[pick]), sim, obj, seeds
+            )
         )
     for method in ("coda", "coda-no-sarsa", "coda-table"):  # no passing antibody: failed here
         if method in methods and rep.best_index < 0:

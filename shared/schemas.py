@@ -122,6 +122,7 @@ RECORDS: dict[str, dict[str, F]] = {
         "q": F("array", cast=False),
         "goal": F("array", required=False, shape=(5, 2)),
         "target": F("array", required=False, shape=(5, 2)),
+        "preshape": F("array", required=False, shape=(5, 2)),
         "contact": F("array", required=False, shape=(5,), dtype="b"),
         "flex_edges": F("array", required=False, shape=(5, None)),
         "force_edges": F("array", required=False, shape=(5, None)),

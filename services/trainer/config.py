@@ -21,7 +21,7 @@ from .td import ALGORITHMS, TDConfig
 
 __all__ = [
     "ALGORITHMS", "RULE_GROUPS", "BalanceRule", "ContactEstimateRule", "CycleDampingRule",
-    "FitConfig", "GoalCapsRule", "GraspConfig", "PushFloorRule", "SensedGoalRule",
+    "FitConfig", "GoalCapsRule", "GraspConfig", "PreshapeRule", "PushFloorRule", "SensedGoalRule",
     "ShieldRule", "SqueezeRule", "TDConfig", "WrapRule", "ablate",
 ]
 
@@ -191,6 +191,20 @@ class ShieldRule:
         _at_least("shield", self, ("stiffness_margin",))
 
 
+@dataclass(frozen=True)
+class PreshapeRule:
+    """preshape: the closed loop's first command is the chosen antibody itself, under its own
+    force limits (one force-limited closure, as the evaluator's trial commands it), and the
+    loop goes on from the flex the hand then senses. From the open hand, the loop's stepwise
+    position moves push a light or heavy object away from where the antibody's trial held it.
+    Off: the loop starts from the open hand."""
+
+    enabled: bool = False
+
+    def __post_init__(self) -> None:
+        _flag("preshape", self)
+
+
 RULES: dict[str, type] = {
     "sensed_goal": SensedGoalRule,
     "wrap": WrapRule,
@@ -201,6 +215,7 @@ RULES: dict[str, type] = {
     "cycle_damping": CycleDampingRule,
     "squeeze": SqueezeRule,
     "shield": ShieldRule,
+    "preshape": PreshapeRule,
 }
 RULE_GROUPS: tuple[str, ...] = tuple(RULES)
 
@@ -267,6 +282,7 @@ class GraspConfig:
     cycle_damping: CycleDampingRule = field(default_factory=CycleDampingRule)
     squeeze: SqueezeRule = field(default_factory=SqueezeRule)
     shield: ShieldRule = field(default_factory=ShieldRule)
+    preshape: PreshapeRule = field(default_factory=PreshapeRule)
     fit: FitConfig = field(default_factory=FitConfig)
     td: TDConfig = field(default_factory=_td_default)
 

@@ -153,17 +153,24 @@ def execute(
     max_steps: int | None = None,
     start_cmd: np.ndarray | None = None,
 ) -> Execution:
-    """Drive the hand from `start_cmd` (open by default; clipped to the servo range) to the
-    policy's goal, one sensed step at a time, for at most max_steps policy steps (default
+    """Drive the hand from `start_cmd` (open by default, or the antibody's preshape under rule
+    `preshape`; clipped to the servo range) to the policy's goal, one sensed step at a time, for at most max_steps policy steps (default
     config.exec_max_steps). `steps` counts the policy's steps, the last one included (a run
     that starts at its goal takes 1); the peak force covers every state read."""
     policy.reset()
     limit = max_steps or policy.config.exec_max_steps
     run = Execution()
-    cmd = np.zeros(5) if start_cmd is None else np.asarray(start_cmd, float)
-    cmd = np.clip(cmd, ANGLE_MIN_DEG, ANGLE_MAX_DEG)
     run.first_cmd_t = time.time()
-    state = hand.command(cmd)
+    if start_cmd is None and policy.config.preshape.enabled and policy.preshape is not None:
+        # rule `preshape`: the antibody in one force-limited closure, then on from the flex
+        # the hand senses (its servos stand there)
+        shape = policy.preshape
+        state = hand.command(np.clip(shape[:, 0], ANGLE_MIN_DEG, ANGLE_MAX_DEG), shape[:, 1])
+        cmd = np.clip(np.asarray(state["flex_deg"], float), ANGLE_MIN_DEG, ANGLE_MAX_DEG)
+    else:
+        cmd = np.zeros(5) if start_cmd is None else np.asarray(start_cmd, float)
+        cmd = np.clip(cmd, ANGLE_MIN_DEG, ANGLE_MAX_DEG)
+        state = hand.command(cmd)
     run.peak_force_n = np.maximum(run.peak_force_n, state["fsr_n"])
     for _ in range(limit):
         cmd, done = policy.act(state["flex_deg"], state["fsr_n"], cmd)

@@ -106,6 +106,14 @@ def _pushed_floor(nxt, cmd, flex, force, safe_n, cfg: GraspConfig) -> np.ndarray
     return np.where(pushed, np.maximum(nxt, floor), nxt)
 
 
+def _posture(value, name: str) -> np.ndarray:
+    """A finite (5, 2) posture (flex, force limit) as float64; ValueError names `name`."""
+    a = np.asarray(value, dtype=np.float64)
+    if a.shape != (N_FINGERS, 2) or not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be finite with shape (5, 2)")
+    return a
+
+
 class GraspPolicy:
     """Trained per-finger Q tables plus the goal, bins and moves they were trained on.
 
@@ -115,7 +123,7 @@ class GraspPolicy:
 
     def __init__(self, q: np.ndarray, spec: GoalSpec, config: GraspConfig,
                  algorithm: str = "sarsa", model: dict[str, Any] | None = None,
-                 shield: bool | None = None) -> None:
+                 shield: bool | None = None, preshape: np.ndarray | None = None) -> None:
         q = np.asarray(q, dtype=np.float32)
         if q.shape != (N_FINGERS, config.n_states, config.n_actions):
             raise ValueError(f"Q has shape {q.shape}, expected "
@@ -128,6 +136,8 @@ class GraspPolicy:
         self.algorithm = algorithm
         self.model = model
         self.shield = config.shield.enabled if shield is None else bool(shield)
+        # the antibody as commanded (flex, force limit), for rule `preshape`; None: not known
+        self.preshape = None if preshape is None else _posture(preshape, "preshape")
         self.reset()
 
     def reset(self) -> None:
@@ -257,6 +267,8 @@ class GraspPolicy:
         }
         if self.model is not None:
             msg["model"] = dict(self.model)
+        if self.preshape is not None:
+            msg["preshape"] = self.preshape
         return msg
 
     @classmethod
@@ -282,4 +294,5 @@ class GraspPolicy:
                         arr["contact_deg"], arr["flex_per_n"])
         model = d.get("model")
         return cls(np.asarray(d["q"], dtype=np.float32), spec, cfg, str(d["algorithm"]),
-                   dict(model) if model is not None else None, bool(d.get("shield", True)))
+                   dict(model) if model is not None else None, bool(d.get("shield", True)),
+                   d.get("preshape"))

@@ -203,6 +203,7 @@ def train_on_repertoire(antibodies, trials: list, best_index: int, expected_rewa
     goal, pick, model = goal_from_repertoire(antibodies, trials, best_index, expected_reward,
                                              seed, cfg)
     policy, log = train_grasp_policy(goal, model, cfg, algorithm, seed, task_reward=task_reward)
+    policy.preshape = np.array(antibodies[pick], dtype=np.float64)  # rule `preshape`
     return policy, log, pick, model
 
 
@@ -213,13 +214,14 @@ _TABLE_FORCE_MOVE = (5, 4, 4, 3, 3, 3, 2, 2, 1, 0)
 _TABLE_FLEX_MOVE = (5, 5, 5, 4, 3, 3, 2, 1, 0, 0)
 
 
-def hand_written_policy(goal: np.ndarray, model: HandModel,
-                        config: GraspConfig | None = None) -> GraspPolicy:
+def hand_written_policy(goal: np.ndarray, model: HandModel, config: GraspConfig | None = None,
+                        preshape: np.ndarray | None = None) -> GraspPolicy:
     """The comparison the learnt tables must beat (issue 16): the same goal, bins, moves and
     run-time rules, with each finger's table written by hand, not learnt: a force-goal finger
     closes while its force is under the goal band (big while free, mid far under, fine near)
     and opens over it; an angle-goal finger closes short of its goal flex and opens past it,
-    and opens a fine step when it touches. Q is one-hot on the chosen move."""
+    and opens a fine step when it touches. Q is one-hot on the chosen move; `preshape`: the
+    antibody, for rule `preshape`."""
     cfg = config if config is not None else GraspConfig()
     spec = make_goal_spec(goal, model, cfg)
     n_tb, n_fb = cfg.n_force_bins, cfg.n_flex_bins
@@ -234,4 +236,4 @@ def hand_written_policy(goal: np.ndarray, model: HandModel,
     q = np.zeros((N_FINGERS, cfg.n_states, cfg.n_actions), dtype=np.float32)
     for f in range(N_FINGERS):
         q[f, s, force_move if spec.contact[f] else flex_move] = 1.0
-    return GraspPolicy(q, spec, cfg, "table", model.to_dict())
+    return GraspPolicy(q, spec, cfg, "table", model.to_dict(), preshape=preshape)

@@ -12,9 +12,17 @@ import numpy as np
 import pytest
 
 from services.trainer import service
-from services.trainer.config import RULE_GROUPS, BalanceRule, GraspConfig, ablate, enabled_rules
+from services.trainer.config import (
+    RULE_GROUPS,
+    BalanceRule,
+    GraspConfig,
+    PreshapeRule,
+    ablate,
+    enabled_rules,
+)
 from services.trainer.goals import choose_goal, make_goal_spec, sensed_goal
 from services.trainer.handmodel import HandModel
+from services.trainer.execute import execute
 from services.trainer.policy import GraspPolicy, _pushed_floor, _remember
 from services.trainer.training import train_grasp_policy
 from shared.ranges import DAMAGE_FORCE_N
@@ -27,17 +35,19 @@ FAST = GraspConfig(td=replace(GraspConfig().td, episodes=300))
 
 def test_the_rule_groups_and_ablate():
     assert RULE_GROUPS == ("sensed_goal", "wrap", "goal_caps", "balance", "contact_estimate",
-                           "push_floor", "cycle_damping", "squeeze", "shield")
-    cfg = GraspConfig(balance=BalanceRule(enabled=True, fraction=0.7))
+                           "push_floor", "cycle_damping", "squeeze", "shield", "preshape")
+    cfg = GraspConfig(balance=BalanceRule(enabled=True, fraction=0.7),
+                      preshape=PreshapeRule(enabled=True))
     assert enabled_rules(cfg) == RULE_GROUPS
-    assert enabled_rules(GraspConfig()) == tuple(n for n in RULE_GROUPS if n != "balance")
+    off_by_default = ("balance", "preshape")
+    assert enabled_rules(GraspConfig()) == tuple(n for n in RULE_GROUPS if n not in off_by_default)
     off = ablate(cfg, "balance,squeeze")
     assert enabled_rules(off) == tuple(n for n in RULE_GROUPS if n not in ("balance", "squeeze"))
     assert off.balance.fraction == 0.7 and off.tol_force_n == cfg.tol_force_n  # kept
     assert ablate(cfg, ["shield"]).shield.in_training is False
     assert enabled_rules(ablate(cfg, RULE_GROUPS)) == ()
     assert ablate(cfg, []) == cfg
-    on = ablate(GraspConfig(), "balance", enabled=True)  # --enable: a group off by default
+    on = ablate(GraspConfig(), "balance,preshape", enabled=True)  # --enable: off by default
     assert on.balance.enabled and enabled_rules(on) == RULE_GROUPS
     assert ablate(ablate(cfg, ["shield"]), ["shield"], enabled=True).shield.in_training is True
     with pytest.raises(ValueError, match="unknown rule group 'squeze'; known: sensed_goal"):
@@ -179,3 +189,41 @@ def test_a_bad_config_file_value_names_the_file_and_key(tmp_path, capsys):
     with pytest.raises(SystemExit):
         service.main(["--config", str(path), "--connect", "tcp/127.0.0.1:9"])
     assert "key algorithm: 'td-lambda' is not one of sarsa, qlearning" in capsys.readouterr().err
+
+
+class _Recorded:
+    """A model hand that keeps every command it was sent."""
+
+    def __init__(self, model: HandModel):
+        self.model, self.sent, self.read = model, [], []
+
+    def command(self, angles, force_limit=None):
+        self.sent.append((np.array(angles, float), None if force_limit is None
+                          else np.array(force_limit, float)))
+        self.read.append(self.model.command(angles, force_limit))
+        return self.read[-1]
+
+
+def test_preshape_starts_the_loop_from_the_antibody_under_its_force_limits():
+    antibody = np.array([[60.0, 3.0], [70.0, 1.5], [70.0, 1.5], [70.0, 1.5], [70.0, 1.0]])
+    goal = np.array([[45.0, 1.2], [50.0, 0.6], [50.0, 0.6], [50.0, 0.6], [50.0, 0.5]])
+    on = replace(FAST, preshape=PreshapeRule(enabled=True))
+    policy, _ = train_grasp_policy(goal, STIFF, on, seed=1)
+    policy.preshape = antibody
+    hand = _Recorded(STIFF)
+    run = execute(policy, hand)
+    first_cmd, first_limit = hand.sent[0]
+    np.testing.assert_array_equal(first_cmd, antibody[:, 0])
+    np.testing.assert_array_equal(first_limit, antibody[:, 1])  # one force-limited closure
+    # the loop goes on from where the servos stopped, not from the antibody's command
+    sensed = hand.read[0]["flex_deg"]
+    assert len(hand.sent) > 1 and np.any(antibody[:, 0] - sensed > 5.0)
+    assert np.all(np.abs(hand.sent[1][0] - sensed) <= policy.spec.deltas.max(axis=1) + 1e-9)
+    assert hand.sent[1][1] is None and not run.crossed_damage
+    back = GraspPolicy.from_message(policy.to_message())
+    np.testing.assert_array_equal(back.preshape, antibody)  # it travels with the policy
+    policy.config = FAST  # off (the default): the loop starts from the open hand
+    hand = _Recorded(STIFF)
+    execute(policy, hand)
+    np.testing.assert_array_equal(hand.sent[0][0], np.zeros(5))
+    assert hand.sent[0][1] is None
