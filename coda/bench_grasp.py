@@ -677,3 +677,72 @@ def _ppo_markdown(data: dict) -> str:
             ],
         )
     )
+
+
+def paired_runs(a: dict, b: dict, method_a: str = "coda", method_b: str | None = None) -> dict:
+    """`method_a` in grasp run `a` against `method_b` (default the same) in run `b`, on the
+    cases (object, demonstration) and repertoire seeds both ran: the same placements, so the
+    difference is paired. ValueError names what the runs do not share."""
+    from coda.stats import interval, paired_difference
+
+    method_b = method_b or method_a
+
+    def outcomes(data: dict, method: str, which: str) -> dict:
+        got = {(r["object"], r["set"], r["repertoire"]): r["outcomes"]
+               for r in data.get("runs", []) if r.get("method") == method}
+        if not got:
+            raise ValueError(f"run {which} has no rows of method {method!r}")
+        return got
+
+    rows_a, rows_b = outcomes(a, method_a, "A"), outcomes(b, method_b, "B")
+    shared = set(rows_a) & set(rows_b)
+    cases = list(dict.fromkeys((o, s) for o, s, r in rows_a if (o, s, r) in shared))  # A's order
+    if not cases:
+        raise ValueError("the two runs share no case (object, demonstration, repertoire)")
+    reps = sorted(set.intersection(*({r for o, s, r in shared if (o, s) == c} for c in cases)))
+    if not reps:
+        raise ValueError("the shared cases have no repertoire seed in common")
+    lengths = {len(rows_a[c + (r,)]) for c in cases for r in reps}
+    lengths |= {len(rows_b[c + (r,)]) for c in cases for r in reps}
+    if len(lengths) != 1:
+        raise ValueError(f"the runs executed different numbers of placements: {sorted(lengths)}")
+    arr_a = np.array([[rows_a[c + (r,)] for r in reps] for c in cases], float)
+    arr_b = np.array([[rows_b[c + (r,)] for r in reps] for c in cases], float)
+    rate_a, rate_b = interval(arr_a), interval(arr_b)
+    diff = paired_difference(arr_a, arr_b)
+    per_case = [
+        {"object": o, "set": s, "a": float(arr_a[i].mean()), "b": float(arr_b[i].mean())}
+        for i, (o, s) in enumerate(cases)
+    ]
+    return {
+        "a": a.get("command", ""), "b": b.get("command", ""),
+        "method_a": method_a, "method_b": method_b,
+        "cases": len(cases), "repertoires": reps, "placements": lengths.pop(),
+        "rate_a": rate_a, "rate_b": rate_b, "difference": diff, "per_case": per_case,
+    }
+
+
+def paired_markdown(data: dict, label_a: str, label_b: str) -> str:
+    from coda.results import markdown_table
+
+    def pct(v: tuple) -> str:
+        return f"{100 * v[0]:.1f}% [{100 * v[1]:.1f}, {100 * v[2]:.1f}]"
+
+    d = data["difference"]
+    head = (
+        f"A: `{data['a']}`, method `{data['method_a']}`  \n"
+        f"B: `{data['b']}`, method `{data['method_b']}`\n\n"
+        f"Paired over the {data['cases']} cases both ran, repertoire seed(s) "
+        f"{', '.join(map(str, data['repertoires']))}, {data['placements']} placements each "
+        "(the same placements in both): 95 % bootstrap intervals over cases, repertoires and "
+        f"placements. A ({label_a}) {pct(data['rate_a'])}, B ({label_b}) {pct(data['rate_b'])}; "
+        f"**A minus B {100 * d[0]:+.1f} points [{100 * d[1]:+.1f}, {100 * d[2]:+.1f}]**.\n\n"
+    )
+    rows = [
+        {"object": c["object"], "set": c["set"], "a": f"{100 * c['a']:.0f}%",
+         "b": f"{100 * c['b']:.0f}%", "change": f"{100 * (c['a'] - c['b']):+.0f}"}
+        for c in data["per_case"]
+    ]
+    cols = [("object", "object"), ("set", "demonstration"), ("a", f"A ({label_a})"),
+            ("b", f"B ({label_b})"), ("change", "A minus B")]
+    return head + markdown_table(rows, cols)

@@ -344,6 +344,36 @@ def _efficiency(args: argparse.Namespace) -> tuple[str, dict, str]:
     return "Sample efficiency: one demonstration against RL from scratch", data, md
 
 
+def _paired_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--a", required=True, metavar="FILE", help="a grasp run's JSON")
+    p.add_argument("--b", required=True, metavar="FILE", help="the run's JSON to compare with")
+    p.add_argument("--method", default="coda", help="the method in A (default %(default)s)")
+    p.add_argument("--method-b", help="the method in B (default: --method)")
+    p.add_argument("--label-a", default="A", help="what A is, for the table (default A)")
+    p.add_argument("--label-b", default="B", help="what B is, for the table (default B)")
+    p.add_argument(
+        "--section",
+        help="the RESULTS section to write, paired-NAME (default paired)",
+    )
+
+
+@bench(
+    "paired",
+    "one method of two grasp runs, paired on the cases and placements both ran",
+    _paired_options,
+)
+def _paired(args: argparse.Namespace) -> tuple[str, dict, str]:
+    from coda.bench_grasp import paired_markdown, paired_runs
+
+    try:
+        runs = [json.loads(Path(f).read_text()) for f in (args.a, args.b)]
+        data = paired_runs(*runs, args.method, args.method_b)
+    except (OSError, ValueError) as exc:  # a missing or unreadable file, runs with no overlap
+        raise SystemExit(f"coda bench paired: {exc}") from None
+    title = f"Paired: {args.label_a} against {args.label_b}"
+    return title, data, paired_markdown(data, args.label_a, args.label_b)
+
+
 def _bus_row(what: str, m: dict, field: str, unit: str) -> dict:
     fmt = "{:.3f} " if unit == "ms" else "{:.1f} " if unit == "us CPU" else "{:.0f} "
     modes = ("bytes", "codec", "checked", "coda")
@@ -648,6 +678,13 @@ def _section(args: argparse.Namespace) -> str:
     the one --section names (a grasp run on other objects or demonstrations)."""
     name = getattr(args, "section", None)
     own = {f"grasp-{split}" for split in ("dev", "test", "easy")}
+    if args.which == "paired":
+        if name is None or re.fullmatch(r"paired-[a-z0-9][a-z0-9-]*", name):
+            return name or "paired"
+        raise SystemExit(
+            f"coda bench paired: --section must be paired-NAME (lower-case letters, digits, "
+            f"dashes); got {name!r}"
+        )
     if name is None:
         if args.which == "grasp" and not _custom(args):
             return f"grasp-{args.split}"
