@@ -155,8 +155,9 @@ def execute(
 ) -> Execution:
     """Drive the hand from `start_cmd` (open by default, or the antibody's preshape under rule
     `preshape`; clipped to the servo range) to the policy's goal, one sensed step at a time,
-    for at most max_steps policy steps (default config.exec_max_steps). `steps` counts the policy's steps, the last one included (a run
-    that starts at its goal takes 1); the peak force covers every state read."""
+    for at most max_steps policy steps (default config.exec_max_steps). `steps` counts the
+    policy's steps, the last one included (a run that starts at its goal takes 1); the peak
+    force covers every state read."""
     policy.reset()
     limit = max_steps or policy.config.exec_max_steps
     run = Execution()
