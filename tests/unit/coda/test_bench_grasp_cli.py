@@ -100,3 +100,14 @@ def test_ppo_is_optional_and_its_missing_extra_or_bad_budget_is_named():
         assert "--ppo-steps must be multiples of 2048" in run.stderr, run.stderr
     run = _bench("--methods", "ppo", "--ppo-steps", "2k", "--seeds", "1")
     assert run.returncode != 0 and "--ppo-steps takes whole numbers" in run.stderr
+
+
+def test_a_rule_switched_on_reaches_coda_and_its_table(tmp_path):
+    run = _bench("--split", "dev", "--object", "block", "--seeds", "1", "--repertoires", "1",
+                 "--methods", "coda,coda-table", "--enable", "preshape", "--section",
+                 "grasp-on", "--results", str(tmp_path / "R.md"))
+    assert run.returncode == 0, run.stderr
+    assert "rule group(s) preshape switched on" in (tmp_path / "R.md").read_text()
+    data = json.loads((tmp_path / "results" / "grasp-on.json").read_text())
+    assert data["enable"] == ["preshape"] and data["ablate"] == []
+    assert {r["method"] for r in data["rows"]} == {"coda", "coda-table"}
