@@ -203,7 +203,9 @@ def train_on_repertoire(antibodies, trials: list, best_index: int, expected_rewa
     goal, pick, model = goal_from_repertoire(antibodies, trials, best_index, expected_reward,
                                              seed, cfg)
     policy, log = train_grasp_policy(goal, model, cfg, algorithm, seed, task_reward=task_reward)
-    policy.preshape = np.array(antibodies[pick], dtype=np.float64)  # rule `preshape`
+    antibody = np.asarray(antibodies[pick], dtype=np.float64)
+    if antibody.shape == (N_FINGERS, 2) and np.all(np.isfinite(antibody)):
+        policy.preshape = antibody  # rule `preshape`; a limit of NaN (none) is not carried
     return policy, log, pick, model
 
 

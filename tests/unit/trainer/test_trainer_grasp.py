@@ -538,3 +538,4 @@ def test_training_on_a_repertoire_fits_its_trials_and_trains_on_the_chosen_antib
     assert pick == choose_goal(antibodies, trials, 1, rewards, fitted, cfg)
     assert 300 * 5 <= log.episodes < 400 * 5 and model.n_trials == 3  # the config went through
     np.testing.assert_allclose(policy.goal, sensed_goal(antibodies[pick], trials[pick]))
+    np.testing.assert_array_equal(policy.preshape, antibodies[pick])  # for rule `preshape`
