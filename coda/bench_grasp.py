@@ -716,6 +716,7 @@ def paired_runs(a: dict, b: dict, method_a: str = "coda", method_b: str | None =
     ]
     return {
         "a": a.get("command", ""), "b": b.get("command", ""),
+        "a_rules": {"ablate": a.get("ablate", []), "enable": a.get("enable", [])},
         "method_a": method_a, "method_b": method_b,
         "cases": len(cases), "repertoires": reps, "placements": lengths.pop(),
         "rate_a": rate_a, "rate_b": rate_b, "difference": diff, "per_case": per_case,
@@ -745,4 +746,42 @@ def paired_markdown(data: dict, label_a: str, label_b: str) -> str:
     ]
     cols = [("object", "object"), ("set", "demonstration"), ("a", f"A ({label_a})"),
             ("b", f"B ({label_b})"), ("change", "A minus B")]
+    return head + markdown_table(rows, cols)
+
+
+def run_label(data: dict, fallback: str) -> str:
+    """What a grasp run changed, for a table: its ablated and enabled rule groups."""
+    rules = data.get("a_rules", {})
+    parts = [f"without {n}" for n in rules.get("ablate", [])]
+    parts += [f"with {n}" for n in rules.get("enable", [])]
+    return ", ".join(parts) or fallback
+
+
+def paired_many_markdown(pairs: list[dict], labels: list[str], label_b: str) -> str:
+    """One row per A run against the same B: each run's rate and its paired difference."""
+    from coda.results import markdown_table
+
+    first = pairs[0]
+    head = (
+        f"B ({label_b}): `{first['b']}`, method `{first['method_b']}`. Each row is one run A, "
+        f"method `{first['method_a']}`, paired with B on the cases, repertoire seeds and "
+        "placements both ran; 95 % bootstrap intervals over cases, repertoires and "
+        "placements. The commands of the A runs are in the JSON (`a`).\n\n"
+    )
+    rows = []
+    for data, label in zip(pairs, labels):
+        d = data["difference"]
+        moved = sorted(data["per_case"], key=lambda c: -abs(c["a"] - c["b"]))[:3]
+        rows.append({
+            "run": label,
+            "cases": f"{data['cases']} x {len(data['repertoires'])} x {data['placements']}",
+            "a": f"{100 * data['rate_a'][0]:.1f}%",
+            "b": f"{100 * data['rate_b'][0]:.1f}%",
+            "diff": f"{100 * d[0]:+.1f} [{100 * d[1]:+.1f}, {100 * d[2]:+.1f}]",
+            "moved": ", ".join(f"{c['object']} {100 * (c['a'] - c['b']):+.0f}" for c in moved
+                               if c["a"] != c["b"]),
+        })
+    cols = [("run", "run A"), ("cases", "cases x repertoires x placements"), ("a", "A"),
+            ("b", f"B ({label_b})"), ("diff", "A minus B [95 % CI]"),
+            ("moved", "cases that moved most")]
     return head + markdown_table(rows, cols)

@@ -345,11 +345,22 @@ def _efficiency(args: argparse.Namespace) -> tuple[str, dict, str]:
 
 
 def _paired_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--a", required=True, metavar="FILE", help="a grasp run's JSON")
+    p.add_argument(
+        "--a",
+        required=True,
+        action="append",
+        metavar="FILE",
+        help="a grasp run's JSON; repeat it for one row per run against the same B",
+    )
     p.add_argument("--b", required=True, metavar="FILE", help="the run's JSON to compare with")
     p.add_argument("--method", default="coda", help="the method in A (default %(default)s)")
     p.add_argument("--method-b", help="the method in B (default: --method)")
-    p.add_argument("--label-a", default="A", help="what A is, for the table (default A)")
+    p.add_argument(
+        "--label-a",
+        action="append",
+        help="what A is, for the table, once per --a (default A, or with several runs the "
+        "rule groups each ablated or enabled)",
+    )
     p.add_argument("--label-b", default="B", help="what B is, for the table (default B)")
     p.add_argument(
         "--section",
@@ -363,15 +374,29 @@ def _paired_options(p: argparse.ArgumentParser) -> None:
     _paired_options,
 )
 def _paired(args: argparse.Namespace) -> tuple[str, dict, str]:
-    from coda.bench_grasp import paired_markdown, paired_runs
+    from coda.bench_grasp import paired_many_markdown, paired_markdown, paired_runs, run_label
 
+    labels = args.label_a or []
+    if labels and len(labels) != len(args.a):
+        raise SystemExit(
+            f"coda bench paired: {len(labels)} --label-a for {len(args.a)} --a; give one each"
+        )
     try:
-        runs = [json.loads(Path(f).read_text()) for f in (args.a, args.b)]
-        data = paired_runs(*runs, args.method, args.method_b)
+        base = json.loads(Path(args.b).read_text())
+        pairs = [
+            paired_runs(json.loads(Path(f).read_text()), base, args.method, args.method_b)
+            for f in args.a
+        ]
     except (OSError, ValueError) as exc:  # a missing or unreadable file, runs with no overlap
         raise SystemExit(f"coda bench paired: {exc}") from None
-    title = f"Paired: {args.label_a} against {args.label_b}"
-    return title, data, paired_markdown(data, args.label_a, args.label_b)
+    if len(pairs) == 1:
+        label = labels[0] if labels else "A"
+        title = f"Paired: {label} against {args.label_b}"
+        return title, pairs[0], paired_markdown(pairs[0], label, args.label_b)
+    labels = labels or [run_label(d, Path(f).stem) for d, f in zip(pairs, args.a)]
+    title = f"Paired: {len(pairs)} runs against {args.label_b}"
+    data = {"runs": pairs, "labels": labels}
+    return title, data, paired_many_markdown(pairs, labels, args.label_b)
 
 
 def _bus_row(what: str, m: dict, field: str, unit: str) -> dict:

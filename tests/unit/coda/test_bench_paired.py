@@ -61,3 +61,27 @@ def test_the_command_writes_its_section(tmp_path):
         [sys.executable, "-m", "coda.cli", "bench", "paired", "--a", str(tmp_path / "no.json"),
          "--b", str(b)], capture_output=True, text=True, timeout=120)
     assert bad.returncode != 0 and "no.json" in bad.stderr
+
+
+def test_several_runs_against_one_give_one_row_each(tmp_path):
+    base = tmp_path / "base.json"
+    base.write_text(json.dumps(_run({("egg", "p1", 0): [1, 1, 0, 0]})))
+    files = []
+    for name, rules, out in [("off", {"ablate": ["squeeze"]}, [1, 1, 1, 1]),
+                             ("on", {"enable": ["preshape"]}, [0, 0, 0, 0])]:
+        f = tmp_path / f"{name}.json"
+        f.write_text(json.dumps(_run({("egg", "p1", 0): out}) | rules))
+        files += ["--a", str(f)]
+    out = tmp_path / "R.md"
+    run = subprocess.run(
+        [sys.executable, "-m", "coda.cli", "bench", "paired", *files, "--b", str(base),
+         "--label-b", "defaults", "--section", "paired-rules", "--results", str(out)],
+        capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    text = out.read_text()
+    assert "| without squeeze | 1 x 1 x 4 | 100.0% | 50.0% | +50.0 [" in text
+    assert "| with preshape | 1 x 1 x 4 | 0.0% | 50.0% | -50.0 [" in text
+    bad = subprocess.run(
+        [sys.executable, "-m", "coda.cli", "bench", "paired", *files, "--b", str(base),
+         "--label-a", "one"], capture_output=True, text=True, timeout=120)
+    assert bad.returncode != 0 and "1 --label-a for 2 --a" in bad.stderr
