@@ -191,6 +191,13 @@ def goal_from_repertoire(antibodies, trials: list, best_index: int, expected_rew
     return goal, pick, model
 
 
+def preshape_of(antibody) -> np.ndarray | None:
+    """The antibody as rule `preshape` commands it, or None when any value is not finite (a
+    NaN force limit, none, would not load back from the policy message)."""
+    a = np.asarray(antibody, dtype=np.float64)
+    return a if a.shape == (N_FINGERS, 2) and np.all(np.isfinite(a)) else None
+
+
 def train_on_repertoire(antibodies, trials: list, best_index: int, expected_reward,
                         algorithm: str = "sarsa", seed: int = 0,
                         task_reward: TaskReward | None = None,
@@ -203,9 +210,7 @@ def train_on_repertoire(antibodies, trials: list, best_index: int, expected_rewa
     goal, pick, model = goal_from_repertoire(antibodies, trials, best_index, expected_reward,
                                              seed, cfg)
     policy, log = train_grasp_policy(goal, model, cfg, algorithm, seed, task_reward=task_reward)
-    antibody = np.asarray(antibodies[pick], dtype=np.float64)
-    if antibody.shape == (N_FINGERS, 2) and np.all(np.isfinite(antibody)):
-        policy.preshape = antibody  # rule `preshape`; a limit of NaN (none) is not carried
+    policy.preshape = preshape_of(antibodies[pick])
     return policy, log, pick, model
 
 
@@ -223,7 +228,7 @@ def hand_written_policy(goal: np.ndarray, model: HandModel, config: GraspConfig 
     closes while its force is under the goal band (big while free, mid far under, fine near)
     and opens over it; an angle-goal finger closes short of its goal flex and opens past it,
     and opens a fine step when it touches. Q is one-hot on the chosen move; `preshape`: the
-    antibody, for rule `preshape`."""
+    antibody, for rule `preshape` (kept as `preshape_of` keeps it)."""
     cfg = config if config is not None else GraspConfig()
     spec = make_goal_spec(goal, model, cfg)
     n_tb, n_fb = cfg.n_force_bins, cfg.n_flex_bins
@@ -238,4 +243,5 @@ def hand_written_policy(goal: np.ndarray, model: HandModel, config: GraspConfig 
     q = np.zeros((N_FINGERS, cfg.n_states, cfg.n_actions), dtype=np.float32)
     for f in range(N_FINGERS):
         q[f, s, force_move if spec.contact[f] else flex_move] = 1.0
-    return GraspPolicy(q, spec, cfg, "table", model.to_dict(), preshape=preshape)
+    shape = None if preshape is None else preshape_of(preshape)
+    return GraspPolicy(q, spec, cfg, "table", model.to_dict(), preshape=shape)
