@@ -154,6 +154,12 @@ def _execute(sim, obj: str, posture: np.ndarray, seeds: int) -> dict:
     )
 
 
+def _grip_seeds(repertoire: int, episodes: int) -> np.ndarray:
+    """Placements of rule `grip`'s episodes: neither the evaluator's (repertoire x 1e6 up)
+    nor the executions' (EXEC_BASE_SEED up)."""
+    return repertoire * 1_000_000 + 900_000 + np.arange(episodes)
+
+
 def _grasp_with(policy, sim, obj: str, seeds: int) -> dict:
     """The trainer's closed loop (services.trainer.execute.grasp) over the placements."""
     from services.trainer.execute import SimHand, grasp
@@ -244,6 +250,8 @@ def run_case(case: dict) -> list[dict]:
     from services.cloner.cloning import CloneConfig, clone
     from services.evaluator.selection import SelectionConfig, select
     from services.hand.sim import HandSim
+    from services.trainer.execute import SimHand
+    from services.trainer.grip import hand_written_grip, train_grip
     from services.trainer.training import (
         goal_from_repertoire,
         hand_written_policy,
@@ -278,7 +286,9 @@ def run_case(case: dict) -> list[dict]:
         np.random.default_rng(seed),
     )
     t_sel = time.perf_counter() - t0
-    budget = max(rep.trials_used, 1)
+    learns_grip = grasp_cfg is not None and grasp_cfg.grip.enabled and rep.best_index >= 0
+    episodes = grasp_cfg.grip.episodes if learns_grip else 0
+    budget = max(rep.trials_used + episodes, 1)  # rule `grip`: its episodes are trials too
     coda = {"trials": rep.trials_used, "repertoire_success_rate": rep.success_rate}
     if rep.best_index >= 0 and "coda-no-sarsa" in methods:
         goal = rep.antibodies[rep.best_index]
@@ -297,10 +307,18 @@ def run_case(case: dict) -> list[dict]:
             task_reward=lambda p: reward(p, antigen),
             config=grasp_cfg,
         )
+        learnt = {}
+        if learns_grip:
+            policy.grip, glog = train_grip(
+                rep.antibodies[pick], rep.trial_results, SimHand(sim), obj,
+                _grip_seeds(seed, episodes), JITTER_M, policy.config, "sarsa", seed,
+            )
+            learnt = {"trials": rep.trials_used + episodes, "grip_episodes_held": glog.held}
         rows.append(
             base
             | {"method": "coda", "goal_index": int(pick), "best_index": int(rep.best_index)}
             | coda
+            | learnt
             | _grasp_with(policy, sim, obj, seeds)
         )
     if rep.best_index >= 0 and "coda-table" in methods:  # the same goal, a hand-written table
@@ -308,13 +326,14 @@ def run_case(case: dict) -> list[dict]:
             rep.antibodies, rep.trial_results, rep.best_index, rep.expected_reward, seed,
             grasp_cfg,
         )
+        table = hand_written_policy(goal, model, grasp_cfg, rep.antibodies[pick])
+        if learns_grip:
+            table.grip = hand_written_grip(rep.antibodies[pick], table.config)
         rows.append(
             base
             | {"method": "coda-table", "goal_index": int(pick)}
             | coda
-            | _grasp_with(
-                hand_written_policy(goal, model, grasp_cfg, rep.antibodies[pick]), sim, obj, seeds
-            )
+            | _grasp_with(table, sim, obj, seeds)
         )
     for method in ("coda", "coda-no-sarsa", "coda-table"):  # no passing antibody: failed here
         if method in methods and rep.best_index < 0:

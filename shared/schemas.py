@@ -123,6 +123,8 @@ RECORDS: dict[str, dict[str, F]] = {
         "goal": F("array", required=False, shape=(5, 2)),
         "target": F("array", required=False, shape=(5, 2)),
         "preshape": F("array", required=False, shape=(5, 2)),
+        "grip_q": F("array", required=False, shape=(None, 5)),
+        "grip_antibody": F("array", required=False, shape=(5, 2)),
         "contact": F("array", required=False, shape=(5,), dtype="b"),
         "flex_edges": F("array", required=False, shape=(5, None)),
         "force_edges": F("array", required=False, shape=(5, None)),

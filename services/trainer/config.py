@@ -21,8 +21,8 @@ from .td import ALGORITHMS, TDConfig
 
 __all__ = [
     "ALGORITHMS", "RULE_GROUPS", "BalanceRule", "ContactEstimateRule", "CycleDampingRule",
-    "FitConfig", "GoalCapsRule", "GraspConfig", "PreshapeRule", "PushFloorRule", "SensedGoalRule",
-    "ShieldRule", "SqueezeRule", "TDConfig", "WrapRule", "ablate",
+    "FitConfig", "GoalCapsRule", "GraspConfig", "GripRule", "PreshapeRule", "PushFloorRule",
+    "SensedGoalRule", "ShieldRule", "SqueezeRule", "TDConfig", "WrapRule", "ablate",
 ]
 
 N_ACTIONS = 6  # open/close by a big, a mid and a fine step
@@ -205,6 +205,73 @@ class PreshapeRule:
         _flag("preshape", self)
 
 
+@dataclass(frozen=True)
+class GripRule:
+    """grip: a second SARSA table, learnt from grasp episodes on the hand itself (issue 16):
+    the hand closes to the chosen antibody under its own force limits (one force-limited
+    closure, as the evaluator's trial), then the table adjusts the grip (hold, tighten,
+    loosen, thumb up, thumb down; at most max_adjust moves) from a state the per-finger
+    tables cannot see: how many fingers touch, the total force against the antibody's, the
+    thumb-fingers balance against the antibody's, and slip (a contact force falling). "hold"
+    lifts and shakes (the disturbance test): held +w_hold, dropped -w_drop, slip -w_slip x
+    slip/limit, broken -w_break, hand damage -w_damage, and w_sim x (similarity of the final
+    force limits to the antibody's - 1), the chapter's pull toward the best antibody; every
+    move costs step_cost. Q starts with "hold" at prior_hold (one visit's worth) and the
+    evaluator's trials averaged in (each a one-step episode that held, or not, at its own
+    state), then learns from `episodes` episodes at placements of their own, exploring
+    epsilon-greedily (epsilon x epsilon_decay per episode), with step size 1 / visits of the
+    state and move (a sample average) floored at mu, and discount gamma. The trial budget
+    counts the episodes. Off: the per-finger loop alone."""
+
+    enabled: bool = False
+    episodes: int = 12
+    max_adjust: int = 3
+    step_fraction: float = 0.3
+    close_deg: float = 4.0
+    closure_commands: int = 7
+    adjust_commands: int = 3
+    level_edges: tuple[float, ...] = (0.6, 0.85, 1.2, 1.6)
+    balance_edges: tuple[float, ...] = (0.6, 1.6)
+    slip_drop_n: float = 0.15
+    w_hold: float = 1.0
+    w_drop: float = 1.0
+    w_slip: float = 0.3
+    w_break: float = 3.0
+    w_damage: float = 3.0
+    w_sim: float = 0.2
+    sigma_force_n: float = 2.0
+    step_cost: float = 0.02
+    prior_hold: float = 0.2
+    mu: float = 0.1
+    gamma: float = 0.9
+    epsilon: float = 0.3
+    epsilon_decay: float = 0.85
+
+    def __post_init__(self) -> None:
+        _flag("grip", self)
+        _at_least("grip", self, ("step_fraction", "close_deg", "slip_drop_n", "w_hold",
+                                 "w_drop", "w_slip", "w_break", "w_damage", "w_sim",
+                                 "step_cost", "epsilon"))
+        _at_least("grip", self, ("sigma_force_n", "mu"), strict=True)
+        for name, lo in (("episodes", 0), ("max_adjust", 0), ("closure_commands", 1),
+                         ("adjust_commands", 1)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+                raise ValueError(f"grip.{name} must be a whole number >= {lo}, got {v!r}")
+        if not 0 < self.step_fraction < 1:
+            raise ValueError(f"grip.step_fraction must be in (0, 1), got {self.step_fraction!r}")
+        for name in ("gamma", "epsilon", "epsilon_decay"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise ValueError(f"grip.{name} must be in [0, 1], got {getattr(self, name)!r}")
+        if self.mu > 1:
+            raise ValueError(f"grip.mu must be in (0, 1], got {self.mu!r}")
+        for name in ("level_edges", "balance_edges"):
+            edges = np.asarray(getattr(self, name), dtype=np.float64)
+            if edges.ndim != 1 or len(edges) < 1 or np.any(np.diff(edges) <= 0) or edges[0] <= 0:
+                raise ValueError(f"grip.{name} must be positive and strictly increasing, got "
+                                 f"{getattr(self, name)!r}")
+
+
 RULES: dict[str, type] = {
     "sensed_goal": SensedGoalRule,
     "wrap": WrapRule,
@@ -216,6 +283,7 @@ RULES: dict[str, type] = {
     "squeeze": SqueezeRule,
     "shield": ShieldRule,
     "preshape": PreshapeRule,
+    "grip": GripRule,
 }
 RULE_GROUPS: tuple[str, ...] = tuple(RULES)
 
@@ -283,6 +351,7 @@ class GraspConfig:
     squeeze: SqueezeRule = field(default_factory=SqueezeRule)
     shield: ShieldRule = field(default_factory=ShieldRule)
     preshape: PreshapeRule = field(default_factory=PreshapeRule)
+    grip: GripRule = field(default_factory=GripRule)
     fit: FitConfig = field(default_factory=FitConfig)
     td: TDConfig = field(default_factory=_td_default)
 

@@ -58,6 +58,7 @@ class Execution:
     final_flex_deg: list = field(default_factory=list)
     final_fsr_n: list = field(default_factory=list)
     final_cmd: np.ndarray = field(default_factory=lambda: np.zeros(5))
+    moves: list = field(default_factory=list)  # rule `grip`: the grip table's moves
 
     def to_dict(self) -> dict:
         return {
@@ -68,6 +69,7 @@ class Execution:
             "crossed_damage": self.crossed_damage,
             "final_flex_deg": self.final_flex_deg,
             "final_fsr_n": self.final_fsr_n,
+            "grip_moves": list(self.moves),
         }
 
 
@@ -110,9 +112,12 @@ def grasp(
     lift, open. `hand` is a TrialHand; damage is shared.ranges.damaged over the run's and the
     lift's peak forces."""
     hand.scene("place", object=obj, seed=seed, jitter_m=jitter_m)
-    run = execute(policy, hand)
-    squeeze(policy, hand, run)
-    hand.command(run.final_cmd, policy.hold_limits)
+    if policy.grip is not None and policy.config.grip.enabled:
+        run = grip_execution(policy.grip, hand)
+    else:
+        run = execute(policy, hand)
+        squeeze(policy, hand, run)
+        hand.command(run.final_cmd, policy.hold_limits)
     lifted = hand.scene("lift")
     peak = np.maximum(run.peak_force_n, lifted.get("peak_force_n", 0.0))
     trial = {
@@ -130,6 +135,20 @@ def grasp(
     trial.update({k: lifted[k] for k in LIFT_FIELDS if k in lifted})
     hand.scene("open")
     return trial, run
+
+
+def grip_execution(table, hand) -> Execution:
+    """Rule `grip`: the closure to the antibody, then the grip table's greedy moves (each a
+    step), the hand left holding the last command (services/trainer/grip.py)."""
+    run = Execution()
+    run.first_cmd_t = time.time()
+    grip, path = table.run(hand, table.greedy)
+    run.steps, run.reached = len(path), True
+    run.peak_force_n = grip.peak_force_n
+    run.moves = grip.moves
+    hand.command(grip.angles, grip.limits)
+    state = {"flex_deg": grip.flex_deg, "fsr_n": grip.fsr_n}
+    return _ended(run, grip.angles, state)
 
 
 def squeeze(policy: GraspPolicy, hand, run: Execution) -> Execution:

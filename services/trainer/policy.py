@@ -27,6 +27,7 @@ from shared.ranges import ANGLE_MAX_DEG, ANGLE_MIN_DEG, N_FINGERS
 
 from .config import N_ACTIONS, GraspConfig
 from .goals import GoalSpec
+from .grip import GripTable
 from .handmodel import _as5
 
 SCHEMA = "coda.grasp_policy"
@@ -123,7 +124,8 @@ class GraspPolicy:
 
     def __init__(self, q: np.ndarray, spec: GoalSpec, config: GraspConfig,
                  algorithm: str = "sarsa", model: dict[str, Any] | None = None,
-                 shield: bool | None = None, preshape: np.ndarray | None = None) -> None:
+                 shield: bool | None = None, preshape: np.ndarray | None = None,
+                 grip=None) -> None:
         q = np.asarray(q, dtype=np.float32)
         if q.shape != (N_FINGERS, config.n_states, config.n_actions):
             raise ValueError(f"Q has shape {q.shape}, expected "
@@ -138,6 +140,8 @@ class GraspPolicy:
         self.shield = config.shield.enabled if shield is None else bool(shield)
         # the antibody as commanded (flex, force limit), for rule `preshape`; None: not known
         self.preshape = None if preshape is None else _posture(preshape, "preshape")
+        # the grip table learnt on the hand (rule `grip`, services/trainer/grip.py); None: none
+        self.grip = grip
         self.reset()
 
     def reset(self) -> None:
@@ -269,6 +273,9 @@ class GraspPolicy:
             msg["model"] = dict(self.model)
         if self.preshape is not None:
             msg["preshape"] = self.preshape
+        if self.grip is not None:
+            grip = self.grip.to_message()
+            msg["grip_q"], msg["grip_antibody"] = grip["q"], grip["antibody"]
         return msg
 
     @classmethod
@@ -293,6 +300,9 @@ class GraspPolicy:
                         arr["force_edges"], arr["deltas"], arr["shield_k"], arr["safe_n"],
                         arr["contact_deg"], arr["flex_per_n"])
         model = d.get("model")
+        grip = None
+        if d.get("grip_q") is not None:
+            grip = GripTable.from_message({"q": d["grip_q"], "antibody": d["grip_antibody"]}, cfg)
         return cls(np.asarray(d["q"], dtype=np.float32), spec, cfg, str(d["algorithm"]),
                    dict(model) if model is not None else None, bool(d.get("shield", True)),
-                   d.get("preshape"))
+                   d.get("preshape"), grip)

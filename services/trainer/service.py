@@ -21,6 +21,7 @@ import numpy as np
 
 from services.trainer.config import GraspConfig
 from services.trainer.execute import grasp as run_grasp
+from services.trainer.grip import train_grip
 from services.trainer.handlink import HandError, HandLink
 from services.trainer.policy import GraspPolicy
 from services.trainer.td import ALGORITHMS
@@ -82,11 +83,10 @@ def build(args: argparse.Namespace, svc: Service):
             links[hand] = HandLink(svc.session, keys, hand, svc.instance)
         return links[hand]
 
-    def grasp(policy: GraspPolicy, obj: str, antigen: np.ndarray) -> tuple[dict, dict]:
-        """The grasp on the first live hand; a hand that stops answering (killed, restarting,
-        the router away) is dropped and the whole grasp runs again on whichever hand is live,
-        with backoff, until args.grasp_deadline."""
-        seed = demonstration_seed(antigen, obj, purpose="grasp")  # where the object lies
+    def on_live_hand(work):
+        """`work(hand)` on the first live hand; a hand that stops answering (killed,
+        restarting, the router away) is dropped and the whole of `work` runs again on
+        whichever hand is live, with backoff, until args.grasp_deadline."""
         deadline = time.monotonic() + args.grasp_deadline
         wait = 0.2
         while True:
@@ -94,8 +94,7 @@ def build(args: argparse.Namespace, svc: Service):
             try:
                 if not hands:
                     raise HandError("no live hand simulator to execute the grasp on")
-                trial, run = run_grasp(policy, link(hands), obj, seed, args.jitter)
-                return trial, run.to_dict() | {"first_cmd_t": run.first_cmd_t}
+                return work(link(hands))
             except HandError as exc:
                 if hands:
                     links.pop(hands[0]).close()
@@ -104,6 +103,30 @@ def build(args: argparse.Namespace, svc: Service):
                 log.warning("grasp: %s; trying again in %.1f s", exc, wait)
                 time.sleep(wait)
                 wait = min(2 * wait, 2.0)
+
+    def grasp(policy: GraspPolicy, obj: str, antigen: np.ndarray) -> tuple[dict, dict]:
+        """The grasp on a live hand (`on_live_hand`)."""
+        seed = demonstration_seed(antigen, obj, purpose="grasp")  # where the object lies
+
+        def work(hand):
+            trial, run = run_grasp(policy, hand, obj, seed, args.jitter)
+            return trial, run.to_dict() | {"first_cmd_t": run.first_cmd_t}
+
+        return on_live_hand(work)
+
+    def learn_grip(policy: GraspPolicy, antibody, trials: list, obj: str,
+                   antigen: np.ndarray) -> dict:
+        """Rule `grip`: the grip table's episodes on a live hand, at placements of their own;
+        what they held goes into the outcome's stages."""
+        first = demonstration_seed(antigen, obj, purpose="grip")
+        seeds = [(first + k) % 2**31 for k in range(config.grip.episodes)]
+
+        def work(hand):
+            return train_grip(antibody, trials, hand, obj, seeds, args.jitter, config,
+                              args.algorithm, args.seed)
+
+        policy.grip, glog = on_live_hand(work)
+        return {"grip_episodes": len(glog.held), "grip_episodes_held": glog.held}
 
     def on_repertoire(msg: dict) -> None:
         t0 = time.perf_counter()
@@ -154,6 +177,14 @@ def build(args: argparse.Namespace, svc: Service):
             config=config,
         )
         goal = msg["antibodies"][pick]
+        learnt = {}
+        try:
+            if config.grip.enabled:
+                learnt = learn_grip(policy, goal, msg["trials"], msg["object"], antigen)
+        except HandError as exc:  # no hand to learn on: the grasp below says so too
+            log.error("antigen %s: grip episodes: %s", antigen_id, exc)
+            failed(str(exc))
+            return
         t_train = time.perf_counter() - t0
         log.info(
             "antigen %s: %s trained in %.2f s (%d TD updates)",
@@ -199,7 +230,8 @@ def build(args: argparse.Namespace, svc: Service):
                     "td_updates": tlog.td_updates,
                     "model": model.to_dict(),
                     "learning_curve": learning_curve(tlog.returns),
-                },
+                }
+                | learnt,
             )
         )
 

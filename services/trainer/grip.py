@@ -1,0 +1,262 @@
+"""The grip table: SARSA learnt from grasp episodes on the hand itself (rule `grip`, issue 16).
+
+The per-finger tables learn on the fitted one-finger hinge model, where the best policy is
+"close if under, open if over"; the drops and crushes of the object-physics world happen
+after that, and depend on what one finger cannot see. Here an episode is one whole grasp on
+the hand (a `TrialHand`: place, close, adjust, lift and shake, open): the hand closes to the
+chosen antibody under its own force limits, then the table moves the grip, and the lift's
+outcome is the reward. The state is the grip's, from the sensors only (so it works on a real
+hand): fingers touching (<= 1, 2-3, >= 4), the total contact force against the antibody's
+force limits (`level_edges`), the thumb's force against the other fingers' mean, relative to
+the same ratio in the antibody (`balance_edges`), and slip (a contact force fell by more than
+slip_drop_n since the last reading): 3 x 5 x 3 x 2 = 90 states by default, 5 actions. Q
+starts from the evaluator's trials (one-step "hold" episodes at the state each trial's
+closure reached) and from prior_hold on "hold" elsewhere, so an untried state keeps the
+antibody's own grip. SARSA (Eq. 2) or Q-learning (Eq. 1), `services.trainer.td`. Pure logic
+over the `TrialHand` protocol: no bus import. docs/sarsa.md, *The grip table*.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from shared.ranges import ANGLE_MAX_DEG, ANGLE_MIN_DEG, DAMAGE_FORCE_N, N_FINGERS, damaged
+
+from .config import GraspConfig, GripRule
+from .td import TDConfig, make_agent
+
+GRIP_ACTIONS = ("hold", "tighten", "loosen", "thumb_up", "thumb_down")
+HOLD, TIGHTEN, LOOSEN, THUMB_UP, THUMB_DOWN = range(len(GRIP_ACTIONS))
+_THUMB = 0
+_EPS_N = 0.05
+
+
+def n_grip_states(rule: GripRule) -> int:
+    return 3 * (len(rule.level_edges) + 1) * (len(rule.balance_edges) + 1) * 2
+
+
+def _finite_limits(antibody: np.ndarray, touch_n: float) -> np.ndarray:
+    return np.clip(np.nan_to_num(antibody[:, 1], nan=touch_n), touch_n, None)
+
+
+def grip_state(fsr_n, last_fsr_n, antibody: np.ndarray, rule: GripRule,
+               touch_n: float) -> int:
+    """The grip's state index from one reading (and the one before it, for slip)."""
+    force = np.asarray(fsr_n, dtype=np.float64)
+    touching = force >= touch_n
+    n = int(touching.sum())
+    touch_bin = 0 if n <= 1 else (1 if n <= 3 else 2)
+    limits = _finite_limits(antibody, touch_n)
+    wanted = float(limits[limits >= touch_n].sum())
+    level = float(force[touching].sum()) / max(wanted, _EPS_N)
+    level_bin = int(np.searchsorted(rule.level_edges, level, side="right"))
+    others = touching.copy()
+    others[_THUMB] = False
+    if touching[_THUMB] and others.any():
+        ratio = (force[_THUMB] + _EPS_N) / (force[others].mean() + _EPS_N)
+        ref = (limits[_THUMB] + _EPS_N) / (limits[1:].mean() + _EPS_N)
+        balance_bin = int(np.searchsorted(rule.balance_edges, ratio / ref, side="right"))
+    else:
+        balance_bin = 0 if others.any() else len(rule.balance_edges)  # thumb off / thumb only
+    slip = 0
+    if last_fsr_n is not None:
+        last = np.asarray(last_fsr_n, dtype=np.float64)
+        slip = int(np.any((last >= touch_n) & (force < last - rule.slip_drop_n)))
+    n_level, n_bal = len(rule.level_edges) + 1, len(rule.balance_edges) + 1
+    return ((touch_bin * n_level + level_bin) * n_bal + balance_bin) * 2 + slip
+
+
+def adjust(action: int, angles: np.ndarray, limits: np.ndarray, rule: GripRule,
+           safe_n: np.ndarray, touch_n: float) -> tuple[np.ndarray, np.ndarray]:
+    """The command after a grip move: force limits scaled by 1 +- step_fraction (every
+    finger, or the thumb alone), kept between touch_n and the shield's safe force; tightening
+    also closes by close_deg, so a finger short of the object reaches it."""
+    angles, limits = angles.copy(), limits.copy()
+    up, down = 1.0 + rule.step_fraction, 1.0 - rule.step_fraction
+    if action == TIGHTEN:
+        limits *= up
+        angles += rule.close_deg
+    elif action == LOOSEN:
+        limits *= down
+    elif action == THUMB_UP:
+        limits[_THUMB] *= up
+        angles[_THUMB] += rule.close_deg
+    elif action == THUMB_DOWN:
+        limits[_THUMB] *= down
+    return (np.clip(angles, ANGLE_MIN_DEG, ANGLE_MAX_DEG),
+            np.clip(limits, touch_n, np.maximum(safe_n, touch_n)))
+
+
+def outcome_reward(lifted: dict, limits: np.ndarray, antibody: np.ndarray, rule: GripRule,
+                   touch_n: float, max_slip_m: float = 0.015) -> float:
+    """The reward of "hold": the lift and shake's outcome, and the chapter's pull toward the
+    antibody (similarity of the final force limits to its own)."""
+    held = bool(lifted.get("held", lifted.get("success", False)))
+    slip = float(lifted.get("slip_m", 0.0) or 0.0)
+    e = (limits - _finite_limits(antibody, touch_n)) / rule.sigma_force_n
+    similarity = float(np.exp(-0.5 * np.mean(e * e)))
+    return (rule.w_hold * held - rule.w_drop * (not held)
+            - rule.w_slip * min(1.0, slip / max_slip_m)
+            - rule.w_break * bool(lifted.get("broken", False))
+            - rule.w_damage * bool(lifted.get("damage", False))
+            + rule.w_sim * (similarity - 1.0))
+
+
+@dataclass
+class GripRun:
+    """Where one grip left the hand: the command held, the moves made, the peak force."""
+
+    angles: np.ndarray
+    limits: np.ndarray
+    moves: list = field(default_factory=list)
+    peak_force_n: np.ndarray = field(default_factory=lambda: np.zeros(N_FINGERS))
+    flex_deg: list = field(default_factory=list)
+    fsr_n: list = field(default_factory=list)
+    damaged: bool = False
+
+
+class GripTable:
+    """Q over the grip's states and moves, with the antibody it adjusts."""
+
+    def __init__(self, q: np.ndarray, antibody: np.ndarray, config: GraspConfig) -> None:
+        rule = config.grip
+        q = np.asarray(q, dtype=np.float64)
+        if q.shape != (n_grip_states(rule), len(GRIP_ACTIONS)) or not np.all(np.isfinite(q)):
+            raise ValueError(f"grip Q must be finite with shape "
+                             f"{(n_grip_states(rule), len(GRIP_ACTIONS))}, got {q.shape}")
+        a = np.asarray(antibody, dtype=np.float64)
+        if a.shape != (N_FINGERS, 2) or not np.all(np.isfinite(a[:, 0])):
+            raise ValueError("the grip's antibody must have shape (5, 2) with finite angles")
+        a = np.column_stack([a[:, 0], _finite_limits(a, config.touch_force_n)])
+        self.q, self.antibody, self.config = q, a, config
+        self.safe_n = config.safe_fraction * DAMAGE_FORCE_N
+
+    def run(self, hand, choose) -> tuple[GripRun, list[tuple[int, int, float]]]:
+        """Close to the antibody, then move the grip with `choose(state) -> action` until
+        "hold" or max_adjust moves; the hand is left holding the last command. Returns the
+        run and the (state, action, reward) of each move, "hold" last with reward 0 (its
+        reward is the lift's, which the caller adds)."""
+        cfg, rule = self.config, self.config.grip
+        touch = cfg.touch_force_n
+        angles = np.clip(self.antibody[:, 0], ANGLE_MIN_DEG, ANGLE_MAX_DEG)
+        limits = np.clip(_finite_limits(self.antibody, touch), touch, self.safe_n)
+        run = GripRun(angles, limits)
+        last = state = None
+        for _ in range(rule.closure_commands):
+            last, state = state, hand.command(angles, limits)
+            run.peak_force_n = np.maximum(run.peak_force_n, state["fsr_n"])
+        path = []
+        for k in range(rule.max_adjust + 1):
+            s = grip_state(state["fsr_n"], None if last is None else last["fsr_n"],
+                           self.antibody, rule, touch)
+            a = HOLD if k == rule.max_adjust else int(choose(s))
+            if a == HOLD:
+                path.append((s, a, 0.0))
+                break
+            run.angles, run.limits = adjust(a, run.angles, run.limits, rule, self.safe_n, touch)
+            run.moves.append(GRIP_ACTIONS[a])
+            for _ in range(rule.adjust_commands):
+                last, state = state, hand.command(run.angles, run.limits)
+                run.peak_force_n = np.maximum(run.peak_force_n, state["fsr_n"])
+            path.append((s, a, -rule.step_cost))
+            if damaged(run.peak_force_n):
+                run.damaged = True
+                break
+        run.flex_deg = np.asarray(state["flex_deg"], float).tolist()
+        run.fsr_n = np.asarray(state["fsr_n"], float).tolist()
+        return run, path
+
+    def greedy(self, s: int) -> int:
+        return int(np.argmax(self.q[s]))
+
+    def to_message(self) -> dict:
+        return {"q": self.q.astype(np.float32), "antibody": self.antibody}
+
+    @classmethod
+    def from_message(cls, d: dict, config: GraspConfig) -> GripTable:
+        return cls(np.asarray(d["q"], dtype=np.float64), np.asarray(d["antibody"], float), config)
+
+
+def _initial_q(antibody: np.ndarray, trials: list, rule: GripRule, touch_n: float,
+               rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Q and its visit counts before the first episode: "hold" at prior_hold (counted as one
+    visit) and small random values elsewhere (appendix line 25), then each of the evaluator's
+    trials as a one-step "hold" episode at the state its closure reached, averaged in."""
+    q = rng.uniform(-1e-3, 1e-3, (n_grip_states(rule), len(GRIP_ACTIONS)))
+    n = np.zeros_like(q)
+    q[:, HOLD], n[:, HOLD] = rule.prior_hold, 1.0
+    for t in trials or []:
+        fsr = np.asarray(t.get("fsr_n", ()), dtype=np.float64)
+        if fsr.shape != (N_FINGERS,) or not np.all(np.isfinite(fsr)):
+            continue
+        s = grip_state(fsr, None, antibody, rule, touch_n)
+        r = outcome_reward(t, _finite_limits(antibody, touch_n), antibody, rule, touch_n)
+        n[s, HOLD] += 1.0
+        q[s, HOLD] += (r - q[s, HOLD]) / n[s, HOLD]
+    return q, n
+
+
+@dataclass
+class GripLog:
+    returns: list = field(default_factory=list)
+    held: list = field(default_factory=list)
+    broken: list = field(default_factory=list)
+    moves: list = field(default_factory=list)
+
+
+def train_grip(antibody: np.ndarray, trials: list, hand, obj: str, seeds, jitter_m: float,
+               config: GraspConfig, algorithm: str = "sarsa",
+               seed: int = 0) -> tuple[GripTable, GripLog]:
+    """Start Q from the evaluator's trials, then learn from one grasp episode per placement
+    seed in `seeds` on `hand` (a TrialHand): epsilon-greedy moves, Eq. 2 (or Eq. 1 for
+    "qlearning") after each, the lift and shake's outcome as the last reward."""
+    rule, touch = config.grip, config.touch_force_n
+    rng = np.random.default_rng(seed)
+    q, visits = _initial_q(np.asarray(antibody, float), trials, rule, touch, rng)
+    table = GripTable(q, antibody, config)
+    td = TDConfig(mu=rule.mu, gamma=rule.gamma, epsilon=rule.epsilon, seed=int(seed))
+    agent = make_agent(algorithm, *table.q.shape, td, rng)
+    agent.q = table.q  # one array: the agent's updates are the table's
+    log = GripLog()
+    for episode, placement in enumerate(seeds):
+        epsilon = rule.epsilon * rule.epsilon_decay ** episode
+        hand.scene("place", object=obj, seed=int(placement), jitter_m=jitter_m)
+        run, path = table.run(hand, lambda s, e=epsilon: agent.act(s, e))
+        hand.command(run.angles, run.limits)
+        lifted = hand.scene("lift")
+        lifted = dict(lifted, damage=bool(lifted.get("damage")) or run.damaged)
+        r_end = outcome_reward(lifted, run.limits, table.antibody, rule, touch)
+        for i, (s, a, r) in enumerate(path):
+            last = i == len(path) - 1
+            s2, a2 = (s, a) if last else path[i + 1][:2]
+            visits[s, a] += 1.0
+            agent.mu = max(rule.mu, 1.0 / visits[s, a])  # a sample average, floored at mu
+            agent.update(s, a, r + (r_end if last else 0.0), s2, a2, terminal=last)
+        hand.scene("open")
+        log.returns.append(sum(r for _, _, r in path) + r_end)
+        log.held.append(bool(lifted.get("held", lifted.get("success"))))
+        log.broken.append(bool(lifted.get("broken", False)))
+        log.moves.append(run.moves)
+    return table, log
+
+
+def hand_written_grip(antibody: np.ndarray, config: GraspConfig) -> GripTable:
+    """The comparison for the learnt grip table (as `hand_written_policy` is for the finger
+    tables), written once, before any run: tighten while the total force is under the second
+    level edge or a contact force is falling, with fewer than two fingers touching, or with
+    the thumb off the object while others press; otherwise hold."""
+    rule = config.grip
+    n_level, n_bal = len(rule.level_edges) + 1, len(rule.balance_edges) + 1
+    s = np.arange(n_grip_states(rule))
+    slip = s % 2
+    balance_bin = (s // 2) % n_bal
+    level_bin = (s // 2 // n_bal) % n_level
+    touch_bin = s // 2 // n_bal // n_level
+    tighten = (level_bin <= 1) | (slip == 1) | (touch_bin == 0)
+    thumb_up = ~tighten & (balance_bin == 0)
+    move = np.where(tighten, TIGHTEN, np.where(thumb_up, THUMB_UP, HOLD))
+    q = np.zeros((len(s), len(GRIP_ACTIONS)))
+    q[s, move] = 1.0
+    return GripTable(q, antibody, config)

@@ -1,0 +1,44 @@
+"""Rule `grip` on real processes and a real router: the trainer, started with the rule on from
+its own flags, learns its grip table from episodes on the live simulated hand inside the
+primary response, sends it in the outcome's policy, and the secondary response drives the
+hand with the stored table."""
+
+from __future__ import annotations
+
+import numpy as np
+from test_memory_service_faults import FAST, _logs, glove  # noqa: F401 (glove: the fixture)
+
+from services.trainer.grip import GRIP_ACTIONS
+
+
+def test_the_trainer_learns_its_grip_on_the_live_hand_and_memory_keeps_it(
+    procs, glove, tmp_path  # noqa: F811 (the imported fixture)
+) -> None:
+    procs.service("memory", "memory", "--data-dir", str(tmp_path / "data"))
+    procs.service("hand", "hand-1")
+    for service in ("cloner", "evaluator"):
+        procs.service(service, service, *FAST[service])
+    procs.service("trainer", "trainer", "--grasp.grip.enabled", "true",
+                  "--grasp.grip.episodes", "3")
+    glove.wait_alive({"memory": 1, "hand": 1, "cloner": 1, "evaluator": 1, "trainer": 1})
+    first = glove.teach("cube")
+    try:
+        outcome = glove.wait("outcome", first, 240)
+        assert glove.wait("stored", first, 20)["stored"] is True
+    except AssertionError as exc:
+        raise AssertionError(f"{exc}\n{_logs(procs)}") from None
+    assert outcome["response"] == "primary"
+    stages = outcome["stages"]
+    assert stages["grip_episodes"] == 3 and len(stages["grip_episodes_held"]) == 3
+    q = np.asarray(outcome["policy"]["grip_q"])
+    assert q.shape == (90, len(GRIP_ACTIONS)) and np.isfinite(q).all()
+    assert outcome["policy"]["config"]["grip"]["enabled"] is True
+    assert "grip_moves" in outcome["execution"]  # the grasp went the grip's way
+
+    again = glove.teach("cube")  # the same demonstration: recalled with its stored policy
+    recall = glove.wait("recall", again, 20)
+    assert recall["hit"] is True
+    np.testing.assert_allclose(np.asarray(recall["policy"]["grip_q"]), q, atol=1e-6)
+    second = glove.wait("outcome", again, 60)
+    assert second["response"] == "secondary"
+    assert "grip_moves" in second["execution"], second["execution"]

@@ -1,0 +1,204 @@
+"""Rule `grip`: the grip table's state, moves and reward, its start from the evaluator's trials,
+SARSA and Q-learning from episodes on a hand, and the policy message that carries it."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from services.trainer.config import GraspConfig, GripRule, ablate
+from services.trainer.execute import SimHand, grasp
+from services.trainer.grip import (
+    GRIP_ACTIONS,
+    HOLD,
+    LOOSEN,
+    THUMB_DOWN,
+    THUMB_UP,
+    TIGHTEN,
+    GripTable,
+    _initial_q,
+    adjust,
+    grip_state,
+    hand_written_grip,
+    n_grip_states,
+    outcome_reward,
+    train_grip,
+)
+from services.trainer.handmodel import HandModel
+from services.trainer.policy import GraspPolicy
+from services.trainer.training import hand_written_policy
+from shared import schemas
+from shared.ranges import DAMAGE_FORCE_N
+
+CFG = ablate(GraspConfig(), ["grip"], enabled=True)
+RULE = CFG.grip
+ANTIBODY = np.array([[60.0, 2.0], [60, 1.0], [60, 1.0], [60, 1.0], [60, 1.0]])
+SAFE = CFG.safe_fraction * DAMAGE_FORCE_N
+
+
+def _decode(s: int, rule: GripRule = RULE) -> tuple[int, int, int, int]:
+    n_level, n_bal = len(rule.level_edges) + 1, len(rule.balance_edges) + 1
+    return s // 2 // n_bal // n_level, (s // 2 // n_bal) % n_level, (s // 2) % n_bal, s % 2
+
+
+def test_the_grip_state_reads_touches_level_balance_and_slip():
+    assert n_grip_states(RULE) == 90
+    as_antibody = ANTIBODY[:, 1]
+    assert _decode(grip_state(as_antibody, None, ANTIBODY, RULE, 0.3)) == (2, 2, 1, 0)
+    light = as_antibody * 0.7  # 70 % of the antibody's force: the second level bin
+    assert _decode(grip_state(light, None, ANTIBODY, RULE, 0.3))[1] == 1
+    heavy_thumb = as_antibody * np.array([3.0, 1, 1, 1, 1])
+    assert _decode(grip_state(heavy_thumb, None, ANTIBODY, RULE, 0.3))[2] == 2
+    thumb_off = as_antibody * np.array([0.0, 1, 1, 1, 1])
+    assert _decode(grip_state(thumb_off, None, ANTIBODY, RULE, 0.3))[2] == 0
+    one = np.array([2.0, 0, 0, 0, 0])
+    assert _decode(grip_state(one, None, ANTIBODY, RULE, 0.3))[0] == 0
+    falling = as_antibody - np.array([0, 0.5, 0, 0, 0])
+    assert _decode(grip_state(falling, as_antibody, ANTIBODY, RULE, 0.3))[3] == 1
+    assert _decode(grip_state(as_antibody, falling, ANTIBODY, RULE, 0.3))[3] == 0  # rising
+
+
+def test_moves_scale_the_force_limits_within_touch_and_the_shield():
+    angles, limits = ANTIBODY[:, 0].copy(), ANTIBODY[:, 1].copy()
+    a, lim = adjust(TIGHTEN, angles, limits, RULE, SAFE, 0.3)
+    np.testing.assert_allclose(lim, limits * 1.3)
+    np.testing.assert_allclose(a, angles + RULE.close_deg)
+    _, lim = adjust(LOOSEN, angles, limits, RULE, SAFE, 0.3)
+    np.testing.assert_allclose(lim, limits * 0.7)
+    _, lim = adjust(THUMB_UP, angles, limits, RULE, SAFE, 0.3)
+    assert lim[0] == pytest.approx(2.6) and np.all(lim[1:] == limits[1:])
+    _, lim = adjust(THUMB_DOWN, angles, limits, RULE, SAFE, 0.3)
+    assert lim[0] == pytest.approx(1.4) and np.all(lim[1:] == limits[1:])
+    _, lim = adjust(TIGHTEN, angles, SAFE.copy(), RULE, SAFE, 0.3)
+    np.testing.assert_allclose(lim, SAFE)  # never past the shield's safe force
+    _, lim = adjust(LOOSEN, angles, np.full(5, 0.35), RULE, SAFE, 0.3)
+    np.testing.assert_allclose(lim, 0.3)  # never below touch
+    _, lim = adjust(HOLD, angles, limits, RULE, SAFE, 0.3)
+    np.testing.assert_array_equal(lim, limits)
+
+
+def test_the_reward_ranks_held_over_dropped_over_broken():
+    lim = ANTIBODY[:, 1]
+    held = outcome_reward({"held": True, "slip_m": 0.0}, lim, ANTIBODY, RULE, 0.3)
+    slipped = outcome_reward({"held": True, "slip_m": 0.01}, lim, ANTIBODY, RULE, 0.3)
+    dropped = outcome_reward({"held": False}, lim, ANTIBODY, RULE, 0.3)
+    broken = outcome_reward({"held": True, "broken": True}, lim, ANTIBODY, RULE, 0.3)
+    assert held == pytest.approx(RULE.w_hold) and held > slipped > dropped > broken
+    far = outcome_reward({"held": True}, lim * 3, ANTIBODY, RULE, 0.3)
+    assert far < held  # the chapter's pull toward the antibody's forces
+
+
+def test_q_starts_from_the_evaluators_trials():
+    rng = np.random.default_rng(0)
+    failed = {"fsr_n": ANTIBODY[:, 1].tolist(), "success": False, "held": False}
+    q, n = _initial_q(ANTIBODY, [failed, failed, {"fsr_n": [np.nan] * 5}], RULE, 0.3, rng)
+    s = grip_state(ANTIBODY[:, 1], None, ANTIBODY, RULE, 0.3)
+    assert n[s, HOLD] == 3 and q[s, HOLD] < 0  # prior 0.2 once, two drops
+    others = np.arange(len(q)) != s
+    np.testing.assert_allclose(q[others, HOLD], RULE.prior_hold)
+    assert np.abs(q[:, 1:]).max() <= 1e-3
+
+
+class LightGripHand:
+    """A scripted TrialHand for the learning logic alone: each finger senses its force limit,
+    and the object is held only if the total force limit reaches `needs_n`."""
+
+    hand = "scripted"
+
+    def __init__(self, needs_n: float):
+        self.needs_n, self.limits, self.lifts = needs_n, np.zeros(5), []
+
+    def scene(self, action, **fields):
+        if action == "lift":
+            held = bool(self.limits.sum() >= self.needs_n)
+            self.lifts.append(held)
+            return {"success": held, "held": held, "lift_m": 0.1 * held, "slip_m": 0.0,
+                    "broken": False, "peak_force_n": self.limits.tolist()}
+        return {}
+
+    def command(self, angles, force_limit=None):
+        self.limits = np.asarray(force_limit, float)
+        return {"flex_deg": np.asarray(angles, float), "fsr_n": self.limits.copy()}
+
+
+@pytest.mark.parametrize("algorithm", ["sarsa", "qlearning"])
+def test_episodes_on_the_hand_teach_it_to_tighten_a_grip_that_drops(algorithm):
+    cfg = replace(CFG, grip=replace(RULE, episodes=30))
+    hand = LightGripHand(needs_n=ANTIBODY[:, 1].sum() * 1.2)  # the antibody's grip drops it
+    table, log = train_grip(ANTIBODY, [], hand, "cube:0.05", range(30), 0.0, cfg, algorithm, 0)
+    assert len(log.held) == 30 and not log.held[0]
+    run, path = table.run(hand, table.greedy)
+    assert run.moves and run.moves[0] in ("tighten", "thumb_up")
+    hand.command(run.angles, run.limits)
+    assert hand.scene("lift")["held"]  # the learnt grip holds
+    assert [a for _, a, _ in path][-1] == HOLD
+
+
+def test_a_grip_that_holds_is_kept():
+    hand = LightGripHand(needs_n=0.0)
+    table, log = train_grip(ANTIBODY, [], hand, "cube:0.05", range(12), 0.0, CFG, "sarsa", 0)
+    run, _ = table.run(hand, table.greedy)
+    assert run.moves == [] and all(log.held)
+    np.testing.assert_allclose(run.limits, ANTIBODY[:, 1])
+
+
+def test_the_policy_message_carries_the_grip_table_and_grasp_uses_it():
+    model = HandModel([35, 45, 48, 47, 44], [0.3, 0.25, 0.22, 0.25, 0.2], 0.05)
+    policy = hand_written_policy(ANTIBODY, model, CFG)
+    q = np.zeros((n_grip_states(RULE), len(GRIP_ACTIONS)))
+    q[:, TIGHTEN] = 1.0
+    policy.grip = GripTable(q, ANTIBODY, CFG)
+    msg = schemas.validate_record(policy.to_message(), "policy")
+    back = GraspPolicy.from_message(msg)
+    np.testing.assert_allclose(back.grip.q, q)
+    np.testing.assert_allclose(back.grip.antibody, ANTIBODY)
+    hand = LightGripHand(needs_n=0.0)
+    trial, run = grasp(back, hand, "cube:0.05", 0, 0.0)
+    assert run.moves == ["tighten"] * RULE.max_adjust  # the table's moves, then hold
+    np.testing.assert_allclose(hand.limits, ANTIBODY[:, 1] * 1.3 ** RULE.max_adjust)
+    assert trial["success"]
+    with pytest.raises(ValueError, match="grip Q must be finite with shape"):
+        GripTable(q[:3], ANTIBODY, CFG)
+
+
+def test_the_hand_written_grip_tightens_a_light_or_slipping_grip_and_holds_otherwise():
+    table = hand_written_grip(ANTIBODY, CFG)
+    at = grip_state(ANTIBODY[:, 1], None, ANTIBODY, RULE, 0.3)
+    light = grip_state(ANTIBODY[:, 1] * 0.5, None, ANTIBODY, RULE, 0.3)
+    slipping = grip_state(ANTIBODY[:, 1], ANTIBODY[:, 1] + 1, ANTIBODY, RULE, 0.3)
+    assert table.greedy(at) == HOLD
+    assert table.greedy(light) == TIGHTEN and table.greedy(slipping) == TIGHTEN
+
+
+def test_grip_settings_are_checked_by_name():
+    with pytest.raises(ValueError, match="grip.episodes must be a whole number >= 0"):
+        GripRule(episodes=-1)
+    with pytest.raises(ValueError, match="grip.step_fraction must be in"):
+        GripRule(step_fraction=1.5)
+    with pytest.raises(ValueError, match="grip.level_edges must be positive"):
+        GripRule(level_edges=(1.0, 0.5))
+    assert GraspConfig.from_dict(CFG.to_dict()) == CFG
+
+
+def test_grip_learns_on_the_simulated_hand():
+    """A real pybullet episode loop: a heavy bottle commanded at light force limits drops;
+    the episodes teach the table to move the grip."""
+    from services.hand.sim import HandSim
+
+    sim = HandSim()
+    try:
+        light = np.column_stack([np.full(5, 75.0), np.full(5, 0.4)])
+        cfg = replace(CFG, grip=replace(RULE, episodes=8))
+        table, log = train_grip(light, [], SimHand(sim), "bottle", range(8), 0.003, cfg,
+                                "sarsa", 0)
+        assert not log.held[0] and len(log.moves) == 8
+        assert not any(log.held)  # 0.4 N cannot lift it, whatever the moves
+        hand = SimHand(sim)
+        hand.scene("place", object="bottle", seed=100, jitter_m=0.003)
+        run, _ = table.run(hand, table.greedy)
+        assert run.moves  # a grip that dropped in every episode is not held as it is
+        assert np.max(run.limits) <= np.max(cfg.safe_fraction * DAMAGE_FORCE_N)
+    finally:
+        sim.close()
