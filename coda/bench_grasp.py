@@ -261,12 +261,10 @@ def run_case(case: dict) -> list[dict]:
 
     obj, seeds, seed = case["object"], case["seeds"], case["repertoire"]
     methods, antigen, baselines = case["methods"], case["antigen"], case.get("baselines")
-    grasp_cfg = None
-    if case.get("ablate") or case.get("enable"):
-        from services.trainer.config import GraspConfig, ablate
+    from services.trainer.config import GraspConfig, ablate
 
-        grasp_cfg = ablate(GraspConfig(), case.get("ablate") or [])
-        grasp_cfg = ablate(grasp_cfg, case.get("enable") or [], enabled=True)
+    grasp_cfg = ablate(GraspConfig(), case.get("ablate") or [])
+    grasp_cfg = ablate(grasp_cfg, case.get("enable") or [], enabled=True)
     sim = HandSim()
     rows = []
     base = {
@@ -286,7 +284,7 @@ def run_case(case: dict) -> list[dict]:
         np.random.default_rng(seed),
     )
     t_sel = time.perf_counter() - t0
-    learns_grip = grasp_cfg is not None and grasp_cfg.grip.enabled and rep.best_index >= 0
+    learns_grip = grasp_cfg.grip.enabled and rep.best_index >= 0
     episodes = grasp_cfg.grip.episodes if learns_grip else 0
     budget = max(rep.trials_used + episodes, 1)  # rule `grip`: its episodes are trials too
     coda = {"trials": rep.trials_used, "repertoire_success_rate": rep.success_rate}

@@ -221,9 +221,10 @@ class GripRule:
     state), then learns from `episodes` episodes at placements of their own, exploring
     epsilon-greedily (epsilon x epsilon_decay per episode), with step size 1 / visits of the
     state and move (a sample average) floored at mu, and discount gamma. The trial budget
-    counts the episodes. Off: the per-finger loop alone."""
+    counts the episodes. On since it was tried on the dev split (docs/RESULTS.md,
+    *paired-dev-grip*); off: the per-finger loop alone."""
 
-    enabled: bool = False
+    enabled: bool = True
     episodes: int = 12
     max_adjust: int = 3
     step_fraction: float = 0.3

@@ -13,7 +13,9 @@ from coda.client import Client
 from shared import codec, schemas
 
 DEMO = "data/demos/cube.json"
-SLIPPERY = "cube:0.05,friction=0.3"  # the cube's learnt grasp slips on it (measured here)
+# the cube's learnt grasp slips on it (measured here: 0 of 6 placements in-process; with the
+# grip table the cube's grasp holds the cube at friction 0.3 in 5 of 6)
+SLIPPERY = "cube:0.05,friction=0.2"
 
 
 def _stored(client: Client, antigen_id: str) -> dict | None:
@@ -30,7 +32,7 @@ def test_a_failed_recall_matures_the_class(system, wait_for):
     """A recalled grasp that fails on a slippery variant starts a maturation of its class,
     recorded as such. Whether the maturation finds a better grasp is measured, not assumed:
     in the object-physics world (1 s hold, two shakes) it did not on this cube at friction
-    0.3-0.4 in any run here (issue 15's closing note); when it does not, the class must be
+    0.3-0.4 in any run before the grip table (issue 15's closing note); when it does not, the class must be
     left as it was, and when it does, the next take of the variant must hold."""
     first = system.teach(DEMO)
     assert first["response"] == "primary" and first["success"], first

@@ -1,5 +1,5 @@
-"""Rule `grip` on real processes and a real router: the trainer, started with the rule on from
-its own flags, learns its grip table from episodes on the live simulated hand inside the
+"""Rule `grip` on real processes and a real router: the trainer (the rule on by default; here
+with 3 episodes, from its own flags) learns its grip table from episodes on the live simulated hand inside the
 primary response, sends it in the outcome's policy, and the secondary response drives the
 hand with the stored table."""
 
@@ -18,8 +18,7 @@ def test_the_trainer_learns_its_grip_on_the_live_hand_and_memory_keeps_it(
     procs.service("hand", "hand-1")
     for service in ("cloner", "evaluator"):
         procs.service(service, service, *FAST[service])
-    procs.service("trainer", "trainer", "--grasp.grip.enabled", "true",
-                  "--grasp.grip.episodes", "3")
+    procs.service("trainer", "trainer", "--grasp.grip.episodes", "3")
     glove.wait_alive({"memory": 1, "hand": 1, "cloner": 1, "evaluator": 1, "trainer": 1})
     first = glove.teach("cube")
     try:

@@ -8,7 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from services.trainer.config import GraspConfig, GripRule, ablate
+from services.trainer.config import GraspConfig, GripRule
 from services.trainer.execute import SimHand, grasp
 from services.trainer.grip import (
     GRIP_ACTIONS,
@@ -32,7 +32,7 @@ from services.trainer.training import hand_written_policy
 from shared import schemas
 from shared.ranges import DAMAGE_FORCE_N
 
-CFG = ablate(GraspConfig(), ["grip"], enabled=True)
+CFG = GraspConfig()  # the rule is on by default
 RULE = CFG.grip
 ANTIBODY = np.array([[60.0, 2.0], [60, 1.0], [60, 1.0], [60, 1.0], [60, 1.0]])
 SAFE = CFG.safe_fraction * DAMAGE_FORCE_N

@@ -41,7 +41,7 @@ def test_the_rule_groups_and_ablate():
     cfg = GraspConfig(balance=BalanceRule(enabled=True, fraction=0.7),
                       preshape=PreshapeRule(enabled=True), grip=GripRule(enabled=True))
     assert enabled_rules(cfg) == RULE_GROUPS
-    off_by_default = ("balance", "preshape", "grip")
+    off_by_default = ("balance", "preshape")
     assert enabled_rules(GraspConfig()) == tuple(n for n in RULE_GROUPS if n not in off_by_default)
     off = ablate(cfg, "balance,squeeze")
     assert enabled_rules(off) == tuple(n for n in RULE_GROUPS if n not in ("balance", "squeeze"))
@@ -49,7 +49,7 @@ def test_the_rule_groups_and_ablate():
     assert ablate(cfg, ["shield"]).shield.in_training is False
     assert enabled_rules(ablate(cfg, RULE_GROUPS)) == ()
     assert ablate(cfg, []) == cfg
-    on = ablate(GraspConfig(), "balance,preshape,grip", enabled=True)  # --enable: off by default
+    on = ablate(GraspConfig(), "balance,preshape", enabled=True)  # --enable: off by default
     assert on.balance.enabled and enabled_rules(on) == RULE_GROUPS
     assert ablate(ablate(cfg, ["shield"]), ["shield"], enabled=True).shield.in_training is True
     with pytest.raises(ValueError, match="unknown rule group 'squeze'; known: sensed_goal"):
