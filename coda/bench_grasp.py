@@ -300,7 +300,7 @@ def run_case(case: dict) -> list[dict]:
             rep.trial_results,
             rep.best_index,
             rep.expected_reward,
-            "sarsa",
+            case.get("algorithm", "sarsa"),
             seed,
             task_reward=lambda p: reward(p, antigen),
             config=grasp_cfg,
@@ -309,7 +309,8 @@ def run_case(case: dict) -> list[dict]:
         if learns_grip:
             policy.grip, glog = train_grip(
                 rep.antibodies[pick], rep.trial_results, SimHand(sim), obj,
-                _grip_seeds(seed, episodes), JITTER_M, policy.config, "sarsa", seed,
+                _grip_seeds(seed, episodes), JITTER_M, policy.config,
+                case.get("algorithm", "sarsa"), seed,
             )
             learnt = {"trials": rep.trials_used + episodes, "grip_episodes_held": glog.held}
         rows.append(
@@ -392,6 +393,7 @@ def bench_grasp(
     ablate: list[str] | None = None,
     ppo_steps=None,
     enable: list[str] | None = None,
+    algorithm: str = "sarsa",
 ) -> dict:
     """The table over a split's cases (or over demonstration files, `demos`, each on its
     recorded object or on the one object of `objects`), each case run from `repertoires`
@@ -405,6 +407,10 @@ def bench_grasp(
         raise ValueError(f"--seeds must be at least 1, got {seeds}")
     if split not in SPLITS:
         raise ValueError(f"unknown split {split!r}; choose from {', '.join(SPLITS)}")
+    from services.trainer.td import ALGORITHMS
+
+    if algorithm not in ALGORITHMS:
+        raise ValueError(f"unknown algorithm {algorithm!r}; choose from {', '.join(ALGORITHMS)}")
     methods = list(methods or METHODS)
     unknown = [m for m in methods if m not in METHODS + OPTIONAL_METHODS]
     if unknown:
@@ -451,7 +457,7 @@ def bench_grasp(
     cases = [
         {"object": o, "set": label, "antigen": antigen, "seeds": seeds, "repertoire": r,
          "methods": in_case, "baselines": baselines, "ablate": list(ablate or []),
-         "enable": list(enable or [])}
+         "enable": list(enable or []), "algorithm": algorithm}
         for o, label, antigen in demos_of
         for r in range(repertoires)
     ]
@@ -475,6 +481,7 @@ def bench_grasp(
         "methods": methods,
         "ablate": list(ablate or []),
         "enable": list(enable or []),
+        "algorithm": algorithm,
         "objects": list(dict.fromkeys(c["object"] for c in cases)),
         "sets": list(dict.fromkeys(c["set"] for c in cases)),
         "wall_s": time.perf_counter() - t0,
@@ -648,6 +655,11 @@ def grasp_markdown(data: dict) -> str:
             if data.get("enable")
             else ""
         )
+        + (
+            f" CODA's tables learnt by {data['algorithm']}."
+            if data.get("algorithm", "sarsa") != "sarsa"
+            else ""
+        )
         + "\n\n"
         + markdown_table(
             summary,
@@ -733,7 +745,8 @@ def paired_runs(a: dict, b: dict, method_a: str = "coda", method_b: str | None =
     ]
     return {
         "a": a.get("command", ""), "b": b.get("command", ""),
-        "a_rules": {"ablate": a.get("ablate", []), "enable": a.get("enable", [])},
+        "a_rules": {"ablate": a.get("ablate", []), "enable": a.get("enable", []),
+                    "algorithm": a.get("algorithm", "sarsa")},
         "method_a": method_a, "method_b": method_b,
         "cases": len(cases), "repertoires": reps, "placements": lengths.pop(),
         "rate_a": rate_a, "rate_b": rate_b, "difference": diff, "per_case": per_case,
@@ -771,6 +784,8 @@ def run_label(data: dict, fallback: str) -> str:
     rules = data.get("a_rules", {})
     parts = [f"without {n}" for n in rules.get("ablate", [])]
     parts += [f"with {n}" for n in rules.get("enable", [])]
+    if rules.get("algorithm", "sarsa") != "sarsa":
+        parts.append(f"by {rules['algorithm']}")
     return ", ".join(parts) or fallback
 
 

@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from coda.results import RESULTS, ROOT, markdown_table, write_section
+from services.trainer.td import ALGORITHMS
 
 Options = Callable[[argparse.ArgumentParser], None]
 
@@ -222,14 +223,21 @@ def _grasp_options(p: argparse.ArgumentParser) -> None:
         "--ablate",
         metavar="RULE[,RULE]",
         help="train CODA with these trainer rule groups switched off (sensed_goal, wrap, "
-        "goal_caps, balance, contact_estimate, push_floor, cycle_damping, squeeze, shield; "
-        "docs/sarsa.md)",
+        "goal_caps, balance, contact_estimate, push_floor, cycle_damping, squeeze, shield, "
+        "preshape, grip; docs/sarsa.md)",
     )
     p.add_argument(
         "--enable",
         metavar="RULE[,RULE]",
         help="train CODA with these rule groups switched on, for a group off by default "
-        "(balance; docs/sarsa.md)",
+        "(balance, preshape; docs/sarsa.md)",
+    )
+    p.add_argument(
+        "--algorithm",
+        choices=ALGORITHMS,
+        default="sarsa",
+        help="how CODA's tables learn, the per-finger tables and the grip table: sarsa (Eq. 2, "
+        "the chapter's) or qlearning (Eq. 1) (default %(default)s)",
     )
     p.add_argument(
         "--quick",
@@ -292,6 +300,7 @@ def _grasp(args: argparse.Namespace) -> tuple[str, dict, str]:
             ablate=[n for n in args.ablate.split(",") if n.strip()] if args.ablate else None,
             ppo_steps=_ints(args.ppo_steps, "--ppo-steps") if args.ppo_steps else None,
             enable=[n for n in args.enable.split(",") if n.strip()] if args.enable else None,
+            algorithm=args.algorithm,
         )
     except (ValueError, RecordingError, MissingExtra) as exc:  # a bad spec, flag, file, extra
         raise SystemExit(f"coda bench grasp: {exc}") from None

@@ -32,8 +32,9 @@ def test_a_failed_recall_matures_the_class(system, wait_for):
     """A recalled grasp that fails on a slippery variant starts a maturation of its class,
     recorded as such. Whether the maturation finds a better grasp is measured, not assumed:
     in the object-physics world (1 s hold, two shakes) it did not on this cube at friction
-    0.3-0.4 in any run before the grip table (issue 15's closing note); when it does not, the class must be
-    left as it was, and when it does, the next take of the variant must hold."""
+    0.3-0.4 in any run before the grip table (issue 15's closing note); when it does not,
+    the class must be left as it was, and when it does, the next take of the variant must
+    hold."""
     first = system.teach(DEMO)
     assert first["response"] == "primary" and first["success"], first
     class_id = first["class_id"]

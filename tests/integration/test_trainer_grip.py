@@ -1,7 +1,7 @@
 """Rule `grip` on real processes and a real router: the trainer (the rule on by default; here
-with 3 episodes, from its own flags) learns its grip table from episodes on the live simulated hand inside the
-primary response, sends it in the outcome's policy, and the secondary response drives the
-hand with the stored table."""
+with 3 episodes, from its own flags) learns its grip table from episodes on the live
+simulated hand inside the primary response, sends it in the outcome's policy, and the
+secondary response drives the hand with the stored table."""
 
 from __future__ import annotations
 

@@ -111,3 +111,17 @@ def test_a_rule_switched_on_reaches_coda_and_its_table(tmp_path):
     data = json.loads((tmp_path / "results" / "grasp-on.json").read_text())
     assert data["enable"] == ["preshape"] and data["ablate"] == []
     assert {r["method"] for r in data["rows"]} == {"coda", "coda-table"}
+
+
+def test_the_algorithm_reaches_both_tables_and_is_recorded(tmp_path):
+    run = _bench("--split", "dev", "--object", "block", "--seeds", "1", "--repertoires", "1",
+                 "--methods", "coda", "--algorithm", "qlearning", "--section", "grasp-q",
+                 "--results", str(tmp_path / "R.md"))
+    assert run.returncode == 0, run.stderr
+    assert "CODA's tables learnt by qlearning." in (tmp_path / "R.md").read_text()
+    data = json.loads((tmp_path / "results" / "grasp-q.json").read_text())
+    assert data["algorithm"] == "qlearning"
+    (row,) = data["runs"]
+    assert len(row["grip_episodes_held"]) == 12  # the grip table learnt on the hand
+    run = _bench("--algorithm", "td0", "--seeds", "1")
+    assert run.returncode == 2 and "invalid choice: 'td0'" in run.stderr
