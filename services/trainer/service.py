@@ -181,7 +181,7 @@ def build(args: argparse.Namespace, svc: Service):
         try:
             if config.grip.enabled:
                 learnt = learn_grip(policy, goal, msg["trials"], msg["object"], antigen)
-        except HandError as exc:  # no hand to learn on: the grasp below says so too
+        except HandError as exc:  # no hand to learn on: the teach hears why at once
             log.error("antigen %s: grip episodes: %s", antigen_id, exc)
             failed(str(exc))
             return
