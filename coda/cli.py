@@ -246,6 +246,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--hands", type=int, default=1, help="hand simulators (default %(default)s)")
     p.add_argument("--evaluators", type=int, default=1, help="evaluators (default %(default)s)")
     p.add_argument(
+        "--service-config",
+        action="append",
+        metavar="SERVICE=FILE",
+        help="a settings file (JSON or TOML, the service's own --config) for every instance "
+        "of SERVICE, repeatable: e.g. trainer=trainer.toml with [grasp.grip] episodes = 6",
+    )
+    p.add_argument(
         "--ready-timeout",
         type=float,
         default=60.0,

@@ -503,6 +503,24 @@ def service_argv(
     ]
 
 
+def service_config_files(pairs: list[str]) -> dict[str, str]:
+    """`coda up --service-config SERVICE=FILE`: the settings file (a service's own
+    `--config`, JSON or TOML) each named service's instances get. ValueError names a bad
+    pair, an unknown service or a missing file."""
+    out: dict[str, str] = {}
+    for pair in pairs:
+        service, sep, path = pair.partition("=")
+        if not sep or not service or not path:
+            raise ValueError(f"--service-config {pair!r}: expected SERVICE=FILE")
+        if service not in SERVICE_ORDER:
+            raise ValueError(f"--service-config {pair!r}: unknown service {service!r}; "
+                             f"known: {', '.join(SERVICE_ORDER)}")
+        if not Path(path).is_file():
+            raise ValueError(f"--service-config {pair!r}: no such file {path}")
+        out[service] = str(Path(path).resolve())
+    return out
+
+
 @dataclass
 class Settings:
     """The Zenoh settings each child of `coda up` gets: the user's --zenoh-config and --cfg,
@@ -603,6 +621,7 @@ def up(args: argparse.Namespace) -> int:
         user_file = getattr(args, "zenoh_config", None)
         BusConfig(connect=[listen], prefix=args.prefix, zenoh_file=user_file, cfg=cfg)
         settings = Settings(user_file, cfg)
+        service_configs = service_config_files(getattr(args, "service_config", None) or [])
         if getattr(args, "secure", False):
             settings.secure = secure_profile(args, instances)
         own = settings.argv("supervisor")
@@ -653,6 +672,8 @@ def up(args: argparse.Namespace) -> int:
             for service in SERVICE_ORDER:
                 for instance in instances[service]:
                     extra = ["--data-dir", args.data_dir] if service == "memory" else []
+                    if service in service_configs:
+                        extra += ["--config", service_configs[service]]
                     extra += settings.argv(instance)
                     sup.start(instance, service_argv(service, args.prefix, listen, instance, extra))
             from coda.client import Client

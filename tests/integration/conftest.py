@@ -25,6 +25,9 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+TRAINER_TOML = "[grasp.grip]\nepisodes = 3\n"
+
+
 class System:
     """`coda up` in its own process group, its output collected for failure reports."""
 
@@ -33,6 +36,9 @@ class System:
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         self.prefix = f"test-{uuid.uuid4().hex[:8]}"
         self.data_dir = tmp / "data"
+        # a smaller primary response, as the Procs tests' FAST: 3 grip episodes, not 12
+        self.trainer_config = tmp / "trainer.toml"
+        self.trainer_config.write_text(TRAINER_TOML)
         self.lines: list[str] = []
         self.ready = threading.Event()
         self.argv = [
@@ -50,6 +56,8 @@ class System:
             str(hands),
             "--evaluators",
             str(evaluators),
+            "--service-config",
+            f"trainer={self.trainer_config}",
             *extra,
         ]
         self.proc: subprocess.Popen | None = None

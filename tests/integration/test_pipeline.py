@@ -25,6 +25,8 @@ def test_a_demonstration_is_taught_and_stored(system, wait_for):
         assert field in outcome
     assert outcome["repertoire_size"] > 0
     assert set(outcome["best"]) >= {"angles_deg", "forces_n", "reward", "affinity"}
+    # the trainer read `coda up --service-config trainer=FILE` (conftest: 3 grip episodes)
+    assert outcome["stages"]["grip_episodes"] == 3
 
     def stored():
         done = system.coda("query", f"memory/class/{outcome['class_id']}", "--json")

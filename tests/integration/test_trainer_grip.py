@@ -18,7 +18,7 @@ def test_the_trainer_learns_its_grip_on_the_live_hand_and_memory_keeps_it(
     procs.service("hand", "hand-1")
     for service in ("cloner", "evaluator"):
         procs.service(service, service, *FAST[service])
-    procs.service("trainer", "trainer", "--grasp.grip.episodes", "3")
+    procs.service("trainer", "trainer", *FAST["trainer"])  # 3 episodes
     glove.wait_alive({"memory": 1, "hand": 1, "cloner": 1, "evaluator": 1, "trainer": 1})
     first = glove.teach("cube")
     try:

@@ -9,7 +9,7 @@ from conftest import System
 from coda.view import recording_contents
 
 
-def test_coda_up_view_records_a_teach_and_stops_with_coda_up(tmp_path):
+def test_coda_up_view_records_a_teach_and_stops_with_coda_up(tmp_path, wait_for):
     rrd = tmp_path / "up.rrd"
     system = System(tmp_path, extra=["--view", "--rrd", str(rrd)]).start()
     try:
@@ -17,6 +17,8 @@ def test_coda_up_view_records_a_teach_and_stops_with_coda_up(tmp_path):
         assert status.returncode == 0, status.stderr
         children = json.loads(status.stdout)[0]["value"]["children"]
         assert children["view"]["state"] == "running"
+        # running is not yet subscribed: on a loaded machine the view could miss the clones
+        wait_for(lambda: "coda view: watching" in system.log(), 60, "the view to subscribe")
         outcome = system.teach("data/demos/cube.json")
         assert outcome["stored"] is True
     finally:

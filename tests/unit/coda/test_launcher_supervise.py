@@ -4,6 +4,7 @@ status entry, with times passed in (no processes, no clock)."""
 from __future__ import annotations
 
 import io
+import subprocess
 import sys
 
 import pytest
@@ -134,3 +135,27 @@ def test_the_stop_flag_takes_repeated_signals_as_one_stop_without_a_lock():
     for _ in range(3):  # the death signal arrives once per exiting thread of `coda up`
         stop.set(15, None)
     assert stop.is_set() and stop.wait(10.0)  # set: no sleep
+
+
+def test_service_config_files_name_what_is_wrong(tmp_path):
+    from coda.launcher import service_config_files
+
+    toml = tmp_path / "trainer.toml"
+    toml.write_text("[grasp.grip]\nepisodes = 3\n")
+    assert service_config_files([f"trainer={toml}"]) == {"trainer": str(toml.resolve())}
+    with pytest.raises(ValueError, match="expected SERVICE=FILE"):
+        service_config_files(["trainer"])
+    with pytest.raises(ValueError, match="unknown service 'trainr'; known: memory, hand"):
+        service_config_files([f"trainr={toml}"])
+    with pytest.raises(ValueError, match="no such file"):
+        service_config_files([f"trainer={tmp_path / 'missing.toml'}"])
+
+
+def test_coda_up_refuses_a_bad_service_config_before_starting_anything(tmp_path):
+    done = subprocess.run(
+        [sys.executable, "-m", "coda.cli", "up", "--listen", "tcp/127.0.0.1:1",
+         "--service-config", "trainer=" + str(tmp_path / "none.toml")],
+        capture_output=True, text=True, timeout=60,
+    )
+    assert done.returncode == 2, done.stderr
+    assert "--service-config" in done.stderr and "no such file" in done.stderr
