@@ -39,6 +39,13 @@ def _at_least(group: str, obj: Any, names: tuple[str, ...], lo: float = 0.0,
                              f"got {v!r}")
 
 
+def _whole(group: str, obj: Any, names: tuple[str, ...], lo: int) -> None:
+    for name in names:
+        v = getattr(obj, name)
+        if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+            raise ValueError(f"{group}.{name} must be a whole number >= {lo}, got {v!r}")
+
+
 def _flag(group: str, obj: Any, name: str = "enabled") -> None:
     if not isinstance(getattr(obj, name), bool):
         raise ValueError(f"{group}.{name} must be true or false, got {getattr(obj, name)!r}")
@@ -254,11 +261,8 @@ class GripRule:
                                  "w_drop", "w_slip", "w_break", "w_damage", "w_sim",
                                  "step_cost", "epsilon"))
         _at_least("grip", self, ("sigma_force_n", "mu"), strict=True)
-        for name, lo in (("episodes", 0), ("max_adjust", 0), ("closure_commands", 1),
-                         ("adjust_commands", 1)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < lo:
-                raise ValueError(f"grip.{name} must be a whole number >= {lo}, got {v!r}")
+        _whole("grip", self, ("episodes", "max_adjust"), 0)
+        _whole("grip", self, ("closure_commands", "adjust_commands"), 1)
         if not 0 < self.step_fraction < 1:
             raise ValueError(f"grip.step_fraction must be in (0, 1), got {self.step_fraction!r}")
         for name in ("gamma", "epsilon", "epsilon_decay"):
@@ -376,10 +380,7 @@ class GraspConfig:
                                   "contact_jitter_deg", "stiffness_jitter", "free_margin_deg"))
         if self.stiffness_jitter >= 1.0:
             raise ValueError(f"grasp.stiffness_jitter must be < 1, got {self.stiffness_jitter}")
-        for name in ("parallel", "exec_max_steps"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"grasp.{name} must be a whole number >= 1, got {v!r}")
+        _whole("grasp", self, ("parallel", "exec_max_steps"), 1)
         for name, cls in RULES.items():
             if not isinstance(getattr(self, name), cls):
                 raise ValueError(f"grasp.{name} must be a {cls.__name__}")

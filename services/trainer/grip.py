@@ -48,8 +48,8 @@ def grip_state(fsr_n, last_fsr_n, antibody: np.ndarray, rule: GripRule,
     touching = force >= touch_n
     n = int(touching.sum())
     touch_bin = 0 if n <= 1 else (1 if n <= 3 else 2)
-    limits = _finite_limits(antibody, touch_n)
-    wanted = float(limits[limits >= touch_n].sum())
+    limits = _finite_limits(antibody, touch_n)  # each >= touch_n
+    wanted = float(limits.sum())
     level = float(force[touching].sum()) / max(wanted, _EPS_N)
     level_bin = int(np.searchsorted(rule.level_edges, level, side="right"))
     others = touching.copy()
@@ -141,7 +141,7 @@ class GripTable:
         cfg, rule = self.config, self.config.grip
         touch = cfg.touch_force_n
         angles = np.clip(self.antibody[:, 0], ANGLE_MIN_DEG, ANGLE_MAX_DEG)
-        limits = np.clip(_finite_limits(self.antibody, touch), touch, self.safe_n)
+        limits = np.clip(self.antibody[:, 1], touch, self.safe_n)  # finite since __init__
         run = GripRun(angles, limits)
         last = state = None
         for _ in range(rule.closure_commands):
