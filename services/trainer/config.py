@@ -227,12 +227,15 @@ class GripRule:
     evaluator's trials averaged in (each a one-step episode that held, or not, at its own
     state), then learns from `episodes` episodes at placements of their own, exploring
     epsilon-greedily (epsilon x epsilon_decay per episode), with step size 1 / visits of the
-    state and move (a sample average) floored at mu, and discount gamma. The trial budget
-    counts the episodes. On since it was tried on the dev split (docs/RESULTS.md,
+    state and move (a sample average) floored at mu, and discount gamma. Episodes go in
+    batches of `batch`, each acting on Q as it stood at its batch's start, so that a batch
+    runs at once on several hands (grip.train_grip); 1: one episode after another. The
+    trial budget counts the episodes. On since it was tried on the dev split (docs/RESULTS.md,
     *paired-dev-grip*); off: the per-finger loop alone."""
 
     enabled: bool = True
     episodes: int = 12
+    batch: int = 2
     max_adjust: int = 3
     step_fraction: float = 0.3
     close_deg: float = 4.0
@@ -262,7 +265,7 @@ class GripRule:
                                  "step_cost", "epsilon"))
         _at_least("grip", self, ("sigma_force_n", "mu"), strict=True)
         _whole("grip", self, ("episodes", "max_adjust"), 0)
-        _whole("grip", self, ("closure_commands", "adjust_commands"), 1)
+        _whole("grip", self, ("closure_commands", "adjust_commands", "batch"), 1)
         if not 0 < self.step_fraction < 1:
             raise ValueError(f"grip.step_fraction must be in (0, 1), got {self.step_fraction!r}")
         for name in ("gamma", "epsilon", "epsilon_decay"):

@@ -18,6 +18,7 @@ over the `TrialHand` protocol: no bus import. docs/sarsa.md, *The grip table*.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -206,13 +207,53 @@ class GripLog:
     moves: list = field(default_factory=list)
 
 
-def train_grip(antibody: np.ndarray, trials: list, hand, obj: str, seeds, jitter_m: float,
+def _explorer(q: np.ndarray, epsilon: float, rng: np.random.Generator):
+    """Epsilon-greedy over `q` as it is now, drawing from an episode's own generator."""
+    def choose(s: int) -> int:
+        if epsilon > 0.0 and rng.random() < epsilon:
+            return int(rng.integers(q.shape[1]))
+        return int(np.argmax(q[s]))
+    return choose
+
+
+def _episode(table: GripTable, hand, obj: str, placement: int, jitter_m: float, choose):
+    """One grasp episode on `hand`: place, grip with `choose`, lift and shake, open."""
+    hand.scene("place", object=obj, seed=int(placement), jitter_m=jitter_m)
+    run, path = table.run(hand, choose)
+    hand.command(run.angles, run.limits)
+    lifted = hand.scene("lift")
+    hand.scene("open")
+    return run, path, dict(lifted, damage=bool(lifted.get("damage")) or run.damaged)
+
+
+def _run_batch(batch: list, hands: list, pool) -> list:
+    """A batch's episodes, in order: at once, hand k running every k-th (with a pool), or
+    one after another on the one hand."""
+    def on(k: int) -> list:
+        return [_episode(job[0], hands[k], *job[1:]) for job in batch[k::len(hands)]]
+
+    if pool is None:
+        return on(0)
+    done = [f.result() for f in [pool.submit(on, k) for k in range(len(hands))]]
+    return [done[i % len(hands)][i // len(hands)] for i in range(len(batch))]
+
+
+def train_grip(antibody: np.ndarray, trials: list, hands, obj: str, seeds, jitter_m: float,
                config: GraspConfig, algorithm: str = "sarsa",
                seed: int = 0) -> tuple[GripTable, GripLog]:
     """Start Q from the evaluator's trials, then learn from one grasp episode per placement
-    seed in `seeds` on `hand` (a TrialHand): epsilon-greedy moves, Eq. 2 (or Eq. 1 for
-    "qlearning") after each, the lift and shake's outcome as the last reward."""
+    seed in `seeds` on `hands` (a TrialHand, or a list of them): epsilon-greedy moves, Eq. 2
+    (or Eq. 1 for "qlearning") after each, the lift and shake's outcome as the last reward.
+
+    Episodes go in batches of `grip.batch`: every episode of a batch acts on Q as it stood
+    at the batch's start, with exploration draws of its own (seeded by `seed` and its
+    index), and the batch's updates are applied in episode order once all of it is done. So
+    the table learnt depends only on the seeds, and a batch runs at once, one episode per
+    hand, on as many hands as there are (the primary response's wall time)."""
     rule, touch = config.grip, config.touch_force_n
+    hands = list(hands) if isinstance(hands, (list, tuple)) else [hands]
+    if not hands:
+        raise ValueError("train_grip needs at least one hand")
     rng = np.random.default_rng(seed)
     q, visits = _initial_q(np.asarray(antibody, float), trials, rule, touch, rng)
     table = GripTable(q, antibody, config)
@@ -220,25 +261,33 @@ def train_grip(antibody: np.ndarray, trials: list, hand, obj: str, seeds, jitter
     agent = make_agent(algorithm, *table.q.shape, td, rng)
     agent.q = table.q  # one array: the agent's updates are the table's
     log = GripLog()
-    for episode, placement in enumerate(seeds):
-        epsilon = rule.epsilon * rule.epsilon_decay ** episode
-        hand.scene("place", object=obj, seed=int(placement), jitter_m=jitter_m)
-        run, path = table.run(hand, lambda s, e=epsilon: agent.act(s, e))
-        hand.command(run.angles, run.limits)
-        lifted = hand.scene("lift")
-        lifted = dict(lifted, damage=bool(lifted.get("damage")) or run.damaged)
-        r_end = outcome_reward(lifted, run.limits, table.antibody, rule, touch)
-        for i, (s, a, r) in enumerate(path):
-            last = i == len(path) - 1
-            s2, a2 = (s, a) if last else path[i + 1][:2]
-            visits[s, a] += 1.0
-            agent.mu = max(rule.mu, 1.0 / visits[s, a])  # a sample average, floored at mu
-            agent.update(s, a, r + (r_end if last else 0.0), s2, a2, terminal=last)
-        hand.scene("open")
-        log.returns.append(sum(r for _, _, r in path) + r_end)
-        log.held.append(bool(lifted.get("held", lifted.get("success"))))
-        log.broken.append(bool(lifted.get("broken", False)))
-        log.moves.append(run.moves)
+    seeds = [int(x) for x in seeds]
+    workers = min(len(hands), rule.batch)
+    pool = ThreadPoolExecutor(workers) if workers > 1 else None
+    try:
+        for start in range(0, len(seeds), rule.batch):
+            frozen = table.q.copy()
+            batch = [
+                (table, obj, placement, jitter_m,
+                 _explorer(frozen, rule.epsilon * rule.epsilon_decay ** episode,
+                           np.random.default_rng([int(seed) % 2**32, episode])))
+                for episode, placement in enumerate(seeds[start:start + rule.batch], start)
+            ]
+            for run, path, lifted in _run_batch(batch, hands[:workers], pool):
+                r_end = outcome_reward(lifted, run.limits, table.antibody, rule, touch)
+                for i, (s, a, r) in enumerate(path):
+                    last = i == len(path) - 1
+                    s2, a2 = (s, a) if last else path[i + 1][:2]
+                    visits[s, a] += 1.0
+                    agent.mu = max(rule.mu, 1.0 / visits[s, a])  # a sample average, floored
+                    agent.update(s, a, r + (r_end if last else 0.0), s2, a2, terminal=last)
+                log.returns.append(sum(r for _, _, r in path) + r_end)
+                log.held.append(bool(lifted.get("held", lifted.get("success"))))
+                log.broken.append(bool(lifted.get("broken", False)))
+                log.moves.append(run.moves)
+    finally:
+        if pool:
+            pool.shutdown(wait=True, cancel_futures=True)
     return table, log
 
 

@@ -77,27 +77,29 @@ def build(args: argparse.Namespace, svc: Service):
     maturing: OrderedDict[str, dict] = OrderedDict()  # maturation antigen -> what memory said
     send = svc.hand_over("memory", [keys.stored("*")])
 
-    def link(hands: list[str]) -> HandLink:
-        hand = hands[0]
+    def link(hand: str) -> HandLink:
         if hand not in links:
             links[hand] = HandLink(svc.session, keys, hand, svc.instance)
         return links[hand]
 
-    def on_live_hand(work):
-        """`work(hand)` on the first live hand; a hand that stops answering (killed,
-        restarting, the router away) is dropped and the whole of `work` runs again on
-        whichever hand is live, with backoff, until args.grasp_deadline."""
+    def on_live_hand(work, every: bool = False):
+        """`work(hand)` on the first live hand (`every`: `work(hands)` on all of them); a hand
+        that stops answering (killed, restarting, the router away) is dropped and the whole
+        of `work` runs again on whichever hands are live, with backoff, until
+        args.grasp_deadline."""
         deadline = time.monotonic() + args.grasp_deadline
         wait = 0.2
         while True:
             hands = handclient.live_instances(svc.session, keys, "hand")
+            used = hands if every else hands[:1]
             try:
                 if not hands:
                     raise HandError("no live hand simulator to execute the grasp on")
-                return work(link(hands))
+                return work([link(h) for h in used] if every else link(used[0]))
             except HandError as exc:
-                if hands:
-                    links.pop(hands[0]).close()
+                for h in used:
+                    if h in links:
+                        links.pop(h).close()
                 if time.monotonic() + wait > deadline:
                     raise
                 log.warning("grasp: %s; trying again in %.1f s", exc, wait)
@@ -116,16 +118,17 @@ def build(args: argparse.Namespace, svc: Service):
 
     def learn_grip(policy: GraspPolicy, antibody, trials: list, obj: str,
                    antigen: np.ndarray) -> dict:
-        """Rule `grip`: the grip table's episodes on a live hand, at placements of their own;
-        what they held goes into the outcome's stages."""
+        """Rule `grip`: the grip table's episodes on the live hands (a batch at once, one
+        episode per hand), at placements of their own; what they held goes into the
+        outcome's stages."""
         first = demonstration_seed(antigen, obj, purpose="grip")
         seeds = [(first + k) % 2**31 for k in range(config.grip.episodes)]
 
-        def work(hand):
-            return train_grip(antibody, trials, hand, obj, seeds, args.jitter, config,
+        def work(hands):
+            return train_grip(antibody, trials, hands, obj, seeds, args.jitter, config,
                               args.algorithm, args.seed)
 
-        policy.grip, glog = on_live_hand(work)
+        policy.grip, glog = on_live_hand(work, every=True)
         return {"grip_episodes": len(glog.held), "grip_episodes_held": glog.held}
 
     def on_repertoire(msg: dict) -> None:

@@ -172,6 +172,42 @@ def test_the_hand_written_grip_tightens_a_light_or_slipping_grip_and_holds_other
     assert table.greedy(light) == TIGHTEN and table.greedy(slipping) == TIGHTEN
 
 
+class PlacedGripHand(LightGripHand):
+    """As LightGripHand, but how much force holds depends on the placement seed, so the
+    episodes' order and their updates matter; it records which placements it ran."""
+
+    def __init__(self, base_n: float):
+        super().__init__(base_n)
+        self.base_n, self.placed = base_n, []
+
+    def scene(self, action, **fields):
+        if action == "place":
+            self.placed.append(fields["seed"])
+            self.needs_n = self.base_n * (1.0 + 0.2 * np.sin(fields["seed"]))
+        return super().scene(action, **fields)
+
+
+def test_a_batch_runs_on_several_hands_and_learns_the_same_table_as_on_one():
+    cfg = replace(CFG, grip=replace(RULE, episodes=10, batch=2))
+    need = ANTIBODY[:, 1].sum() * 1.1
+    one = PlacedGripHand(need)
+    t1, log1 = train_grip(ANTIBODY, [], one, "cube:0.05", range(10), 0.0, cfg, "sarsa", 3)
+    a, b = PlacedGripHand(need), PlacedGripHand(need)
+    t2, log2 = train_grip(ANTIBODY, [], [a, b], "cube:0.05", range(10), 0.0, cfg, "sarsa", 3)
+    assert a.placed == [0, 2, 4, 6, 8] and b.placed == [1, 3, 5, 7, 9]  # one episode per hand
+    np.testing.assert_array_equal(t1.q, t2.q)
+    assert log1.held == log2.held and log1.moves == log2.moves
+    # the second episode of a batch acts on the Q the first saw: after a drop at "hold",
+    # batch 1 moves the grip in episode 2, batch 2 holds it as episode 1 did
+    greedy = replace(RULE, episodes=2, epsilon=0.0)
+    for batch, second in ((1, True), (2, False)):
+        _, log = train_grip(ANTIBODY, [], LightGripHand(need), "cube:0.05", range(2), 0.0,
+                            replace(cfg, grip=replace(greedy, batch=batch)), "sarsa", 3)
+        assert log.moves[0] == [] and bool(log.moves[1]) is second
+    with pytest.raises(ValueError, match="grip.batch must be a whole number >= 1"):
+        GripRule(batch=0)
+
+
 def test_grip_settings_are_checked_by_name():
     with pytest.raises(ValueError, match="grip.episodes must be a whole number >= 0"):
         GripRule(episodes=-1)
@@ -202,3 +238,22 @@ def test_grip_learns_on_the_simulated_hand():
         assert np.max(run.limits) <= np.max(cfg.safe_fraction * DAMAGE_FORCE_N)
     finally:
         sim.close()
+
+
+def test_two_simulated_hands_learn_the_grip_one_hand_learns():
+    """The live trainer runs a batch on every live hand at once: two pybullet hands give the
+    table that one gives, episode for episode (each placement is the same world)."""
+    from services.hand.sim import HandSim
+
+    sims = [HandSim() for _ in range(3)]
+    try:
+        light = np.column_stack([np.full(5, 75.0), np.full(5, 0.6)])
+        cfg = replace(CFG, grip=replace(RULE, episodes=4, batch=2))
+        t1, log1 = train_grip(light, [], SimHand(sims[0]), "bottle", range(4), 0.003, cfg)
+        t2, log2 = train_grip(light, [], [SimHand(sims[1]), SimHand(sims[2])], "bottle",
+                              range(4), 0.003, cfg)
+        np.testing.assert_array_equal(t1.q, t2.q)
+        assert log1.moves == log2.moves and log1.held == log2.held
+    finally:
+        for sim in sims:
+            sim.close()
