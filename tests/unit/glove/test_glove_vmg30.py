@@ -139,6 +139,17 @@ def test_cli_synth_then_extract_with_object(tmp_path, capsys):
     assert error[0] <= 6.0 and error[1] <= 0.8, error
 
 
+def test_cli_synth_refuses_a_mesh_it_cannot_find(tmp_path, capsys):
+    out = tmp_path / "ghost.csv"
+    argv = ["glove", "synth", "--object", "mesh:no/such.obj@0.05", "--person", "3"]
+    assert parse([*argv, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "--object" in err and "'no/such.obj' not found" in err and not out.exists()
+    assert parse(["glove", "synth", "--object", "urdf:duck_vhacd.urdf@0.6", "--person", "3",
+                  "--out", str(out)]) == 0  # a pybullet_data file is found
+    assert out.exists()
+
+
 def test_cli_no_grasp_names_file_and_flag(tmp_path, capsys):
     rec = demonstrate("cube:0.05", Person.from_seed(2), seed=1)
     frames = rec.frames.copy()
