@@ -125,11 +125,15 @@ def build(args: argparse.Namespace, svc: Service):
         seeds = [(first + k) % 2**31 for k in range(config.grip.episodes)]
 
         def work(hands):
-            return train_grip(antibody, trials, hands, obj, seeds, args.jitter, config,
-                              args.algorithm, args.seed)
+            table, glog = train_grip(antibody, trials, hands, obj, seeds, args.jitter, config,
+                                     args.algorithm, args.seed)
+            return table, glog, [h.hand for h in hands]
 
-        policy.grip, glog = on_live_hand(work, every=True)
-        return {"grip_episodes": len(glog.held), "grip_episodes_held": glog.held}
+        policy.grip, glog, used = on_live_hand(work, every=True)
+        log.info("grip: %d episodes on %s, %d held", len(glog.held), ", ".join(used),
+                 sum(glog.held))
+        return {"grip_episodes": len(glog.held), "grip_episodes_held": glog.held,
+                "grip_hands": used}
 
     def on_repertoire(msg: dict) -> None:
         t0 = time.perf_counter()

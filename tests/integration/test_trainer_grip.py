@@ -1,7 +1,7 @@
 """Rule `grip` on real processes and a real router: the trainer (the rule on by default; here
-with 3 episodes, from its own flags) learns its grip table from episodes on the live
-simulated hand inside the primary response, sends it in the outcome's policy, and the
-secondary response drives the hand with the stored table."""
+with 3 episodes, from its own flags) learns its grip table from episodes on the two live
+simulated hands (a batch at once, one episode each) inside the primary response, sends it in
+the outcome's policy, and the secondary response drives the hand with the stored table."""
 
 from __future__ import annotations
 
@@ -16,10 +16,11 @@ def test_the_trainer_learns_its_grip_on_the_live_hand_and_memory_keeps_it(
 ) -> None:
     procs.service("memory", "memory", "--data-dir", str(tmp_path / "data"))
     procs.service("hand", "hand-1")
+    procs.service("hand", "hand-2")  # a batch of episodes runs on both at once
     for service in ("cloner", "evaluator"):
         procs.service(service, service, *FAST[service])
     procs.service("trainer", "trainer", *FAST["trainer"])  # 3 episodes
-    glove.wait_alive({"memory": 1, "hand": 1, "cloner": 1, "evaluator": 1, "trainer": 1})
+    glove.wait_alive({"memory": 1, "hand": 2, "cloner": 1, "evaluator": 1, "trainer": 1})
     first = glove.teach("cube")
     try:
         outcome = glove.wait("outcome", first, 240)
@@ -29,6 +30,7 @@ def test_the_trainer_learns_its_grip_on_the_live_hand_and_memory_keeps_it(
     assert outcome["response"] == "primary"
     stages = outcome["stages"]
     assert stages["grip_episodes"] == 3 and len(stages["grip_episodes_held"]) == 3
+    assert sorted(stages["grip_hands"]) == ["hand-1", "hand-2"]
     q = np.asarray(outcome["policy"]["grip_q"])
     assert q.shape == (90, len(GRIP_ACTIONS)) and np.isfinite(q).all()
     assert outcome["policy"]["config"]["grip"]["enabled"] is True
