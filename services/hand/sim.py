@@ -416,19 +416,19 @@ class HandSim:
 
     def _step_once(self) -> None:
         hp, c = self.params, self.client
-        fsr = self._fsr_buf.mean(axis=0)
-        move = np.clip(
-            self._cmd - self._target,
-            -hp.servo_speed_deg_s * self.dt,
-            hp.servo_speed_deg_s * self.dt,
-        )
+        # np.add.reduce / n and minimum(maximum()) are what mean() and clip() compute, bit for
+        # bit, without their Python overhead: this loop runs about 700 times per trial
+        n_win = hp.fsr_window_steps
+        fsr = np.add.reduce(self._fsr_buf, axis=0) / n_win
+        slew = hp.servo_speed_deg_s * self.dt
+        move = np.minimum(np.maximum(self._cmd - self._target, -slew), slew)
         move[(move > 0) & (fsr >= self._limit)] = 0.0
         self._target += move
         goal = np.radians(self._target)[:, None] * self._ratio
         tau = self._k * (goal - self._q) - self._d * self._qd
         if hp.gravity_compensation:
             tau += self._gravity_torque()
-        tau = np.clip(tau, -self._tau_max, self._tau_max)
+        tau = np.minimum(np.maximum(tau, -self._tau_max), self._tau_max)
         p.setJointMotorControlArray(
             self.hand,
             self._finger_joints,
@@ -468,10 +468,10 @@ class HandSim:
         self._palm_buf[i] = palm
         self._obj_buf[i] = on_object
         self._buf_i += 1
-        np.maximum(self.peak_force_n, self._fsr_buf.mean(axis=0), out=self.peak_force_n)
-        np.maximum(
-            self.peak_object_force_n, self._obj_buf.mean(axis=0), out=self.peak_object_force_n
-        )
+        np.maximum(self.peak_force_n, np.add.reduce(self._fsr_buf, axis=0) / n_win,
+                   out=self.peak_force_n)
+        np.maximum(self.peak_object_force_n, np.add.reduce(self._obj_buf, axis=0) / n_win,
+                   out=self.peak_object_force_n)
 
     def step(self, n: int = 1) -> None:
         """Advance the physics n steps of params.timestep_s under the servo controller."""
