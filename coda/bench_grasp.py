@@ -251,7 +251,7 @@ def run_case(case: dict) -> list[dict]:
     from services.evaluator.selection import SelectionConfig, select
     from services.hand.sim import HandSim
     from services.trainer.execute import SimHand
-    from services.trainer.grip import hand_written_grip, train_grip
+    from services.trainer.grip import episodes_needed, hand_written_grip, train_grip
     from services.trainer.training import (
         goal_from_repertoire,
         hand_written_policy,
@@ -285,7 +285,11 @@ def run_case(case: dict) -> list[dict]:
     )
     t_sel = time.perf_counter() - t0
     learns_grip = grasp_cfg.grip.enabled and rep.best_index >= 0
-    episodes = grasp_cfg.grip.episodes if learns_grip else 0
+    episodes = 0
+    if learns_grip:  # the antibody the trainer will choose, and how many episodes it needs
+        _, chosen, _ = goal_from_repertoire(rep.antibodies, rep.trial_results, rep.best_index,
+                                            rep.expected_reward, seed, grasp_cfg)
+        episodes = episodes_needed(rep.trial_results[chosen], grasp_cfg.grip)
     budget = max(rep.trials_used + episodes, 1)  # rule `grip`: its episodes are trials too
     coda = {"trials": rep.trials_used, "repertoire_success_rate": rep.success_rate}
     if rep.best_index >= 0 and "coda-no-sarsa" in methods:

@@ -229,13 +229,17 @@ class GripRule:
     epsilon-greedily (epsilon x epsilon_decay per episode), with step size 1 / visits of the
     state and move (a sample average) floored at mu, and discount gamma. Episodes go in
     batches of `batch`, each acting on Q as it stood at its batch's start, so that a batch
-    runs at once on several hands (grip.train_grip); 1: one episode after another. The
-    trial budget counts the episodes. On since it was tried on the dev split (docs/RESULTS.md,
+    runs at once on several hands (grip.train_grip); 1: one episode after another. No
+    episodes run when the chosen antibody held on every one of at least `skip_if_held`
+    placements in the evaluator's trials (its first and its confirmations): the table is
+    then what those trials taught it; 0 always runs them. The trial budget counts the
+    episodes that ran. On since it was tried on the dev split (docs/RESULTS.md,
     *paired-dev-grip*); off: the per-finger loop alone."""
 
     enabled: bool = True
     episodes: int = 12
     batch: int = 2
+    skip_if_held: int = 0
     max_adjust: int = 3
     step_fraction: float = 0.3
     close_deg: float = 4.0
@@ -264,7 +268,7 @@ class GripRule:
                                  "w_drop", "w_slip", "w_break", "w_damage", "w_sim",
                                  "step_cost", "epsilon"))
         _at_least("grip", self, ("sigma_force_n", "mu"), strict=True)
-        _whole("grip", self, ("episodes", "max_adjust"), 0)
+        _whole("grip", self, ("episodes", "max_adjust", "skip_if_held"), 0)
         _whole("grip", self, ("closure_commands", "adjust_commands", "batch"), 1)
         if not 0 < self.step_fraction < 1:
             raise ValueError(f"grip.step_fraction must be in (0, 1), got {self.step_fraction!r}")

@@ -207,6 +207,19 @@ class GripLog:
     moves: list = field(default_factory=list)
 
 
+def episodes_needed(trial: dict | None, rule: GripRule) -> int:
+    """How many grip episodes to run for an antibody with this trial result (its first trial
+    and its confirmations): none when it held on every one of at least rule.skip_if_held
+    placements, else rule.episodes."""
+    t = trial or {}
+    if rule.skip_if_held <= 0:
+        return rule.episodes
+    first = bool(t.get("success")) and not t.get("damage") and not t.get("broken")
+    placements = 1 + int(t.get("confirm_trials", 0) or 0)
+    held = int(first) + int(t.get("confirm_passed", 0) or 0)
+    return 0 if placements >= rule.skip_if_held and held == placements else rule.episodes
+
+
 def _explorer(q: np.ndarray, epsilon: float, rng: np.random.Generator):
     """Epsilon-greedy over `q` as it is now, drawing from an episode's own generator."""
     def choose(s: int) -> int:
@@ -252,8 +265,9 @@ def train_grip(antibody: np.ndarray, trials: list, hands, obj: str, seeds, jitte
     hand, on as many hands as there are (the primary response's wall time)."""
     rule, touch = config.grip, config.touch_force_n
     hands = list(hands) if isinstance(hands, (list, tuple)) else [hands]
-    if not hands:
-        raise ValueError("train_grip needs at least one hand")
+    seeds = [int(x) for x in seeds]
+    if seeds and not hands:
+        raise ValueError("train_grip needs at least one hand for its episodes")
     rng = np.random.default_rng(seed)
     q, visits = _initial_q(np.asarray(antibody, float), trials, rule, touch, rng)
     table = GripTable(q, antibody, config)
@@ -261,7 +275,6 @@ def train_grip(antibody: np.ndarray, trials: list, hands, obj: str, seeds, jitte
     agent = make_agent(algorithm, *table.q.shape, td, rng)
     agent.q = table.q  # one array: the agent's updates are the table's
     log = GripLog()
-    seeds = [int(x) for x in seeds]
     workers = min(len(hands), rule.batch)
     pool = ThreadPoolExecutor(workers) if workers > 1 else None
     try:

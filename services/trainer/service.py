@@ -21,7 +21,7 @@ import numpy as np
 
 from services.trainer.config import GraspConfig
 from services.trainer.execute import grasp as run_grasp
-from services.trainer.grip import train_grip
+from services.trainer.grip import episodes_needed, train_grip
 from services.trainer.handlink import HandError, HandLink
 from services.trainer.policy import GraspPolicy
 from services.trainer.td import ALGORITHMS
@@ -116,13 +116,19 @@ def build(args: argparse.Namespace, svc: Service):
 
         return on_live_hand(work)
 
-    def learn_grip(policy: GraspPolicy, antibody, trials: list, obj: str,
+    def learn_grip(policy: GraspPolicy, antibody, pick: int, trials: list, obj: str,
                    antigen: np.ndarray) -> dict:
         """Rule `grip`: the grip table's episodes on the live hands (a batch at once, one
         episode per hand), at placements of their own; what they held goes into the
         outcome's stages."""
         first = demonstration_seed(antigen, obj, purpose="grip")
-        seeds = [(first + k) % 2**31 for k in range(config.grip.episodes)]
+        n = episodes_needed(trials[pick] if pick < len(trials) else None, config.grip)
+        seeds = [(first + k) % 2**31 for k in range(n)]
+        if not seeds:  # the antibody held on every placement tried: no hand needed
+            policy.grip, _ = train_grip(antibody, trials, [], obj, [], args.jitter, config,
+                                        args.algorithm, args.seed)
+            log.info("grip: no episodes (the antibody held on every placement tried)")
+            return {"grip_episodes": 0, "grip_episodes_held": [], "grip_hands": []}
 
         def work(hands):
             table, glog = train_grip(antibody, trials, hands, obj, seeds, args.jitter, config,
@@ -187,7 +193,7 @@ def build(args: argparse.Namespace, svc: Service):
         learnt = {}
         try:
             if config.grip.enabled:
-                learnt = learn_grip(policy, goal, msg["trials"], msg["object"], antigen)
+                learnt = learn_grip(policy, goal, pick, msg["trials"], msg["object"], antigen)
         except HandError as exc:  # no hand to learn on: the teach hears why at once
             log.error("antigen %s: grip episodes: %s", antigen_id, exc)
             failed(str(exc))

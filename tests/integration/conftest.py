@@ -25,7 +25,8 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-TRAINER_TOML = "[grasp.grip]\nepisodes = 3\n"
+# 3 episodes, always run (skip_if_held 0), so the tests see the episodes whatever held
+TRAINER_TOML = "[grasp.grip]\nepisodes = 3\nskip_if_held = 0\n"
 
 
 class System:

@@ -44,7 +44,7 @@ OBJECTS = {
 FAST = {  # a smaller primary response, so the tests run in tens of seconds on two cores
     "evaluator": ("--trial-budget", "32", "--top-k", "16"),
     "cloner": ("--clones", "200"),
-    "trainer": ("--grasp.grip.episodes", "3"),
+    "trainer": ("--grasp.grip.episodes", "3", "--grasp.grip.skip_if_held", "0"),
 }
 PIPELINE = ("hand", "cloner", "evaluator", "trainer")
 

@@ -20,6 +20,7 @@ from services.trainer.grip import (
     GripTable,
     _initial_q,
     adjust,
+    episodes_needed,
     grip_state,
     hand_written_grip,
     n_grip_states,
@@ -206,6 +207,23 @@ def test_a_batch_runs_on_several_hands_and_learns_the_same_table_as_on_one():
         assert log.moves[0] == [] and bool(log.moves[1]) is second
     with pytest.raises(ValueError, match="grip.batch must be a whole number >= 1"):
         GripRule(batch=0)
+
+
+def test_episodes_are_skipped_only_for_an_antibody_that_held_everywhere_it_was_tried():
+    rule = replace(RULE, skip_if_held=7)
+    sure = {"success": True, "damage": False, "confirm_trials": 6, "confirm_passed": 6}
+    assert episodes_needed(sure, rule) == 0
+    assert episodes_needed(sure, replace(rule, skip_if_held=0)) == RULE.episodes  # off
+    assert episodes_needed(dict(sure, confirm_passed=5), rule) == RULE.episodes  # one drop
+    assert episodes_needed(dict(sure, confirm_trials=3, confirm_passed=3), rule) == RULE.episodes
+    assert episodes_needed(dict(sure, success=False), rule) == RULE.episodes
+    assert episodes_needed(dict(sure, broken=True), rule) == RULE.episodes
+    assert episodes_needed(None, rule) == RULE.episodes
+    # no episodes: the table is the one the trials taught, and no hand is needed
+    table, log = train_grip(ANTIBODY, [], [], "cube:0.05", [], 0.0, CFG)
+    assert log.held == [] and table.greedy(0) == HOLD
+    with pytest.raises(ValueError, match="at least one hand"):
+        train_grip(ANTIBODY, [], [], "cube:0.05", [1], 0.0, CFG)
 
 
 def test_grip_settings_are_checked_by_name():
