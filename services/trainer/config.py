@@ -239,7 +239,7 @@ class GripRule:
     enabled: bool = True
     episodes: int = 12
     batch: int = 2
-    skip_if_held: int = 0
+    skip_if_held: int = 7
     max_adjust: int = 3
     step_fraction: float = 0.3
     close_deg: float = 4.0
