@@ -111,10 +111,14 @@ def test_a_rule_switched_on_reaches_coda_and_its_table(tmp_path):
     data = json.loads((tmp_path / "results" / "grasp-on.json").read_text())
     assert data["enable"] == ["preshape"] and data["ablate"] == []
     assert {r["method"] for r in data["rows"]} == {"coda", "coda-table"}
+    (coda,) = [r for r in data["runs"] if r["method"] == "coda"]
+    # the block's best antibody held on all seven placements: no grip episodes, 48 trials
+    assert coda["grip_episodes_held"] == [] and coda["trials"] == 48
 
 
 def test_the_algorithm_reaches_both_tables_and_is_recorded(tmp_path):
-    run = _bench("--split", "dev", "--object", "block", "--seeds", "1", "--repertoires", "1",
+    # the egg (dev person 1): its best antibody drops on some placement, so the episodes run
+    run = _bench("--split", "dev", "--object", "egg", "--seeds", "1", "--repertoires", "1",
                  "--methods", "coda", "--algorithm", "qlearning", "--section", "grasp-q",
                  "--results", str(tmp_path / "R.md"))
     assert run.returncode == 0, run.stderr
@@ -123,5 +127,6 @@ def test_the_algorithm_reaches_both_tables_and_is_recorded(tmp_path):
     assert data["algorithm"] == "qlearning"
     (row,) = data["runs"]
     assert len(row["grip_episodes_held"]) == 12  # the grip table learnt on the hand
+    assert row["trials"] == 60  # the evaluator's 48 and the 12 episodes
     run = _bench("--algorithm", "td0", "--seeds", "1")
     assert run.returncode == 2 and "invalid choice: 'td0'" in run.stderr
