@@ -43,3 +43,26 @@ def test_the_trainer_learns_its_grip_on_the_live_hand_and_memory_keeps_it(
     second = glove.wait("outcome", again, 60)
     assert second["response"] == "secondary"
     assert "grip_moves" in second["execution"], second["execution"]
+
+
+def test_an_antibody_that_held_everywhere_skips_the_episodes_on_the_live_trainer(
+    procs, glove, tmp_path  # noqa: F811 (the imported fixture)
+) -> None:
+    procs.service("memory", "memory", "--data-dir", str(tmp_path / "data"))
+    procs.service("hand", "hand-1")
+    for service in ("cloner", "evaluator"):
+        procs.service(service, service, *FAST[service])
+    # skip once the antibody held on one placement: the cube's best always has
+    procs.service("trainer", "trainer", *FAST["trainer"], "--grasp.grip.skip_if_held", "1")
+    glove.wait_alive({"memory": 1, "hand": 1, "cloner": 1, "evaluator": 1, "trainer": 1})
+    first = glove.teach("cube")
+    try:
+        outcome = glove.wait("outcome", first, 240)
+    except AssertionError as exc:
+        raise AssertionError(f"{exc}\n{_logs(procs)}") from None
+    stages = outcome["stages"]
+    assert stages["grip_episodes"] == 0 and stages["grip_hands"] == [], stages
+    assert "grip: no episodes" in procs.log("trainer")
+    q = np.asarray(outcome["policy"]["grip_q"])
+    assert q.shape == (90, len(GRIP_ACTIONS))  # the table the trials taught, sent all the same
+    assert "grip_moves" in outcome["execution"]
