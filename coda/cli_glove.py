@@ -127,14 +127,14 @@ def run_synth(args: argparse.Namespace) -> int:
     from services.glove.recording import write_csv
     from services.glove.teacher import Person, demonstrate
     from services.glove.vmg30 import write_vmg30
-    from shared.objects import ObjectSpecError, find_file, parse_object_spec
+    from shared.objects import ObjectSpecError, parse_object_spec
 
     try:
         spec = parse_object_spec(args.object)
-        if spec.shape in ("mesh", "urdf") and find_file(spec.path or "") is None:
-            # the teacher sizes its grasp from the file: without it, it would grasp a 1 m blob
-            raise ObjectSpecError(f"object spec {str(spec)!r}: file {spec.path!r} not found "
-                                  "(looked as given and in pybullet_data)")
+        if spec.shape in ("mesh", "urdf"):
+            from services.hand.objects import resolve_path
+
+            resolve_path(spec)  # the teacher sizes its grasp from the file: it must be there
     except ObjectSpecError as exc:
         print(f"coda glove synth: --object: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
