@@ -180,7 +180,8 @@ class HandSim:
         self._fingers = np.array([[index[n] for n in names] for names in finger_joint_names()])
         self._finger_joints = self._fingers.ravel().tolist()
         self._all_joints = list(range(p.getNumJoints(hand, physicsClientId=c)))
-        self._distal = self._fingers[:, 2].tolist()
+        self._zeros = [0.0] * len(self._all_joints)
+        self._distal_finger = {int(link): f for f, link in enumerate(self._fingers[:, 2])}
         self._link_finger = {int(j): f for f in range(N_FINGERS) for j in self._fingers[f]}
         all_joints = list(range(p.getNumJoints(hand, physicsClientId=c)))
         p.setJointMotorControlArray(
@@ -215,6 +216,8 @@ class HandSim:
         self._shake = 0.0
         self._shake_v = 0.0
         self._fsr_buf = np.zeros((hp.fsr_window_steps, N_FINGERS))
+        self._fsr_mean = np.zeros(N_FINGERS)  # the window's mean, kept by _step_once
+        self._arm_sent = None  # the arm's last servo targets (none since the reset)
         self._palm_buf = np.zeros(hp.fsr_window_steps)
         self._obj_buf = np.zeros((hp.fsr_window_steps, N_FINGERS))
         self._buf_i = 0
@@ -408,7 +411,7 @@ class HandSim:
     def _gravity_torque(self) -> np.ndarray:
         """(5, 3) torques holding the phalanges' own weight: the servo's integral action, so a
         finger in free air sits at its command instead of sagging on its compliant spring."""
-        zeros = [0.0] * len(self._all_joints)
+        zeros = self._zeros
         tau = p.calculateInverseDynamics(
             self.hand, self._q_all, zeros, zeros, physicsClientId=self.client
         )
@@ -417,9 +420,9 @@ class HandSim:
     def _step_once(self) -> None:
         hp, c = self.params, self.client
         # np.add.reduce / n and minimum(maximum()) are what mean() and clip() compute, bit for
-        # bit, without their Python overhead: this loop runs about 700 times per trial
-        n_win = hp.fsr_window_steps
-        fsr = np.add.reduce(self._fsr_buf, axis=0) / n_win
+        # bit, without their Python overhead: this loop runs about 700 times per trial. The
+        # FSR window's mean is the one the last step computed (the buffer has not changed).
+        fsr = self._fsr_mean
         slew = hp.servo_speed_deg_s * self.dt
         move = np.minimum(np.maximum(self._cmd - self._target, -slew), slew)
         move[(move > 0) & (fsr >= self._limit)] = 0.0
@@ -436,40 +439,44 @@ class HandSim:
             forces=tau.ravel().tolist(),
             physicsClientId=c,
         )
-        p.setJointMotorControlArray(
-            self.hand,
-            self._arm,
-            p.POSITION_CONTROL,
-            targetPositions=[self._lift, self._shake, math.radians(self._wrist)],
-            targetVelocities=[self._lift_v, self._shake_v, 0.0],
-            forces=[hp.arm_force_n, hp.arm_force_n, hp.wrist_force_nm],
-            positionGains=[hp.arm_position_gain] * 3,
-            velocityGains=[1.0, 1.0, 1.0],
-            physicsClientId=c,
-        )
+        arm = (self._lift, self._shake, self._wrist, self._lift_v, self._shake_v)
+        if arm != self._arm_sent:  # a position servo keeps its targets: send only a change
+            p.setJointMotorControlArray(
+                self.hand,
+                self._arm,
+                p.POSITION_CONTROL,
+                targetPositions=[self._lift, self._shake, math.radians(self._wrist)],
+                targetVelocities=[self._lift_v, self._shake_v, 0.0],
+                forces=[hp.arm_force_n, hp.arm_force_n, hp.wrist_force_nm],
+                positionGains=[hp.arm_position_gain] * 3,
+                velocityGains=[1.0, 1.0, 1.0],
+                physicsClientId=c,
+            )
+            self._arm_sent = arm
         p.stepSimulation(physicsClientId=c)
         self.t_s += self.dt
         self._read_joints()
         tip = np.zeros(N_FINGERS)
         on_object = np.zeros(N_FINGERS)
         palm = 0.0
-        body = self._body
+        body, distal, link_finger = self._body, self._distal_finger, self._link_finger
         for contact in p.getContactPoints(bodyA=self.hand, physicsClientId=c):
             link, normal = contact[3], contact[9]
             force = min(normal, hp.fsr_saturation_n)
             if link == self._palm:
                 palm += force
-            elif link in self._distal:
-                tip[self._distal.index(link)] += force
-            if contact[2] == body and link in self._link_finger:
-                on_object[self._link_finger[link]] += normal  # the object feels every phalanx
-        i = self._buf_i % hp.fsr_window_steps
+            elif link in distal:
+                tip[distal[link]] += force
+            if contact[2] == body and link in link_finger:
+                on_object[link_finger[link]] += normal  # the object feels every phalanx
+        n_win = hp.fsr_window_steps
+        i = self._buf_i % n_win
         self._fsr_buf[i] = tip
         self._palm_buf[i] = palm
         self._obj_buf[i] = on_object
         self._buf_i += 1
-        np.maximum(self.peak_force_n, np.add.reduce(self._fsr_buf, axis=0) / n_win,
-                   out=self.peak_force_n)
+        self._fsr_mean = np.add.reduce(self._fsr_buf, axis=0) / n_win
+        np.maximum(self.peak_force_n, self._fsr_mean, out=self.peak_force_n)
         np.maximum(self.peak_object_force_n, np.add.reduce(self._obj_buf, axis=0) / n_win,
                    out=self.peak_object_force_n)
 
