@@ -18,6 +18,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from services.trainer.grip import GripTable
 from services.trainer.policy import GraspPolicy
 from shared.ranges import ANGLE_MAX_DEG, ANGLE_MIN_DEG, damaged
 
@@ -106,13 +107,16 @@ class SimHand:
 
 
 def grasp(
-    policy: GraspPolicy, hand: TrialHand, obj: str, seed: int, jitter_m: float
+    policy: GraspPolicy | GripTable, hand: TrialHand, obj: str, seed: int, jitter_m: float
 ) -> tuple[dict, Execution]:
     """Place, drive to the goal closed-loop, squeeze, hold with the target forces as limits,
     lift, open. `hand` is a TrialHand; damage is shared.ranges.damaged over the run's and the
-    lift's peak forces."""
+    lift's peak forces. A GripTable alone is grasped as rule `grip` grasps (the closure, then
+    its moves): it needs no per-finger table, so the trainer grasps while those still train."""
     hand.scene("place", object=obj, seed=seed, jitter_m=jitter_m)
-    if policy.grip is not None and policy.config.grip.enabled:
+    if isinstance(policy, GripTable):
+        run = grip_execution(policy, hand)
+    elif policy.grip is not None and policy.config.grip.enabled:
         run = grip_execution(policy.grip, hand)
     else:
         run = execute(policy, hand)

@@ -16,16 +16,17 @@ import argparse
 import logging
 import time
 from collections import OrderedDict
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
 from services.trainer.config import GraspConfig
 from services.trainer.execute import grasp as run_grasp
-from services.trainer.grip import episodes_needed, train_grip
+from services.trainer.grip import GripTable, episodes_needed, train_grip
 from services.trainer.handlink import HandError, HandLink
 from services.trainer.policy import GraspPolicy
 from services.trainer.td import ALGORITHMS
-from services.trainer.training import train_on_repertoire
+from services.trainer.training import goal_from_repertoire, preshape_of, train_grasp_policy
 from shared import handclient, schemas
 from shared.outbox import Recent
 from shared.reward import RewardConfig, reward
@@ -116,30 +117,30 @@ def build(args: argparse.Namespace, svc: Service):
 
         return on_live_hand(work)
 
-    def learn_grip(policy: GraspPolicy, antibody, pick: int, trials: list, obj: str,
-                   antigen: np.ndarray) -> dict:
+    def learn_grip(antibody, pick: int, trials: list, obj: str,
+                   antigen: np.ndarray) -> tuple[GripTable, dict]:
         """Rule `grip`: the grip table's episodes on the live hands (a batch at once, one
-        episode per hand), at placements of their own; what they held goes into the
-        outcome's stages."""
+        episode per hand), at placements of their own; the table, and what the episodes held
+        for the outcome's stages."""
         first = demonstration_seed(antigen, obj, purpose="grip")
         n = episodes_needed(trials[pick] if pick < len(trials) else None, config.grip)
         seeds = [(first + k) % 2**31 for k in range(n)]
         if not seeds:  # the antibody held on every placement tried: no hand needed
-            policy.grip, _ = train_grip(antibody, trials, [], obj, [], args.jitter, config,
-                                        args.algorithm, args.seed)
+            table, _ = train_grip(antibody, trials, [], obj, [], args.jitter, config,
+                                  args.algorithm, args.seed)
             log.info("grip: no episodes (the antibody held on every placement tried)")
-            return {"grip_episodes": 0, "grip_episodes_held": [], "grip_hands": []}
+            return table, {"grip_episodes": 0, "grip_episodes_held": [], "grip_hands": []}
 
         def work(hands):
             table, glog = train_grip(antibody, trials, hands, obj, seeds, args.jitter, config,
                                      args.algorithm, args.seed)
             return table, glog, [h.hand for h in hands]
 
-        policy.grip, glog, used = on_live_hand(work, every=True)
+        table, glog, used = on_live_hand(work, every=True)
         log.info("grip: %d episodes on %s, %d held", len(glog.held), ", ".join(used),
                  sum(glog.held))
-        return {"grip_episodes": len(glog.held), "grip_episodes_held": glog.held,
-                "grip_hands": used}
+        return table, {"grip_episodes": len(glog.held), "grip_episodes_held": glog.held,
+                       "grip_hands": used}
 
     def on_repertoire(msg: dict) -> None:
         t0 = time.perf_counter()
@@ -179,40 +180,56 @@ def build(args: argparse.Namespace, svc: Service):
             failed((msg.get("stats") or {}).get("error", "empty repertoire"))
             return
         antigen = msg["antigen"]
-        policy, tlog, pick, model = train_on_repertoire(
-            msg["antibodies"],
-            msg["trials"],
-            best_index,
-            msg["expected_reward"],
-            args.algorithm,
-            args.seed,
-            task_reward=lambda postures: reward(postures, antigen, reward_cfg),
-            config=config,
+        sensed, pick, model = goal_from_repertoire(
+            msg["antibodies"], msg["trials"], best_index, msg["expected_reward"], args.seed,
+            config,
         )
         goal = msg["antibodies"][pick]
-        learnt = {}
-        try:
-            if config.grip.enabled:
-                learnt = learn_grip(policy, goal, pick, msg["trials"], msg["object"], antigen)
-        except HandError as exc:  # no hand to learn on: the teach hears why at once
-            log.error("antigen %s: grip episodes: %s", antigen_id, exc)
-            failed(str(exc))
-            return
-        t_train = time.perf_counter() - t0
+
+        def train_fingers():
+            t1 = time.perf_counter()
+            policy, tlog = train_grasp_policy(
+                sensed, model, config, args.algorithm, args.seed,
+                task_reward=lambda postures: reward(postures, antigen, reward_cfg),
+            )
+            policy.preshape = preshape_of(goal)
+            return policy, tlog, time.perf_counter() - t1
+
+        # With rule `grip` the grasp needs only the grip table, so the per-finger tables train
+        # while the hand grasps, and go out with the outcome. Not beside the grip episodes:
+        # those run on the trainer's Python too, and would slow by as much as they overlap.
+        with ThreadPoolExecutor(1, thread_name_prefix="fingers") as pool:
+            fingers, learnt, table = None, {}, None
+            try:
+                if config.grip.enabled:
+                    table, learnt = learn_grip(goal, pick, msg["trials"], msg["object"], antigen)
+                    fingers = pool.submit(train_fingers)
+                else:
+                    policy, tlog, t_fingers = train_fingers()
+            except HandError as exc:  # no hand to learn on: the teach hears why at once
+                log.error("antigen %s: grip episodes: %s", antigen_id, exc)
+                failed(str(exc))
+                return
+            t_train = time.perf_counter() - t0
+            try:
+                trial, execution = grasp(table if table is not None else policy, msg["object"],
+                                         antigen)
+            except HandError as exc:  # the teach hears why at once, not at its timeout
+                log.error("antigen %s: %s", antigen_id, exc)
+                failed(str(exc))
+                return
+            latency = time.time() - msg["t_antigen"]
+            if fingers is not None:
+                policy, tlog, t_fingers = fingers.result()
+                policy.grip = table
         log.info(
-            "antigen %s: %s trained in %.2f s (%d TD updates)",
+            "antigen %s: %s trained in %.2f s (%d TD updates; the per-finger tables %.2f s)",
             antigen_id,
             args.algorithm,
             t_train,
             tlog.td_updates,
+            t_fingers,
         )
-        try:
-            trial, execution = grasp(policy, msg["object"], antigen)
-        except HandError as exc:  # the teach hears why at once, not at its timeout
-            log.error("antigen %s: %s", antigen_id, exc)
-            failed(str(exc))
-            return
-        latency = time.time() - msg["t_antigen"]
         log.info(
             "antigen %s: grasp %s after %d steps (%.2f s from demonstration)",
             antigen_id,
@@ -240,6 +257,7 @@ def build(args: argparse.Namespace, svc: Service):
                 execution=execution,
                 stages={
                     "train_s": t_train,
+                    "finger_train_s": t_fingers,
                     "td_updates": tlog.td_updates,
                     "model": model.to_dict(),
                     "learning_curve": learning_curve(tlog.returns),
