@@ -345,6 +345,7 @@ def latencies(demos: list[str], hands: int = 2, repeats: int = 1) -> dict:
                             "latency_s": msg["latency_s"],
                             "round_trip_s": time.perf_counter() - t0,
                             "train_s": stages.get("train_s"),
+                            "finger_train_s": stages.get("finger_train_s"),
                             "repertoire_success_rate": msg["repertoire_success_rate"],
                         }
                     )
