@@ -314,7 +314,7 @@ def run_case(case: dict) -> list[dict]:
             policy.grip, glog = train_grip(
                 rep.antibodies[pick], rep.trial_results, SimHand(sim), obj,
                 _grip_seeds(seed, episodes), JITTER_M, policy.config,
-                case.get("algorithm", "sarsa"), seed,
+                case.get("algorithm", "sarsa"), seed, rep.trial_results[pick],
             )
             learnt = {"trials": rep.trials_used + episodes, "grip_episodes_held": glog.held}
         rows.append(

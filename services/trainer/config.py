@@ -233,8 +233,17 @@ class GripRule:
     episodes run when the chosen antibody held on every one of at least `skip_if_held`
     placements in the evaluator's trials (its first and its confirmations): the table is
     then what those trials taught it; 0 always runs them. The trial budget counts the
-    episodes that ran. On since it was tried on the dev split (docs/RESULTS.md,
-    *paired-dev-grip*); off: the per-finger loop alone."""
+    episodes that ran. The table sent keeps "hold" wherever a move was tried fewer than
+    `min_visits` times at a state (safe policy improvement with the antibody's own grip as
+    the baseline, as SPIBB does: a move that one lucky episode favoured is not taken); 0
+    keeps the greedy moves as learnt. `own_prior`: "hold" starts from the chosen antibody's
+    own placements alone (its first trial and its confirmations: their mean reward
+    everywhere, each placement whose state is known averaged in at that state), not from
+    every trial of the repertoire, whose other antibodies' failures land in the same states
+    and make "hold" look worse than untried moves. `own_prior` on and `min_visits` 3 since
+    the dev split with all four people (docs/RESULTS.md, *paired-dev-own-prior*,
+    *paired-dev-min-visits*). The rule is on since it was tried on the dev split
+    (docs/RESULTS.md, *paired-dev-grip*); off: the per-finger loop alone."""
 
     enabled: bool = True
     episodes: int = 12
@@ -261,14 +270,17 @@ class GripRule:
     gamma: float = 0.9
     epsilon: float = 0.3
     epsilon_decay: float = 0.85
+    min_visits: int = 3
+    own_prior: bool = True
 
     def __post_init__(self) -> None:
         _flag("grip", self)
+        _flag("grip", self, "own_prior")
         _at_least("grip", self, ("step_fraction", "close_deg", "slip_drop_n", "w_hold",
                                  "w_drop", "w_slip", "w_break", "w_damage", "w_sim",
                                  "step_cost", "epsilon"))
         _at_least("grip", self, ("sigma_force_n", "mu"), strict=True)
-        _whole("grip", self, ("episodes", "max_adjust", "skip_if_held"), 0)
+        _whole("grip", self, ("episodes", "max_adjust", "skip_if_held", "min_visits"), 0)
         _whole("grip", self, ("closure_commands", "adjust_commands", "batch"), 1)
         if not 0 < self.step_fraction < 1:
             raise ValueError(f"grip.step_fraction must be in (0, 1), got {self.step_fraction!r}")

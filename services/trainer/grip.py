@@ -10,10 +10,12 @@ hand): fingers touching (<= 1, 2-3, >= 4), the total contact force against the a
 force limits (`level_edges`), the thumb's force against the other fingers' mean, relative to
 the same ratio in the antibody (`balance_edges`), and slip (a contact force fell by more than
 slip_drop_n since the last reading): 3 x 5 x 3 x 2 = 90 states by default, 5 actions. Q
-starts from the evaluator's trials (one-step "hold" episodes at the state each trial's
-closure reached) and from prior_hold on "hold" elsewhere, so an untried state keeps the
-antibody's own grip. SARSA (Eq. 2) or Q-learning (Eq. 1), `services.trainer.td`. Pure logic
-over the `TrialHand` protocol: no bus import. docs/sarsa.md, *The grip table*.
+starts with "hold" at the chosen antibody's own record in the evaluator's trials (rule
+`own_prior`; or every trial of the repertoire, and prior_hold elsewhere), so an untried
+state keeps the antibody's own grip; the table sent keeps "hold" where a move was tried
+fewer than `min_visits` times (SPIBB). SARSA (Eq. 2) or Q-learning (Eq. 1),
+`services.trainer.td`. Pure logic over the `TrialHand` protocol: no bus import.
+docs/sarsa.md, *The grip table*.
 """
 
 from __future__ import annotations
@@ -181,22 +183,46 @@ class GripTable:
 
 
 def _initial_q(antibody: np.ndarray, trials: list, rule: GripRule, touch_n: float,
-               rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+               rng: np.random.Generator, own: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Q and its visit counts before the first episode: "hold" at prior_hold (counted as one
     visit) and small random values elsewhere (appendix line 25), then each of the evaluator's
-    trials as a one-step "hold" episode at the state its closure reached, averaged in."""
+    trials as a one-step "hold" episode at the state its closure reached, averaged in. With
+    rule.own_prior, only `own` (the chosen antibody's trial result) counts: "hold" starts at
+    the mean reward of its placements, and those whose reading it kept are averaged in."""
     q = rng.uniform(-1e-3, 1e-3, (n_grip_states(rule), len(GRIP_ACTIONS)))
     n = np.zeros_like(q)
     q[:, HOLD], n[:, HOLD] = rule.prior_hold, 1.0
-    for t in trials or []:
-        fsr = np.asarray(t.get("fsr_n", ()), dtype=np.float64)
+    limits = _finite_limits(antibody, touch_n)
+    samples = [(t.get("fsr_n", ()), outcome_reward(t, limits, antibody, rule, touch_n))
+               for t in trials or []]
+    if rule.own_prior:
+        samples, rewards = _own_placements(own or {}, limits, antibody, rule, touch_n)
+        if rewards:
+            q[:, HOLD] = float(np.mean(rewards))
+    for fsr, r in samples:
+        fsr = np.asarray(fsr, dtype=np.float64)
         if fsr.shape != (N_FINGERS,) or not np.all(np.isfinite(fsr)):
             continue
         s = grip_state(fsr, None, antibody, rule, touch_n)
-        r = outcome_reward(t, _finite_limits(antibody, touch_n), antibody, rule, touch_n)
         n[s, HOLD] += 1.0
         q[s, HOLD] += (r - q[s, HOLD]) / n[s, HOLD]
     return q, n
+
+
+def _own_placements(own: dict, limits, antibody, rule: GripRule, touch_n: float):
+    """The chosen antibody's placements: (reading, reward) of its first trial and of each
+    passed confirmation (the evaluator keeps their readings), and every placement's reward,
+    a failed confirmation's as a drop (its reading is not kept)."""
+    if not own:
+        return [], []
+    first = outcome_reward(own, limits, antibody, rule, touch_n)
+    held = outcome_reward({"held": True}, limits, antibody, rule, touch_n)
+    samples = [(own.get("fsr_n", ()), first)]
+    samples += [(r.get("fsr_n", ()), held) for r in own.get("confirm_readings") or []]
+    tried = int(own.get("confirm_trials", 0) or 0)
+    passed = int(own.get("confirm_passed", 0) or 0)
+    dropped = outcome_reward({"held": False}, limits, antibody, rule, touch_n)
+    return samples, [first] + [held] * passed + [dropped] * max(tried - passed, 0)
 
 
 @dataclass
@@ -252,11 +278,12 @@ def _run_batch(batch: list, hands: list, pool) -> list:
 
 
 def train_grip(antibody: np.ndarray, trials: list, hands, obj: str, seeds, jitter_m: float,
-               config: GraspConfig, algorithm: str = "sarsa",
-               seed: int = 0) -> tuple[GripTable, GripLog]:
-    """Start Q from the evaluator's trials, then learn from one grasp episode per placement
-    seed in `seeds` on `hands` (a TrialHand, or a list of them): epsilon-greedy moves, Eq. 2
-    (or Eq. 1 for "qlearning") after each, the lift and shake's outcome as the last reward.
+               config: GraspConfig, algorithm: str = "sarsa", seed: int = 0,
+               own: dict | None = None) -> tuple[GripTable, GripLog]:
+    """Start Q from the evaluator's trials (`own`: the chosen antibody's, for rule.own_prior),
+    then learn from one grasp episode per placement seed in `seeds` on `hands` (a TrialHand,
+    or a list of them): epsilon-greedy moves, Eq. 2 (or Eq. 1 for "qlearning") after each,
+    the lift and shake's outcome as the last reward.
 
     Episodes go in batches of `grip.batch`: every episode of a batch acts on Q as it stood
     at the batch's start, with exploration draws of its own (seeded by `seed` and its
@@ -269,7 +296,7 @@ def train_grip(antibody: np.ndarray, trials: list, hands, obj: str, seeds, jitte
     if seeds and not hands:
         raise ValueError("train_grip needs at least one hand for its episodes")
     rng = np.random.default_rng(seed)
-    q, visits = _initial_q(np.asarray(antibody, float), trials, rule, touch, rng)
+    q, visits = _initial_q(np.asarray(antibody, float), trials, rule, touch, rng, own)
     table = GripTable(q, antibody, config)
     td = TDConfig(mu=rule.mu, gamma=rule.gamma, epsilon=rule.epsilon, seed=int(seed))
     agent = make_agent(algorithm, *table.q.shape, td, rng)
@@ -301,7 +328,21 @@ def train_grip(antibody: np.ndarray, trials: list, hands, obj: str, seeds, jitte
     finally:
         if pool:
             pool.shutdown(wait=True, cancel_futures=True)
+    keep_hold(table.q, visits, rule.min_visits)
     return table, log
+
+
+def keep_hold(q: np.ndarray, visits: np.ndarray, min_visits: int) -> None:
+    """In place: wherever a move was tried fewer than `min_visits` times at a state, its Q
+    goes just below "hold" there, so the greedy grip keeps the antibody's own (the baseline)
+    unless the episodes tried the move enough to trust it (SPIBB's safe policy improvement).
+    0: nothing changes."""
+    if min_visits <= 0:
+        return
+    rare = visits < min_visits
+    rare[:, HOLD] = False
+    below = np.broadcast_to(q[:, [HOLD]] - 1e-6, q.shape)
+    np.minimum(q, below, out=q, where=rare)
 
 
 def hand_written_grip(antibody: np.ndarray, config: GraspConfig) -> GripTable:

@@ -123,17 +123,18 @@ def build(args: argparse.Namespace, svc: Service):
         episode per hand), at placements of their own; the table, and what the episodes held
         for the outcome's stages."""
         first = demonstration_seed(antigen, obj, purpose="grip")
-        n = episodes_needed(trials[pick] if pick < len(trials) else None, config.grip)
+        own = trials[pick] if pick < len(trials) else None
+        n = episodes_needed(own, config.grip)
         seeds = [(first + k) % 2**31 for k in range(n)]
         if not seeds:  # the antibody held on every placement tried: no hand needed
             table, _ = train_grip(antibody, trials, [], obj, [], args.jitter, config,
-                                  args.algorithm, args.seed)
+                                  args.algorithm, args.seed, own)
             log.info("grip: no episodes (the antibody held on every placement tried)")
             return table, {"grip_episodes": 0, "grip_episodes_held": [], "grip_hands": []}
 
         def work(hands):
             table, glog = train_grip(antibody, trials, hands, obj, seeds, args.jitter, config,
-                                     args.algorithm, args.seed)
+                                     args.algorithm, args.seed, own)
             return table, glog, [h.hand for h in hands]
 
         table, glog, used = on_live_hand(work, every=True)

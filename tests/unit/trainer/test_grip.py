@@ -23,6 +23,7 @@ from services.trainer.grip import (
     episodes_needed,
     grip_state,
     hand_written_grip,
+    keep_hold,
     n_grip_states,
     outcome_reward,
     train_grip,
@@ -94,12 +95,35 @@ def test_the_reward_ranks_held_over_dropped_over_broken():
 def test_q_starts_from_the_evaluators_trials():
     rng = np.random.default_rng(0)
     failed = {"fsr_n": ANTIBODY[:, 1].tolist(), "success": False, "held": False}
-    q, n = _initial_q(ANTIBODY, [failed, failed, {"fsr_n": [np.nan] * 5}], RULE, 0.3, rng)
+    rule = replace(RULE, own_prior=False)  # every trial of the repertoire
+    q, n = _initial_q(ANTIBODY, [failed, failed, {"fsr_n": [np.nan] * 5}], rule, 0.3, rng)
     s = grip_state(ANTIBODY[:, 1], None, ANTIBODY, RULE, 0.3)
     assert n[s, HOLD] == 3 and q[s, HOLD] < 0  # prior 0.2 once, two drops
     others = np.arange(len(q)) != s
     np.testing.assert_allclose(q[others, HOLD], RULE.prior_hold)
     assert np.abs(q[:, 1:]).max() <= 1e-3
+
+
+def test_with_own_prior_hold_starts_from_the_chosen_antibodys_placements_alone():
+    rng = np.random.default_rng(0)
+    reading = (ANTIBODY[:, 1] * 1.4).tolist()  # another level bin: another state
+    own = {"fsr_n": ANTIBODY[:, 1].tolist(), "success": True, "held": True, "slip_m": 0.0,
+           "confirm_trials": 4, "confirm_passed": 3, "confirm_readings": [{"fsr_n": reading}]}
+    other = {"fsr_n": ANTIBODY[:, 1].tolist(), "success": False, "held": False}
+    rule = replace(RULE, own_prior=True)
+    q, n = _initial_q(ANTIBODY, [other] * 5, rule, 0.3, rng, own)
+    held = outcome_reward(own, ANTIBODY[:, 1], ANTIBODY, rule, 0.3)
+    mean = (4 * held - RULE.w_drop) / 5  # 4 of its 5 placements held, one dropped
+    s = grip_state(ANTIBODY[:, 1], None, ANTIBODY, rule, 0.3)
+    s2 = grip_state(reading, None, ANTIBODY, rule, 0.3)
+    others = np.ones(len(q), bool)
+    others[[s, s2]] = False
+    np.testing.assert_allclose(q[others, HOLD], mean)  # its record, everywhere
+    assert s != s2 and n[s, HOLD] == n[s2, HOLD] == 2  # the others' drops are not in
+    assert q[s, HOLD] > mean and q[s2, HOLD] > mean
+    assert (q[:, HOLD] > np.abs(q[:, 1:]).max(axis=1)).all()  # hold over an untried move
+    bare, _ = _initial_q(ANTIBODY, [other] * 5, rule, 0.3, np.random.default_rng(0), None)
+    np.testing.assert_allclose(bare[:, HOLD], RULE.prior_hold)  # no record: the prior
 
 
 class LightGripHand:
@@ -135,6 +159,18 @@ def test_episodes_on_the_hand_teach_it_to_tighten_a_grip_that_drops(algorithm):
     hand.command(run.angles, run.limits)
     assert hand.scene("lift")["held"]  # the learnt grip holds
     assert [a for _, a, _ in path][-1] == HOLD
+
+
+def test_other_antibodies_failures_do_not_move_a_grip_its_own_record_holds():
+    hand = LightGripHand(needs_n=0.0)
+    others = [{"fsr_n": ANTIBODY[:, 1].tolist(), "success": False, "held": False}] * 5
+    own = {"fsr_n": ANTIBODY[:, 1].tolist(), "success": True, "held": True,
+           "confirm_trials": 6, "confirm_passed": 6}
+    before = replace(CFG, grip=replace(RULE, own_prior=False, min_visits=0))
+    table, _ = train_grip(ANTIBODY, others, hand, "cube:0.05", [], 0.0, before, "sarsa", 0, own)
+    assert table.run(hand, table.greedy)[0].moves  # "hold" looked worse than an untried move
+    table, _ = train_grip(ANTIBODY, others, hand, "cube:0.05", [], 0.0, CFG, "sarsa", 0, own)
+    assert table.run(hand, table.greedy)[0].moves == []
 
 
 def test_a_grip_that_holds_is_kept():
@@ -226,11 +262,32 @@ def test_episodes_are_skipped_only_for_an_antibody_that_held_everywhere_it_was_t
         train_grip(ANTIBODY, [], [], "cube:0.05", [1], 0.0, CFG)
 
 
+def test_a_move_tried_too_few_times_gives_way_to_hold():
+    q = np.zeros((3, len(GRIP_ACTIONS)))
+    q[:, HOLD] = 0.2
+    q[0, TIGHTEN], q[1, LOOSEN], q[2, THUMB_UP] = 0.5, 0.6, -0.4
+    visits = np.zeros_like(q)
+    visits[:, HOLD] = 1.0
+    visits[0, TIGHTEN], visits[1, LOOSEN], visits[2, THUMB_UP] = 1, 3, 1
+    unchanged = q.copy()
+    keep_hold(unchanged, visits, 0)  # 0: the greedy moves as learnt
+    assert [int(np.argmax(r)) for r in unchanged] == [TIGHTEN, LOOSEN, HOLD]
+    keep_hold(q, visits, 2)
+    # tried once: hold wins; tried three times: kept; already below hold: left as it was
+    assert [int(np.argmax(r)) for r in q] == [HOLD, LOOSEN, HOLD]
+    assert q[0, TIGHTEN] < 0.2 and q[1, LOOSEN] == 0.6 and q[2, THUMB_UP] == -0.4
+    np.testing.assert_array_equal(q[:, HOLD], 0.2)
+
+
 def test_grip_settings_are_checked_by_name():
     with pytest.raises(ValueError, match="grip.episodes must be a whole number >= 0"):
         GripRule(episodes=-1)
     with pytest.raises(ValueError, match="grip.step_fraction must be in"):
         GripRule(step_fraction=1.5)
+    with pytest.raises(ValueError, match="grip.own_prior must be true or false"):
+        GripRule(own_prior="yes")
+    with pytest.raises(ValueError, match="grip.min_visits must be a whole number >= 0"):
+        GripRule(min_visits=-1)
     with pytest.raises(ValueError, match="grip.level_edges must be positive"):
         GripRule(level_edges=(1.0, 0.5))
     assert GraspConfig.from_dict(CFG.to_dict()) == CFG
