@@ -193,12 +193,13 @@ def _initial_q(antibody: np.ndarray, trials: list, rule: GripRule, touch_n: floa
     n = np.zeros_like(q)
     q[:, HOLD], n[:, HOLD] = rule.prior_hold, 1.0
     limits = _finite_limits(antibody, touch_n)
-    samples = [(t.get("fsr_n", ()), outcome_reward(t, limits, antibody, rule, touch_n))
-               for t in trials or []]
     if rule.own_prior:
         samples, rewards = _own_placements(own or {}, limits, antibody, rule, touch_n)
         if rewards:
             q[:, HOLD] = float(np.mean(rewards))
+    else:
+        samples = [(t.get("fsr_n", ()), outcome_reward(t, limits, antibody, rule, touch_n))
+                   for t in trials or []]
     for fsr, r in samples:
         fsr = np.asarray(fsr, dtype=np.float64)
         if fsr.shape != (N_FINGERS,) or not np.all(np.isfinite(fsr)):
