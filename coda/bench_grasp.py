@@ -5,7 +5,9 @@ Splits (`--split`): `dev` and `test` are catalogue objects (shared/catalogue.tom
 by synthetic people (services.glove.teacher) of disjoint person seeds; `dev` is the only split
 any rule, threshold or hyperparameter is chosen on (docs/RESULTS.md lists each choice), `test`
 is never used to choose anything; `easy` is the ten primitive and mesh objects of the first
-benchmark, under the clean, noisy and other-person demonstration sets.
+benchmark, under the clean, noisy and other-person demonstration sets; `probe` is 16 objects
+drawn from the catalogue's ranges of shape, size, mass, friction and break force, demonstrated
+by person seeds of their own: on the dev side, a check on objects nobody picked.
 
 Methods, each executed over the same `seeds` placement-jitter seeds:
 - coda: clonal selection, SARSA trained on the fitted hand model, closed-loop execution;
@@ -51,9 +53,11 @@ OBJECTS = [
 ]
 QUICK_OBJECTS = ["cube:0.05", "sphere:0.027"]
 SETS = ("clean", "noisy", "other-person")
-SPLITS = ("dev", "test", "easy")
+SPLITS = ("dev", "test", "easy", "probe")
 # Person seeds per split: disjoint, so no test demonstration comes from a person tuned on.
-PERSONS = {"dev": (1, 2, 3, 4), "test": (101, 102, 103, 104)}
+PERSONS = {"dev": (1, 2, 3, 4), "test": (101, 102, 103, 104), "probe": (201, 202, 203, 204)}
+PROBE_SEED = 2026  # the probe split's objects: drawn once from this seed, never re-drawn
+PROBE_OBJECTS = 16
 METHODS = (
     "coda",
     "coda-no-sarsa",
@@ -71,12 +75,43 @@ JITTER_M = PLACEMENT_JITTER_M
 BASELINES_FILE = Path(__file__).with_name("baselines.json")
 
 
+def probe_objects(n: int = PROBE_OBJECTS, seed: int = PROBE_SEED) -> list[str]:
+    """Objects no one chose: shapes, sizes, masses, frictions and break forces drawn from the
+    ranges the catalogue spans, as a user's own objects would be. They stand in, on the dev
+    side, for the objects the project will be checked on, so a rule chosen on dev is also
+    checked on objects it was not written for (docs/RESULTS.md, *probe split*)."""
+    rng = np.random.default_rng(seed)
+
+    def spread() -> np.ndarray:  # one draw in each n-th of [0, 1), shuffled (Latin hypercube)
+        return rng.permutation((np.arange(n) + rng.random(n)) / n)
+
+    width, mass, friction, crush = spread(), spread(), spread(), spread()
+    out = []
+    for i in range(n):
+        shape = ("sphere", "cylinder", "box", "cube")[i % 4]
+        lo, hi = {"sphere": (0.028, 0.072), "cylinder": (0.018, 0.07),
+                  "box": (0.012, 0.055), "cube": (0.03, 0.05)}[shape]
+        w = lo + (hi - lo) * width[i]
+        size = {"sphere": [w / 2], "cylinder": [w / 2, rng.uniform(0.05, 0.12)],
+                "box": [w, rng.uniform(0.03, 0.09), rng.uniform(0.03, 0.05)], "cube": [w]}[shape]
+        spec = f"{shape}:{'x'.join(f'{v:.3f}' for v in size)}"
+        spec += f",mass={np.exp(np.log(0.01) + np.log(25) * mass[i]):.3f}"
+        spec += f",friction={0.25 + 0.75 * friction[i]:.2f}"
+        if crush[i] < 0.4:  # four in ten are fragile, crushed at 5 to 30 N
+            spec += f",break={5 + 25 * crush[i] / 0.4:.1f}"
+        out.append(spec)
+    return out
+
+
 def split_objects(split: str) -> list[str]:
-    """The catalogue names of a split, in catalogue order (`easy`: the first benchmark's ten)."""
+    """The catalogue names of a split, in catalogue order (`easy`: the first benchmark's ten;
+    `probe`: drawn objects, `probe_objects`)."""
     from shared.objects import catalogue_entries
 
     if split == "easy":
         return list(OBJECTS)
+    if split == "probe":
+        return probe_objects()
     if split not in PERSONS:
         raise ValueError(f"unknown split {split!r}; choose from {', '.join(SPLITS)}")
     return [name for name, (_, entry) in catalogue_entries().items() if entry["split"] == split]
@@ -638,6 +673,7 @@ def grasp_markdown(data: dict) -> str:
     where = {
         "dev": "the dev split (objects and people rules are tuned on)",
         "test": "the test split (objects and people never used to choose anything)",
+        "probe": "the probe split (drawn objects and people, on the dev side)",
         "easy": "the easy set (the first benchmark's ten objects)",
         "demo": "the given demonstration files",
     }[data["split"]]

@@ -178,11 +178,11 @@ def _sarsa(args: argparse.Namespace) -> tuple[str, dict, str]:
 def _grasp_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--split",
-        choices=("dev", "test", "easy"),
+        choices=("dev", "test", "easy", "probe"),
         default="easy",
         help="dev: catalogue objects and people for tuning; test: other objects and people, "
-        "never used to choose anything; easy: the first benchmark's ten objects "
-        "(default %(default)s)",
+        "never used to choose anything; easy: the first benchmark's ten objects; probe: 16 "
+        "drawn objects and other people, on the dev side (default %(default)s)",
     )
     p.add_argument(
         "--persons",

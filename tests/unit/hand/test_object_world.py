@@ -91,6 +91,22 @@ def test_splits_are_disjoint_in_objects_and_people():
     assert split_objects("easy") == OBJECTS
 
 
+def test_the_probe_split_is_drawn_once_and_spans_the_catalogue_s_kinds():
+    from coda.bench_grasp import PERSONS, probe_objects, split_objects
+
+    drawn = split_objects("probe")
+    assert drawn == probe_objects() and len(drawn) == 16  # the same objects on every run
+    assert probe_objects(seed=1) != drawn
+    specs = [parse_object_spec(o) for o in drawn]
+    assert {s.shape for s in specs} == {"sphere", "cylinder", "box", "cube"}
+    assert {grasp_type(s) for s in specs} >= {"power", "tripod", "pinch"}
+    assert all(0.01 <= s.mass <= 0.25 and 0.25 <= s.friction <= 1.0 for s in specs)
+    fragile = [s.break_n for s in specs if s.break_n]
+    assert fragile and all(5 <= b <= 30 for b in fragile) and len(fragile) < len(specs)
+    assert not set(PERSONS["probe"]) & (set(PERSONS["test"]) | set(PERSONS["dev"]))
+    assert not set(drawn) & set(split_objects("test"))
+
+
 def test_a_fragile_object_under_a_hard_closure_is_broken(sim):
     crushed = sim.trial("strawberry", posture(90, 10, 10), seed=0)
     assert crushed.broken and not crushed.success
