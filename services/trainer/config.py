@@ -240,7 +240,10 @@ class GripRule:
     own placements alone (its first trial and its confirmations: their mean reward
     everywhere, each placement whose state is known averaged in at that state), not from
     every trial of the repertoire, whose other antibodies' failures land in the same states
-    and make "hold" look worse than untried moves. `own_prior` on and `min_visits` 3 since
+    and make "hold" look worse than untried moves. `hand_written_baseline`: the baseline
+    that `min_visits` falls back to is the hand-written grip's move at each state
+    (grip.hand_written_moves), not "hold": where the antibody's own record is thin, the
+    grip does what the hand-written one would. `own_prior` on and `min_visits` 3 since
     the dev split with all four people (docs/RESULTS.md, *paired-dev-own-prior*,
     *paired-dev-min-visits*). The rule is on since it was tried on the dev split
     (docs/RESULTS.md, *paired-dev-grip*); off: the per-finger loop alone."""
@@ -272,10 +275,12 @@ class GripRule:
     epsilon_decay: float = 0.85
     min_visits: int = 3
     own_prior: bool = True
+    hand_written_baseline: bool = False
 
     def __post_init__(self) -> None:
         _flag("grip", self)
         _flag("grip", self, "own_prior")
+        _flag("grip", self, "hand_written_baseline")
         _at_least("grip", self, ("step_fraction", "close_deg", "slip_drop_n", "w_hold",
                                  "w_drop", "w_slip", "w_break", "w_damage", "w_sim",
                                  "step_cost", "epsilon"))

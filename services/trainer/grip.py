@@ -329,29 +329,41 @@ def train_grip(antibody: np.ndarray, trials: list, hands, obj: str, seeds, jitte
     finally:
         if pool:
             pool.shutdown(wait=True, cancel_futures=True)
-    keep_hold(table.q, visits, rule.min_visits)
+    keep_baseline(table.q, visits, rule.min_visits,
+                  hand_written_moves(rule) if rule.hand_written_baseline else None)
     return table, log
 
 
-def keep_hold(q: np.ndarray, visits: np.ndarray, min_visits: int) -> None:
-    """In place: wherever a move was tried fewer than `min_visits` times at a state, its Q
-    goes just below "hold" there, so the greedy grip keeps the antibody's own (the baseline)
-    unless the episodes tried the move enough to trust it (SPIBB's safe policy improvement).
-    0: nothing changes."""
+def keep_baseline(q: np.ndarray, visits: np.ndarray, min_visits: int,
+                  baseline: np.ndarray | None = None) -> None:
+    """In place: wherever a move other than the baseline's was tried fewer than `min_visits`
+    times at a state, its Q goes just below the baseline's move there, so the greedy grip
+    keeps the baseline unless the episodes tried a move enough to trust it (SPIBB's safe
+    policy improvement). `baseline` (one move per state): None is "hold" everywhere, the
+    antibody's own grip. 0: nothing changes."""
     if min_visits <= 0:
         return
+    base = np.full(len(q), HOLD) if baseline is None else np.asarray(baseline, dtype=int)
     rare = visits < min_visits
-    rare[:, HOLD] = False
-    below = np.broadcast_to(q[:, [HOLD]] - 1e-6, q.shape)
+    rare[np.arange(len(q)), base] = False
+    below = np.broadcast_to(q[np.arange(len(q)), base][:, None] - 1e-6, q.shape)
     np.minimum(q, below, out=q, where=rare)
 
 
 def hand_written_grip(antibody: np.ndarray, config: GraspConfig) -> GripTable:
     """The comparison for the learnt grip table (as `hand_written_policy` is for the finger
-    tables), written once, before any run: tighten while the total force is under the second
-    level edge or a contact force is falling, with fewer than two fingers touching, or with
-    the thumb off the object while others press; otherwise hold."""
-    rule = config.grip
+    tables): `hand_written_moves` as a greedy table."""
+    moves = hand_written_moves(config.grip)
+    q = np.zeros((len(moves), len(GRIP_ACTIONS)))
+    q[np.arange(len(moves)), moves] = 1.0
+    return GripTable(q, antibody, config)
+
+
+def hand_written_moves(rule: GripRule) -> np.ndarray:
+    """The hand-written grip's move at each state, written once, before any run: tighten
+    while the total force is under the second level edge or a contact force is falling, with
+    fewer than two fingers touching, or with the thumb off the object while others press;
+    otherwise hold."""
     n_level, n_bal = len(rule.level_edges) + 1, len(rule.balance_edges) + 1
     s = np.arange(n_grip_states(rule))
     slip = s % 2
@@ -360,7 +372,4 @@ def hand_written_grip(antibody: np.ndarray, config: GraspConfig) -> GripTable:
     touch_bin = s // 2 // n_bal // n_level
     tighten = (level_bin <= 1) | (slip == 1) | (touch_bin == 0)
     thumb_up = ~tighten & (balance_bin == 0)
-    move = np.where(tighten, TIGHTEN, np.where(thumb_up, THUMB_UP, HOLD))
-    q = np.zeros((len(s), len(GRIP_ACTIONS)))
-    q[s, move] = 1.0
-    return GripTable(q, antibody, config)
+    return np.where(tighten, TIGHTEN, np.where(thumb_up, THUMB_UP, HOLD))

@@ -23,7 +23,8 @@ from services.trainer.grip import (
     episodes_needed,
     grip_state,
     hand_written_grip,
-    keep_hold,
+    hand_written_moves,
+    keep_baseline,
     n_grip_states,
     outcome_reward,
     train_grip,
@@ -270,13 +271,37 @@ def test_a_move_tried_too_few_times_gives_way_to_hold():
     visits[:, HOLD] = 1.0
     visits[0, TIGHTEN], visits[1, LOOSEN], visits[2, THUMB_UP] = 1, 3, 1
     unchanged = q.copy()
-    keep_hold(unchanged, visits, 0)  # 0: the greedy moves as learnt
+    keep_baseline(unchanged, visits, 0)  # 0: the greedy moves as learnt
     assert [int(np.argmax(r)) for r in unchanged] == [TIGHTEN, LOOSEN, HOLD]
-    keep_hold(q, visits, 2)
+    keep_baseline(q, visits, 2)
     # tried once: hold wins; tried three times: kept; already below hold: left as it was
     assert [int(np.argmax(r)) for r in q] == [HOLD, LOOSEN, HOLD]
     assert q[0, TIGHTEN] < 0.2 and q[1, LOOSEN] == 0.6 and q[2, THUMB_UP] == -0.4
     np.testing.assert_array_equal(q[:, HOLD], 0.2)
+
+
+def test_with_the_hand_written_baseline_a_thin_record_falls_back_to_its_move():
+    q = np.zeros((3, len(GRIP_ACTIONS)))
+    q[:, HOLD] = [-0.8, 0.9, 0.2]  # hold dropped at state 0, held at 1; state 2 untried
+    q[2, LOOSEN] = 0.5
+    visits = np.zeros_like(q)
+    visits[:, HOLD] = [5, 5, 1]
+    visits[2, LOOSEN] = 1
+    baseline = np.array([TIGHTEN, TIGHTEN, THUMB_UP])
+    keep_baseline(q, visits, 3, baseline)
+    # state 0: hold's record (5 tries, dropped) is trusted but below the untried tighten's
+    # start; state 1: hold is trusted and held, so it stays; state 2: nothing is trusted,
+    # so the baseline's move is taken, not the once-lucky loosen
+    assert [int(np.argmax(r)) for r in q] == [TIGHTEN, HOLD, THUMB_UP]
+    moves = hand_written_moves(RULE)
+    table = hand_written_grip(ANTIBODY, CFG)
+    assert [table.greedy(s) for s in range(n_grip_states(RULE))] == moves.tolist()
+    # in train_grip: no episodes and no trials, so every state falls back to the baseline
+    cfg = replace(CFG, grip=replace(RULE, hand_written_baseline=True))
+    learnt, _ = train_grip(ANTIBODY, [], [], "cube:0.05", [], 0.0, cfg)
+    assert [learnt.greedy(s) for s in range(n_grip_states(RULE))] == moves.tolist()
+    with pytest.raises(ValueError, match="grip.hand_written_baseline must be true or false"):
+        GripRule(hand_written_baseline="yes")
 
 
 def test_grip_settings_are_checked_by_name():
