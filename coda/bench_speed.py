@@ -344,7 +344,10 @@ def latencies(demos: list[str], hands: int = 2, repeats: int = 1) -> dict:
                             "success": msg["success"],
                             "latency_s": msg["latency_s"],
                             "round_trip_s": time.perf_counter() - t0,
+                            "repertoire_s": stages.get("repertoire_s"),
+                            "evaluate_s": stages.get("evaluate_s"),
                             "train_s": stages.get("train_s"),
+                            "grasp_s": stages.get("grasp_s"),
                             "finger_train_s": stages.get("finger_train_s"),
                             "repertoire_success_rate": msg["repertoire_success_rate"],
                         }

@@ -145,6 +145,7 @@ def build(args: argparse.Namespace, svc: Service):
 
     def on_repertoire(msg: dict) -> None:
         t0 = time.perf_counter()
+        arrived_s = time.time() - msg["t_antigen"]  # the recall, cloning and evaluation
         antigen_id = msg["antigen_id"]
         if antigen_id in done:
             return
@@ -215,6 +216,7 @@ def build(args: argparse.Namespace, svc: Service):
             try:
                 trial, execution = grasp(table if table is not None else policy, msg["object"],
                                          antigen)
+                t_grasp = time.perf_counter() - t0 - t_train
             except HandError as exc:  # the teach hears why at once, not at its timeout
                 log.error("antigen %s: %s", antigen_id, exc)
                 failed(str(exc))
@@ -257,7 +259,13 @@ def build(args: argparse.Namespace, svc: Service):
                 policy=policy.to_message(),
                 execution=execution,
                 stages={
+                    # where the primary response's time went: the repertoire arrived after
+                    # repertoire_s (evaluate_s of it in the evaluator), then training, then
+                    # the grasp, lift and shake on the hand
+                    "repertoire_s": arrived_s,
+                    "evaluate_s": (msg.get("stats") or {}).get("evaluate_s"),
                     "train_s": t_train,
+                    "grasp_s": t_grasp,
                     "finger_train_s": t_fingers,
                     "td_updates": tlog.td_updates,
                     "model": model.to_dict(),

@@ -46,6 +46,10 @@ def test_the_trainer_learns_its_grip_on_the_live_hand_and_memory_keeps_it(
     fingers = np.asarray(outcome["policy"]["q"])
     assert fingers.shape[0] == 5 and np.abs(fingers).sum() > 0
     assert stages["finger_train_s"] > 0 and stages["td_updates"] > 0
+    # where the primary response's time went, in order, adding up to its latency
+    assert stages["repertoire_s"] > stages["evaluate_s"] > 0 and stages["grasp_s"] > 0
+    parts = stages["repertoire_s"] + stages["train_s"] + stages["grasp_s"]
+    assert parts <= outcome["latency_s"] + 0.05 and parts > 0.8 * outcome["latency_s"]
 
     again = glove.teach("cube")  # the same demonstration: recalled with its stored policy
     recall = glove.wait("recall", again, 20)
