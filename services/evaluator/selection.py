@@ -72,6 +72,10 @@ class SelectionConfig:
 
     affinity_threshold: keep an antibody iff its Eq. 4 distance to the antigen (normalised
         units, shared.affinity) is <= this.
+    affinity_growth: after a generation at whose end no antibody trialled so far has
+        passed, the threshold is multiplied by this for the next one: the demonstration's
+        neighbourhood held nothing (a glove that misreads the thumb, a person whose grip does
+        not fit the robot's hand), so the search reaches further from it; 1 keeps it fixed.
     top_k: antibodies confirmed by grasp trial per generation.
     repertoire_size: M, the size of the final repertoire; None means top_k.
     suppression_radius: candidates closer than this (normalised units) to a better candidate or
@@ -103,6 +107,7 @@ class SelectionConfig:
     """
 
     affinity_threshold: float = 4.5
+    affinity_growth: float = 1.5
     top_k: int = 10
     repertoire_size: int | None = None
     suppression_radius: float = 0.5
@@ -124,6 +129,7 @@ class SelectionConfig:
 
     def __post_init__(self) -> None:
         _number_at_least("affinity_threshold", self.affinity_threshold, 0.0)
+        _number_at_least("affinity_growth", self.affinity_growth, 1.0)
         _number_at_least("suppression_radius", self.suppression_radius, 0.0)
         _number_at_least("affinity_weight", self.affinity_weight, 0.0)
         _number_at_least("sensed_weight", self.sensed_weight, 0.0, 1.0)
@@ -559,12 +565,14 @@ def select(
     last_kept = np.empty((0, *POSTURE_SHAPE))
     last_kept_score = np.empty(0)
 
-    generation = 0
+    generation, threshold = 0, cfg.affinity_threshold
     for generation in range(1, cfg.max_generations + 1):
         if generation > 1:
             parents, fitness = _parents(pool, last_kept, last_kept_score, ag, cfg, rcfg)
             candidates = clamp(check_postures(mutate_fn(parents, fitness, rng), "mutate_fn output"))
-        kept, aff, _ = filter_by_affinity(candidates, ag, cfg.affinity_threshold)
+            if not pool.passed.any():  # nothing near the demonstration held: reach further
+                threshold *= cfg.affinity_growth
+        kept, aff, _ = filter_by_affinity(candidates, ag, threshold)
         rew = reward(kept, ag, rcfg)
         sc = rew - cfg.affinity_weight * aff
         if cfg.min_expected_reward is not None:
@@ -589,6 +597,7 @@ def select(
         history.append(
             {
                 "generation": generation,
+                "affinity_threshold": threshold,
                 "candidates": len(candidates),
                 "kept": len(kept),
                 "trialled": len(pick),

@@ -238,6 +238,33 @@ def test_nothing_within_the_threshold_gives_an_empty_repertoire():
     assert len(rep) == 0 and rep.best is None and hand.calls == []
 
 
+class FarHand(FakeHand):
+    """Success iff the thumb is closed past 60 deg: far from ANTIGEN's 30 (a glove that reads
+    the thumb low), beyond a tight affinity threshold; senses nothing."""
+
+    def __call__(self, postures: np.ndarray) -> list[dict]:
+        self.calls.append(len(postures))
+        return [{"success": bool(p[0, 0] >= 60.0), "damage": False} for p in postures]
+
+
+def test_when_nothing_near_the_demonstration_holds_the_threshold_grows():
+    def run(growth: float):
+        cfg = SelectionConfig(affinity_threshold=2.0, affinity_growth=growth, patience=4)
+        batch = clone(ANTIGEN, CloneConfig(n=200), np.random.default_rng(0))
+        return select(ANTIGEN, batch, FarHand(), cfg, rng=np.random.default_rng(0))
+
+    fixed, grown = run(1.0), run(1.8)
+    assert fixed.success_rate == 0.0 and fixed.best_affinity <= 2.0
+    assert [h["affinity_threshold"] for h in fixed.history] == [2.0] * fixed.generations
+    assert grown.success_rate > 0 and grown.best_affinity > 2.0
+    thresholds = [h["affinity_threshold"] for h in grown.history]
+    assert thresholds[:2] == [2.0, 3.6]  # grown after the generation that held nothing ...
+    first = next(i for i, h in enumerate(grown.history) if h["passed"])
+    assert len(set(thresholds[first:])) == 1  # ... and no further once something held
+    with pytest.raises(ValueError, match="affinity_growth"):
+        SelectionConfig(affinity_growth=0.5)
+
+
 class SensingHand(FakeHand):
     """A fake hand that also senses: a finger stops at CONTACT_DEG and presses 0.1 N per degree
     commanded past it (capped at its force limit); short of contact it reads its command and
