@@ -89,7 +89,7 @@ def add_args(parser: argparse.ArgumentParser) -> None:
         "live hands (a hand restarting, a router outage); past it the batch gets an empty "
         "repertoire naming why (default %(default)s)",
     )
-    add_config_args(parser, "selection", SelectionConfig)  # all 19 fields
+    add_config_args(parser, "selection", SelectionConfig)  # all 20 fields
 
 
 def _rounds(text: str) -> tuple[tuple[int, int], ...]:

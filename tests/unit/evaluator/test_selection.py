@@ -129,7 +129,10 @@ def test_selection_finds_passing_postures_from_a_failing_demonstration():
     assert np.all(rep.best[:, 0] >= CONTACT_DEG)
     assert rep.trial_results[rep.best_index]["success"]
     np.testing.assert_array_equal(rep.trial_success, [r["success"] for r in rep.trial_results])
-    assert np.all(affinity(rep.antibodies, ANTIGEN) <= cfg.affinity_threshold + 1e-12)
+    # within the threshold the run reached (it grows while nothing has passed)
+    reached = max(h["affinity_threshold"] for h in rep.history)
+    assert reached >= cfg.affinity_threshold
+    assert np.all(affinity(rep.antibodies, ANTIGEN) <= reached + 1e-12)
     np.testing.assert_allclose(rep.affinity, affinity(rep.antibodies, ANTIGEN))
     # the fake hand senses nothing: the ranking is the expected reward's
     assert np.all(np.isnan(rep.sensed_reward))
