@@ -243,7 +243,9 @@ class GripRule:
     and make "hold" look worse than untried moves. `hand_written_baseline`: the baseline
     that `min_visits` falls back to is the hand-written grip's move at each state
     (grip.hand_written_moves), not "hold": where the antibody's own record is thin, the
-    grip does what the hand-written one would. `own_prior` on and `min_visits` 3 since
+    grip does what the hand-written one would; off, as the dev split with all four people
+    chose (docs/RESULTS.md, *paired-dev-hand-written-baseline*). `own_prior` on and
+    `min_visits` 3 since
     the dev split with all four people (docs/RESULTS.md, *paired-dev-own-prior*,
     *paired-dev-min-visits*). The rule is on since it was tried on the dev split
     (docs/RESULTS.md, *paired-dev-grip*); off: the per-finger loop alone."""
