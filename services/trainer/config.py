@@ -245,10 +245,9 @@ class GripRule:
     (grip.hand_written_moves), not "hold": where the antibody's own record is thin, the
     grip does what the hand-written one would; off, as the dev split with all four people
     chose (docs/RESULTS.md, *paired-dev-hand-written-baseline*). `own_prior` on and
-    `min_visits` 3 since
-    the dev split with all four people (docs/RESULTS.md, *paired-dev-own-prior*,
-    *paired-dev-min-visits*). The rule is on since it was tried on the dev split
-    (docs/RESULTS.md, *paired-dev-grip*); off: the per-finger loop alone."""
+    `min_visits` 3 since the dev split with all four people (docs/RESULTS.md,
+    *paired-dev-own-prior*, *paired-dev-min-visits*). The rule is on since it was tried on
+    the dev split (docs/RESULTS.md, *paired-dev-grip*); off: the per-finger loop alone."""
 
     enabled: bool = True
     episodes: int = 12

@@ -343,10 +343,11 @@ def keep_baseline(q: np.ndarray, visits: np.ndarray, min_visits: int,
     antibody's own grip. 0: nothing changes."""
     if min_visits <= 0:
         return
+    states = np.arange(len(q))
     base = np.full(len(q), HOLD) if baseline is None else np.asarray(baseline, dtype=int)
     rare = visits < min_visits
-    rare[np.arange(len(q)), base] = False
-    below = np.broadcast_to(q[np.arange(len(q)), base][:, None] - 1e-6, q.shape)
+    rare[states, base] = False
+    below = np.broadcast_to(q[states, base][:, None] - 1e-6, q.shape)
     np.minimum(q, below, out=q, where=rare)
 
 
