@@ -386,12 +386,21 @@ class Service:
         self.outboxes: dict[str, Outbox] = {}
 
     # declarations ---------------------------------------------------------------
-    def subscribe(self, key: str, schema: str, handler: Callable[[dict], None]) -> None:
-        """Messages on `key` of `schema`, validated, to handler(message)."""
+    def subscribe(
+        self, key: str, schema: str, handler: Callable[[dict], None], inline: bool = True
+    ) -> None:
+        """Messages on `key` of `schema`, validated, to handler(message). `inline=False`
+        always hands them to the worker, even when idle: a handler that runs for seconds
+        then leaves the subscription's callback thread free to queue what comes next, so
+        that the handler can see it waiting (`queued`)."""
         acquire, release, parse = self._handling.acquire, self._handling.release, schemas.parse
 
         def on_sample(sample: zenoh.Sample) -> None:
             payload = sample.payload.to_bytes()
+            if not inline:
+                if not self._stopping:
+                    self._enqueue(("msg", schema, handler, str(sample.key_expr), payload))
+                return
             # _deliver written out for messages, the kind that comes by the thousand
             if not self._pending and acquire(False):
                 try:
@@ -529,6 +538,21 @@ class Service:
     def call_soon(self, fn: Callable[[], None]) -> None:
         """Run fn on the worker thread, after the work already queued."""
         self._enqueue(("call", None, fn, "", None))
+
+    def queued(self, schema: str) -> list[dict]:
+        """The messages of `schema` waiting in the work queue behind the running handler,
+        decoded (one that does not parse is left out: it is rejected when its turn comes).
+        A long handler asks this to give way to what came after it (the evaluator sets a
+        maturation aside for a primary response)."""
+        with self.work.mutex:
+            payloads = [it[4] for it in self.work.queue if it[0] == "msg" and it[1] == schema]
+        waiting = []
+        for payload in payloads:
+            try:
+                waiting.append(schemas.parse(payload, schema))
+            except schemas.MessageError:
+                pass
+        return waiting
 
     def every(self, period_s: float, fn: Callable[[], None]) -> None:
         """Run fn on the worker thread every period_s seconds (never concurrently with handlers)."""

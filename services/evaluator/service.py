@@ -2,7 +2,12 @@
 
 Adapter around services.evaluator.selection. Several evaluators may run: each batch is owned
 by one of them (services.evaluator.sharing); the others keep it until its repertoire appears,
-and take it over if the owner's liveliness token goes away first.
+and take it over if the owner's liveliness token goes away first. A maturation (a batch with
+`mature` set: memory improving a class in the background) gives way to a primary response:
+before each generation's trials it looks whether a batch that is not a maturation waits
+behind it, and if one does it is set aside and run again from its start once that batch has
+its repertoire (same seeds, so the same trials), since a person waits on a primary response
+and nobody waits on a maturation.
 """
 
 from __future__ import annotations
@@ -22,6 +27,10 @@ from shared.reward import RewardConfig
 from shared.runner import Service, add_config_args, config_from_flags, run_service
 
 log = logging.getLogger("coda")
+
+
+class SetAside(Exception):
+    """A maturation stopped between generations for a primary response waiting behind it."""
 
 
 # The evaluator's first flags, kept: flag dest -> SelectionConfig field. Every field, these
@@ -82,6 +91,13 @@ def add_args(parser: argparse.ArgumentParser) -> None:
         "--trial-timeout", type=float, default=120.0, help="seconds one hand may take per get"
     )
     parser.add_argument(
+        "--yield-to-primary",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="set a running maturation aside when a primary response's batch waits behind it "
+        "(default on)",
+    )
+    parser.add_argument(
         "--batch-deadline",
         type=float,
         default=150.0,
@@ -121,7 +137,18 @@ def build(args: argparse.Namespace, svc: Service):
     pending: dict[str, dict] = {}
     live: set[str] = set()
     done = Recent()  # batches whose repertoire went out: a resent batch is not run twice
+    arrived: dict[str, float] = {}  # batch -> when it came (a set-aside one keeps its deadline)
+    set_aside: dict[str, int] = {}  # maturation -> times it gave way
     send = svc.hand_over("trainer", [svc.keys.outcome("*")])
+
+    def mine(antigen_id: str) -> bool:
+        return owner(antigen_id, sorted(live | {svc.instance})) == svc.instance
+
+    def primary_waiting() -> bool:
+        return any(
+            not m.get("mature") and m["antigen_id"] not in done and mine(m["antigen_id"])
+            for m in svc.queued("antibodies")
+        )
 
     def evaluate(msg: dict) -> None:
         antigen_id = msg["antigen_id"]
@@ -132,9 +159,12 @@ def build(args: argparse.Namespace, svc: Service):
             )
         counter = [0]
         t0 = time.perf_counter()
-        deadline = time.monotonic() + args.batch_deadline
+        deadline = arrived.get(antigen_id, time.monotonic()) + args.batch_deadline
+        yields = bool(msg.get("mature")) and args.yield_to_primary
 
         def run_trials(postures: np.ndarray) -> list[dict]:
+            if yields and primary_waiting():
+                raise SetAside
             seeds = msg["seed"] + counter[0] + np.arange(len(postures))
             counter[0] += len(postures)
             results = handclient.run_trials(
@@ -200,29 +230,43 @@ def build(args: argparse.Namespace, svc: Service):
                     "evaluate_s": dt,
                     "history": rep.history,
                     "clones": int(len(msg["antibodies"])),
+                    "set_aside": set_aside.get(antigen_id, 0),
                 },
             ),
         )
 
     def consider(antigen_id: str) -> None:
         msg = pending.get(antigen_id)
-        if msg is None or owner(antigen_id, sorted(live | {svc.instance})) != svc.instance:
+        if msg is None or not mine(antigen_id):
             return
         try:
             evaluate(msg)
-        finally:
-            pending.pop(antigen_id, None)
-            done.add(antigen_id)
+        except SetAside:
+            set_aside[antigen_id] = set_aside.get(antigen_id, 0) + 1
+            log.info("antigen %s: maturation set aside for a primary response", antigen_id)
+            svc.call_soon(lambda: consider(antigen_id))  # queued behind that batch
+            return
+        except BaseException:
+            forget(antigen_id)
+            raise
+        forget(antigen_id)
+
+    def forget(antigen_id: str) -> None:
+        """Its repertoire went out (or it cannot have one): never run it again."""
+        pending.pop(antigen_id, None)
+        arrived.pop(antigen_id, None)
+        set_aside.pop(antigen_id, None)
+        done.add(antigen_id)
 
     def on_batch(msg: dict) -> None:
         if msg["antigen_id"] in done:
             return
         pending[msg["antigen_id"]] = msg
+        arrived.setdefault(msg["antigen_id"], time.monotonic())
         consider(msg["antigen_id"])
 
     def on_repertoire(msg: dict) -> None:
-        pending.pop(msg["antigen_id"], None)
-        done.add(msg["antigen_id"])  # another evaluator ran it
+        forget(msg["antigen_id"])  # another evaluator ran it
 
     def on_alive(instance: str, alive: bool) -> None:
         (live.add if alive else live.discard)(instance)
@@ -231,7 +275,8 @@ def build(args: argparse.Namespace, svc: Service):
                 consider(antigen_id)
 
     svc.watch_alive("evaluator", on_alive)
-    svc.subscribe(svc.keys.antibodies("*"), "antibodies", on_batch)
+    # on the worker: a batch that comes during a long selection waits where it can be seen
+    svc.subscribe(svc.keys.antibodies("*"), "antibodies", on_batch, inline=False)
     svc.subscribe(svc.keys.repertoire("*"), "repertoire", on_repertoire)
 
 

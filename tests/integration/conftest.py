@@ -19,6 +19,29 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 
 
+def put_batch(session, bus, antigen_id: str, antigen, antibodies, **extra) -> None:
+    """One cloner's batch put as the cloner puts it (cube:0.05, seed 1 unless given)."""
+    import zenoh
+
+    from shared import codec, schemas
+
+    fields = {"class_id": "c-x", "object": "cube:0.05", "seed": 1, **extra}
+    session.put(
+        bus.keys.antibodies(antigen_id),
+        codec.encode(
+            schemas.make(
+                "antibodies",
+                antigen_id=antigen_id,
+                antigen=antigen,
+                antibodies=antibodies,
+                t_antigen=time.time(),
+                **fields,
+            )
+        ),
+        congestion_control=zenoh.CongestionControl.BLOCK,
+    )
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

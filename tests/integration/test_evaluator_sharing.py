@@ -8,13 +8,13 @@ import signal
 import time
 
 import numpy as np
-import zenoh
+from conftest import put_batch
 
 from coda.client import Client
 from services.cloner.cloning import CloneConfig, clone
 from services.evaluator.sharing import owner
 from services.glove.recording import extract
-from shared import codec, schemas
+from shared import schemas
 
 
 def test_stop_one_evaluator_and_one_hand_mid_batch(procs, wait_for):
@@ -36,22 +36,7 @@ def test_stop_one_evaluator_and_one_hand_mid_batch(procs, wait_for):
             bus.keys.repertoire("*"),
             lambda s: repertoires.put(schemas.parse(s.payload.to_bytes(), "repertoire")),
         )
-        client.session.put(
-            bus.keys.antibodies(antigen_id),
-            codec.encode(
-                schemas.make(
-                    "antibodies",
-                    antigen_id=antigen_id,
-                    class_id="c-x",
-                    antigen=ex.antigen,
-                    antibodies=batch,
-                    t_antigen=time.time(),
-                    object="cube:0.05",
-                    seed=1,
-                )
-            ),
-            congestion_control=zenoh.CongestionControl.BLOCK,
-        )
+        put_batch(client.session, bus, antigen_id, ex.antigen, batch)
         wait_for(
             lambda: "trials on" in procs.log("hand-a") or "trials on" in procs.log("hand-b"),
             30,

@@ -112,10 +112,10 @@ class _Session:
         return None
 
 
-def _subscribed(handler) -> tuple[Service, object]:
+def _subscribed(handler, inline: bool = True) -> tuple[Service, object]:
     svc = _service()
     svc.session = _Session()
-    svc.subscribe("t/hand/h/cmd", "hand_cmd", handler)
+    svc.subscribe("t/hand/h/cmd", "hand_cmd", handler, inline=inline)
     return svc, svc.session.callbacks[0]
 
 
@@ -136,3 +136,27 @@ def test_the_subscription_path_handles_queues_and_rejects_like_deliver():
     svc.stop()
     on_sample(_Sample(_cmd(4)))
     assert seen == [1, 2, 3]
+
+
+def test_queued_shows_the_waiting_messages_of_one_schema_and_skips_a_bad_one():
+    svc = _service()
+    with svc._handling:  # a long handler is running
+        svc._deliver(_item(print, 1))
+        svc._deliver(("msg", "hand_cmd", print, "t/hand/h/cmd", b"\x00not msgpack"))
+        svc.call_soon(lambda: None)
+        svc._deliver(_item(print, 2))
+        assert [m["seq"] for m in svc.queued("hand_cmd")] == [1, 2]
+        assert svc.queued("antibodies") == []
+    assert svc._pending == 4  # looking took nothing out of the queue
+
+
+def test_a_subscription_not_inline_hands_even_an_idle_message_to_the_worker():
+    seen: list[int] = []
+    svc, on_sample = _subscribed(lambda m: seen.append(m["seq"]), inline=False)
+    on_sample(_Sample(_cmd(1)))
+    assert seen == [] and [m["seq"] for m in svc.queued("hand_cmd")] == [1]
+    _drain(svc)
+    assert seen == [1]
+    svc.stop()
+    on_sample(_Sample(_cmd(2)))
+    assert svc.work.empty()
