@@ -244,7 +244,10 @@ class GripRule:
     that `min_visits` falls back to is the hand-written grip's move at each state
     (grip.hand_written_moves), not "hold": where the antibody's own record is thin, the
     grip does what the hand-written one would; off, as the dev split with all four people
-    chose (docs/RESULTS.md, *paired-dev-hand-written-baseline*). `own_prior` on and
+    chose (docs/RESULTS.md, *paired-dev-hand-written-baseline*). `check_returns`: a move
+    stays in the table sent only where the mean return seen after taking it at a state
+    beats holding there (grip.check_returns): SARSA's value of a move bootstraps from the
+    next state's prior. `own_prior` on and
     `min_visits` 3 since the dev split with all four people (docs/RESULTS.md,
     *paired-dev-own-prior*, *paired-dev-min-visits*). The rule is on since it was tried on
     the dev split (docs/RESULTS.md, *paired-dev-grip*); off: the per-finger loop alone."""
@@ -277,11 +280,13 @@ class GripRule:
     min_visits: int = 3
     own_prior: bool = True
     hand_written_baseline: bool = False
+    check_returns: bool = False
 
     def __post_init__(self) -> None:
         _flag("grip", self)
         _flag("grip", self, "own_prior")
         _flag("grip", self, "hand_written_baseline")
+        _flag("grip", self, "check_returns")
         _at_least("grip", self, ("step_fraction", "close_deg", "slip_drop_n", "w_hold",
                                  "w_drop", "w_slip", "w_break", "w_damage", "w_sim",
                                  "step_cost", "epsilon"))

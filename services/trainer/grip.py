@@ -191,23 +191,35 @@ def _initial_q(antibody: np.ndarray, trials: list, rule: GripRule, touch_n: floa
     the mean reward of its placements, and those whose reading it kept are averaged in."""
     q = rng.uniform(-1e-3, 1e-3, (n_grip_states(rule), len(GRIP_ACTIONS)))
     n = np.zeros_like(q)
-    q[:, HOLD], n[:, HOLD] = rule.prior_hold, 1.0
-    limits = _finite_limits(antibody, touch_n)
-    if rule.own_prior:
-        samples, rewards = _own_placements(own or {}, limits, antibody, rule, touch_n)
-        if rewards:
-            q[:, HOLD] = float(np.mean(rewards))
-    else:
-        samples = [(t.get("fsr_n", ()), outcome_reward(t, limits, antibody, rule, touch_n))
-                   for t in trials or []]
-    for fsr, r in samples:
-        fsr = np.asarray(fsr, dtype=np.float64)
-        if fsr.shape != (N_FINGERS,) or not np.all(np.isfinite(fsr)):
-            continue
-        s = grip_state(fsr, None, antibody, rule, touch_n)
+    samples, start = _prior(antibody, trials, rule, touch_n, own)
+    q[:, HOLD], n[:, HOLD] = start, 1.0
+    for s, r in samples:
         n[s, HOLD] += 1.0
         q[s, HOLD] += (r - q[s, HOLD]) / n[s, HOLD]
     return q, n
+
+
+def _prior(antibody: np.ndarray, trials: list, rule: GripRule, touch_n: float,
+           own: dict | None) -> tuple[list[tuple[int, float]], float]:
+    """What the evaluator's trials say before any episode: (state, reward) of each trial
+    whose reading is known, as a one-step "hold" episode there, and the value "hold"
+    starts from everywhere (rule.prior_hold, or with rule.own_prior the mean reward of the
+    chosen antibody's placements)."""
+    limits = _finite_limits(antibody, touch_n)
+    start = rule.prior_hold
+    if rule.own_prior:
+        samples, rewards = _own_placements(own or {}, limits, antibody, rule, touch_n)
+        if rewards:
+            start = float(np.mean(rewards))
+    else:
+        samples = [(t.get("fsr_n", ()), outcome_reward(t, limits, antibody, rule, touch_n))
+                   for t in trials or []]
+    states = []
+    for fsr, r in samples:
+        fsr = np.asarray(fsr, dtype=np.float64)
+        if fsr.shape == (N_FINGERS,) and np.all(np.isfinite(fsr)):
+            states.append((grip_state(fsr, None, antibody, rule, touch_n), r))
+    return states, start
 
 
 def _own_placements(own: dict, limits, antibody, rule: GripRule, touch_n: float):
@@ -298,6 +310,10 @@ def train_grip(antibody: np.ndarray, trials: list, hands, obj: str, seeds, jitte
         raise ValueError("train_grip needs at least one hand for its episodes")
     rng = np.random.default_rng(seed)
     q, visits = _initial_q(np.asarray(antibody, float), trials, rule, touch, rng, own)
+    prior, start = _prior(np.asarray(antibody, float), trials, rule, touch, own)
+    returns: dict[tuple[int, int], list[float]] = {}  # (state, move) -> returns seen after it
+    for s, r in prior:
+        returns.setdefault((s, HOLD), []).append(r)
     table = GripTable(q, antibody, config)
     td = TDConfig(mu=rule.mu, gamma=rule.gamma, epsilon=rule.epsilon, seed=int(seed))
     agent = make_agent(algorithm, *table.q.shape, td, rng)
@@ -322,6 +338,10 @@ def train_grip(antibody: np.ndarray, trials: list, hands, obj: str, seeds, jitte
                     visits[s, a] += 1.0
                     agent.mu = max(rule.mu, 1.0 / visits[s, a])  # a sample average, floored
                     agent.update(s, a, r + (r_end if last else 0.0), s2, a2, terminal=last)
+                g = r_end
+                for k, (s, a, r) in enumerate(reversed(path)):
+                    g = r + (g if k == 0 else rule.gamma * g)
+                    returns.setdefault((s, a), []).append(g)
                 log.returns.append(sum(r for _, _, r in path) + r_end)
                 log.held.append(bool(lifted.get("held", lifted.get("success"))))
                 log.broken.append(bool(lifted.get("broken", False)))
@@ -331,7 +351,26 @@ def train_grip(antibody: np.ndarray, trials: list, hands, obj: str, seeds, jitte
             pool.shutdown(wait=True, cancel_futures=True)
     keep_baseline(table.q, visits, rule.min_visits,
                   hand_written_moves(rule) if rule.hand_written_baseline else None)
+    if rule.check_returns:
+        check_returns(table.q, returns, start)
     return table, log
+
+
+def check_returns(q: np.ndarray, returns: dict, hold_value: float) -> None:
+    """In place: wherever the greedy grip would move rather than hold, the move stays only
+    if the mean return seen after taking it at that state beats the mean return of holding
+    there (`hold_value`, what "hold" started from, where holding was never seen). SARSA's
+    value of a move bootstraps from the next state's "hold", which in a state the antibody's
+    own closure never reached is still its prior: a tighten that dropped the object in most
+    episodes can look better than the hold that kept it. The returns are what happened."""
+    for s in range(len(q)):
+        hold = returns.get((s, HOLD))
+        base = float(np.mean(hold)) if hold else hold_value
+        while (a := int(np.argmax(q[s]))) != HOLD:
+            took = returns.get((s, a))
+            if took and float(np.mean(took)) > base:
+                break
+            q[s, a] = q[s, HOLD] - 1e-6
 
 
 def keep_baseline(q: np.ndarray, visits: np.ndarray, min_visits: int,
