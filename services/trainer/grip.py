@@ -310,7 +310,7 @@ def train_grip(antibody: np.ndarray, trials: list, hands, obj: str, seeds, jitte
         raise ValueError("train_grip needs at least one hand for its episodes")
     rng = np.random.default_rng(seed)
     q, visits = _initial_q(np.asarray(antibody, float), trials, rule, touch, rng, own)
-    prior, start = _prior(np.asarray(antibody, float), trials, rule, touch, own)
+    prior, hold_start = _prior(np.asarray(antibody, float), trials, rule, touch, own)
     returns: dict[tuple[int, int], list[float]] = {}  # (state, move) -> returns seen after it
     for s, r in prior:
         returns.setdefault((s, HOLD), []).append(r)
@@ -351,8 +351,8 @@ def train_grip(antibody: np.ndarray, trials: list, hands, obj: str, seeds, jitte
             pool.shutdown(wait=True, cancel_futures=True)
     keep_baseline(table.q, visits, rule.min_visits,
                   hand_written_moves(rule) if rule.hand_written_baseline else None)
-    if rule.check_returns:
-        check_returns(table.q, returns, start)
+    if rule.check_returns and not rule.hand_written_baseline:  # that baseline is not hold
+        check_returns(table.q, returns, hold_start)
     return table, log
 
 

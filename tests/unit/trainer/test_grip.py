@@ -20,6 +20,7 @@ from services.trainer.grip import (
     GripTable,
     _initial_q,
     adjust,
+    check_returns,
     episodes_needed,
     grip_state,
     hand_written_grip,
@@ -149,9 +150,10 @@ class LightGripHand:
         return {"flex_deg": np.asarray(angles, float), "fsr_n": self.limits.copy()}
 
 
+@pytest.mark.parametrize("check", [False, True])
 @pytest.mark.parametrize("algorithm", ["sarsa", "qlearning"])
-def test_episodes_on_the_hand_teach_it_to_tighten_a_grip_that_drops(algorithm):
-    cfg = replace(CFG, grip=replace(RULE, episodes=30))
+def test_episodes_on_the_hand_teach_it_to_tighten_a_grip_that_drops(algorithm, check):
+    cfg = replace(CFG, grip=replace(RULE, episodes=30, check_returns=check))
     hand = LightGripHand(needs_n=ANTIBODY[:, 1].sum() * 1.2)  # the antibody's grip drops it
     table, log = train_grip(ANTIBODY, [], hand, "cube:0.05", range(30), 0.0, cfg, algorithm, 0)
     assert len(log.held) == 30 and not log.held[0]
@@ -167,7 +169,7 @@ def test_other_antibodies_failures_do_not_move_a_grip_its_own_record_holds():
     others = [{"fsr_n": ANTIBODY[:, 1].tolist(), "success": False, "held": False}] * 5
     own = {"fsr_n": ANTIBODY[:, 1].tolist(), "success": True, "held": True,
            "confirm_trials": 6, "confirm_passed": 6}
-    before = replace(CFG, grip=replace(RULE, own_prior=False, min_visits=0))
+    before = replace(CFG, grip=replace(RULE, own_prior=False, min_visits=0, check_returns=False))
     table, _ = train_grip(ANTIBODY, others, hand, "cube:0.05", [], 0.0, before, "sarsa", 0, own)
     assert table.run(hand, table.greedy)[0].moves  # "hold" looked worse than an untried move
     table, _ = train_grip(ANTIBODY, others, hand, "cube:0.05", [], 0.0, CFG, "sarsa", 0, own)
@@ -278,6 +280,60 @@ def test_a_move_tried_too_few_times_gives_way_to_hold():
     assert [int(np.argmax(r)) for r in q] == [HOLD, LOOSEN, HOLD]
     assert q[0, TIGHTEN] < 0.2 and q[1, LOOSEN] == 0.6 and q[2, THUMB_UP] == -0.4
     np.testing.assert_array_equal(q[:, HOLD], 0.2)
+
+
+def test_a_move_whose_returns_do_not_beat_holding_gives_way_to_hold():
+    q = np.zeros((4, len(GRIP_ACTIONS)))
+    q[:, HOLD] = 0.6
+    q[:, TIGHTEN] = 0.7  # greedy everywhere, as a bootstrap from an optimistic prior makes it
+    q[3, LOOSEN] = 0.65
+    returns = {
+        (0, TIGHTEN): [-1.0, -1.0, -1.0, -1.0, 0.8],  # mostly dropped after tightening
+        (0, HOLD): [0.8, 0.8, 0.8, -1.0],  # mostly held when holding
+        (1, TIGHTEN): [0.8, 0.8, 0.8],  # tightening held, holding dropped: the move stays
+        (1, HOLD): [-1.0, -1.0],
+        (2, TIGHTEN): [0.5],  # hold never seen here: measured against hold's start (0.4)
+        (3, TIGHTEN): [-1.0],  # the next best move is checked too, and fails as well
+        (3, LOOSEN): [0.1],
+        (3, HOLD): [0.3],
+    }
+    check_returns(q, returns, 0.4)
+    assert [int(np.argmax(r)) for r in q] == [HOLD, TIGHTEN, TIGHTEN, HOLD]
+    np.testing.assert_array_equal(q[:, HOLD], 0.6)
+    never = np.full((1, len(GRIP_ACTIONS)), 0.0)
+    never[0, THUMB_UP] = 1.0  # a move never taken is never kept over hold
+    check_returns(never, {}, -5.0)
+    assert int(np.argmax(never[0])) == HOLD
+
+
+class TightDropHand(LightGripHand):
+    """Held only while the total force limit stays at or under `cap_n`: squeezing harder
+    pops the object out (as a slippery one does)."""
+
+    def scene(self, action, **fields):
+        if action == "lift":
+            held = bool(self.limits.sum() <= self.cap_n)
+            return {"success": held, "held": held, "lift_m": 0.1 * held, "slip_m": 0.0,
+                    "broken": False, "peak_force_n": self.limits.tolist()}
+        return {}
+
+
+def test_with_check_returns_a_grip_whose_moves_dropped_the_object_holds():
+    own = {"fsr_n": ANTIBODY[:, 1].tolist(), "success": True, "held": True,
+           "confirm_trials": 4, "confirm_passed": 4}
+    hand = TightDropHand(0.0)
+    hand.cap_n = ANTIBODY[:, 1].sum() * 1.05
+    grips = {}
+    for on in (False, True):
+        cfg = replace(CFG, grip=replace(RULE, check_returns=on, min_visits=0, epsilon=1.0,
+                                        epsilon_decay=1.0, episodes=16))
+        table, log = train_grip(ANTIBODY, [own], hand, "cube:0.05", range(16), 0.0, cfg,
+                                "sarsa", 0, own)
+        assert not all(log.held)  # the episodes' moves dropped it
+        run, _ = table.run(hand, table.greedy)
+        hand.command(run.angles, run.limits)
+        grips[on] = (run.moves, hand.scene("lift")["held"])
+    assert grips[True][1] and grips[False][1]  # either way the grip sent holds
 
 
 def test_with_the_hand_written_baseline_a_thin_record_falls_back_to_its_move():
