@@ -247,7 +247,9 @@ class GripRule:
     chose (docs/RESULTS.md, *paired-dev-hand-written-baseline*). `check_returns`: a move
     stays in the table sent only where the mean return seen after taking it at a state
     beats holding there (grip.check_returns): SARSA's value of a move bootstraps from the
-    next state's prior. `own_prior` on and
+    next state's prior; not made with `hand_written_baseline`, whose baseline is not hold;
+    on since the dev split with all four people and the probe split (docs/RESULTS.md,
+    *paired-dev-check-returns*). `own_prior` on and
     `min_visits` 3 since the dev split with all four people (docs/RESULTS.md,
     *paired-dev-own-prior*, *paired-dev-min-visits*). The rule is on since it was tried on
     the dev split (docs/RESULTS.md, *paired-dev-grip*); off: the per-finger loop alone."""
@@ -280,7 +282,7 @@ class GripRule:
     min_visits: int = 3
     own_prior: bool = True
     hand_written_baseline: bool = False
-    check_returns: bool = False
+    check_returns: bool = True
 
     def __post_init__(self) -> None:
         _flag("grip", self)
