@@ -70,14 +70,20 @@ class WrapRule:
     finger is wrapped when its sensed flex lies more than gap_deg beyond where the fitted hinge
     says a finger pressing with that force settles; a best antibody with more than
     allowed_fingers wrapped fingers gives way to the passed antibody of highest expected reward
-    that does not wrap. Off: always the evaluator's best."""
+    that does not wrap. Off: always the evaluator's best. `with_grip`: the rule also chooses
+    while rule `grip` is on. The wrapped fit it guards against misleads the per-finger
+    tables, which the grasp does not use then: the grip closes to the antibody under its own
+    force limits, so switching gives up the evaluator's best (often its most confirmed) for
+    nothing the grip needs."""
 
     enabled: bool = True
     gap_deg: float = 10.0
     allowed_fingers: int = 1
+    with_grip: bool = True
 
     def __post_init__(self) -> None:
         _flag("wrap", self)
+        _flag("wrap", self, "with_grip")
         _at_least("wrap", self, ("gap_deg",))
         if isinstance(self.allowed_fingers, bool) or not isinstance(self.allowed_fingers, int) \
                 or not 0 <= self.allowed_fingers <= 5:

@@ -81,9 +81,9 @@ def choose_goal(antibodies, trials: list, best_index: int, expected_reward, mode
     antibody of highest expected reward that is not, if any. With the rule off, the best.
 
     One wrapped finger is left alone by default: on a thin cylinder a single finger's fit can
-    be that far off and the grasp still holds.
+    be that far off and the grasp still holds. With rule `grip` on, only if wrap.with_grip.
     """
-    if not cfg.wrap.enabled:
+    if not cfg.wrap.enabled or (cfg.grip.enabled and not cfg.wrap.with_grip):
         return best_index
 
     def sensed(i: int) -> np.ndarray:
