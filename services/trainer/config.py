@@ -74,12 +74,13 @@ class WrapRule:
     while rule `grip` is on. The wrapped fit it guards against misleads the per-finger
     tables, which the grasp does not use then: the grip closes to the antibody under its own
     force limits, so switching gives up the evaluator's best (often its most confirmed) for
-    nothing the grip needs."""
+    nothing the grip needs. Off since the dev split with all four people (docs/RESULTS.md,
+    *paired-dev-wrap-with-grip*)."""
 
     enabled: bool = True
     gap_deg: float = 10.0
     allowed_fingers: int = 1
-    with_grip: bool = True
+    with_grip: bool = False
 
     def __post_init__(self) -> None:
         _flag("wrap", self)

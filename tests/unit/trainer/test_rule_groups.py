@@ -72,6 +72,7 @@ def test_goal_rules_stop_acting_when_ablated():
 
 def test_the_wrap_rule_stops_acting_when_ablated():
     cfg, force = GraspConfig(), np.array([2.0, 1.0, 1.0, 1.0, 1.0])
+    cfg = replace(cfg, wrap=replace(cfg.wrap, with_grip=True))  # it chooses with grip on too
     held = SOFT.contact_deg + SOFT.compliance * force / SOFT.stiffness
     wrap = held + np.array([0.0, 0.0, 15.0, 20.0, 0.0])
     trials = [{"success": True, "damage": False, "flex_deg": list(f), "fsr_n": list(force)}
@@ -81,6 +82,12 @@ def test_the_wrap_rule_stops_acting_when_ablated():
     assert choose_goal(antibodies, trials, 0, [0.9, 0.8], SOFT, ablate(cfg, ["wrap"])) == 0
     two = GraspConfig(wrap=replace(cfg.wrap, allowed_fingers=2))
     assert choose_goal(antibodies, trials, 0, [0.9, 0.8], SOFT, two) == 0
+    # with_grip false: while rule grip is on (its closure does not use the per-finger fit)
+    # the evaluator's best is kept; with grip off the rule chooses as before
+    not_with_grip = replace(cfg, wrap=replace(cfg.wrap, with_grip=False))
+    assert choose_goal(antibodies, trials, 0, [0.9, 0.8], SOFT, not_with_grip) == 0
+    grip_off = ablate(not_with_grip, ["grip"])
+    assert choose_goal(antibodies, trials, 0, [0.9, 0.8], SOFT, grip_off) == 1
 
 
 def test_run_time_rules_stop_acting_when_ablated():

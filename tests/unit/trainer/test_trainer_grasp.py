@@ -503,6 +503,7 @@ def _pressing_flex(model, force):
 
 def test_a_grasp_that_wraps_more_than_one_finger_is_not_trained_on():
     model, cfg = SOFT, GraspConfig()
+    cfg = replace(cfg, wrap=replace(cfg.wrap, with_grip=True))  # as with grip off
     force = np.array([2.0, 1.0, 1.0, 1.0, 1.0])
     held = _pressing_flex(model, force)
     wrap = held + np.array([0.0, 0.0, 15.0, 20.0, 0.0])  # two fingers wrapped round the object
