@@ -189,9 +189,15 @@ def _initial_q(antibody: np.ndarray, trials: list, rule: GripRule, touch_n: floa
     trials as a one-step "hold" episode at the state its closure reached, averaged in. With
     rule.own_prior, only `own` (the chosen antibody's trial result) counts: "hold" starts at
     the mean reward of its placements, and those whose reading it kept are averaged in."""
+    return _q_from(_prior(antibody, trials, rule, touch_n, own), rule, rng)
+
+
+def _q_from(prior: tuple[list[tuple[int, float]], float], rule: GripRule,
+            rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """`_initial_q` from what `_prior` read, so that train_grip reads the trials once."""
+    samples, start = prior
     q = rng.uniform(-1e-3, 1e-3, (n_grip_states(rule), len(GRIP_ACTIONS)))
     n = np.zeros_like(q)
-    samples, start = _prior(antibody, trials, rule, touch_n, own)
     q[:, HOLD], n[:, HOLD] = start, 1.0
     for s, r in samples:
         n[s, HOLD] += 1.0
@@ -309,10 +315,11 @@ def train_grip(antibody: np.ndarray, trials: list, hands, obj: str, seeds, jitte
     if seeds and not hands:
         raise ValueError("train_grip needs at least one hand for its episodes")
     rng = np.random.default_rng(seed)
-    q, visits = _initial_q(np.asarray(antibody, float), trials, rule, touch, rng, own)
-    prior, hold_start = _prior(np.asarray(antibody, float), trials, rule, touch, own)
+    prior = _prior(np.asarray(antibody, float), trials, rule, touch, own)
+    q, visits = _q_from(prior, rule, rng)
+    samples, hold_start = prior
     returns: dict[tuple[int, int], list[float]] = {}  # (state, move) -> returns seen after it
-    for s, r in prior:
+    for s, r in samples:
         returns.setdefault((s, HOLD), []).append(r)
     table = GripTable(q, antibody, config)
     td = TDConfig(mu=rule.mu, gamma=rule.gamma, epsilon=rule.epsilon, seed=int(seed))
