@@ -65,6 +65,13 @@ def markdown_table(rows: list[dict[str, Any]], columns: list[tuple[str, str]]) -
     return "\n".join([head, rule, *body])
 
 
+def _replace(path: Path, text: str) -> None:
+    """Write `text` beside `path` and rename it over, so no reader sees half a file."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
 def write_section(
     name: str,
     title: str,
@@ -80,6 +87,18 @@ def write_section(
         f"Command: `{command_line()}`  \nMachine: {machine()}  \nDate: {stamp}\n\n"
         f"{markdown.strip()}\n<!-- /bench:{name} -->\n"
     )
+    # The JSON first, then the Markdown, each replaced whole: a reader that waits for the
+    # section to appear (`coda bench paired` chained after a run) then finds its new JSON.
+    out = Path(json_path) if json_path else results.parent / "results" / f"{name}.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    _replace(
+        out,
+        json.dumps(
+            {"bench": name, "command": command_line(), "machine": machine(), "date": stamp, **data},
+            indent=2,
+            default=str,
+        ),
+    )
     results.parent.mkdir(parents=True, exist_ok=True)
     text = results.read_text() if results.exists() else HEADER
     pattern = re.compile(rf"<!-- bench:{name} -->.*?<!-- /bench:{name} -->\n", re.S)
@@ -88,14 +107,5 @@ def write_section(
         if pattern.search(text)
         else text.rstrip() + "\n\n" + section
     )
-    results.write_text(text)
-    out = Path(json_path) if json_path else results.parent / "results" / f"{name}.json"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(
-        json.dumps(
-            {"bench": name, "command": command_line(), "machine": machine(), "date": stamp, **data},
-            indent=2,
-            default=str,
-        )
-    )
+    _replace(results, text)
     return out

@@ -1,0 +1,35 @@
+"""write_section: the section and its JSON, in the order a chained reader needs."""
+
+from __future__ import annotations
+
+import json
+
+from coda import results
+
+
+def test_a_section_is_replaced_and_its_json_saved(tmp_path):
+    md = tmp_path / "RESULTS.md"
+    results.write_section("demo", "Demo", "first", {"x": 1}, results=md)
+    results.write_section("other", "Other", "kept", {"y": 2}, results=md)
+    out = results.write_section("demo", "Demo", "second", {"x": 3}, results=md)
+    text = md.read_text()
+    assert "second" in text and "first" not in text and "kept" in text
+    assert text.count("<!-- bench:demo -->") == 1
+    assert json.loads(out.read_text())["x"] == 3
+    assert not list(tmp_path.rglob("*.tmp"))
+
+
+def test_the_json_is_new_before_the_section_appears(tmp_path, monkeypatch):
+    """A `coda bench paired` started when the section appears must read the new JSON."""
+    md, seen = tmp_path / "RESULTS.md", []
+    real = results._replace
+
+    def spy(path, text):
+        if path == md:
+            seen.append(json.loads((tmp_path / "results" / "demo.json").read_text())["x"])
+        real(path, text)
+
+    results.write_section("demo", "Demo", "old", {"x": 1}, results=md)
+    monkeypatch.setattr(results, "_replace", spy)
+    results.write_section("demo", "Demo", "new", {"x": 2}, results=md)
+    assert seen == [2]
