@@ -53,11 +53,18 @@ OBJECTS = [
 ]
 QUICK_OBJECTS = ["cube:0.05", "sphere:0.027"]
 SETS = ("clean", "noisy", "other-person")
-SPLITS = ("dev", "test", "easy", "probe")
+SPLITS = ("dev", "test", "easy", "probe", "fragile")
 # Person seeds per split: disjoint, so no test demonstration comes from a person tuned on.
-PERSONS = {"dev": (1, 2, 3, 4), "test": (101, 102, 103, 104), "probe": (201, 202, 203, 204)}
+PERSONS = {
+    "dev": (1, 2, 3, 4),
+    "test": (101, 102, 103, 104),
+    "probe": (201, 202, 203, 204),
+    "fragile": (301, 302, 303, 304),
+}
 PROBE_SEED = 2026  # the probe split's objects: drawn once from this seed, never re-drawn
 PROBE_OBJECTS = 16
+FRAGILE_SEED = 2027  # the fragile split's: drawn once, never re-drawn
+FRAGILE_BREAK_N = (5.0, 10.0)  # within what the fingertips press when a grip tightens
 METHODS = (
     "coda",
     "coda-no-sarsa",
@@ -75,11 +82,13 @@ JITTER_M = PLACEMENT_JITTER_M
 BASELINES_FILE = Path(__file__).with_name("baselines.json")
 
 
-def probe_objects(n: int = PROBE_OBJECTS, seed: int = PROBE_SEED) -> list[str]:
+def probe_objects(n: int = PROBE_OBJECTS, seed: int = PROBE_SEED, fragile: float = 0.4,
+                  break_n: tuple[float, float] = (5.0, 30.0)) -> list[str]:
     """Objects no one chose: shapes, sizes, masses, frictions and break forces drawn from the
     ranges the catalogue spans, as a user's own objects would be. They stand in, on the dev
     side, for the objects the project will be checked on, so a rule chosen on dev is also
-    checked on objects it was not written for (docs/RESULTS.md, *probe split*)."""
+    checked on objects it was not written for (docs/RESULTS.md, *probe split*). A share
+    `fragile` of them break, at forces spread over `break_n`."""
     rng = np.random.default_rng(seed)
 
     def spread() -> np.ndarray:  # one draw in each n-th of [0, 1), shuffled (Latin hypercube)
@@ -97,21 +106,25 @@ def probe_objects(n: int = PROBE_OBJECTS, seed: int = PROBE_SEED) -> list[str]:
         spec = f"{shape}:{'x'.join(f'{v:.3f}' for v in size)}"
         spec += f",mass={np.exp(np.log(0.01) + np.log(25) * mass[i]):.3f}"
         spec += f",friction={0.25 + 0.75 * friction[i]:.2f}"
-        if crush[i] < 0.4:  # four in ten are fragile, crushed at 5 to 30 N
-            spec += f",break={5 + 25 * crush[i] / 0.4:.1f}"
+        if crush[i] < fragile:
+            lo, hi = break_n
+            spec += f",break={lo + (hi - lo) * crush[i] / fragile:.1f}"
         out.append(spec)
     return out
 
 
 def split_objects(split: str) -> list[str]:
     """The catalogue names of a split, in catalogue order (`easy`: the first benchmark's ten;
-    `probe`: drawn objects, `probe_objects`)."""
+    `probe`: drawn objects, `probe_objects`; `fragile`: drawn objects that all break, at
+    forces a tightened grip reaches, so that a crush can be studied on the dev side)."""
     from shared.objects import catalogue_entries
 
     if split == "easy":
         return list(OBJECTS)
     if split == "probe":
         return probe_objects()
+    if split == "fragile":
+        return probe_objects(seed=FRAGILE_SEED, fragile=1.0, break_n=FRAGILE_BREAK_N)
     if split not in PERSONS:
         raise ValueError(f"unknown split {split!r}; choose from {', '.join(SPLITS)}")
     return [name for name, (_, entry) in catalogue_entries().items() if entry["split"] == split]
@@ -674,6 +687,7 @@ def grasp_markdown(data: dict) -> str:
         "dev": "the dev split (objects and people rules are tuned on)",
         "test": "the test split (objects and people never used to choose anything)",
         "probe": "the probe split (drawn objects and people, on the dev side)",
+        "fragile": "the fragile split (drawn objects that all break, on the dev side)",
         "easy": "the easy set (the first benchmark's ten objects)",
         "demo": "the given demonstration files",
     }[data["split"]]

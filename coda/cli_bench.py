@@ -178,11 +178,12 @@ def _sarsa(args: argparse.Namespace) -> tuple[str, dict, str]:
 def _grasp_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--split",
-        choices=("dev", "test", "easy", "probe"),
+        choices=("dev", "test", "easy", "probe", "fragile"),
         default="easy",
         help="dev: catalogue objects and people for tuning; test: other objects and people, "
         "never used to choose anything; easy: the first benchmark's ten objects; probe: 16 "
-        "drawn objects and other people, on the dev side (default %(default)s)",
+        "drawn objects and other people, on the dev side; fragile: 16 drawn objects that all "
+        "break at 5-10 N, and other people, on the dev side (default %(default)s)",
     )
     p.add_argument(
         "--persons",

@@ -107,6 +107,20 @@ def test_the_probe_split_is_drawn_once_and_spans_the_catalogue_s_kinds():
     assert not set(drawn) & set(split_objects("test"))
 
 
+def test_the_fragile_split_breaks_where_a_tightened_grip_presses():
+    from coda.bench_grasp import FRAGILE_BREAK_N, PERSONS, split_objects
+
+    drawn = split_objects("fragile")
+    assert drawn == split_objects("fragile") and len(drawn) == 16
+    specs = [parse_object_spec(o) for o in drawn]
+    assert {s.shape for s in specs} == {"sphere", "cylinder", "box", "cube"}
+    lo, hi = FRAGILE_BREAK_N
+    assert all(lo <= s.break_n <= hi for s in specs)  # every one breaks
+    others = set(PERSONS["dev"]) | set(PERSONS["test"]) | set(PERSONS["probe"])
+    assert not set(PERSONS["fragile"]) & others
+    assert not set(drawn) & (set(split_objects("probe")) | set(split_objects("test")))
+
+
 def test_a_fragile_object_under_a_hard_closure_is_broken(sim):
     crushed = sim.trial("strawberry", posture(90, 10, 10), seed=0)
     assert crushed.broken and not crushed.success
