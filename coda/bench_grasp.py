@@ -292,11 +292,37 @@ def _cma_es(sim, obj, antigen, budget, seed) -> tuple[np.ndarray, int]:
     return best, used
 
 
+def repertoire_of(sim, obj: str, antigen: np.ndarray, seed: int):
+    """The repertoire the cloner and the evaluator grow from `antigen` with repertoire seed
+    `seed`, its trials at placements of that seed's own (seed x 1e6 up)."""
+    from services.cloner.cloning import CloneConfig, clone
+    from services.evaluator.selection import SelectionConfig, select
+
+    return select(
+        antigen,
+        clone(antigen, CloneConfig(), np.random.default_rng(seed)),
+        _trial_fn(sim, obj, [seed * 1_000_000]),
+        SelectionConfig(),
+        None,
+        np.random.default_rng(seed),
+    )
+
+
+def person_cases(split: str, persons: int = 1, objects: list[str] | None = None) -> list:
+    """(object, label, antigen) of a split's person demonstrations (not the easy set's),
+    on `objects` instead of the split's own when given."""
+    from shared.objects import parse_object_spec
+
+    pairs = split_cases(split, persons)
+    if objects:
+        names = [str(parse_object_spec(o)) for o in objects]
+        pairs = [(o, p) for o in names for p in PERSONS[split][:persons]]
+    return [(o, f"p{p}", person_demonstration(o, p)) for o, p in pairs]
+
+
 def run_case(case: dict) -> list[dict]:
     """Every method on one case (object, demonstration, repertoire seed): one row per method,
     each with its per-placement `outcomes`."""
-    from services.cloner.cloning import CloneConfig, clone
-    from services.evaluator.selection import SelectionConfig, select
     from services.hand.sim import HandSim
     from services.trainer.execute import SimHand
     from services.trainer.grip import episodes_needed, hand_written_grip, train_grip
@@ -323,14 +349,7 @@ def run_case(case: dict) -> list[dict]:
         "antigen_forces": antigen[:, 1].round(2).tolist(),
     }
     t0 = time.perf_counter()
-    rep = select(
-        antigen,
-        clone(antigen, CloneConfig(), np.random.default_rng(seed)),
-        _trial_fn(sim, obj, [seed * 1_000_000]),  # another seed, other trial placements too
-        SelectionConfig(),
-        None,
-        np.random.default_rng(seed),
-    )
+    rep = repertoire_of(sim, obj, antigen, seed)
     t_sel = time.perf_counter() - t0
     learns_grip = grasp_cfg.grip.enabled and rep.best_index >= 0
     episodes = 0
@@ -500,11 +519,7 @@ def bench_grasp(
         chosen = list(sets or (SETS[:2] if quick else SETS))
         demos_of = [(o, s, demonstration(o, s)) for o in objects for s in chosen]
     else:
-        pairs = split_cases(split, persons)
-        if objects:
-            names = [str(parse_object_spec(o)) for o in objects]
-            pairs = [(o, p) for o in names for p in PERSONS[split][:persons]]
-        demos_of = [(o, f"p{p}", person_demonstration(o, p)) for o, p in pairs]
+        demos_of = person_cases(split, persons, objects)
     in_case = [m for m in methods if m not in OPTIONAL_METHODS]
     cases = [
         {"object": o, "set": label, "antigen": antigen, "seeds": seeds, "repertoire": r,

@@ -315,6 +315,38 @@ def _grasp(args: argparse.Namespace) -> tuple[str, dict, str]:
     return title, data, grasp_markdown(data)
 
 
+def _headroom_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--split", choices=("dev", "test", "easy", "probe", "fragile"),
+                   default="dev", help="the split whose cases are searched (default %(default)s)")
+    p.add_argument("--persons", type=int, default=1, metavar="N",
+                   help="people demonstrating each object (default %(default)s)")
+    p.add_argument("--repertoires", type=int, default=1, metavar="N",
+                   help="repertoire seeds per case (default %(default)s)")
+    p.add_argument("--seeds", type=int, default=10, metavar="N",
+                   help="placements per repertoire (default %(default)s)")
+    p.add_argument("--workers", type=int, default=2, metavar="N",
+                   help="processes (default %(default)s)")
+    p.add_argument("--object", action="append", metavar="NAME|SPEC",
+                   help="objects instead of the split's own (repeatable)")
+
+
+@bench(
+    "headroom",
+    "the most any choice of antibody and grip moves could gain over the direct command",
+    _headroom_options,
+)
+def _headroom(args: argparse.Namespace) -> tuple[str, dict, str]:
+    from coda.bench_headroom import bench_headroom, headroom_markdown
+
+    try:
+        data = bench_headroom(args.split, args.persons, args.repertoires, args.seeds,
+                              args.workers, args.object)
+    except ValueError as exc:
+        raise SystemExit(f"coda bench headroom: {exc}") from None
+    title = f"Headroom over the direct command, {args.split} split (`coda bench headroom`)"
+    return title, data, headroom_markdown(data)
+
+
 def _ints(text: str, flag: str) -> list[int]:
     try:
         return [int(v) for v in text.split(",") if v.strip()]
@@ -727,6 +759,8 @@ def _section(args: argparse.Namespace) -> str:
     if name is None:
         if args.which == "grasp" and not _custom(args):
             return f"grasp-{args.split}"
+        if args.which == "headroom":
+            return f"headroom-{args.split}"
         return args.which
     if not re.fullmatch(r"grasp-[a-z0-9][a-z0-9-]*", name) or name in own:
         raise SystemExit(

@@ -274,7 +274,7 @@ def _explorer(q: np.ndarray, epsilon: float, rng: np.random.Generator):
     return choose
 
 
-def _episode(table: GripTable, hand, obj: str, placement: int, jitter_m: float, choose):
+def episode(table: GripTable, hand, obj: str, placement: int, jitter_m: float, choose):
     """One grasp episode on `hand`: place, grip with `choose`, lift and shake, open."""
     hand.scene("place", object=obj, seed=int(placement), jitter_m=jitter_m)
     run, path = table.run(hand, choose)
@@ -288,7 +288,7 @@ def _run_batch(batch: list, hands: list, pool) -> list:
     """A batch's episodes, in order: at once, hand k running every k-th (with a pool), or
     one after another on the one hand."""
     def on(k: int) -> list:
-        return [_episode(job[0], hands[k], *job[1:]) for job in batch[k::len(hands)]]
+        return [episode(job[0], hands[k], *job[1:]) for job in batch[k::len(hands)]]
 
     if pool is None:
         return on(0)

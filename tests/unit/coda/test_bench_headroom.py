@@ -1,0 +1,59 @@
+"""`coda bench headroom`: its direct command is the grasp benchmark's `coda-no-sarsa` on the
+same placements, and a failed placement is searched over antibodies and grip moves."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from coda.bench_grasp import person_demonstration, run_case
+from coda.bench_headroom import SEQUENCES, bench_headroom, headroom_case, headroom_markdown
+
+ROOT = Path(__file__).resolve().parents[3]
+# A thin, slippery fragile cylinder of the fragile split, by its person: the direct command
+# drops it at the first placement, so the search runs.
+THIN = "cylinder:0.011x0.052,mass=0.016,friction=0.35,break=5.5"
+
+
+def test_direct_is_the_grasp_benchmark_s_and_a_failed_placement_is_searched():
+    antigen = person_demonstration(THIN, 302)
+    case = {"object": THIN, "set": "p302", "antigen": antigen, "repertoire": 0, "seeds": 2}
+    row = headroom_case(case)
+    bench = run_case(case | {"methods": ["coda-no-sarsa"]})[0]
+    assert row["direct"] == bench["outcomes"]
+    assert not row["direct"][0], "the case no longer fails at its first placement"
+    assert row["tried"] >= len(SEQUENCES)  # every sequence unless one held first
+    for k, ok in enumerate(row["direct"]):
+        assert row["reachable"][k] == (row["by_antibody"][k] or row["by_moves"][k])
+        if ok:
+            assert row["reachable"][k] and row["found"][k] is None
+        elif row["reachable"][k]:
+            assert row["found"][k].startswith("antibody ") or row["found"][k].split("+")[0] in (
+                "tighten", "loosen", "thumb_up", "thumb_down")
+
+
+def test_bad_arguments_are_named():
+    with pytest.raises(ValueError, match="unknown split 'nope'"):
+        bench_headroom("nope")
+    with pytest.raises(ValueError, match="--repertoires and --seeds must be at least 1"):
+        bench_headroom("dev", seeds=0)
+    run = subprocess.run([sys.executable, "-m", "coda.cli", "bench", "headroom", "--split",
+                          "nope"], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert run.returncode != 0 and "nope" in run.stderr
+
+
+def test_the_markdown_names_the_bound_and_the_failed_cases():
+    runs = [{"object": "cube", "set": "p1", "repertoire": 0, "direct": [True, False],
+             "by_antibody": [True, True], "by_moves": [True, False], "reachable": [True, True],
+             "found": [None, "antibody 4"], "tried": 3}]
+    s = {"rate": 0.5, "low": 0.0, "high": 1.0}
+    gain = {"minus_direct": 0.5, "minus_direct_low": 0.0, "minus_direct_high": 1.0}
+    data = {"split": "dev", "repertoires": 1, "seeds": 2, "sequences": ["tighten"], "runs": runs,
+            "summary": {"direct": s, "by_antibody": s | gain, "by_moves": s | gain,
+                        "reachable": s | gain}}
+    md = headroom_markdown(data)
+    assert "upper bound" in md and "+50.0 [+0.0, +100.0]" in md
+    assert "cube p1 (repertoire 0)" in md and "antibody 4" in md and "1/2" in md
