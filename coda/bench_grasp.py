@@ -325,7 +325,7 @@ def run_case(case: dict) -> list[dict]:
     each with its per-placement `outcomes`."""
     from services.hand.sim import HandSim
     from services.trainer.execute import SimHand
-    from services.trainer.grip import episodes_needed, hand_written_grip, train_grip
+    from services.trainer.grip import episodes_needed, hand_written_grip, learn_grip
     from services.trainer.training import (
         goal_from_repertoire,
         hand_written_policy,
@@ -378,12 +378,14 @@ def run_case(case: dict) -> list[dict]:
         )
         learnt = {}
         if learns_grip:
-            policy.grip, glog = train_grip(
-                rep.antibodies[pick], rep.trial_results, SimHand(sim), obj,
+            policy.grip, glog, compared = learn_grip(
+                pick, rep.antibodies, rep.trial_results, SimHand(sim), obj,
                 _grip_seeds(seed, episodes), JITTER_M, policy.config,
-                case.get("algorithm", "sarsa"), seed, rep.trial_results[pick],
+                case.get("algorithm", "sarsa"), seed,
             )
-            learnt = {"trials": rep.trials_used + episodes, "grip_episodes_held": glog.held}
+            pick = compared.kept
+            learnt = {"trials": rep.trials_used + episodes, "grip_episodes_held": glog.held,
+                      "compare_episodes": compared.episodes}
         rows.append(
             base
             | {"method": "coda", "goal_index": int(pick), "best_index": int(rep.best_index)}

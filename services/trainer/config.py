@@ -256,7 +256,12 @@ class GripRule:
     beats holding there (grip.check_returns): SARSA's value of a move bootstraps from the
     next state's prior; not made with `hand_written_baseline`, whose baseline is not hold;
     on since the dev split with all four people and the probe split (docs/RESULTS.md,
-    *paired-dev-check-returns*). `own_prior` on and
+    *paired-dev-check-returns*). `compare`: of the episodes, up to this many first command
+    the chosen antibody and the next `compare_candidates` - 1 passing antibodies by their own
+    record directly, at the same placements (grip.compare_antibodies); the grip switches to
+    a challenger only where the Beta posterior of its hold rate (its evaluator placements and
+    these) beats the chosen's with probability >= `compare_confidence`, and the remaining
+    episodes train the table on the antibody kept; 0: off. `own_prior` on and
     `min_visits` 3 since the dev split with all four people (docs/RESULTS.md,
     *paired-dev-own-prior*, *paired-dev-min-visits*). The rule is on since it was tried on
     the dev split (docs/RESULTS.md, *paired-dev-grip*); off: the per-finger loop alone."""
@@ -290,6 +295,9 @@ class GripRule:
     own_prior: bool = True
     hand_written_baseline: bool = False
     check_returns: bool = True
+    compare: int = 0
+    compare_candidates: int = 3
+    compare_confidence: float = 0.9
 
     def __post_init__(self) -> None:
         _flag("grip", self)

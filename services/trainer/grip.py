@@ -363,6 +363,93 @@ def train_grip(antibody: np.ndarray, trials: list, hands, obj: str, seeds, jitte
     return table, log
 
 
+def _record(trial: dict | None) -> tuple[int, int]:
+    """(held, placements) of an antibody in the evaluator's trials: its first and its
+    confirmations."""
+    t = trial or {}
+    first = bool(t.get("success")) and not t.get("damage") and not t.get("broken")
+    return (int(first) + int(t.get("confirm_passed", 0) or 0),
+            1 + int(t.get("confirm_trials", 0) or 0))
+
+
+def beats(held_a: int, n_a: int, held_b: int, n_b: int) -> float:
+    """P(rate_a > rate_b) under Beta(1 + held, 1 + failed) posteriors (uniform priors)."""
+    from scipy.stats import beta
+
+    x = (np.arange(2000) + 0.5) / 2000  # midpoints: the integral of pdf_a x cdf_b
+    return float(np.mean(beta.pdf(x, 1 + held_a, 1 + n_a - held_a)
+                         * beta.cdf(x, 1 + held_b, 1 + n_b - held_b)))
+
+
+@dataclass
+class Comparison:
+    """What rule `grip.compare` did: the antibody kept, each candidate's (held, placements)
+    over its evaluator trials and the compare episodes, and the episodes spent."""
+
+    kept: int
+    chosen: int
+    records: dict = field(default_factory=dict)
+    episodes: int = 0
+
+
+def compare_antibodies(pick: int, antibodies, trials: list, hands, obj: str, seeds,
+                       jitter_m: float, config: GraspConfig) -> tuple[Comparison, list]:
+    """Rule `grip.compare`: command the chosen antibody and the next passing ones by their
+    own record directly, each at the same first placements of `seeds`, and keep a
+    challenger only where its hold rate beats the chosen's with probability
+    compare_confidence. The evaluator's best is chosen on few placements, often one for an
+    antibody it ranked lower; where the chosen one has dropped the object, a few more
+    placements can show that a neighbour holds where it does not. Returns the comparison
+    and the placements left for the grip table's episodes."""
+    rule, seeds = config.grip, [int(x) for x in seeds]
+    records = {pick: _record(trials[pick] if pick < len(trials) else None)}
+    def passed(t: dict) -> bool:
+        return bool(t.get("success")) and not t.get("damage") and not t.get("broken")
+
+    others = [i for i in range(min(len(antibodies), len(trials)))
+              if i != pick and passed(trials[i] or {})]
+    others.sort(key=lambda i: -(_record(trials[i])[0] + 1) / (_record(trials[i])[1] + 2))
+    candidates = [pick] + others[: max(rule.compare_candidates - 1, 0)]
+    per = min(rule.compare, len(seeds)) // len(candidates)
+    if rule.compare <= 0 or len(candidates) < 2 or per < 1 or not hands:
+        return Comparison(pick, pick, records), seeds
+    hands = list(hands) if isinstance(hands, (list, tuple)) else [hands]
+    q = np.zeros((n_grip_states(rule), len(GRIP_ACTIONS)))
+    batch = [(GripTable(q, antibodies[i], config), obj, placement, jitter_m, lambda s: HOLD)
+             for i in candidates for placement in seeds[:per]]
+    pool = ThreadPoolExecutor(len(hands)) if len(hands) > 1 else None
+    try:
+        done = _run_batch(batch, hands, pool)
+    finally:
+        if pool:
+            pool.shutdown(wait=True, cancel_futures=True)
+    for k, i in enumerate(candidates):
+        held, n = _record(trials[i])
+        outcomes = done[k * per:(k + 1) * per]
+        held += sum(bool(lifted.get("success")) and not lifted.get("damage")
+                    for _, _, lifted in outcomes)
+        records[i] = (held, n + per)
+    h0, n0 = records[pick]
+    better = [i for i in candidates[1:]
+              if beats(*records[i], h0, n0) >= rule.compare_confidence]
+    kept = max(better, key=lambda i: (records[i][0] + 1) / (records[i][1] + 2), default=pick)
+    used = per * len(candidates)
+    return Comparison(kept, pick, records, used), seeds[per:per + len(seeds) - used]
+
+
+def learn_grip(pick: int, antibodies, trials: list, hands, obj: str, seeds, jitter_m: float,
+               config: GraspConfig, algorithm: str = "sarsa",
+               seed: int = 0) -> tuple[GripTable, GripLog, Comparison]:
+    """Rule `grip` on the antibody `pick`: `compare_antibodies` first (rule grip.compare),
+    then `train_grip` on the antibody it kept, with the placements left."""
+    comparison, left = compare_antibodies(pick, antibodies, trials, hands, obj, seeds,
+                                          jitter_m, config)
+    kept = comparison.kept
+    table, log = train_grip(antibodies[kept], trials, hands, obj, left, jitter_m, config,
+                            algorithm, seed, trials[kept] if kept < len(trials) else None)
+    return table, log, comparison
+
+
 def check_returns(q: np.ndarray, returns: dict, hold_value: float) -> None:
     """In place: wherever the greedy grip would move rather than hold, the move stays only
     if the mean return seen after taking it at that state beats the mean return of holding

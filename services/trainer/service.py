@@ -22,10 +22,11 @@ import numpy as np
 
 from services.trainer.config import GraspConfig
 from services.trainer.execute import grasp as run_grasp
-from services.trainer.grip import GripTable, episodes_needed, train_grip
+from services.trainer.grip import GripTable, episodes_needed, learn_grip, train_grip
 from services.trainer.handlink import HandError, HandLink
 from services.trainer.policy import GraspPolicy
 from services.trainer.td import ALGORITHMS
+from services.trainer.goals import sensed_goal
 from services.trainer.training import goal_from_repertoire, preshape_of, train_grasp_policy
 from shared import handclient, schemas
 from shared.outbox import Recent
@@ -117,31 +118,33 @@ def build(args: argparse.Namespace, svc: Service):
 
         return on_live_hand(work)
 
-    def learn_grip(antibody, pick: int, trials: list, obj: str,
-                   antigen: np.ndarray) -> tuple[GripTable, dict]:
+    def learn_on_hands(antibodies, pick: int, trials: list, obj: str,
+                       antigen: np.ndarray) -> tuple[GripTable, dict, int]:
         """Rule `grip`: the grip table's episodes on the live hands (a batch at once, one
-        episode per hand), at placements of their own; the table, and what the episodes held
-        for the outcome's stages."""
+        episode per hand), at placements of their own, after rule grip.compare's; the table,
+        what the episodes held for the outcome's stages, and the antibody kept."""
         first = demonstration_seed(antigen, obj, purpose="grip")
         own = trials[pick] if pick < len(trials) else None
         n = episodes_needed(own, config.grip)
         seeds = [(first + k) % 2**31 for k in range(n)]
         if not seeds:  # the antibody held on every placement tried: no hand needed
-            table, _ = train_grip(antibody, trials, [], obj, [], args.jitter, config,
+            table, _ = train_grip(antibodies[pick], trials, [], obj, [], args.jitter, config,
                                   args.algorithm, args.seed, own)
             log.info("grip: no episodes (the antibody held on every placement tried)")
-            return table, {"grip_episodes": 0, "grip_episodes_held": [], "grip_hands": []}
+            return table, {"grip_episodes": 0, "grip_episodes_held": [], "grip_hands": []}, pick
 
         def work(hands):
-            table, glog = train_grip(antibody, trials, hands, obj, seeds, args.jitter, config,
-                                     args.algorithm, args.seed, own)
-            return table, glog, [h.hand for h in hands]
+            table, glog, compared = learn_grip(pick, antibodies, trials, hands, obj, seeds,
+                                               args.jitter, config, args.algorithm, args.seed)
+            return table, glog, compared, [h.hand for h in hands]
 
-        table, glog, used = on_live_hand(work, every=True)
-        log.info("grip: %d episodes on %s, %d held", len(glog.held), ", ".join(used),
+        table, glog, compared, used = on_live_hand(work, every=True)
+        log.info("grip: %d compare episodes (antibody %d kept), %d grip episodes on %s, "
+                 "%d held", compared.episodes, compared.kept, len(glog.held), ", ".join(used),
                  sum(glog.held))
-        return table, {"grip_episodes": len(glog.held), "grip_episodes_held": glog.held,
-                       "grip_hands": used}
+        return table, {"grip_episodes": len(glog.held) + compared.episodes,
+                       "grip_episodes_held": glog.held, "grip_hands": used,
+                       "compare_episodes": compared.episodes}, compared.kept
 
     def on_repertoire(msg: dict) -> None:
         t0 = time.perf_counter()
@@ -204,7 +207,11 @@ def build(args: argparse.Namespace, svc: Service):
             fingers, learnt, table = None, {}, None
             try:
                 if config.grip.enabled:
-                    table, learnt = learn_grip(goal, pick, msg["trials"], msg["object"], antigen)
+                    table, learnt, kept = learn_on_hands(msg["antibodies"], pick, msg["trials"],
+                                                         msg["object"], antigen)
+                    if kept != pick:  # rule grip.compare: the hand held another one more
+                        pick, goal = kept, msg["antibodies"][kept]
+                        sensed = sensed_goal(goal, msg["trials"][kept], config)
                     fingers = pool.submit(train_fingers)
                 else:
                     policy, tlog, t_fingers = train_fingers()

@@ -20,12 +20,15 @@ from services.trainer.grip import (
     GripTable,
     _initial_q,
     adjust,
+    beats,
     check_returns,
+    compare_antibodies,
     episodes_needed,
     grip_state,
     hand_written_grip,
     hand_written_moves,
     keep_baseline,
+    learn_grip,
     n_grip_states,
     outcome_reward,
     train_grip,
@@ -413,3 +416,45 @@ def test_two_simulated_hands_learn_the_grip_one_hand_learns():
     finally:
         for sim in sims:
             sim.close()
+
+
+def test_beats_is_the_posterior_chance_that_one_hold_rate_is_higher():
+    assert beats(5, 5, 2, 5) > 0.95
+    assert abs(beats(3, 4, 3, 4) - 0.5) < 0.01
+    assert beats(1, 1, 5, 7) < 0.9  # one lucky placement is not enough against 5 of 7
+
+
+STRONG = ANTIBODY * np.array([1.0, 2.0])  # twice the force limits: holds where ANTIBODY drops
+PASSED_ONCE = {"success": True}
+
+
+def test_compare_keeps_a_challenger_only_where_the_hand_shows_it_holds_more():
+    cfg = replace(CFG, grip=replace(RULE, compare=6))
+    hand = LightGripHand(needs_n=ANTIBODY[:, 1].sum() * 1.2)  # the chosen one drops it
+    trials = [{"success": True, "confirm_trials": 2, "confirm_passed": 1}, PASSED_ONCE,
+              {"success": False}]
+    antibodies = [ANTIBODY, STRONG, STRONG]
+    seeds = list(range(100, 112))
+    comparison, left = compare_antibodies(0, antibodies, trials, hand, "cube:0.05", seeds, 0.0,
+                                          cfg)
+    assert comparison.kept == 1 and comparison.chosen == 0
+    assert comparison.records == {0: (2, 6), 1: (4, 4)}  # 3 placements each; 2 never passed
+    assert comparison.episodes == 6 and left == seeds[3:9]  # the budget is the same 12
+    table, log, again = learn_grip(0, antibodies, trials, hand, "cube:0.05", seeds, 0.0, cfg)
+    assert again.kept == 1 and np.allclose(table.antibody, STRONG) and len(log.held) == 6
+
+
+def test_compare_keeps_the_chosen_antibody_where_both_hold_or_it_is_off():
+    hand = LightGripHand(needs_n=0.0)  # everything holds
+    trials = [{"success": True, "confirm_trials": 2, "confirm_passed": 1}, PASSED_ONCE]
+    on = replace(CFG, grip=replace(RULE, compare=6))
+    comparison, left = compare_antibodies(0, [ANTIBODY, STRONG], trials, hand, "cube:0.05",
+                                          range(12), 0.0, on)
+    assert comparison.kept == 0 and comparison.records[1] == (4, 4) and len(left) == 6
+    off = replace(CFG, grip=replace(RULE, compare=0))
+    comparison, left = compare_antibodies(0, [ANTIBODY, STRONG], trials, hand, "cube:0.05",
+                                          range(12), 0.0, off)
+    assert comparison.kept == 0 and comparison.episodes == 0 and left == list(range(12))
+    alone = compare_antibodies(0, [ANTIBODY, STRONG], [trials[0], {"success": False}], hand,
+                               "cube:0.05", range(12), 0.0, on)[0]
+    assert alone.episodes == 0  # no other antibody passed: nothing to compare
