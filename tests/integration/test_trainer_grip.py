@@ -32,11 +32,16 @@ def _teach_cube(procs, glove, tmp_path, hands: int, *trainer_flags: str) -> tupl
 def test_the_trainer_learns_its_grip_on_the_live_hand_and_memory_keeps_it(
     procs, glove, tmp_path  # noqa: F811 (the imported fixture)
 ) -> None:
-    first, outcome = _teach_cube(procs, glove, tmp_path, 2)  # a batch runs on both hands
+    # a batch runs on both hands; rule grip.compare (off by default) spends some of the 3
+    # episodes commanding the next passing antibodies, on the live hands too
+    first, outcome = _teach_cube(procs, glove, tmp_path, 2, "--grasp.grip.compare", "3")
     assert glove.wait("stored", first, 20)["stored"] is True
     assert outcome["response"] == "primary"
     stages = outcome["stages"]
-    assert stages["grip_episodes"] == 3 and len(stages["grip_episodes_held"]) == 3
+    assert stages["grip_episodes"] == 3  # the budget: compare episodes and the table's
+    assert stages["compare_episodes"] >= 2, stages  # the cube has other passing antibodies
+    assert stages["compare_episodes"] + len(stages["grip_episodes_held"]) == 3
+    assert 0 <= outcome["best"]["index"] < outcome["repertoire_size"]
     assert sorted(stages["grip_hands"]) == ["hand-1", "hand-2"]
     q = np.asarray(outcome["policy"]["grip_q"])
     assert q.shape == (90, len(GRIP_ACTIONS)) and np.isfinite(q).all()
