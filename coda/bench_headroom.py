@@ -26,6 +26,7 @@ from coda.bench_grasp import (
     OBJECTS,
     SETS,
     SPLITS,
+    demo_cases,
     demonstration,
     person_cases,
     repertoire_of,
@@ -100,9 +101,12 @@ def headroom_case(case: dict) -> dict:
 
 
 def bench_headroom(split: str = "dev", persons: int = 1, repertoires: int = 1,
-                   seeds: int = 10, workers: int = 2, objects: list[str] | None = None) -> dict:
+                   seeds: int = 10, workers: int = 2, objects: list[str] | None = None,
+                   demos: list[str] | None = None, reading=None) -> dict:
     """Every case of `split` (its person demonstrations; the easy split: its ten objects in
-    its three sets) from `repertoires` repertoire seeds over `seeds` placements."""
+    its three sets), or of the demonstration files `demos` (read with `reading`, each on its
+    recorded object or on the one object of `objects`), from `repertoires` repertoire seeds
+    over `seeds` placements."""
     from coda.progress import step
     from coda.stats import interval, paired_difference
 
@@ -111,12 +115,16 @@ def bench_headroom(split: str = "dev", persons: int = 1, repertoires: int = 1,
     if repertoires < 1 or seeds < 1:
         raise ValueError(f"--repertoires and --seeds must be at least 1, got "
                          f"{repertoires} and {seeds}")
-    if split == "easy":
-        demos = [(o, s, demonstration(o, s)) for o in objects or OBJECTS for s in SETS]
+    if demos:
+        if objects and len(objects) > 1:
+            raise ValueError("with demonstration files, give at most one --object")
+        cases_of = demo_cases(demos, objects[0] if objects else None, reading)
+    elif split == "easy":
+        cases_of = [(o, s, demonstration(o, s)) for o in objects or OBJECTS for s in SETS]
     else:
-        demos = person_cases(split, persons, objects)
+        cases_of = person_cases(split, persons, objects)
     cases = [{"object": o, "set": label, "antigen": a, "repertoire": r, "seeds": seeds}
-             for o, label, a in demos for r in range(repertoires)]
+             for o, label, a in cases_of for r in range(repertoires)]
     t0, runs = time.perf_counter(), []
     with mp.get_context("spawn").Pool(max(1, min(workers, len(cases)))) as pool:
         step(f"{len(cases)} cases", total=len(cases) + 1)
@@ -124,7 +132,7 @@ def bench_headroom(split: str = "dev", persons: int = 1, repertoires: int = 1,
             step(f"{case['object']} {case['set']}, repertoire {case['repertoire']} done")
             runs.append(row)
     keys = ("direct", "by_antibody", "by_moves", "reachable")
-    n_case = len(demos)
+    n_case = len(cases_of)
     arrays = {k: np.array([r[k] for r in runs], float).reshape(n_case, repertoires, seeds)
               for k in keys}
     summary = {}
@@ -134,7 +142,8 @@ def bench_headroom(split: str = "dev", persons: int = 1, repertoires: int = 1,
         if k != "direct":
             d, dlo, dhi = paired_difference(arrays[k], arrays["direct"])
             summary[k] |= {"minus_direct": d, "minus_direct_low": dlo, "minus_direct_high": dhi}
-    return {"split": split, "persons": persons, "repertoires": repertoires, "seeds": seeds,
+    return {"split": "demo" if demos else split, "persons": persons,
+            "repertoires": repertoires, "seeds": seeds,
             "jitter_m": JITTER_M, "sequences": ["+".join(s) for s in SEQUENCES],
             "wall_s": time.perf_counter() - t0, "summary": summary, "runs": runs}
 
@@ -157,8 +166,10 @@ def headroom_markdown(data: dict) -> str:
         ("by_antibody", "or any other antibody of the repertoire"),
         ("by_moves", "or any fixed sequence of grip moves on the best"),
         ("reachable", "or either (reachable)"))]
+    where = ("the demonstration files" if data["split"] == "demo"
+             else f"the {data['split']} split")
     lines = [
-        f"On the {data['split']} split: {data['repertoires']} repertoire seed(s) per case, "
+        f"On {where}: {data['repertoires']} repertoire seed(s) per case, "
         f"{data['seeds']} placements each (the grasp benchmark's). A placement where the "
         f"direct command fails is *reachable* if another antibody of the repertoire, or one "
         f"of {len(data['sequences'])} fixed sequences of grip moves (every one or two of "

@@ -327,7 +327,14 @@ def _headroom_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int, default=2, metavar="N",
                    help="processes (default %(default)s)")
     p.add_argument("--object", action="append", metavar="NAME|SPEC",
-                   help="objects instead of the split's own (repeatable)")
+                   help="objects instead of the split's own (repeatable); with --demo, the one "
+                   "object its demonstrations are grasped on")
+    p.add_argument("--demo", action="append", metavar="FILE",
+                   help="a glove recording (CSV/JSONL/JSON) instead of the split's people "
+                   "(repeatable); on its recorded object, or on --object")
+    from services.glove.options import add_window_options
+
+    add_window_options(p)  # how --demo files are read, as on bench grasp
 
 
 @bench(
@@ -338,12 +345,16 @@ def _headroom_options(p: argparse.ArgumentParser) -> None:
 def _headroom(args: argparse.Namespace) -> tuple[str, dict, str]:
     from coda.bench_headroom import bench_headroom, headroom_markdown
 
+    from services.glove.options import read_options
+    from services.glove.recording import RecordingError
+
     try:
         data = bench_headroom(args.split, args.persons, args.repertoires, args.seeds,
-                              args.workers, args.object)
-    except ValueError as exc:
+                              args.workers, args.object, args.demo, read_options(args))
+    except (ValueError, RecordingError) as exc:  # a bad split, count, spec or file
         raise SystemExit(f"coda bench headroom: {exc}") from None
-    title = f"Headroom over the direct command, {args.split} split (`coda bench headroom`)"
+    where = "demonstration files" if args.demo else f"{args.split} split"
+    title = f"Headroom over the direct command, {where} (`coda bench headroom`)"
     return title, data, headroom_markdown(data)
 
 
@@ -760,7 +771,7 @@ def _section(args: argparse.Namespace) -> str:
         if args.which == "grasp" and not _custom(args):
             return f"grasp-{args.split}"
         if args.which == "headroom":
-            return f"headroom-{args.split}"
+            return "headroom-demo" if args.demo else f"headroom-{args.split}"
         return args.which
     if not re.fullmatch(r"grasp-[a-z0-9][a-z0-9-]*", name) or name in own:
         raise SystemExit(

@@ -57,3 +57,24 @@ def test_the_markdown_names_the_bound_and_the_failed_cases():
     md = headroom_markdown(data)
     assert "upper bound" in md and "+50.0 [+0.0, +100.0]" in md
     assert "cube p1 (repertoire 0)" in md and "antibody 4" in md and "1/2" in md
+
+
+def _headroom(*argv: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "coda.cli", "bench", "headroom", *argv],
+                          cwd=ROOT, capture_output=True, text=True, timeout=600)
+
+
+def test_a_demonstration_file_of_the_users_own(tmp_path):
+    import json
+
+    before = (ROOT / "docs" / "RESULTS.md").read_text()
+    run = _headroom("--demo", str(ROOT / "data" / "demos" / "cube-p2.csv"), "--seeds", "1",
+                    "--results", str(tmp_path / "R.md"))
+    assert run.returncode == 0, run.stderr
+    assert (ROOT / "docs" / "RESULTS.md").read_text() == before
+    data = json.loads((tmp_path / "results" / "headroom-demo.json").read_text())
+    assert data["split"] == "demo" and len(data["runs"]) == 1
+    assert data["runs"][0]["set"] == "demo:cube-p2.csv" and data["runs"][0]["object"] == "cube:0.05"
+    assert "On the demonstration files" in (tmp_path / "R.md").read_text()
+    missing = _headroom("--demo", str(tmp_path / "nope.csv"), "--results", str(tmp_path / "X.md"))
+    assert missing.returncode != 0 and "nope.csv" in missing.stderr
