@@ -256,12 +256,9 @@ def episodes_needed(trial: dict | None, rule: GripRule) -> int:
     """How many grip episodes to run for an antibody with this trial result (its first trial
     and its confirmations): none when it held on every one of at least rule.skip_if_held
     placements, else rule.episodes."""
-    t = trial or {}
     if rule.skip_if_held <= 0:
         return rule.episodes
-    first = bool(t.get("success")) and not t.get("damage") and not t.get("broken")
-    placements = 1 + int(t.get("confirm_trials", 0) or 0)
-    held = int(first) + int(t.get("confirm_passed", 0) or 0)
+    held, placements = _record(trial)
     return 0 if placements >= rule.skip_if_held and held == placements else rule.episodes
 
 
@@ -363,12 +360,17 @@ def train_grip(antibody: np.ndarray, trials: list, hands, obj: str, seeds, jitte
     return table, log
 
 
+def _passed(trial: dict | None) -> bool:
+    """An antibody's first trial held, broke nothing and did the hand no damage."""
+    t = trial or {}
+    return bool(t.get("success")) and not t.get("damage") and not t.get("broken")
+
+
 def _record(trial: dict | None) -> tuple[int, int]:
     """(held, placements) of an antibody in the evaluator's trials: its first and its
     confirmations."""
     t = trial or {}
-    first = bool(t.get("success")) and not t.get("damage") and not t.get("broken")
-    return (int(first) + int(t.get("confirm_passed", 0) or 0),
+    return (int(_passed(t)) + int(t.get("confirm_passed", 0) or 0),
             1 + int(t.get("confirm_trials", 0) or 0))
 
 
@@ -397,17 +399,14 @@ def compare_antibodies(pick: int, antibodies, trials: list, hands, obj: str, see
     """Rule `grip.compare`: command the chosen antibody and the next passing ones by their
     own record directly, each at the same first placements of `seeds`, and keep a
     challenger only where its hold rate beats the chosen's with probability
-    compare_confidence. The evaluator's best is chosen on few placements, often one for an
-    antibody it ranked lower; where the chosen one has dropped the object, a few more
-    placements can show that a neighbour holds where it does not. Returns the comparison
-    and the placements left for the grip table's episodes."""
+    compare_confidence. The evaluator ranks its antibodies on few placements each (one for
+    most of them); where the chosen one has dropped the object, a few more placements can
+    show that another holds more often. Returns the comparison and the placements left for
+    the grip table's episodes."""
     rule, seeds = config.grip, [int(x) for x in seeds]
     records = {pick: _record(trials[pick] if pick < len(trials) else None)}
-    def passed(t: dict) -> bool:
-        return bool(t.get("success")) and not t.get("damage") and not t.get("broken")
-
     others = [i for i in range(min(len(antibodies), len(trials)))
-              if i != pick and passed(trials[i] or {})]
+              if i != pick and _passed(trials[i])]
     others.sort(key=lambda i: -(_record(trials[i])[0] + 1) / (_record(trials[i])[1] + 2))
     candidates = [pick] + others[: max(rule.compare_candidates - 1, 0)]
     per = min(rule.compare, len(seeds)) // len(candidates)
