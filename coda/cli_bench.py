@@ -175,10 +175,14 @@ def _sarsa(args: argparse.Namespace) -> tuple[str, dict, str]:
     return "SARSA trainer (`coda bench sarsa`)", data, md
 
 
+# coda.bench_grasp.SPLITS, without importing the benchmark to build the parser
+GRASP_SPLITS = ("dev", "test", "easy", "probe", "fragile")
+
+
 def _grasp_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--split",
-        choices=("dev", "test", "easy", "probe", "fragile"),
+        choices=GRASP_SPLITS,
         default="easy",
         help="dev: catalogue objects and people for tuning; test: other objects and people, "
         "never used to choose anything; easy: the first benchmark's ten objects; probe: 16 "
@@ -316,7 +320,7 @@ def _grasp(args: argparse.Namespace) -> tuple[str, dict, str]:
 
 
 def _headroom_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--split", choices=("dev", "test", "easy", "probe", "fragile"),
+    p.add_argument("--split", choices=GRASP_SPLITS,
                    default="dev", help="the split whose cases are searched (default %(default)s)")
     p.add_argument("--persons", type=int, default=1, metavar="N",
                    help="people demonstrating each object (default %(default)s)")

@@ -78,3 +78,10 @@ def test_a_demonstration_file_of_the_users_own(tmp_path):
     assert "On the demonstration files" in (tmp_path / "R.md").read_text()
     missing = _headroom("--demo", str(tmp_path / "nope.csv"), "--results", str(tmp_path / "X.md"))
     assert missing.returncode != 0 and "nope.csv" in missing.stderr
+
+
+def test_the_command_line_offers_the_benchmark_s_splits():
+    from coda.bench_grasp import SPLITS
+    from coda.cli_bench import GRASP_SPLITS
+
+    assert GRASP_SPLITS == SPLITS
