@@ -41,17 +41,19 @@ SEQUENCES = (
 )
 
 
-def _held(result: dict) -> bool:
-    return bool(result.get("success")) and not result.get("broken") and not result.get("damage")
-
-
 def headroom_case(case: dict) -> dict:
     """One case and repertoire: per placement, whether the direct command held, whether
     another antibody or a move sequence did, and which one first."""
     from services.hand.sim import HandSim
     from services.trainer.config import GraspConfig
     from services.trainer.execute import SimHand
-    from services.trainer.grip import GRIP_ACTIONS, GripTable, episode, n_grip_states
+    from services.trainer.grip import (
+        GRIP_ACTIONS,
+        GripTable,
+        episode,
+        held_cleanly,
+        n_grip_states,
+    )
 
     obj, seed, antigen = case["object"], case["repertoire"], case["antigen"]
     sim = HandSim()
@@ -71,7 +73,7 @@ def headroom_case(case: dict) -> dict:
         direct, by_antibody, by_moves, found, tried = [], [], [], [], 0
         for p in range(case["seeds"]):
             placement = EXEC_BASE_SEED + p
-            ok = _held(sim.trial(obj, best, placement, JITTER_M).to_dict())
+            ok = held_cleanly(sim.trial(obj, best, placement, JITTER_M).to_dict())
             direct.append(ok)
             hit_ab = hit_moves = None
             if not ok:
@@ -79,7 +81,7 @@ def headroom_case(case: dict) -> dict:
                     if i == rep.best_index:
                         continue
                     tried += 1
-                    if _held(sim.trial(obj, antibody, placement, JITTER_M).to_dict()):
+                    if held_cleanly(sim.trial(obj, antibody, placement, JITTER_M).to_dict()):
                         hit_ab = f"antibody {i}"
                         break
                 for seq in SEQUENCES:
@@ -87,7 +89,7 @@ def headroom_case(case: dict) -> dict:
                     moves = iter(seq)
                     _, _, lifted = episode(table, hand, obj, placement, JITTER_M,
                                            lambda s, m=moves: GRIP_ACTIONS.index(next(m, "hold")))
-                    if _held(lifted):
+                    if held_cleanly(lifted):
                         hit_moves = "+".join(seq)
                         break
             by_antibody.append(ok or hit_ab is not None)

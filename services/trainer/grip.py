@@ -20,7 +20,9 @@ docs/sarsa.md, *The grip table*.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -281,6 +283,22 @@ def episode(table: GripTable, hand, obj: str, placement: int, jitter_m: float, c
     return run, path, dict(lifted, damage=bool(lifted.get("damage")) or run.damaged)
 
 
+def _hand_list(hands) -> list:
+    """One TrialHand, or a list of them, as a list."""
+    return list(hands) if isinstance(hands, (list, tuple)) else [hands]
+
+
+@contextmanager
+def _episode_pool(workers: int) -> Iterator[ThreadPoolExecutor | None]:
+    """Threads for `workers` hands at once; None for one hand (the caller's own thread)."""
+    pool = ThreadPoolExecutor(workers) if workers > 1 else None
+    try:
+        yield pool
+    finally:
+        if pool:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+
 def _run_batch(batch: list, hands: list, pool) -> list:
     """A batch's episodes, in order: at once, hand k running every k-th (with a pool), or
     one after another on the one hand."""
@@ -307,7 +325,7 @@ def train_grip(antibody: np.ndarray, trials: list, hands, obj: str, seeds, jitte
     the table learnt depends only on the seeds, and a batch runs at once, one episode per
     hand, on as many hands as there are (the primary response's wall time)."""
     rule, touch = config.grip, config.touch_force_n
-    hands = list(hands) if isinstance(hands, (list, tuple)) else [hands]
+    hands = _hand_list(hands)
     seeds = [int(x) for x in seeds]
     if seeds and not hands:
         raise ValueError("train_grip needs at least one hand for its episodes")
@@ -324,15 +342,14 @@ def train_grip(antibody: np.ndarray, trials: list, hands, obj: str, seeds, jitte
     agent.q = table.q  # one array: the agent's updates are the table's
     log = GripLog()
     workers = min(len(hands), rule.batch)
-    pool = ThreadPoolExecutor(workers) if workers > 1 else None
-    try:
+    with _episode_pool(workers) as pool:
         for start in range(0, len(seeds), rule.batch):
             frozen = table.q.copy()
             batch = [
                 (table, obj, placement, jitter_m,
-                 _explorer(frozen, rule.epsilon * rule.epsilon_decay ** episode,
-                           np.random.default_rng([int(seed) % 2**32, episode])))
-                for episode, placement in enumerate(seeds[start:start + rule.batch], start)
+                 _explorer(frozen, rule.epsilon * rule.epsilon_decay ** index,
+                           np.random.default_rng([int(seed) % 2**32, index])))
+                for index, placement in enumerate(seeds[start:start + rule.batch], start)
             ]
             for run, path, lifted in _run_batch(batch, hands[:workers], pool):
                 r_end = outcome_reward(lifted, run.limits, table.antibody, rule, touch)
@@ -350,9 +367,6 @@ def train_grip(antibody: np.ndarray, trials: list, hands, obj: str, seeds, jitte
                 log.held.append(bool(lifted.get("held", lifted.get("success"))))
                 log.broken.append(bool(lifted.get("broken", False)))
                 log.moves.append(run.moves)
-    finally:
-        if pool:
-            pool.shutdown(wait=True, cancel_futures=True)
     keep_baseline(table.q, visits, rule.min_visits,
                   hand_written_moves(rule) if rule.hand_written_baseline else None)
     if rule.check_returns and not rule.hand_written_baseline:  # that baseline is not hold
@@ -360,9 +374,10 @@ def train_grip(antibody: np.ndarray, trials: list, hands, obj: str, seeds, jitte
     return table, log
 
 
-def _passed(trial: dict | None) -> bool:
-    """An antibody's first trial held, broke nothing and did the hand no damage."""
-    t = trial or {}
+def held_cleanly(result: dict | None) -> bool:
+    """A trial or an episode's lift held the object, broke nothing and did the hand no
+    damage."""
+    t = result or {}
     return bool(t.get("success")) and not t.get("damage") and not t.get("broken")
 
 
@@ -370,8 +385,13 @@ def _record(trial: dict | None) -> tuple[int, int]:
     """(held, placements) of an antibody in the evaluator's trials: its first and its
     confirmations."""
     t = trial or {}
-    return (int(_passed(t)) + int(t.get("confirm_passed", 0) or 0),
+    return (int(held_cleanly(t)) + int(t.get("confirm_passed", 0) or 0),
             1 + int(t.get("confirm_trials", 0) or 0))
+
+
+def _laplace(record: tuple[int, int]) -> float:
+    """(held + 1) / (placements + 2): a hold rate in which more evidence beats less."""
+    return (record[0] + 1) / (record[1] + 2)
 
 
 def beats(held_a: int, n_a: int, held_b: int, n_b: int) -> float:
@@ -406,32 +426,26 @@ def compare_antibodies(pick: int, antibodies, trials: list, hands, obj: str, see
     rule, seeds = config.grip, [int(x) for x in seeds]
     records = {pick: _record(trials[pick] if pick < len(trials) else None)}
     others = [i for i in range(min(len(antibodies), len(trials)))
-              if i != pick and _passed(trials[i])]
-    others.sort(key=lambda i: -(_record(trials[i])[0] + 1) / (_record(trials[i])[1] + 2))
+              if i != pick and held_cleanly(trials[i])]
+    others.sort(key=lambda i: -_laplace(_record(trials[i])))
     candidates = [pick] + others[: max(rule.compare_candidates - 1, 0)]
     per = min(rule.compare, len(seeds)) // len(candidates)
     if rule.compare <= 0 or len(candidates) < 2 or per < 1 or not hands:
         return Comparison(pick, pick, records), seeds
-    hands = list(hands) if isinstance(hands, (list, tuple)) else [hands]
+    hands = _hand_list(hands)
     q = np.zeros((n_grip_states(rule), len(GRIP_ACTIONS)))
     batch = [(GripTable(q, antibodies[i], config), obj, placement, jitter_m, lambda s: HOLD)
              for i in candidates for placement in seeds[:per]]
-    pool = ThreadPoolExecutor(len(hands)) if len(hands) > 1 else None
-    try:
+    with _episode_pool(len(hands)) as pool:
         done = _run_batch(batch, hands, pool)
-    finally:
-        if pool:
-            pool.shutdown(wait=True, cancel_futures=True)
     for k, i in enumerate(candidates):
         held, n = _record(trials[i])
-        outcomes = done[k * per:(k + 1) * per]
-        held += sum(bool(lifted.get("success")) and not lifted.get("damage")
-                    for _, _, lifted in outcomes)
+        held += sum(held_cleanly(lifted) for _, _, lifted in done[k * per:(k + 1) * per])
         records[i] = (held, n + per)
     h0, n0 = records[pick]
     better = [i for i in candidates[1:]
               if beats(*records[i], h0, n0) >= rule.compare_confidence]
-    kept = max(better, key=lambda i: (records[i][0] + 1) / (records[i][1] + 2), default=pick)
+    kept = max(better, key=lambda i: _laplace(records[i]), default=pick)
     used = per * len(candidates)
     return Comparison(kept, pick, records, used), seeds[per:per + len(seeds) - used]
 
