@@ -47,11 +47,11 @@ def headroom_case(case: dict) -> dict:
     from services.hand.sim import HandSim
     from services.trainer.config import GraspConfig
     from services.trainer.execute import SimHand
+    from shared.ranges import held_cleanly
     from services.trainer.grip import (
         GRIP_ACTIONS,
         GripTable,
         episode,
-        held_cleanly,
         n_grip_states,
     )
 

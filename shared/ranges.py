@@ -65,3 +65,15 @@ def damaged(force_n, threshold_n=None, per_finger: bool = False):
     limit = DAMAGE_FORCE_N if threshold_n is None else threshold_n
     over = np.asarray(force_n, dtype=np.float64) > limit
     return over if per_finger else bool(np.any(over))
+
+
+def held_cleanly(result) -> bool:
+    """A trial, or an episode's lift, held the object, broke nothing and did the hand no damage.
+
+    The one pass check: the evaluator's selection, the trainer's goal and grip rules and the
+    benchmarks all count a pass with it. The simulator's `success` already excludes a break,
+    but a hand that reports `broken` beside its own `success` (a real hand whose operator saw
+    the object crack) is failed by it too. `result` is a trial mapping, or None (no trial).
+    """
+    t = result or {}
+    return bool(t.get("success")) and not t.get("damage") and not t.get("broken")

@@ -28,7 +28,7 @@ import numpy as np
 
 from services.cloner.cloning import CloneConfig, clone
 from services.evaluator.selection import SelectionConfig, select
-from shared.ranges import POSTURE_SHAPE
+from shared.ranges import POSTURE_SHAPE, held_cleanly
 from shared.reward import RewardConfig
 from shared.schemas import PLACEMENT_JITTER_M
 
@@ -52,7 +52,7 @@ def _antigen(path_or_antigen) -> tuple[np.ndarray, str | None, str]:
 
 
 def _passed(result) -> bool:
-    return bool(result.success and not result.damage)
+    return held_cleanly(result.to_dict())
 
 
 def evaluate_demo(

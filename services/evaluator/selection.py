@@ -427,7 +427,9 @@ def _run_trials(
             raise ValueError(
                 f"trial result {k} must be a mapping with 'success' and 'damage', got {res!r}"
             )
-    success = np.array([bool(r["success"]) for r in results], dtype=bool)
+    # a broken object is no success (the pool keeps damage apart: success & ~damage is
+    # shared.ranges.held_cleanly)
+    success = np.array([bool(r["success"]) and not r.get("broken") for r in results], dtype=bool)
     damage = np.array([bool(r["damage"]) for r in results], dtype=bool)
     return [dict(r) for r in results], success, damage
 

@@ -13,7 +13,15 @@ from typing import Any
 
 import numpy as np
 
-from shared.ranges import ANGLE_MAX_DEG, ANGLE_MIN_DEG, DAMAGE_FORCE_N, LOWER, N_FINGERS, UPPER
+from shared.ranges import (
+    ANGLE_MAX_DEG,
+    ANGLE_MIN_DEG,
+    DAMAGE_FORCE_N,
+    LOWER,
+    N_FINGERS,
+    UPPER,
+    held_cleanly,
+)
 
 from .config import GraspConfig
 from .handmodel import HandModel, _as5
@@ -48,7 +56,7 @@ def sensed_goal(goal: np.ndarray, trial: dict[str, Any] | None,
     if cfg is not None and not cfg.sensed_goal.enabled:
         return g.copy()
     readings = []
-    if _passed(trial) and "flex_deg" in trial:
+    if held_cleanly(trial) and "flex_deg" in trial:
         readings.append((trial["flex_deg"], trial["fsr_n"]))
     for r in (trial or {}).get("confirm_readings") or []:
         readings.append((r["flex_deg"], r["fsr_n"]))
@@ -95,16 +103,12 @@ def choose_goal(antibodies, trials: list, best_index: int, expected_reward, mode
 
     if best_index < 0 or not wrapped(best_index):
         return best_index
-    passed = [i for i, t in enumerate(trials[: len(antibodies)]) if _passed(t)]
+    passed = [i for i, t in enumerate(trials[: len(antibodies)]) if held_cleanly(t)]
     reward_of = np.asarray(expected_reward, dtype=np.float64)
     for i in sorted(passed, key=lambda i: -reward_of[i]):
         if i != best_index and not wrapped(i):
             return i
     return best_index
-
-
-def _passed(trial: dict[str, Any] | None) -> bool:
-    return bool(trial and trial.get("success") and not trial.get("damage"))
 
 
 

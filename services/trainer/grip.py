@@ -27,7 +27,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from shared.ranges import ANGLE_MAX_DEG, ANGLE_MIN_DEG, DAMAGE_FORCE_N, N_FINGERS, damaged
+from shared.ranges import (
+    ANGLE_MAX_DEG,
+    ANGLE_MIN_DEG,
+    DAMAGE_FORCE_N,
+    N_FINGERS,
+    damaged,
+    held_cleanly,
+)
 
 from .config import GraspConfig, GripRule
 from .td import TDConfig, make_agent
@@ -372,13 +379,6 @@ def train_grip(antibody: np.ndarray, trials: list, hands, obj: str, seeds, jitte
     if rule.check_returns and not rule.hand_written_baseline:  # that baseline is not hold
         check_returns(table.q, returns, hold_start)
     return table, log
-
-
-def held_cleanly(result: dict | None) -> bool:
-    """A trial or an episode's lift held the object, broke nothing and did the hand no
-    damage."""
-    t = result or {}
-    return bool(t.get("success")) and not t.get("damage") and not t.get("broken")
 
 
 def _record(trial: dict | None) -> tuple[int, int]:

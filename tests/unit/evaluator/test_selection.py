@@ -141,6 +141,26 @@ def test_selection_finds_passing_postures_from_a_failing_demonstration():
     assert rep.history[-1]["repertoire_success_rate"] == pytest.approx(rep.success_rate)
 
 
+def test_a_trial_that_broke_the_object_never_passes():
+    class CrushingHand(FakeHand):
+        """Reports success as a hand that cannot sense a break would, and the break apart."""
+
+        def __call__(self, postures):
+            held = super().__call__(postures)
+            return [r | {"success": r["lifted"], "broken": True} for r in held]
+
+    easy = ANTIGEN.copy()
+    easy[:, 0] = 60.0
+    rng = np.random.default_rng(1)
+    rep = select(easy, clone(easy, CloneConfig(n=200), rng), CrushingHand(), SelectionConfig(),
+                 rng=rng)
+    assert len(rep) and not rep.trial_success.any() and not rep.confirm_passed.any()
+    rng = np.random.default_rng(1)
+    whole = select(easy, clone(easy, CloneConfig(n=200), rng), FakeHand(), SelectionConfig(),
+                   rng=rng)
+    assert whole.trial_success.any()  # the same grasps pass when nothing breaks
+
+
 def test_selection_respects_a_small_budget():
     hand = FakeHand()
     cfg = SelectionConfig(

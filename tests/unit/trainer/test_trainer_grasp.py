@@ -390,6 +390,8 @@ def test_sensed_goal_is_the_median_of_the_passed_readings():
     failed = trial | {"success": False}
     np.testing.assert_allclose(sensed_goal(goal, failed)[:, 0], 33.0)
     assert sensed_goal(goal, first | {"damage": True}).tolist() == goal.tolist()
+    # nor does one that crushed the object, whatever the hand called a success
+    assert sensed_goal(goal, first | {"broken": True}).tolist() == goal.tolist()
 
 
 def test_sensed_goal_falls_back_to_the_antibody():
