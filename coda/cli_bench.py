@@ -336,6 +336,9 @@ def _headroom_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--demo", action="append", metavar="FILE",
                    help="a glove recording (CSV/JSONL/JSON) instead of the split's people "
                    "(repeatable); on its recorded object, or on --object")
+    p.add_argument("--section", metavar="headroom-NAME",
+                   help="the RESULTS section (and JSON name) this run writes, so a second run "
+                   "of a split (say with --persons 4) sits beside its own table")
     from services.glove.options import add_window_options
 
     add_window_options(p)  # how --demo files are read, as on bench grasp
@@ -352,6 +355,7 @@ def _headroom(args: argparse.Namespace) -> tuple[str, dict, str]:
     from services.glove.options import read_options
     from services.glove.recording import RecordingError
 
+    _section(args)  # a bad --section fails before the search runs, not after
     try:
         data = bench_headroom(args.split, args.persons, args.repertoires, args.seeds,
                               args.workers, args.object, args.demo, read_options(args))
@@ -359,6 +363,8 @@ def _headroom(args: argparse.Namespace) -> tuple[str, dict, str]:
         raise SystemExit(f"coda bench headroom: {exc}") from None
     where = "demonstration files" if args.demo else f"{args.split} split"
     title = f"Headroom over the direct command, {where} (`coda bench headroom`)"
+    if args.section:
+        title = f"Headroom over the direct command: {args.section}"
     return title, data, headroom_markdown(data)
 
 
@@ -777,6 +783,14 @@ def _section(args: argparse.Namespace) -> str:
         if args.which == "headroom":
             return "headroom-demo" if args.demo else f"headroom-{args.split}"
         return args.which
+    if args.which == "headroom":
+        own = {f"headroom-{split}" for split in (*GRASP_SPLITS, "demo")}
+        if re.fullmatch(r"headroom-[a-z0-9][a-z0-9-]*", name) and name not in own:
+            return name
+        raise SystemExit(
+            f"coda bench headroom: --section must be headroom-NAME (lower-case letters, "
+            f"digits, dashes), not one of its own {', '.join(sorted(own))}; got {name!r}"
+        )
     if not re.fullmatch(r"grasp-[a-z0-9][a-z0-9-]*", name) or name in own:
         raise SystemExit(
             f"coda bench grasp: --section must be grasp-NAME (lower-case letters, digits, "

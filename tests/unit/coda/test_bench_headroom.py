@@ -78,6 +78,17 @@ def test_a_demonstration_file_of_the_users_own(tmp_path):
     assert "On the demonstration files" in (tmp_path / "R.md").read_text()
     missing = _headroom("--demo", str(tmp_path / "nope.csv"), "--results", str(tmp_path / "X.md"))
     assert missing.returncode != 0 and "nope.csv" in missing.stderr
+    # a section of its own, beside the split's and the demo's
+    mine = _headroom("--demo", str(ROOT / "data" / "demos" / "cube-p2.csv"), "--seeds", "1",
+                     "--section", "headroom-mine", "--results", str(tmp_path / "R.md"))
+    assert mine.returncode == 0, mine.stderr
+    assert (tmp_path / "results" / "headroom-mine.json").exists()
+    text = (tmp_path / "R.md").read_text()
+    assert "<!-- bench:headroom-mine -->" in text and "<!-- bench:headroom-demo -->" in text
+    for name in ("headroom-dev", "grasp-mine", "Mine"):
+        bad = _headroom("--section", name, "--results", str(tmp_path / "Y.md"))
+        assert bad.returncode != 0 and "--section must be headroom-NAME" in bad.stderr, name
+        assert not (tmp_path / "Y.md").exists()  # refused before any search
 
 
 def test_the_command_line_offers_the_benchmark_s_splits():
