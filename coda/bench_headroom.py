@@ -63,17 +63,23 @@ def headroom_case(case: dict) -> dict:
                "best_index": int(rep.best_index), "antibodies": len(rep.antibodies)}
         if rep.best_index < 0:  # nothing passed: the benchmark fails every placement
             none = [False] * case["seeds"]
-            return row | {"direct": none, "by_antibody": none, "by_moves": none,
-                          "reachable": none, "found": [None] * case["seeds"], "tried": 0}
+            every = {"every_antibody": [none] * len(rep.antibodies)} if case.get("every") else {}
+            return row | every | {"direct": none, "by_antibody": none, "by_moves": none,
+                                  "reachable": none, "found": [None] * case["seeds"], "tried": 0}
         best = rep.antibodies[rep.best_index]
         config = GraspConfig()
         table = GripTable(np.zeros((n_grip_states(config.grip), len(GRIP_ACTIONS))), best,
                           config)
         hand = SimHand(sim)
+        every = None
+        if case.get("every"):  # every antibody at every placement, the best's included
+            every = [[held_cleanly(sim.trial(obj, ab, EXEC_BASE_SEED + p, JITTER_M).to_dict())
+                      for p in range(case["seeds"])] for ab in rep.antibodies]
         direct, by_antibody, by_moves, found, tried = [], [], [], [], 0
         for p in range(case["seeds"]):
             placement = EXEC_BASE_SEED + p
-            ok = held_cleanly(sim.trial(obj, best, placement, JITTER_M).to_dict())
+            ok = (every[rep.best_index][p] if every is not None
+                  else held_cleanly(sim.trial(obj, best, placement, JITTER_M).to_dict()))
             direct.append(ok)
             hit_ab = hit_moves = None
             if not ok:
@@ -81,7 +87,8 @@ def headroom_case(case: dict) -> dict:
                     if i == rep.best_index:
                         continue
                     tried += 1
-                    if held_cleanly(sim.trial(obj, antibody, placement, JITTER_M).to_dict()):
+                    if (every[i][p] if every is not None else held_cleanly(
+                            sim.trial(obj, antibody, placement, JITTER_M).to_dict())):
                         hit_ab = f"antibody {i}"
                         break
                 for seq in SEQUENCES:
@@ -96,19 +103,25 @@ def headroom_case(case: dict) -> dict:
             by_moves.append(ok or hit_moves is not None)
             found.append(None if ok else (hit_ab or hit_moves))
         reachable = [a or m for a, m in zip(by_antibody, by_moves)]
-        return row | {"direct": direct, "by_antibody": by_antibody, "by_moves": by_moves,
-                      "reachable": reachable, "found": found, "tried": tried}
+        return row | ({"every_antibody": every} if every is not None else {}) | {
+            "direct": direct, "by_antibody": by_antibody, "by_moves": by_moves,
+            "reachable": reachable, "found": found, "tried": tried}
     finally:
         sim.close()
 
 
 def bench_headroom(split: str = "dev", persons: int = 1, repertoires: int = 1,
                    seeds: int = 10, workers: int = 2, objects: list[str] | None = None,
-                   demos: list[str] | None = None, reading=None) -> dict:
+                   demos: list[str] | None = None, reading=None,
+                   every_antibody: bool = False) -> dict:
     """Every case of `split` (its person demonstrations; the easy split: its ten objects in
     its three sets), or of the demonstration files `demos` (read with `reading`, each on its
     recorded object or on the one object of `objects`), from `repertoires` repertoire seeds
-    over `seeds` placements."""
+    over `seeds` placements.
+
+    `every_antibody` also commands every antibody at every placement, for the best single
+    antibody of each repertoire chosen in hindsight (`best_single`): the most a better pick
+    by the evaluator could reach, where `by_antibody` may choose anew at each placement."""
     from coda.progress import step
     from coda.stats import interval, paired_difference
 
@@ -125,8 +138,8 @@ def bench_headroom(split: str = "dev", persons: int = 1, repertoires: int = 1,
         cases_of = [(o, s, demonstration(o, s)) for o in objects or OBJECTS for s in SETS]
     else:
         cases_of = person_cases(split, persons, objects)
-    cases = [{"object": o, "set": label, "antigen": a, "repertoire": r, "seeds": seeds}
-             for o, label, a in cases_of for r in range(repertoires)]
+    cases = [{"object": o, "set": label, "antigen": a, "repertoire": r, "seeds": seeds,
+              "every": every_antibody} for o, label, a in cases_of for r in range(repertoires)]
     t0, runs = time.perf_counter(), []
     with mp.get_context("spawn").Pool(max(1, min(workers, len(cases)))) as pool:
         step(f"{len(cases)} cases", total=len(cases) + 1)
@@ -134,6 +147,11 @@ def bench_headroom(split: str = "dev", persons: int = 1, repertoires: int = 1,
             step(f"{case['object']} {case['set']}, repertoire {case['repertoire']} done")
             runs.append(row)
     keys = ("direct", "by_antibody", "by_moves", "reachable")
+    if every_antibody:
+        keys += ("best_single",)
+        for r in runs:
+            r["best_single"] = _best_single(r["every_antibody"], r["direct"])
+            r["pick_rank"] = _pick_rank(r["every_antibody"], r["best_index"])
     n_case = len(cases_of)
     arrays = {k: np.array([r[k] for r in runs], float).reshape(n_case, repertoires, seeds)
               for k in keys}
@@ -150,6 +168,24 @@ def bench_headroom(split: str = "dev", persons: int = 1, repertoires: int = 1,
             "wall_s": time.perf_counter() - t0, "summary": summary, "runs": runs}
 
 
+def _best_single(every: list, direct: list) -> list:
+    """The placements of the repertoire's antibody that held most of them (the evaluator's
+    best among equals, so a tie is no gain)."""
+    counts = [sum(row) for row in every]
+    if not counts or max(counts) <= sum(direct):
+        return list(direct)
+    return list(every[int(np.argmax(counts))])
+
+
+def _pick_rank(every: list, best_index: int) -> int | None:
+    """1 + how many antibodies of the repertoire held more placements than the evaluator's
+    best; None if nothing passed its trials."""
+    if best_index < 0:
+        return None
+    own = sum(every[best_index])
+    return 1 + sum(sum(row) > own for row in every)
+
+
 def headroom_markdown(data: dict) -> str:
     from coda.results import markdown_table
 
@@ -164,6 +200,10 @@ def headroom_markdown(data: dict) -> str:
 
     rows = [{"what": "the best antibody commanded directly (`coda-no-sarsa`)",
              "rate": pct("direct"), "gain": ""}]
+    if "best_single" in s:
+        rows.append({"what": "the repertoire's antibody that held most placements, chosen in "
+                     "hindsight per repertoire", "rate": pct("best_single"),
+                     "gain": gain("best_single")})
     rows += [{"what": what, "rate": pct(k), "gain": gain(k)} for k, what in (
         ("by_antibody", "or any other antibody of the repertoire"),
         ("by_moves", "or any fixed sequence of grip moves on the best"),
@@ -183,6 +223,13 @@ def headroom_markdown(data: dict) -> str:
         markdown_table(rows, [("what", "placements held by"), ("rate", "rate"),
                               ("gain", "gain over direct")]),
     ]
+    ranks = [r["pick_rank"] for r in data["runs"] if r.get("pick_rank") is not None]
+    if ranks:
+        first = sum(k == 1 for k in ranks)
+        lines += ["", f"Every antibody was also commanded at every placement. The evaluator's "
+                  f"best held the most placements of its repertoire (ties included) in "
+                  f"{first} of {len(ranks)} repertoires; where it did not, "
+                  f"{sum(k - 1 for k in ranks if k > 1)} antibodies in all held more."]
     failing = [r for r in data["runs"] if not all(r["direct"])]
     if failing:
         lines += ["", "Cases where the direct command failed somewhere:", "",

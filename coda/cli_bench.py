@@ -336,6 +336,9 @@ def _headroom_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--demo", action="append", metavar="FILE",
                    help="a glove recording (CSV/JSONL/JSON) instead of the split's people "
                    "(repeatable); on its recorded object, or on --object")
+    p.add_argument("--every-antibody", action="store_true",
+                   help="also command every antibody at every placement, for the best single "
+                   "antibody of each repertoire chosen in hindsight (ten times the trials)")
     p.add_argument("--section", metavar="headroom-NAME",
                    help="the RESULTS section (and JSON name) this run writes, so a second run "
                    "of a split (say with --persons 4) sits beside its own table")
@@ -358,7 +361,8 @@ def _headroom(args: argparse.Namespace) -> tuple[str, dict, str]:
     _section(args)  # a bad --section fails before the search runs, not after
     try:
         data = bench_headroom(args.split, args.persons, args.repertoires, args.seeds,
-                              args.workers, args.object, args.demo, read_options(args))
+                              args.workers, args.object, args.demo, read_options(args),
+                              args.every_antibody)
     except (ValueError, RecordingError) as exc:  # a bad split, count, spec or file
         raise SystemExit(f"coda bench headroom: {exc}") from None
     where = "demonstration files" if args.demo else f"{args.split} split"

@@ -10,7 +10,14 @@ from pathlib import Path
 import pytest
 
 from coda.bench_grasp import person_demonstration, run_case
-from coda.bench_headroom import SEQUENCES, bench_headroom, headroom_case, headroom_markdown
+from coda.bench_headroom import (
+    SEQUENCES,
+    _best_single,
+    _pick_rank,
+    bench_headroom,
+    headroom_case,
+    headroom_markdown,
+)
 
 ROOT = Path(__file__).resolve().parents[3]
 # A thin, slippery fragile cylinder of the fragile split, by its person: the direct command
@@ -35,6 +42,30 @@ def test_direct_is_the_grasp_benchmark_s_and_a_failed_placement_is_searched():
                 "tighten", "loosen", "thumb_up", "thumb_down")
 
 
+def test_every_antibody_at_every_placement_gives_the_same_search_and_the_best_single():
+    antigen = person_demonstration(THIN, 302)
+    case = {"object": THIN, "set": "p302", "antigen": antigen, "repertoire": 0, "seeds": 2}
+    plain = headroom_case(case)
+    row = headroom_case(case | {"every": True})
+    every = row["every_antibody"]
+    assert len(every) == row["antibodies"] and all(len(held) == 2 for held in every)
+    assert every[row["best_index"]] == row["direct"] == plain["direct"]
+    # the search reads the matrix instead of trialling again: the same answers
+    for k in ("by_antibody", "by_moves", "reachable", "found"):
+        assert row[k] == plain[k], k
+    for p, ok in enumerate(row["direct"]):
+        if not ok:
+            assert row["by_antibody"][p] == any(held[p] for held in every)
+    assert "every_antibody" not in plain
+
+
+def test_the_best_single_antibody_is_the_one_that_held_most_and_ties_are_no_gain():
+    every = [[True, False, False], [True, True, False], [False, True, True]]
+    assert _best_single(every, every[0]) == [True, True, False]  # the first of the most
+    assert _best_single(every, every[1]) == every[1]  # the best ties: no gain
+    assert _pick_rank(every, 0) == 3 and _pick_rank(every, 1) == 1 and _pick_rank(every, -1) is None
+
+
 def test_bad_arguments_are_named():
     with pytest.raises(ValueError, match="unknown split 'nope'"):
         bench_headroom("nope")
@@ -57,6 +88,11 @@ def test_the_markdown_names_the_bound_and_the_failed_cases():
     md = headroom_markdown(data)
     assert "upper bound" in md and "+50.0 [+0.0, +100.0]" in md
     assert "cube p1 (repertoire 0)" in md and "antibody 4" in md and "1/2" in md
+    assert "hindsight per repertoire" not in md
+    data["summary"]["best_single"] = s | gain
+    data["runs"][0]["pick_rank"] = 2
+    md = headroom_markdown(data)
+    assert "chosen in hindsight per repertoire" in md and "in 0 of 1 repertoires" in md
 
 
 def _headroom(*argv: str) -> subprocess.CompletedProcess:
