@@ -53,18 +53,24 @@ OBJECTS = [
 ]
 QUICK_OBJECTS = ["cube:0.05", "sphere:0.027"]
 SETS = ("clean", "noisy", "other-person")
-SPLITS = ("dev", "test", "easy", "probe", "fragile")
+SPLITS = ("dev", "test", "easy", "probe", "fragile", "delicate")
 # Person seeds per split: disjoint, so no test demonstration comes from a person tuned on.
 PERSONS = {
     "dev": (1, 2, 3, 4),
     "test": (101, 102, 103, 104),
     "probe": (201, 202, 203, 204),
     "fragile": (301, 302, 303, 304),
+    "delicate": (401, 402, 403, 404),
 }
 PROBE_SEED = 2026  # the probe split's objects: drawn once from this seed, never re-drawn
 PROBE_OBJECTS = 16
 FRAGILE_SEED = 2027  # the fragile split's: drawn once, never re-drawn
 FRAGILE_BREAK_N = (5.0, 10.0)  # within what the fingertips press when a grip tightens
+DELICATE_SEED = 2028  # the delicate split's: drawn once, never re-drawn
+# Below what the thumb presses against four fingers closed at their softest (about 1 N each,
+# so 4 N on the thumb), above the 1-1.5 N of a two-finger pinch: held only by fewer fingers.
+DELICATE_BREAK_N = (2.0, 5.0)
+DELICATE_MASS_KG = (0.005, 0.06)  # light enough for such a pinch to lift
 METHODS = (
     "coda",
     "coda-no-sarsa",
@@ -83,12 +89,14 @@ BASELINES_FILE = Path(__file__).with_name("baselines.json")
 
 
 def probe_objects(n: int = PROBE_OBJECTS, seed: int = PROBE_SEED, fragile: float = 0.4,
-                  break_n: tuple[float, float] = (5.0, 30.0)) -> list[str]:
+                  break_n: tuple[float, float] = (5.0, 30.0),
+                  mass_kg: tuple[float, float] = (0.01, 0.25)) -> list[str]:
     """Objects no one chose: shapes, sizes, masses, frictions and break forces drawn from the
     ranges the catalogue spans, as a user's own objects would be. They stand in, on the dev
     side, for the objects the project will be checked on, so a rule chosen on dev is also
     checked on objects it was not written for (docs/RESULTS.md, *probe split*). A share
-    `fragile` of them break, at forces spread over `break_n`."""
+    `fragile` of them break, at forces spread over `break_n`; masses are log-uniform over
+    `mass_kg`."""
     rng = np.random.default_rng(seed)
 
     def spread() -> np.ndarray:  # one draw in each n-th of [0, 1), shuffled (Latin hypercube)
@@ -104,7 +112,8 @@ def probe_objects(n: int = PROBE_OBJECTS, seed: int = PROBE_SEED, fragile: float
         size = {"sphere": [w / 2], "cylinder": [w / 2, rng.uniform(0.05, 0.12)],
                 "box": [w, rng.uniform(0.03, 0.09), rng.uniform(0.03, 0.05)], "cube": [w]}[shape]
         spec = f"{shape}:{'x'.join(f'{v:.3f}' for v in size)}"
-        spec += f",mass={np.exp(np.log(0.01) + np.log(25) * mass[i]):.3f}"
+        m_lo, m_hi = mass_kg
+        spec += f",mass={np.exp(np.log(m_lo) + np.log(m_hi / m_lo) * mass[i]):.3f}"
         spec += f",friction={0.25 + 0.75 * friction[i]:.2f}"
         if crush[i] < fragile:
             lo, hi = break_n
@@ -116,7 +125,9 @@ def probe_objects(n: int = PROBE_OBJECTS, seed: int = PROBE_SEED, fragile: float
 def split_objects(split: str) -> list[str]:
     """The catalogue names of a split, in catalogue order (`easy`: the first benchmark's ten;
     `probe`: drawn objects, `probe_objects`; `fragile`: drawn objects that all break, at
-    forces a tightened grip reaches, so that a crush can be studied on the dev side)."""
+    forces a tightened grip reaches, so that a crush can be studied on the dev side;
+    `delicate`: drawn light objects that break below what a four-finger grip presses on the
+    thumb, so only a grasp with fewer fingers holds them whole)."""
     from shared.objects import catalogue_entries
 
     if split == "easy":
@@ -125,6 +136,9 @@ def split_objects(split: str) -> list[str]:
         return probe_objects()
     if split == "fragile":
         return probe_objects(seed=FRAGILE_SEED, fragile=1.0, break_n=FRAGILE_BREAK_N)
+    if split == "delicate":
+        return probe_objects(seed=DELICATE_SEED, fragile=1.0, break_n=DELICATE_BREAK_N,
+                             mass_kg=DELICATE_MASS_KG)
     if split not in PERSONS:
         raise ValueError(f"unknown split {split!r}; choose from {', '.join(SPLITS)}")
     return [name for name, (_, entry) in catalogue_entries().items() if entry["split"] == split]

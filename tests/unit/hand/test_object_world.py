@@ -121,6 +121,22 @@ def test_the_fragile_split_breaks_where_a_tightened_grip_presses():
     assert not set(drawn) & (set(split_objects("probe")) | set(split_objects("test")))
 
 
+def test_the_delicate_split_breaks_below_a_four_finger_grip():
+    from coda.bench_grasp import DELICATE_BREAK_N, DELICATE_MASS_KG, PERSONS, split_objects
+
+    drawn = split_objects("delicate")
+    assert drawn == split_objects("delicate") and len(drawn) == 16
+    specs = [parse_object_spec(o) for o in drawn]
+    lo, hi = DELICATE_BREAK_N
+    assert all(lo <= s.break_n <= hi for s in specs)
+    m_lo, m_hi = DELICATE_MASS_KG
+    assert all(m_lo <= s.mass <= m_hi for s in specs)
+    others = {p for split in ("dev", "test", "probe", "fragile") for p in PERSONS[split]}
+    assert not set(PERSONS["delicate"]) & others
+    seen = {o for split in ("probe", "fragile", "test") for o in split_objects(split)}
+    assert not set(drawn) & seen
+
+
 def test_a_fragile_object_under_a_hard_closure_is_broken(sim):
     crushed = sim.trial("strawberry", posture(90, 10, 10), seed=0)
     assert crushed.broken and not crushed.success
