@@ -54,6 +54,16 @@ OBJECTS = [
 QUICK_OBJECTS = ["cube:0.05", "sphere:0.027"]
 SETS = ("clean", "noisy", "other-person")
 SPLITS = ("dev", "test", "easy", "probe", "fragile", "delicate")
+SPLIT_NAMES = {  # how the tables name each split
+    "dev": "the dev split (objects and people rules are tuned on)",
+    "test": "the test split (objects and people never used to choose anything)",
+    "probe": "the probe split (drawn objects and people, on the dev side)",
+    "fragile": "the fragile split (drawn objects that all break, on the dev side)",
+    "delicate": "the delicate split (drawn light objects that break below a four-finger "
+    "grip's press, on the dev side)",
+    "easy": "the easy set (the first benchmark's ten objects)",
+    "demo": "the given demonstration files",
+}
 # Person seeds per split: disjoint, so no test demonstration comes from a person tuned on.
 PERSONS = {
     "dev": (1, 2, 3, 4),
@@ -714,14 +724,7 @@ def grasp_markdown(data: dict) -> str:
         if "repertoire_success_rate" in s:
             row["rep"] = f"{100 * s['repertoire_success_rate']:.1f}%"
         summary.append(row)
-    where = {
-        "dev": "the dev split (objects and people rules are tuned on)",
-        "test": "the test split (objects and people never used to choose anything)",
-        "probe": "the probe split (drawn objects and people, on the dev side)",
-        "fragile": "the fragile split (drawn objects that all break, on the dev side)",
-        "easy": "the easy set (the first benchmark's ten objects)",
-        "demo": "the given demonstration files",
-    }[data["split"]]
+    where = SPLIT_NAMES[data["split"]]
     return (
         f"On {where}: {len(data['objects'])} objects, {len(data['sets'])} demonstration "
         f"label(s), {data['repertoires']} repertoire seeds per case, {data['seeds']} "

@@ -137,6 +137,12 @@ def test_the_delicate_split_breaks_below_a_four_finger_grip():
     assert not set(drawn) & seen
 
 
+def test_every_split_has_a_name_in_the_tables():
+    from coda.bench_grasp import SPLIT_NAMES, SPLITS
+
+    assert set(SPLITS) | {"demo"} == set(SPLIT_NAMES)
+
+
 def test_a_fragile_object_under_a_hard_closure_is_broken(sim):
     crushed = sim.trial("strawberry", posture(90, 10, 10), seed=0)
     assert crushed.broken and not crushed.success
