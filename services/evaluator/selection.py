@@ -100,6 +100,8 @@ class SelectionConfig:
         (`_Pool.robustness`), on that many fresh placements each; successive rounds narrow
         down (successive halving). Its trials are reserved out of the budget once an antibody
         has passed; () switches confirmation off.
+    release_on_break: a parent whose trial broke the object is cloned with its fingers back
+        where they stopped on it, not where it stands (`closure_drift`, *release*).
     robust_radius: kernel radius (Eq. 4 units) of the robustness estimate; 0: own trials only.
     best_from_pool: the best may be any antibody trialled in the run (it then takes the M-th
         place of the repertoire); False: only the top M by score are candidates.
@@ -123,6 +125,7 @@ class SelectionConfig:
     closure_step_deg: float = 10.0
     drift_levels: tuple[float, ...] = (0.0, 1.0, 2.0)
     confirm_rounds: tuple[tuple[int, int], ...] = ((8, 1), (4, 2), (2, 3))
+    release_on_break: bool = False
     robust_radius: float = 1.0
     best_from_pool: bool = True
     seed: int | None = 0
@@ -296,6 +299,8 @@ def closure_drift(
     antigen: np.ndarray,
     step_deg: float,
     reward_cfg: RewardConfig | None = None,
+    broken: np.ndarray | None = None,
+    command: np.ndarray | None = None,
 ) -> np.ndarray:
     """(K, 5, 2) the angle step each trialled antibody's sensing asks for; 0 where unsensed.
 
@@ -309,6 +314,14 @@ def closure_drift(
     - pressed past hi: open by step * (f - hi) / (d - hi), at most the full step;
     - in the band: stay.
 
+    Where a trial broke the object (`broken`, with the antibodies' `command` (K, 5, 2) given),
+    no finger closes further, and every finger that stopped on the object (it pressed, F >=
+    F_c, or stopped more than RELEASE_LAG_DEG short of its command) is sent back to where it
+    stopped (*release*): a servo commanded past the contact angle presses the harder the
+    further past it is, and the thumb presses back as hard as all the fingers it opposes, so
+    the overshoot is what crushed the object. The drift levels then try the contact angle
+    itself (level 1) and as far again short of it (level 2).
+
     Forces are left to the mutation and the reward.
     """
     cfg = RewardConfig() if reward_cfg is None else reward_cfg
@@ -321,6 +334,27 @@ def closure_drift(
     empty = (f < cfg.contact_force_n) & (a >= cfg.empty_angle_deg)
     out = np.zeros(arr.shape)
     out[..., ANGLE] = np.nan_to_num(step_deg * np.where(empty, -1.0, deficit - excess), nan=0.0)
+    if broken is not None and command is not None:
+        out[..., ANGLE] = np.where(np.asarray(broken, bool)[:, None],
+                                   release(a, f, np.asarray(command)[..., ANGLE],
+                                           cfg.contact_force_n, out[..., ANGLE]),
+                                   out[..., ANGLE])
+    return out
+
+
+RELEASE_LAG_DEG = 5.0  # a free finger's servo lags its command by 2-3 deg in the trial
+RELEASE_THUMB_DEG = 10.0
+
+
+def release(flex: np.ndarray, force: np.ndarray, command: np.ndarray, contact_n: float,
+            drift: np.ndarray) -> np.ndarray:
+    """(K, 5) angle drift of trials that broke the object (`closure_drift`): never closing,
+    and every finger that stopped on the object back to where it stopped."""
+    short = np.nan_to_num(flex - command, nan=0.0)  # < 0: stopped before its command
+    on_object = (np.nan_to_num(force, nan=0.0) >= contact_n) | (short < -RELEASE_LAG_DEG)
+    out = np.minimum(drift, 0.0)
+    out = np.where(on_object, np.minimum(out, short), out)
+    out[:, 0] -= RELEASE_THUMB_DEG * on_object[:, 0]  # the thumb presses back on them all
     return out
 
 
@@ -729,14 +763,24 @@ def _parents(
         else:
             rows = np.argsort(-score, kind="stable")[: cfg.n_parents]
         x, s = pool.x[rows], score[rows]
-        drift = closure_drift(pool.sensed[rows], antigen, cfg.closure_step_deg, rcfg)
+        broken = np.array([bool(pool.results[i].get("broken")) for i in rows], dtype=bool)
+        drift = closure_drift(pool.sensed[rows], antigen, cfg.closure_step_deg, rcfg, broken,
+                              x if cfg.release_on_break else None)
     elif len(last_kept):
         x, s = last_kept[: cfg.n_parents], last_kept_score[: cfg.n_parents]
-        drift = np.zeros_like(x)
+        drift, broken = np.zeros_like(x), np.zeros(len(x), dtype=bool)
     else:
         return antigen[None].copy(), np.zeros(1)
     if not np.any(drift):
         return x, s
     levels = np.asarray(cfg.drift_levels)[:, None, None, None]
     moved = clamp(x[None] + levels * drift[None]).reshape(-1, *POSTURE_SHAPE)
-    return moved, np.tile(s, len(cfg.drift_levels))
+    fitness = np.tile(s, len(cfg.drift_levels))
+    if cfg.release_on_break and broken.any():
+        # a parent that crushed the object is not cloned where it stands: its clones would
+        # outscore the released ones on the expected reward and crush it again
+        stays = (np.asarray(cfg.drift_levels) == 0)[:, None] & broken[None, :]
+        keep = ~stays.reshape(-1)
+        if keep.any():
+            moved, fitness = moved[keep], fitness[keep]
+    return moved, fitness

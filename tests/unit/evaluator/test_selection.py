@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.cloner.cloning import CloneConfig, clone
+from services.cloner.cloning import CloneConfig, clone, expand
 from services.evaluator.selection import (
     Repertoire,
     SelectionConfig,
@@ -340,6 +340,59 @@ def test_closure_drift_closes_fingers_short_of_the_band_and_opens_those_past_it(
     assert np.all(drift[:, 1] == 0)
     unsensed = closure_drift(np.full((1, 5, 2), np.nan), ANTIGEN, 10.0, cfg)
     assert np.all(unsensed == 0)
+
+
+def test_a_trial_that_broke_the_object_releases_the_fingers_on_it():
+    cfg = RewardConfig()
+    lo, _ = cfg.band(ANTIGEN)
+    command = np.zeros((2, 5, 2))
+    command[:, :, 0] = [50.0, 60.0, 60.0, 60.0, 30.0]
+    sensed = np.zeros((2, 5, 2))
+    # the thumb and two fingers stopped on the object; the middle one pressed at its command;
+    # the little one swung free (no force, at its command)
+    sensed[:, :, 0] = [42.0, 40.0, 60.0, 45.0, 29.0]
+    sensed[:, :, 1] = [3.0, lo[1] / 2, 1.0, 0.0, 0.0]
+    plain = closure_drift(sensed, ANTIGEN, 10.0, cfg)
+    drift = closure_drift(sensed, ANTIGEN, 10.0, cfg, np.array([True, False]), command)
+    np.testing.assert_allclose(drift[1], plain[1])  # a whole object: the closure drift only
+    # the stopped ones back to where they stopped, the thumb a step further; the pressing
+    # middle finger does not close; the free little finger keeps its (opening-only) drift
+    np.testing.assert_allclose(drift[0, :, 0], [-8.0 - 10.0, -20.0, min(plain[0, 2, 0], 0.0),
+                                               -15.0, min(plain[0, 4, 0], 0.0)])
+    assert plain[0, 1, 0] > 0 and np.all(drift[0, :, 0] <= 0)  # nothing closes on a crush
+    assert np.all(drift[..., 1] == 0)
+    # without the commands (release off) a broken trial drifts as any other
+    np.testing.assert_allclose(closure_drift(sensed, ANTIGEN, 10.0, cfg, np.array([True, True])),
+                               plain)
+
+
+class CrushingSensingHand:
+    """Crushes the object when the thumb is commanded past 40 deg: the fingers then press it
+    against the thumb (sensed force 3 N, thumb stopped at 40 deg); below that it holds."""
+
+    def __call__(self, postures):
+        out = []
+        for p in postures:
+            flex = np.minimum(p[:, 0], 40.0)
+            crush = p[0, 0] > 40.0
+            out.append({"success": not crush, "damage": False, "broken": bool(crush),
+                        "flex_deg": flex.tolist(), "fsr_n": [3.0 if crush else 1.0] * 5})
+        return out
+
+
+def test_the_release_finds_a_grasp_that_does_not_crush_where_the_search_did_not():
+    crushing = ANTIGEN.copy()
+    crushing[:, 0] = [60.0, 60.0, 60.0, 60.0, 60.0]
+    outcomes = {}
+    for on in (False, True):
+        rng = np.random.default_rng(3)
+        # clones close to the demonstration, none of them far enough to miss the crush
+        near = CloneConfig(n=200, angle_sigma_deg=2.0, p_substring=0.0, p_substitution=0.0)
+        cfg = SelectionConfig(release_on_break=on)
+        rep = select(crushing, clone(crushing, near, rng), CrushingSensingHand(), cfg, rng=rng,
+                     mutate_fn=lambda parents, fitness, r: expand(parents, near, r, fitness))
+        outcomes[on] = bool(rep.trial_success.any())
+    assert outcomes == {False: False, True: True}
 
 
 def test_sensing_ranks_the_repertoire_and_drives_closure():
