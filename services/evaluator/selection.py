@@ -101,7 +101,8 @@ class SelectionConfig:
         down (successive halving). Its trials are reserved out of the budget once an antibody
         has passed; () switches confirmation off.
     release_on_break: a parent whose trial broke the object is cloned with its fingers back
-        where they stopped on it, not where it stands (`closure_drift`, *release*).
+        where they stopped on it, not where it stands (`closure_drift`, *release*); on,
+        chosen on the delicate split (docs/RESULTS.md, choices).
     robust_radius: kernel radius (Eq. 4 units) of the robustness estimate; 0: own trials only.
     best_from_pool: the best may be any antibody trialled in the run (it then takes the M-th
         place of the repertoire); False: only the top M by score are candidates.
@@ -125,7 +126,7 @@ class SelectionConfig:
     closure_step_deg: float = 10.0
     drift_levels: tuple[float, ...] = (0.0, 1.0, 2.0)
     confirm_rounds: tuple[tuple[int, int], ...] = ((8, 1), (4, 2), (2, 3))
-    release_on_break: bool = False
+    release_on_break: bool = True
     robust_radius: float = 1.0
     best_from_pool: bool = True
     seed: int | None = 0
