@@ -13,7 +13,8 @@ force however far it was commanded. A trialled antibody is ranked by its sensed 
 of its expected one (affinity maturation driven by what the hand measured), the best are
 cloned into the next generation, and each parent is first moved along its sensed deficit: a
 finger that pressed less than the target band closes by up to `closure_step_deg` more, one
-that pressed past the band opens (`closure_drift`).
+that pressed past the band opens (`closure_drift`); a parent whose trial crushed the object
+releases the fingers that stopped on it instead (`release_on_break`).
 
 Repertoire: every antibody that was trialled during the run lies within the affinity threshold;
 the repertoire is the top M of them by the ranking score, each with its own first trial
@@ -318,10 +319,10 @@ def closure_drift(
     Where a trial broke the object (`broken`, with the antibodies' `command` (K, 5, 2) given),
     no finger closes further, and every finger that stopped on the object (it pressed, F >=
     F_c, or stopped more than RELEASE_LAG_DEG short of its command) is sent back to where it
-    stopped (*release*): a servo commanded past the contact angle presses the harder the
-    further past it is, and the thumb presses back as hard as all the fingers it opposes, so
-    the overshoot is what crushed the object. The drift levels then try the contact angle
-    itself (level 1) and as far again short of it (level 2).
+    stopped, the thumb RELEASE_THUMB_DEG further (*release*): a servo commanded past the
+    contact angle presses the harder the further past it is, and the thumb presses back as
+    hard as all the fingers it opposes together, so the overshoot is what crushed the object.
+    The drift levels then try that release once (level 1) and twice (level 2).
 
     Forces are left to the mutation and the reward.
     """
@@ -344,13 +345,13 @@ def closure_drift(
 
 
 RELEASE_LAG_DEG = 5.0  # a free finger's servo lags its command by 2-3 deg in the trial
-RELEASE_THUMB_DEG = 10.0
+RELEASE_THUMB_DEG = 10.0  # the thumb's extra opening: it presses back on every finger
 
 
 def release(flex: np.ndarray, force: np.ndarray, command: np.ndarray, contact_n: float,
             drift: np.ndarray) -> np.ndarray:
     """(K, 5) angle drift of trials that broke the object (`closure_drift`): never closing,
-    and every finger that stopped on the object back to where it stopped."""
+    every finger that stopped on the object back to where it stopped, the thumb further."""
     short = np.nan_to_num(flex - command, nan=0.0)  # < 0: stopped before its command
     on_object = (np.nan_to_num(force, nan=0.0) >= contact_n) | (short < -RELEASE_LAG_DEG)
     out = np.minimum(drift, 0.0)
