@@ -63,9 +63,8 @@ def headroom_case(case: dict) -> dict:
                "best_index": int(rep.best_index), "antibodies": len(rep.antibodies)}
         if rep.best_index < 0:  # nothing passed: the benchmark fails every placement
             none = [False] * case["seeds"]
-            every = {"every_antibody": [none] * len(rep.antibodies)} if case.get("every") else {}
-            return row | every | {"direct": none, "by_antibody": none, "by_moves": none,
-                                  "reachable": none, "found": [None] * case["seeds"], "tried": 0}
+            return row | {"direct": none, "by_antibody": none, "by_moves": none,
+                          "reachable": none, "found": [None] * case["seeds"], "tried": 0}
         best = rep.antibodies[rep.best_index]
         config = GraspConfig()
         table = GripTable(np.zeros((n_grip_states(config.grip), len(GRIP_ACTIONS))), best,
@@ -149,9 +148,10 @@ def bench_headroom(split: str = "dev", persons: int = 1, repertoires: int = 1,
     keys = ("direct", "by_antibody", "by_moves", "reachable")
     if every_antibody:
         keys += ("best_single",)
-        for r in runs:
-            r["best_single"] = _best_single(r["every_antibody"], r["direct"])
-            r["pick_rank"] = _pick_rank(r["every_antibody"], r["best_index"])
+        for r in runs:  # a repertoire with nothing passed commanded nothing: no pick to rank
+            every = r.get("every_antibody")
+            r["best_single"] = _best_single(every, r["direct"]) if every else list(r["direct"])
+            r["pick_rank"] = _pick_rank(every, r["best_index"]) if every else None
     n_case = len(cases_of)
     arrays = {k: np.array([r[k] for r in runs], float).reshape(n_case, repertoires, seeds)
               for k in keys}
