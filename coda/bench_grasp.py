@@ -78,7 +78,8 @@ FRAGILE_SEED = 2027  # the fragile split's: drawn once, never re-drawn
 FRAGILE_BREAK_N = (5.0, 10.0)  # within what the fingertips press when a grip tightens
 DELICATE_SEED = 2028  # the delicate split's: drawn once, never re-drawn
 # Below what the thumb presses against four fingers closed at their softest (about 1 N each,
-# so 4 N on the thumb), above the 1-1.5 N of a two-finger pinch: held only by fewer fingers.
+# so 4 N on the thumb), above the 1-1.5 N of a two-finger pinch: held whole only by a grasp
+# that presses less than the person's does on the robot (fewer fingers, or a thumb held short).
 DELICATE_BREAK_N = (2.0, 5.0)
 DELICATE_MASS_KG = (0.005, 0.06)  # light enough for such a pinch to lift
 METHODS = (
@@ -137,7 +138,7 @@ def split_objects(split: str) -> list[str]:
     `probe`: drawn objects, `probe_objects`; `fragile`: drawn objects that all break, at
     forces a tightened grip reaches, so that a crush can be studied on the dev side;
     `delicate`: drawn light objects that break below what a four-finger grip presses on the
-    thumb, so only a grasp with fewer fingers holds them whole)."""
+    thumb, so only a grasp that presses less holds them whole)."""
     from shared.objects import catalogue_entries
 
     if split == "easy":
