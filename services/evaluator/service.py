@@ -23,6 +23,7 @@ from services.evaluator.selection import SelectionConfig, select
 from services.evaluator.sharing import owner
 from shared import handclient, schemas
 from shared.outbox import Recent
+from shared.ranges import held_cleanly
 from shared.reward import RewardConfig
 from shared.runner import Service, add_config_args, config_from_flags, run_service
 
@@ -177,7 +178,7 @@ def build(args: argparse.Namespace, svc: Service):
                 args.trial_timeout,
                 deadline_s=max(deadline - time.monotonic(), 0.0),
             )
-            ok = sum(r["success"] and not r["damage"] for r in results)
+            ok = sum(held_cleanly(r) for r in results)
             log.info("antigen %s: %d trials, %d passed", antigen_id, len(results), ok)
             return results
 

@@ -27,7 +27,7 @@ from services.trainer.execute import execute
 from services.trainer.handmodel import HandModel, fit_hand_model
 from services.trainer.td import ALGORITHMS, TDConfig, greedy_path, train
 from services.trainer.training import train_grasp_policy
-from shared.ranges import DAMAGE_FORCE_N, damaged
+from shared.ranges import DAMAGE_FORCE_N, damaged, held_cleanly
 from shared.schemas import PLACEMENT_JITTER_M
 # Synthetic hands (contact deg, stiffness N/deg, compliance) and a goal for each.
 HANDS = {
@@ -162,7 +162,7 @@ def bench_sim(seed: int = 0, trials: int = 16, runs: int = 50, lifts: int = 6,
             dicts = [{"posture": r.posture, "flex_deg": r.flex_deg, "fsr_n": r.fsr_n}
                      for r in results]
             model = fit_hand_model(dicts, seed=seed)
-            ok = [r for r in results if r.success and not r.damage]
+            ok = [r for r in results if held_cleanly(r.to_dict())]
             pool = ok or results
             scores = reward(np.array([r.posture for r in pool]), SIM_DEMO, RewardConfig())
             goal = pool[int(np.argmax(scores))].posture

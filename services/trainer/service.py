@@ -30,6 +30,7 @@ from services.trainer.goals import sensed_goal
 from services.trainer.training import goal_from_repertoire, preshape_of, train_grasp_policy
 from shared import handclient, schemas
 from shared.outbox import Recent
+from shared.ranges import held_cleanly
 from shared.reward import RewardConfig, reward
 from shared.runner import Service, add_config_args, config_from_flags, run_service
 from shared.seeding import demonstration_seed
@@ -258,7 +259,7 @@ def build(args: argparse.Namespace, svc: Service):
         publish(
             base
             | dict(
-                success=trial["success"] and not trial["damage"],
+                success=held_cleanly(trial),
                 latency_s=latency,
                 best=best,
                 trial=trial,
@@ -320,7 +321,7 @@ def build(args: argparse.Namespace, svc: Service):
                 t_antigen=msg["t_antigen"],
                 repertoire_size=int(summary.get("repertoire_size", 0)),
                 repertoire_success_rate=float(summary.get("repertoire_success_rate", 0.0)),
-                success=trial["success"] and not trial["damage"],
+                success=held_cleanly(trial),
                 latency_s=max(latency, 0.0),
                 best=best,
                 trial=trial,
