@@ -53,7 +53,7 @@ OBJECTS = [
 ]
 QUICK_OBJECTS = ["cube:0.05", "sphere:0.027"]
 SETS = ("clean", "noisy", "other-person")
-SPLITS = ("dev", "test", "easy", "probe", "fragile", "delicate")
+SPLITS = ("dev", "test", "easy", "probe", "fragile", "delicate", "heavy")
 SPLIT_NAMES = {  # how the tables name each split
     "dev": "the dev split (objects and people rules are tuned on)",
     "test": "the test split (objects and people never used to choose anything)",
@@ -61,6 +61,8 @@ SPLIT_NAMES = {  # how the tables name each split
     "fragile": "the fragile split (drawn objects that all break, on the dev side)",
     "delicate": "the delicate split (drawn light objects that break below a four-finger "
     "grip's press, on the dev side)",
+    "heavy": "the heavy split (drawn objects heavier than any in the catalogue, some of them "
+    "slippery, on the dev side)",
     "easy": "the easy set (the first benchmark's ten objects)",
     "demo": "the given demonstration files",
 }
@@ -71,6 +73,7 @@ PERSONS = {
     "probe": (201, 202, 203, 204),
     "fragile": (301, 302, 303, 304),
     "delicate": (401, 402, 403, 404),
+    "heavy": (501, 502, 503, 504),
 }
 PROBE_SEED = 2026  # the probe split's objects: drawn once from this seed, never re-drawn
 PROBE_OBJECTS = 16
@@ -82,6 +85,11 @@ DELICATE_SEED = 2028  # the delicate split's: drawn once, never re-drawn
 # that presses less than the person's does on the robot (fewer fingers, or a thumb held short).
 DELICATE_BREAK_N = (2.0, 5.0)
 DELICATE_MASS_KG = (0.005, 0.06)  # light enough for such a pinch to lift
+HEAVY_SEED = 2029  # the heavy split's: drawn once, never re-drawn
+# The catalogue's heaviest object is 0.2 kg; a user's full bottle or tin is 0.3-0.5 kg. Where
+# the weight is near what the fingers' friction can carry, the demonstration's force matters.
+HEAVY_MASS_KG = (0.15, 0.5)
+HEAVY_FRICTION = (0.3, 0.8)
 METHODS = (
     "coda",
     "coda-no-sarsa",
@@ -101,13 +109,14 @@ BASELINES_FILE = Path(__file__).with_name("baselines.json")
 
 def probe_objects(n: int = PROBE_OBJECTS, seed: int = PROBE_SEED, fragile: float = 0.4,
                   break_n: tuple[float, float] = (5.0, 30.0),
-                  mass_kg: tuple[float, float] = (0.01, 0.25)) -> list[str]:
+                  mass_kg: tuple[float, float] = (0.01, 0.25),
+                  friction_mu: tuple[float, float] = (0.25, 1.0)) -> list[str]:
     """Objects no one chose: shapes, sizes, masses, frictions and break forces drawn from the
     ranges the catalogue spans, as a user's own objects would be. They stand in, on the dev
     side, for the objects the project will be checked on, so a rule chosen on dev is also
     checked on objects it was not written for (docs/RESULTS.md, *probe split*). A share
     `fragile` of them break, at forces spread over `break_n`; masses are log-uniform over
-    `mass_kg`."""
+    `mass_kg`, frictions uniform over `friction_mu`."""
     rng = np.random.default_rng(seed)
 
     def spread() -> np.ndarray:  # one draw in each n-th of [0, 1), shuffled (Latin hypercube)
@@ -125,7 +134,8 @@ def probe_objects(n: int = PROBE_OBJECTS, seed: int = PROBE_SEED, fragile: float
         spec = f"{shape}:{'x'.join(f'{v:.3f}' for v in size)}"
         m_lo, m_hi = mass_kg
         spec += f",mass={np.exp(np.log(m_lo) + np.log(m_hi / m_lo) * mass[i]):.3f}"
-        spec += f",friction={0.25 + 0.75 * friction[i]:.2f}"
+        f_lo, f_hi = friction_mu
+        spec += f",friction={f_lo + (f_hi - f_lo) * friction[i]:.2f}"
         if crush[i] < fragile:
             lo, hi = break_n
             spec += f",break={lo + (hi - lo) * crush[i] / fragile:.1f}"
@@ -138,7 +148,8 @@ def split_objects(split: str) -> list[str]:
     `probe`: drawn objects, `probe_objects`; `fragile`: drawn objects that all break, at
     forces a tightened grip reaches, so that a crush can be studied on the dev side;
     `delicate`: drawn light objects that break below what a four-finger grip presses on the
-    thumb, so only a grasp that presses less holds them whole)."""
+    thumb, so only a grasp that presses less holds them whole; `heavy`: drawn objects of
+    0.15-0.5 kg, where the grip's force must carry the weight)."""
     from shared.objects import catalogue_entries
 
     if split == "easy":
@@ -150,6 +161,9 @@ def split_objects(split: str) -> list[str]:
     if split == "delicate":
         return probe_objects(seed=DELICATE_SEED, fragile=1.0, break_n=DELICATE_BREAK_N,
                              mass_kg=DELICATE_MASS_KG)
+    if split == "heavy":
+        return probe_objects(seed=HEAVY_SEED, fragile=0.0, mass_kg=HEAVY_MASS_KG,
+                             friction_mu=HEAVY_FRICTION)
     if split not in PERSONS:
         raise ValueError(f"unknown split {split!r}; choose from {', '.join(SPLITS)}")
     return [name for name, (_, entry) in catalogue_entries().items() if entry["split"] == split]

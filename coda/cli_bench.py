@@ -176,7 +176,7 @@ def _sarsa(args: argparse.Namespace) -> tuple[str, dict, str]:
 
 
 # coda.bench_grasp.SPLITS, without importing the benchmark to build the parser
-GRASP_SPLITS = ("dev", "test", "easy", "probe", "fragile", "delicate")
+GRASP_SPLITS = ("dev", "test", "easy", "probe", "fragile", "delicate", "heavy")
 
 
 def _grasp_options(p: argparse.ArgumentParser) -> None:

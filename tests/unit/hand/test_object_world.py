@@ -137,6 +137,23 @@ def test_the_delicate_split_breaks_below_a_four_finger_grip():
     assert not set(drawn) & seen
 
 
+def test_the_heavy_split_is_heavier_than_the_catalogue_and_never_breaks():
+    from coda.bench_grasp import HEAVY_FRICTION, HEAVY_MASS_KG, PERSONS, split_objects
+
+    drawn = split_objects("heavy")
+    assert drawn == split_objects("heavy") and len(drawn) == 16
+    specs = [parse_object_spec(o) for o in drawn]
+    m_lo, m_hi = HEAVY_MASS_KG
+    f_lo, f_hi = HEAVY_FRICTION
+    assert all(m_lo <= s.mass <= m_hi and f_lo <= s.friction <= f_hi for s in specs)
+    assert max(s.mass for s in specs) > max(s.mass for s in catalogue().values())
+    assert not any(s.break_n for s in specs)
+    others = {p for split in PERSONS if split != "heavy" for p in PERSONS[split]}
+    assert not set(PERSONS["heavy"]) & others
+    seen = {o for split in ("probe", "fragile", "delicate", "test") for o in split_objects(split)}
+    assert not set(drawn) & seen
+
+
 def test_every_split_has_a_name_in_the_tables():
     from coda.bench_grasp import SPLIT_NAMES, SPLITS
 
