@@ -11,6 +11,9 @@ Adding a benchmark is a function returning (title, data, markdown) and one decor
     def _memory(args):
         data = bench_memory(args.classes)
         return "Memory (`coda bench memory`)", data, markdown_table(data["rows"], [...])
+
+A long benchmark returns `lambda: its_markdown(data)` instead: the JSON is saved before the
+table is drawn, so a table that fails does not lose the run.
 """
 
 from __future__ import annotations
@@ -27,10 +30,12 @@ from pathlib import Path
 
 import numpy as np
 
-from coda.results import RESULTS, ROOT, markdown_table, write_section
+from coda.results import RESULTS, ROOT, markdown_table, save_json, write_section
 from services.trainer.td import ALGORITHMS
 
 Options = Callable[[argparse.ArgumentParser], None]
+# A benchmark's Markdown, or (for a long run) a function drawing it once the JSON is saved.
+Table = str | Callable[[], str]
 
 
 @dataclass(frozen=True)
@@ -39,7 +44,7 @@ class Bench:
 
     name: str
     help: str
-    run: Callable[[argparse.Namespace], tuple[str, dict, str]]
+    run: Callable[[argparse.Namespace], tuple[str, dict, Table]]
     options: Options
 
 
@@ -280,7 +285,7 @@ def _grasp_options(p: argparse.ArgumentParser) -> None:
 
 
 @bench("grasp", "grasp quality against the baselines, per object and demonstration", _grasp_options)
-def _grasp(args: argparse.Namespace) -> tuple[str, dict, str]:
+def _grasp(args: argparse.Namespace) -> tuple[str, dict, Table]:
     from coda.bench_grasp import bench_grasp, grasp_markdown
     from coda.bench_rl import MissingExtra
 
@@ -316,7 +321,7 @@ def _grasp(args: argparse.Namespace) -> tuple[str, dict, str]:
         title = f"Grasp quality: {args.section}"
     if data["methods"] == ["ppo"]:
         title = f"RL from scratch, {data['split']} split (`coda bench grasp --methods ppo`)"
-    return title, data, grasp_markdown(data)
+    return title, data, lambda: grasp_markdown(data)
 
 
 def _headroom_options(p: argparse.ArgumentParser) -> None:
@@ -352,7 +357,7 @@ def _headroom_options(p: argparse.ArgumentParser) -> None:
     "the most any choice of antibody and grip moves could gain over the direct command",
     _headroom_options,
 )
-def _headroom(args: argparse.Namespace) -> tuple[str, dict, str]:
+def _headroom(args: argparse.Namespace) -> tuple[str, dict, Table]:
     from coda.bench_headroom import bench_headroom, headroom_markdown
 
     from services.glove.options import read_options
@@ -369,7 +374,7 @@ def _headroom(args: argparse.Namespace) -> tuple[str, dict, str]:
     title = f"Headroom over the direct command, {where} (`coda bench headroom`)"
     if args.section:
         title = f"Headroom over the direct command: {args.section}"
-    return title, data, headroom_markdown(data)
+    return title, data, lambda: headroom_markdown(data)
 
 
 def _ints(text: str, flag: str) -> list[int]:
@@ -825,6 +830,16 @@ def _run(args: argparse.Namespace) -> int:
         title += " (quick run)"
         data["quick"] = True
     json_path = args.json or str(results.parent / "results" / f"{section}.json")
+    if callable(md):  # a long run's table is drawn only once its figures are safe on disk
+        saved = save_json(section, data, json_path, results)
+        try:
+            md = md()
+        except Exception as exc:  # noqa: BLE001 - any failure of the table, named below
+            raise SystemExit(
+                f"coda bench {args.which}: the run finished but its table failed "
+                f"({type(exc).__name__}: {exc}); its figures are saved in {saved}, and "
+                f"{results} is left as it was"
+            ) from exc
     out = write_section(section, title, md, data, json_path, results=results)
     print(md)
     print(f"\ncoda bench {args.which} ({what}): JSON {out}; section {section!r} of {results}")

@@ -72,6 +72,23 @@ def _replace(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
+def save_json(name: str, data: dict, json_path: str | None = None,
+              results: Path = RESULTS) -> Path:
+    """Save a benchmark's figures (results/NAME.json beside `results` unless `json_path`)."""
+    stamp = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    out = Path(json_path) if json_path else results.parent / "results" / f"{name}.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    _replace(
+        out,
+        json.dumps(
+            {"bench": name, "command": command_line(), "machine": machine(), "date": stamp, **data},
+            indent=2,
+            default=str,
+        ),
+    )
+    return out
+
+
 def write_section(
     name: str,
     title: str,
@@ -89,16 +106,7 @@ def write_section(
     )
     # The JSON first, then the Markdown, each replaced whole: a reader that waits for the
     # section to appear (`coda bench paired` chained after a run) then finds its new JSON.
-    out = Path(json_path) if json_path else results.parent / "results" / f"{name}.json"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    _replace(
-        out,
-        json.dumps(
-            {"bench": name, "command": command_line(), "machine": machine(), "date": stamp, **data},
-            indent=2,
-            default=str,
-        ),
-    )
+    out = save_json(name, data, json_path, results)
     results.parent.mkdir(parents=True, exist_ok=True)
     text = results.read_text() if results.exists() else HEADER
     pattern = re.compile(rf"<!-- bench:{name} -->.*?<!-- /bench:{name} -->\n", re.S)
