@@ -14,7 +14,8 @@ of its expected one (affinity maturation driven by what the hand measured), the 
 cloned into the next generation, and each parent is first moved along its sensed deficit: a
 finger that pressed less than the target band closes by up to `closure_step_deg` more, one
 that pressed past the band opens (`closure_drift`); a parent whose trial crushed the object
-releases the fingers that stopped on it instead (`release_on_break`).
+releases the fingers that stopped on it instead (`release_on_break`), and one whose trial let
+the object fall closes every finger on it by the full step (`squeeze_on_drop`).
 
 Repertoire: every antibody that was trialled during the run lies within the affinity threshold;
 the repertoire is the top M of them by the ranking score, each with its own first trial
@@ -104,6 +105,9 @@ class SelectionConfig:
     release_on_break: a parent whose trial broke the object is cloned with its fingers back
         where they stopped on it, not where it stands (`closure_drift`, *release*); on,
         chosen on the delicate split (docs/RESULTS.md, choices).
+    squeeze_on_drop: a parent whose trial touched the object but did not hold it (nothing
+        broken, no hand damage) is cloned with every finger on the object closed by the full
+        `closure_step_deg` (`closure_drift`, *squeeze*); it acts only while nothing has passed.
     robust_radius: kernel radius (Eq. 4 units) of the robustness estimate; 0: own trials only.
     best_from_pool: the best may be any antibody trialled in the run (it then takes the M-th
         place of the repertoire); False: only the top M by score are candidates.
@@ -128,6 +132,7 @@ class SelectionConfig:
     drift_levels: tuple[float, ...] = (0.0, 1.0, 2.0)
     confirm_rounds: tuple[tuple[int, int], ...] = ((8, 1), (4, 2), (2, 3))
     release_on_break: bool = True
+    squeeze_on_drop: bool = False
     robust_radius: float = 1.0
     best_from_pool: bool = True
     seed: int | None = 0
@@ -303,6 +308,7 @@ def closure_drift(
     reward_cfg: RewardConfig | None = None,
     broken: np.ndarray | None = None,
     command: np.ndarray | None = None,
+    dropped: np.ndarray | None = None,
 ) -> np.ndarray:
     """(K, 5, 2) the angle step each trialled antibody's sensing asks for; 0 where unsensed.
 
@@ -324,6 +330,11 @@ def closure_drift(
     hard as all the fingers it opposes together, so the overshoot is what crushed the object.
     The drift levels then try that release once (level 1) and twice (level 2).
 
+    Where a trial touched the object but let it fall (`dropped`: no pass, nothing broken, no
+    hand damage), every finger on the object (F >= F_c) that is not asked to open closes by the
+    full step (*squeeze*): the band is what the person pressed, and a robot finger presses the
+    harder the further its command is past contact, so the fall says the band was not enough.
+
     Forces are left to the mutation and the reward.
     """
     cfg = RewardConfig() if reward_cfg is None else reward_cfg
@@ -341,6 +352,10 @@ def closure_drift(
                                    release(a, f, np.asarray(command)[..., ANGLE],
                                            cfg.contact_force_n, out[..., ANGLE]),
                                    out[..., ANGLE])
+    if dropped is not None:
+        on_object = np.nan_to_num(f, nan=0.0) >= cfg.contact_force_n
+        squeeze = np.asarray(dropped, bool)[:, None] & on_object & (out[..., ANGLE] >= 0.0)
+        out[..., ANGLE] = np.where(squeeze, step_deg, out[..., ANGLE])
     return out
 
 
@@ -766,11 +781,19 @@ def _parents(
             rows = np.argsort(-score, kind="stable")[: cfg.n_parents]
         x, s = pool.x[rows], score[rows]
         broken = np.array([bool(pool.results[i].get("broken")) for i in rows], dtype=bool)
+        dropped = ~pool.ok[rows] & ~pool.dmg[rows] & ~broken
         drift = closure_drift(pool.sensed[rows], antigen, cfg.closure_step_deg, rcfg, broken,
-                              x if cfg.release_on_break else None)
+                              x if cfg.release_on_break else None,
+                              dropped if cfg.squeeze_on_drop else None)
+        # a parent that crushed the object, or (squeeze on) let it fall, is not cloned where
+        # it stands: its clones would outscore the moved ones on the expected reward and be
+        # trialled, and fail, again
+        moved_on = broken if cfg.release_on_break else np.zeros(len(rows), dtype=bool)
+        if cfg.squeeze_on_drop:
+            moved_on = moved_on | dropped
     elif len(last_kept):
         x, s = last_kept[: cfg.n_parents], last_kept_score[: cfg.n_parents]
-        drift, broken = np.zeros_like(x), np.zeros(len(x), dtype=bool)
+        drift, moved_on = np.zeros_like(x), np.zeros(len(x), dtype=bool)
     else:
         return antigen[None].copy(), np.zeros(1)
     if not np.any(drift):
@@ -778,10 +801,8 @@ def _parents(
     levels = np.asarray(cfg.drift_levels)[:, None, None, None]
     moved = clamp(x[None] + levels * drift[None]).reshape(-1, *POSTURE_SHAPE)
     fitness = np.tile(s, len(cfg.drift_levels))
-    if cfg.release_on_break and broken.any():
-        # a parent that crushed the object is not cloned where it stands: its clones would
-        # outscore the released ones on the expected reward and crush it again
-        stays = (np.asarray(cfg.drift_levels) == 0)[:, None] & broken[None, :]
+    if moved_on.any():
+        stays = (np.asarray(cfg.drift_levels) == 0)[:, None] & moved_on[None, :]
         keep = ~stays.reshape(-1)
         if keep.any():
             moved, fitness = moved[keep], fitness[keep]

@@ -366,6 +366,55 @@ def test_a_trial_that_broke_the_object_releases_the_fingers_on_it():
                                plain)
 
 
+def test_a_trial_that_let_the_object_fall_squeezes_the_fingers_on_it():
+    cfg = RewardConfig()
+    lo, hi = cfg.band(ANTIGEN)
+    dmg = np.asarray(cfg.damage_force_n)
+    sensed = np.zeros((2, 5, 2))
+    # thumb in its band, index a little short of it, middle past it, ring and little free
+    sensed[:, :, 0] = [40.0, 40.0, 40.0, 20.0, 75.0]
+    sensed[:, :, 1] = [(lo[0] + hi[0]) / 2, lo[1] * 0.9, (hi[2] + dmg[2]) / 2, 0.0, 0.0]
+    plain = closure_drift(sensed, ANTIGEN, 10.0, cfg)
+    drift = closure_drift(sensed, ANTIGEN, 10.0, cfg, dropped=np.array([True, False]))
+    np.testing.assert_allclose(drift[1], plain[1])  # a trial that held: the closure drift only
+    # on the object: the full step, unless it pressed past its band (it still opens); a free
+    # finger keeps its drift (the ring closes short of contact, the little one closed on air)
+    np.testing.assert_allclose(drift[0, :, 0], [10.0, 10.0, plain[0, 2, 0], 10.0, -10.0])
+    assert plain[0, 0, 0] == 0 and 0 < plain[0, 1, 0] < 10 and plain[0, 2, 0] < 0
+    assert np.all(drift[..., 1] == 0)
+
+
+class SlippingSensingHand:
+    """Holds the object only with every finger commanded to 66 deg or more: a finger presses
+    0.05 N per degree past contact (35 deg), and below that the object slides out."""
+
+    def __call__(self, postures):
+        out = []
+        for p in postures:
+            past = np.maximum(p[:, 0] - CONTACT_DEG, 0.0)
+            out.append({"success": bool(np.all(p[:, 0] >= 66.0)), "damage": False,
+                        "flex_deg": np.minimum(p[:, 0], CONTACT_DEG).tolist(),
+                        "fsr_n": (0.05 * past).tolist()})
+        return out
+
+
+def test_the_squeeze_finds_a_grasp_that_holds_where_the_search_did_not():
+    # a demonstration whose forces the robot already presses at 55-60 deg: in its band, so
+    # the closure drift alone stays where the object slides out
+    band = ANTIGEN.copy()
+    band[:, 0] = 58.0
+    band[:, 1] = 0.05 * (58.0 - CONTACT_DEG)
+    outcomes = {}
+    for on in (False, True):
+        rng = np.random.default_rng(3)
+        near = CloneConfig(n=200, angle_sigma_deg=2.0, p_substring=0.0, p_substitution=0.0)
+        cfg = SelectionConfig(squeeze_on_drop=on)
+        rep = select(band, clone(band, near, rng), SlippingSensingHand(), cfg, rng=rng,
+                     mutate_fn=lambda parents, fitness, r: expand(parents, near, r, fitness))
+        outcomes[on] = bool(rep.trial_success.any())
+    assert outcomes == {False: False, True: True}
+
+
 class CrushingSensingHand:
     """Crushes the object when the thumb is commanded past 40 deg: the fingers then press it
     against the thumb (sensed force 3 N, thumb stopped at 40 deg); below that it holds."""
