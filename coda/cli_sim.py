@@ -1,4 +1,4 @@
-"""`coda sim`: run one grasp trial or render a grasp snapshot on the hand simulator, no bus."""
+"""`coda sim`: one grasp trial, a snapshot, or whether any closure holds an object; no bus."""
 
 from __future__ import annotations
 
@@ -154,6 +154,54 @@ def run_snapshot(args) -> int:
     return 0
 
 
+def _verdict(data: dict) -> str:
+    best, seeds = data["best"], data["seeds"]
+    posture = np.asarray(best["posture"])
+    closed = [i for i in range(1, N_FINGERS) if posture[i, 0] > 0]
+    what = (
+        f"{best['shape']}: thumb {posture[0, 0]:g} deg, "
+        f"{'/'.join(FINGERS[i] for i in closed)} {posture[closed[0], 0]:g} deg, limits "
+        f"{posture[closed[0], 1]:g} N (thumb {posture[0, 1]:g} N)"
+    )
+    if best["success"]:
+        return (f"held cleanly by {data['held_cleanly_somewhere']:.0%} of the closures; best "
+                f"{what}, {best['success']}/{seeds} placements")
+    if data["held_at_all"]:
+        return ("no closure of the grid holds it cleanly: it is held only while crushing it or "
+                f"damaging the hand (best {what})")
+    return "no closure of the grid holds it: it is beyond what this hand can lift"
+
+
+def run_reach(args) -> int:
+    """Whether any closure of a fixed grid holds the object: the hand's limit, not a method's."""
+    try:
+        spec = parse_object_spec(args.object)
+        if args.seeds < 1:
+            raise PostureError(f"--seeds must be 1 or more, got {args.seeds}")
+    except (ObjectSpecError, PostureError) as exc:
+        print(f"coda sim reach: {exc}", file=sys.stderr)
+        return 2
+    from services.hand.reach import reach
+    from services.hand.sim import HandSim
+
+    try:
+        with HandSim() as sim:
+            data = reach(sim, spec, args.seeds)
+    except ObjectSpecError as exc:
+        print(f"coda sim reach: {exc}", file=sys.stderr)
+        return 2
+    data["object"] = args.object
+    if args.json:
+        print(json.dumps(data))
+        return 0
+    print(f"object {args.object}: {data['closures']} closures x {data['seeds']} placements")
+    print(f"held at all {data['held_at_all']:.0%}, cleanly somewhere "
+          f"{data['held_cleanly_somewhere']:.0%}, cleanly everywhere "
+          f"{data['held_cleanly_everywhere']:.0%}")
+    print(_verdict(data))
+    return 0
+
+
 def run_objects(args) -> int:
     """The catalogue: every everyday object by name, with its physics and its split."""
     from shared.objects import catalogue_entries, format_spec
@@ -186,9 +234,10 @@ def run_objects(args) -> int:
 
 
 def register(subparsers) -> None:
-    """Add `sim trial`, `sim snapshot` and `sim objects` to the top-level `coda` parser."""
+    """Add `sim trial`, `sim snapshot`, `sim reach` and `sim objects` to the `coda` parser."""
     sim = subparsers.add_parser(
-        "sim", help="hand simulator: one grasp trial, a snapshot, the object catalogue"
+        "sim", help="hand simulator: one grasp trial, a snapshot, what it can hold, the object "
+        "catalogue"
     )
     sub = sim.add_subparsers(dest="sim_command", required=True)
     posture_help = (
@@ -227,6 +276,17 @@ def register(subparsers) -> None:
         help="camera direction (default %(default)s)",
     )
     snap.set_defaults(func=run_snapshot)
+
+    reach = sub.add_parser(
+        "reach",
+        help="whether any closure of a fixed grid holds an object: the hand's limit, not a "
+        "method's",
+    )
+    reach.add_argument("--object", default=DEFAULT_OBJECT, help="object NAME or SPEC")
+    reach.add_argument("--seeds", type=int, default=2,
+                       help="placements per closure, 1 or more (default %(default)s)")
+    reach.add_argument("--json", action="store_true", help="print every closure's counts")
+    reach.set_defaults(func=run_reach)
 
     objects = sub.add_parser(
         "objects", help="list the catalogue of everyday objects (usable as --object NAME)"
