@@ -108,6 +108,9 @@ class SelectionConfig:
     squeeze_on_drop: a parent whose trial touched the object but did not hold it (nothing
         broken, no hand damage) is cloned with every finger on the object closed by the full
         `closure_step_deg` (`closure_drift`, *squeeze*); it acts only while nothing has passed.
+        Tried on the heavy split and not adopted (docs/RESULTS.md, choices).
+    squeeze_short_only: the squeeze closes only the fingers on the object that pressed less
+        than the person did (the demonstration's force), not every one.
     robust_radius: kernel radius (Eq. 4 units) of the robustness estimate; 0: own trials only.
     best_from_pool: the best may be any antibody trialled in the run (it then takes the M-th
         place of the repertoire); False: only the top M by score are candidates.
@@ -133,6 +136,7 @@ class SelectionConfig:
     confirm_rounds: tuple[tuple[int, int], ...] = ((8, 1), (4, 2), (2, 3))
     release_on_break: bool = True
     squeeze_on_drop: bool = False
+    squeeze_short_only: bool = False
     robust_radius: float = 1.0
     best_from_pool: bool = True
     seed: int | None = 0
@@ -309,6 +313,7 @@ def closure_drift(
     broken: np.ndarray | None = None,
     command: np.ndarray | None = None,
     dropped: np.ndarray | None = None,
+    short_only: bool = False,
 ) -> np.ndarray:
     """(K, 5, 2) the angle step each trialled antibody's sensing asks for; 0 where unsensed.
 
@@ -334,6 +339,7 @@ def closure_drift(
     hand damage), every finger on the object (F >= F_c) that is not asked to open closes by the
     full step (*squeeze*): the band is what the person pressed, and a robot finger presses the
     harder the further its command is past contact, so the fall says the band was not enough.
+    With `short_only`, only the fingers that pressed less than the demonstration's force.
 
     Forces are left to the mutation and the reward.
     """
@@ -355,6 +361,8 @@ def closure_drift(
     if dropped is not None:
         on_object = np.nan_to_num(f, nan=0.0) >= cfg.contact_force_n
         squeeze = np.asarray(dropped, bool)[:, None] & on_object & (out[..., ANGLE] >= 0.0)
+        if short_only:
+            squeeze &= np.nan_to_num(f, nan=0.0) < np.asarray(antigen)[:, FORCE]
         out[..., ANGLE] = np.where(squeeze, step_deg, out[..., ANGLE])
     return out
 
@@ -784,7 +792,8 @@ def _parents(
         dropped = ~pool.ok[rows] & ~pool.dmg[rows] & ~broken
         drift = closure_drift(pool.sensed[rows], antigen, cfg.closure_step_deg, rcfg, broken,
                               x if cfg.release_on_break else None,
-                              dropped if cfg.squeeze_on_drop else None)
+                              dropped if cfg.squeeze_on_drop else None,
+                              cfg.squeeze_short_only)
         # a parent that crushed the object, or (squeeze on) let it fall, is not cloned where
         # it stands: its clones would outscore the moved ones on the expected reward and be
         # trialled, and fail, again

@@ -382,6 +382,12 @@ def test_a_trial_that_let_the_object_fall_squeezes_the_fingers_on_it():
     np.testing.assert_allclose(drift[0, :, 0], [10.0, 10.0, plain[0, 2, 0], 10.0, -10.0])
     assert plain[0, 0, 0] == 0 and 0 < plain[0, 1, 0] < 10 and plain[0, 2, 0] < 0
     assert np.all(drift[..., 1] == 0)
+    # short_only: the thumb pressed more than the person (in its band, above the demonstrated
+    # force) and stays; the index pressed less and still closes by the full step
+    sensed[:, 0, 1] = ANTIGEN[0, 1] * 1.1
+    short = closure_drift(sensed, ANTIGEN, 10.0, cfg, dropped=np.array([True, False]),
+                          short_only=True)
+    np.testing.assert_allclose(short[0, :2, 0], [0.0, 10.0])
 
 
 class SlippingSensingHand:
