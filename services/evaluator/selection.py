@@ -14,8 +14,8 @@ of its expected one (affinity maturation driven by what the hand measured), the 
 cloned into the next generation, and each parent is first moved along its sensed deficit: a
 finger that pressed less than the target band closes by up to `closure_step_deg` more, one
 that pressed past the band opens (`closure_drift`); a parent whose trial crushed the object
-releases the fingers that stopped on it instead (`release_on_break`), and one whose trial let
-the object fall closes every finger on it by the full step (`squeeze_on_drop`).
+releases the fingers that stopped on it instead (`release_on_break`). Closing every finger on
+the object by the full step after a fall (`squeeze_on_drop`) was tried and is off.
 
 Repertoire: every antibody that was trialled during the run lies within the affinity threshold;
 the repertoire is the top M of them by the ranking score, each with its own first trial
