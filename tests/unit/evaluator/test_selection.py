@@ -390,6 +390,20 @@ def test_a_trial_that_let_the_object_fall_squeezes_the_fingers_on_it():
     np.testing.assert_allclose(short[0, :2, 0], [0.0, 10.0])
 
 
+def _passes_off_and_on(antigen, hand, rule: str) -> dict[bool, bool]:
+    """Whether any trial passed, with the selection rule `rule` off and on, from clones close
+    to the demonstration (none of them far enough to escape what the hand does near it)."""
+    outcomes = {}
+    for on in (False, True):
+        rng = np.random.default_rng(3)
+        near = CloneConfig(n=200, angle_sigma_deg=2.0, p_substring=0.0, p_substitution=0.0)
+        rep = select(antigen, clone(antigen, near, rng), hand, SelectionConfig(**{rule: on}),
+                     rng=rng,
+                     mutate_fn=lambda parents, fitness, r: expand(parents, near, r, fitness))
+        outcomes[on] = bool(rep.trial_success.any())
+    return outcomes
+
+
 class SlippingSensingHand:
     """Holds the object only with every finger commanded to 66 deg or more: a finger presses
     0.05 N per degree past contact (35 deg), and below that the object slides out."""
@@ -410,15 +424,8 @@ def test_the_squeeze_finds_a_grasp_that_holds_where_the_search_did_not():
     band = ANTIGEN.copy()
     band[:, 0] = 58.0
     band[:, 1] = 0.05 * (58.0 - CONTACT_DEG)
-    outcomes = {}
-    for on in (False, True):
-        rng = np.random.default_rng(3)
-        near = CloneConfig(n=200, angle_sigma_deg=2.0, p_substring=0.0, p_substitution=0.0)
-        cfg = SelectionConfig(squeeze_on_drop=on)
-        rep = select(band, clone(band, near, rng), SlippingSensingHand(), cfg, rng=rng,
-                     mutate_fn=lambda parents, fitness, r: expand(parents, near, r, fitness))
-        outcomes[on] = bool(rep.trial_success.any())
-    assert outcomes == {False: False, True: True}
+    assert _passes_off_and_on(band, SlippingSensingHand(), "squeeze_on_drop") == {
+        False: False, True: True}
 
 
 class CrushingSensingHand:
@@ -438,16 +445,8 @@ class CrushingSensingHand:
 def test_the_release_finds_a_grasp_that_does_not_crush_where_the_search_did_not():
     crushing = ANTIGEN.copy()
     crushing[:, 0] = [60.0, 60.0, 60.0, 60.0, 60.0]
-    outcomes = {}
-    for on in (False, True):
-        rng = np.random.default_rng(3)
-        # clones close to the demonstration, none of them far enough to miss the crush
-        near = CloneConfig(n=200, angle_sigma_deg=2.0, p_substring=0.0, p_substitution=0.0)
-        cfg = SelectionConfig(release_on_break=on)
-        rep = select(crushing, clone(crushing, near, rng), CrushingSensingHand(), cfg, rng=rng,
-                     mutate_fn=lambda parents, fitness, r: expand(parents, near, r, fitness))
-        outcomes[on] = bool(rep.trial_success.any())
-    assert outcomes == {False: False, True: True}
+    assert _passes_off_and_on(crushing, CrushingSensingHand(), "release_on_break") == {
+        False: False, True: True}
 
 
 def test_sensing_ranks_the_repertoire_and_drives_closure():
