@@ -30,11 +30,12 @@ def closures(
     limits_n: Sequence[tuple[float, float]] = LIMITS_N,
 ) -> list[tuple[str, np.ndarray]]:
     """(shape, (5, 2) posture) for every point of the grid."""
+    for shape in shapes:
+        if shape not in SHAPES:
+            raise ValueError(f"unknown grasp shape {shape!r}; choose from {', '.join(SHAPES)}")
     out = []
     for shape, flex, thumb, (f_n, t_n) in itertools.product(shapes, flex_deg, thumb_deg,
                                                              limits_n):
-        if shape not in SHAPES:
-            raise ValueError(f"unknown grasp shape {shape!r}; choose from {', '.join(SHAPES)}")
         posture = np.zeros((N_FINGERS, 2))
         posture[:, 1] = f_n
         posture[0] = (thumb, t_n)
