@@ -33,6 +33,13 @@ _WINDOW_FLAGS = (
         "force rise above the rest baseline that counts as contact; 0 for a glove "
         "without force sensors",
     ),
+    (
+        "light_grip_n",
+        float,
+        "N",
+        "where nothing rises by --grip-force, a rise this large over the force read as the "
+        "hand left rest is a light grasp; 0: off",
+    ),
     ("rest_s", float, "S", "the start of the recording that is the rest baseline; 0: none"),
     ("leave_deg", float, "DEG", "flex this far from the rest posture has left it"),
     ("max_drift_deg_s", float, "DEG/S", "a hold drifts slower than this; a reach is faster"),

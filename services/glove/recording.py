@@ -120,6 +120,7 @@ FLAGS = {
     "force_threshold_n": "--force-threshold",
     "min_duration_s": "--min-duration",
     "grip_force_n": "--grip-force",
+    "light_grip_n": "--light-grip",
     "rest_s": "--rest",
     "leave_deg": "--leave",
     "max_drift_deg_s": "--max-drift",
@@ -144,6 +145,8 @@ class StableWindowConfig:
     force_rel: float = 0.12  # ... a force's allowed std grows with its level
     min_duration_s: float = 0.5
     grip_force_n: float = 0.8  # a finger's force rise above its rest baseline: contact
+    light_grip_n: float = 0.4  # no hold at grip_force_n: a finger's rise this large
+    # at the reach (over the force as the hand left rest) is a light grasp; 0: off
     rest_s: float = 0.3  # the start of the recording that is the rest baseline; 0: none
     leave_deg: float = 3.0  # flex this far from the rest posture has left it
     max_drift_deg_s: float = 12.0  # a hold drifts slower than this; a reach moves faster
@@ -175,7 +178,8 @@ class StableWindowConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 fail(name, "a positive number", value)
-        for name in ("grip_force_n", "rest_s", "force_rel", "drift_rel", "hold_share"):
+        for name in ("grip_force_n", "light_grip_n", "rest_s", "force_rel", "drift_rel",
+                     "hold_share"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 fail(name, "a number >= 0", value)
@@ -833,7 +837,41 @@ def _fmt_fingers(values: np.ndarray, unit: str, digits: int = 2) -> str:
 
 
 def find_hold(frames: np.ndarray, config: StableWindowConfig | None = None) -> Hold:
-    """The hold of a grasp in (n, 11) frames, found as a person would find it.
+    """The hold of a grasp in (n, 11) frames, found as a person would find it (`_find_hold`).
+
+    A light grasp (a fragile object, held below grip_force_n) is found as well: where no
+    hold is found at grip_force_n and some finger's force rose by at least light_grip_n over
+    what it read as the hand left its rest posture, contact is taken at half the largest
+    rise above rest instead. Measured from the reach, not from the rest, so that a pressure
+    baseline that drifts through a long take is no grasp. Otherwise the first refusal stands.
+    """
+    config = config or StableWindowConfig()
+    seen: dict[str, float] = {}
+    try:
+        return _find_hold(frames, config, config.grip_force_n, seen)
+    except NoHold:
+        light = seen.get("reach_rise_n", 0.0)
+        if not (0 < config.light_grip_n <= light and 0.5 * seen["rest_rise_n"]
+                < config.grip_force_n):
+            raise
+        contact = 0.5 * seen["rest_rise_n"]
+        try:
+            hold = _find_hold(frames, config, contact, {})
+        except NoHold:
+            pass
+        else:
+            return replace(hold, why=(
+                f"a light grasp: no hold at {FLAGS['grip_force_n']} "
+                f"{config.grip_force_n:g} N, a finger rose {light:.2f} N at the reach (at least "
+                f"{FLAGS['light_grip_n']} {config.light_grip_n:g} N), so contact is a rise "
+                f"of {contact:.2f} N; " + hold.why))
+        raise
+
+
+def _find_hold(frames: np.ndarray, config: StableWindowConfig, contact_n: float,
+               seen: dict[str, float]) -> Hold:
+    """The hold of a grasp in (n, 11) frames, contact at `contact_n` (`seen` gets the largest
+    rises, for `find_hold`'s light grasp).
 
     1. Glitch frames (`glitch_frames`) are left out; more than max_bad_share of them refuses.
     2. Rest: the median of the first rest_s is the rest baseline (a real glove's pressure
@@ -849,7 +887,6 @@ def find_hold(frames: np.ndarray, config: StableWindowConfig | None = None) -> H
 
     Raises NoHold whose message names the flags that relax the rule.
     """
-    config = config or StableWindowConfig()
     frames = np.asarray(frames, dtype=np.float64)
     n_all = len(frames)
     if n_all < config.min_frames:
@@ -885,8 +922,13 @@ def find_hold(frames: np.ndarray, config: StableWindowConfig | None = None) -> H
         first_move = int(moved_at[0]) if len(moved_at) else None
     else:
         leave, first_move = np.zeros(len(t)), 0
+    if first_move is not None and base is not None:
+        after = filt[first_move:, N_FINGERS:]
+        at_reach = np.median(filt[max(0, first_move - scan.w):first_move + 1, N_FINGERS:], axis=0)
+        seen["reach_rise_n"] = float(np.percentile((after - at_reach).max(axis=1), 95))
+        seen["rest_rise_n"] = float(np.percentile(total[first_move:], 95))
     if config.grip_force_n > 0:
-        loaded = total >= config.grip_force_n
+        loaded = total >= contact_n
     else:  # a glove without force sensors: contact is the flex leaving the rest posture
         loaded = leave > config.leave_deg if base_a is not None else np.ones(len(t), bool)
     top = int(np.unravel_index(rise.argmax(), rise.shape)[1])
@@ -946,7 +988,7 @@ def find_hold(frames: np.ndarray, config: StableWindowConfig | None = None) -> H
             if p1 - w + 1 >= p0:
                 inside[p0 : p1 - w + 2] = True
             peak = float(np.percentile(total[p0 : p1 + 1], 95))
-            floor = max(config.grip_force_n, config.hold_share * peak)
+            floor = max(contact_n, config.hold_share * peak)
             ok = inside & still & (wtotal >= floor)
             ok_any |= inside & still
             bridged = _bridge(ok, max(1, w - 1)) & inside

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from services.glove.recording import (
+    NoHold,
     Recording,
     RecordingError,
     StableWindowConfig,
@@ -99,6 +100,25 @@ def test_every_no_grasp_take_is_refused_naming_the_file(tmp_path):
         message = str(info.value)
         assert message.startswith(f"{path}: no grasp: forces never rise above the "), message
         assert "--grip-force" in message
+
+
+def test_a_drifting_pressure_baseline_is_no_light_grasp():
+    """Takes that grasp nothing while the sensors drift up to 0.05 N/s: the light grasp,
+    measured from the reach, never takes the drift for contact, and the first refusal
+    stands."""
+    for seed in range(1000, 1120):
+        frames, _ = capture(seed, grasp=False)
+        with pytest.raises(NoHold, match="^no grasp: forces never rise"):
+            find_hold(frames)
+
+
+def test_a_hold_found_at_grip_force_is_read_as_before():
+    for seed in range(20):
+        frames, _ = capture(seed)
+        hold = find_hold(frames)
+        assert not hold.why.startswith("a light grasp")
+        same = find_hold(frames, StableWindowConfig(light_grip_n=0.0))
+        assert np.array_equal(hold.antigen, same.antigen) and hold.why == same.why
 
 
 def test_rest_longer_than_the_hold_is_not_the_hold():

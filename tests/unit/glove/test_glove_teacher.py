@@ -216,3 +216,24 @@ def test_synthetic_people_are_read_back_to_their_hold():
         rec = demonstrate(names[k % len(names)], person, seed=k)
         error = np.abs(extract_recording(rec).antigen - rec.meta["hold_glove"]).max(axis=0)
         assert error[0] <= 6.0 and error[1] <= 0.8, (rec.source, error)
+
+
+@pytest.mark.parametrize("shape", ["sphere:0.03", "box:0.12x0.02x0.1", "cylinder:0.02x0.08"])
+def test_a_light_grasp_of_an_object_breaking_at_1n_is_read_back(shape):
+    """People hold a 1 N object at 0.6 N, under the 0.8 N contact rise: the light grasp finds
+    their hold (within the issue's tolerance), and --light-grip 0 refuses the same takes."""
+    from services.glove.recording import RecordingError, StableWindowConfig
+
+    spec = parse_object_spec(f"{shape},mass=0.02,break=0.8")
+    light = 0
+    for seed in range(900, 906):
+        rec = demonstrate(spec, Person.from_seed(seed), seed=0)
+        ex = extract_recording(rec)
+        error = np.abs(ex.antigen - rec.meta["hold_glove"]).max(axis=0)
+        assert error[0] <= 6.0 and error[1] <= 0.8, (seed, error)
+        if ex.hold.why.startswith("a light grasp"):
+            light += 1
+            assert "--light-grip" in ex.hold.why
+            with pytest.raises(RecordingError, match="--grip-force"):
+                extract_recording(rec, StableWindowConfig(light_grip_n=0.0))
+    assert light >= 4

@@ -165,3 +165,5 @@ def test_cli_no_grasp_names_file_and_flag(tmp_path, capsys):
     assert f"{path}: no grasp: forces never rise above the" in err and "--grip-force" in err
     assert parse(["glove", "extract", str(path), "--min-duration", "-1"]) == 2
     assert "--min-duration must be a positive number" in capsys.readouterr().err
+    assert parse(["glove", "extract", str(path), "--light-grip", "-1"]) == 2
+    assert "--light-grip must be a number >= 0" in capsys.readouterr().err
