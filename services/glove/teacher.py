@@ -182,6 +182,8 @@ PRECISION_GRASPS: dict[str, Grasp] = {
 }
 FULL_CLOSE_DEG = 85.0  # a finger closed on nothing
 BREAK_SHARE = 0.6  # people stay well below what crushes an object: at most this share of it
+REPEAT_BREAK_SHARE = 0.9  # ... and one take's variation never reaches it (above about
+# 1.7 N of break force the variation cannot reach this share anyway)
 DAMAGE_SHARE = 0.85  # ... and below the robot hand's damage threshold (shared.ranges)
 
 
@@ -384,7 +386,10 @@ def trial_posture(obj: ObjectSpec, person: Person, seed: int) -> np.ndarray:
     flex = typical[:, 0] + person.repeat_deg * _bounded_normal(rng)
     loaded = typical[:, 1] > 0
     forces = typical[:, 1] + person.repeat_n * _bounded_normal(rng) * loaded
-    forces = np.where(loaded, np.maximum(forces, 0.3), 0.0)
+    # a pad presses at least 0.3 N, or less where the object's break force asks for less
+    forces = np.where(loaded, np.maximum(forces, np.minimum(typical[:, 1], 0.3)), 0.0)
+    if getattr(obj, "break_n", None) is not None:  # no take crushes what the person holds
+        forces = np.minimum(forces, REPEAT_BREAK_SHARE * obj.break_n)
     return np.column_stack([np.clip(flex, *FLEX_RANGE_DEG), forces])
 
 

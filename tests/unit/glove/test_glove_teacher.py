@@ -237,3 +237,15 @@ def test_a_light_grasp_of_an_object_breaking_at_1n_is_read_back(shape):
             with pytest.raises(RecordingError, match="--grip-force"):
                 extract_recording(rec, StableWindowConfig(light_grip_n=0.0))
     assert light >= 4
+
+
+def test_no_take_presses_past_the_break_force_however_fragile():
+    """A pad's 0.3 N floor and one take's variation stay under the break force, down to
+    objects that break at 0.2 N (the typical hold is at most 0.6 of it)."""
+    for brk in (0.2, 0.4, 1.0, 1.5):
+        spec = parse_object_spec(f"sphere:0.03,mass=0.01,break={brk}")
+        for seed in range(20):
+            person = Person.from_seed(700 + seed)
+            forces = trial_posture(spec, person, seed)[:, 1]
+            assert forces.max() < brk, (brk, seed, forces)
+            assert np.all(forces[hold_posture(spec, person)[:, 1] > 0] > 0)
