@@ -221,7 +221,8 @@ def test_synthetic_people_are_read_back_to_their_hold():
 @pytest.mark.parametrize("shape", ["sphere:0.03", "box:0.12x0.02x0.1", "cylinder:0.02x0.08"])
 def test_a_light_grasp_of_an_object_breaking_at_1n_is_read_back(shape):
     """People hold a 1 N object at 0.6 N, under the 0.8 N contact rise: the light grasp finds
-    their hold (within the issue's tolerance), and --light-grip 0 refuses the same takes."""
+    their hold (within the issue's tolerance); each is a light grasp, which --light-grip 0
+    (the rule before it) refuses."""
     from services.glove.recording import RecordingError, StableWindowConfig
 
     spec = parse_object_spec(f"{shape},mass=0.02,break=0.8")
@@ -236,7 +237,7 @@ def test_a_light_grasp_of_an_object_breaking_at_1n_is_read_back(shape):
             assert "--light-grip" in ex.hold.why
             with pytest.raises(RecordingError, match="--grip-force"):
                 extract_recording(rec, StableWindowConfig(light_grip_n=0.0))
-    assert light >= 4
+    assert light == 6
 
 
 def test_no_take_presses_past_the_break_force_however_fragile():
