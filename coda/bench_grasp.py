@@ -517,6 +517,8 @@ def bench_grasp(
         raise ValueError(f"--repertoires must be at least 1, got {repertoires}")
     if seeds < 1:
         raise ValueError(f"--seeds must be at least 1, got {seeds}")
+    if persons < 1:
+        raise ValueError(f"--persons must be at least 1, got {persons}")
     if split not in SPLITS:
         raise ValueError(f"unknown split {split!r}; choose from {', '.join(SPLITS)}")
     from services.trainer.td import ALGORITHMS

@@ -126,9 +126,9 @@ def bench_headroom(split: str = "dev", persons: int = 1, repertoires: int = 1,
 
     if split not in SPLITS:
         raise ValueError(f"unknown split {split!r}; choose from {', '.join(SPLITS)}")
-    if repertoires < 1 or seeds < 1:
-        raise ValueError(f"--repertoires and --seeds must be at least 1, got "
-                         f"{repertoires} and {seeds}")
+    if repertoires < 1 or seeds < 1 or persons < 1:
+        raise ValueError(f"--repertoires, --seeds and --persons must be at least 1, got "
+                         f"{repertoires}, {seeds} and {persons}")
     if demos:
         if objects and len(objects) > 1:
             raise ValueError("with demonstration files, give at most one --object")

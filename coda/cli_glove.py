@@ -138,8 +138,13 @@ def run_synth(args: argparse.Namespace) -> int:
     except ObjectSpecError as exc:
         print(f"coda glove synth: --object: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    person = Person.from_seed(args.person)
-    rec = demonstrate(spec, person, seed=args.seed)
+    try:
+        person = Person.from_seed(args.person)
+        rec = demonstrate(spec, person, seed=args.seed)
+    except ValueError as exc:  # a negative --person or --seed
+        flag = "--person" if "person" in str(exc) else "--seed"
+        print(f"coda glove synth: {flag}: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     try:
         (write_vmg30 if args.format == "vmg30" else write_csv)(rec, args.out)
     except OSError as exc:

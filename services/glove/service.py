@@ -157,5 +157,11 @@ def serial_loop(args: argparse.Namespace, svc: Service, source: GloveSource) -> 
         glove.discard_pending()
 
 
+def _check(args) -> None:
+    from services.glove.teacher import check_seed
+
+    check_seed("--person", args.person)
+
+
 def main(argv: list[str] | None = None) -> int:
-    return run_service("glove", "CODA glove source", build, add_args, argv)
+    return run_service("glove", "CODA glove source", build, add_args, argv, check=_check)

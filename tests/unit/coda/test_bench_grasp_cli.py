@@ -61,6 +61,7 @@ def test_bad_arguments_are_named():
         (["--enable", "magic"], "unknown rule group 'magic'"),
         (["--ablate", "balance", "--enable", "balance"], "balance given to both --ablate and"),
         (["--split", "dev", "--persons", "9"], "--persons must be 1..4"),
+        (["--persons", "-1"], "--persons must be at least 1"),
         (["--section", "Unseen objects"], "--section must be grasp-NAME"),
         (["--section", "grasp-test"], "--section must be grasp-NAME"),
         (["--demo", "x.csv", "--max-bad", "1.5"], "--max-bad"),

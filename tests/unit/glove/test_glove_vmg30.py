@@ -150,6 +150,14 @@ def test_cli_synth_refuses_a_mesh_it_cannot_find(tmp_path, capsys):
     assert out.exists()
 
 
+def test_cli_synth_refuses_a_negative_seed_naming_the_flag(tmp_path, capsys):
+    out = tmp_path / "x.csv"
+    for extra, says in [(["--person", "-1"], "--person: person seed must be an integer >= 0"),
+                        (["--person", "3", "--seed", "-2"], "--seed: demonstration seed must")]:
+        assert parse(["glove", "synth", "--object", "egg", *extra, "--out", str(out)]) == 2
+        assert says in capsys.readouterr().err and not out.exists()
+
+
 def test_cli_no_grasp_names_file_and_flag(tmp_path, capsys):
     rec = demonstrate("cube:0.05", Person.from_seed(2), seed=1)
     frames = rec.frames.copy()
