@@ -125,7 +125,7 @@ def run_extract(args: argparse.Namespace) -> int:
 
 def run_synth(args: argparse.Namespace) -> int:
     from services.glove.recording import write_csv
-    from services.glove.teacher import Person, demonstrate
+    from services.glove.teacher import Person, check_seed, demonstrate
     from services.glove.vmg30 import write_vmg30
     from shared.objects import ObjectSpecError, parse_object_spec
 
@@ -138,13 +138,14 @@ def run_synth(args: argparse.Namespace) -> int:
     except ObjectSpecError as exc:
         print(f"coda glove synth: --object: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    try:
-        person = Person.from_seed(args.person)
-        rec = demonstrate(spec, person, seed=args.seed)
-    except ValueError as exc:  # a negative --person or --seed
-        flag = "--person" if "person" in str(exc) else "--seed"
-        print(f"coda glove synth: {flag}: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+    for flag, value in (("--person", args.person), ("--seed", args.seed)):
+        try:
+            check_seed(flag, value)
+        except ValueError as exc:
+            print(f"coda glove synth: {exc}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+    person = Person.from_seed(args.person)
+    rec = demonstrate(spec, person, seed=args.seed)
     try:
         (write_vmg30 if args.format == "vmg30" else write_csv)(rec, args.out)
     except OSError as exc:

@@ -152,8 +152,8 @@ def test_cli_synth_refuses_a_mesh_it_cannot_find(tmp_path, capsys):
 
 def test_cli_synth_refuses_a_negative_seed_naming_the_flag(tmp_path, capsys):
     out = tmp_path / "x.csv"
-    for extra, says in [(["--person", "-1"], "--person: person seed must be an integer >= 0"),
-                        (["--person", "3", "--seed", "-2"], "--seed: demonstration seed must")]:
+    for extra, says in [(["--person", "-1"], "--person must be an integer >= 0, got -1"),
+                        (["--person", "3", "--seed", "-2"], "--seed must be an integer >= 0")]:
         assert parse(["glove", "synth", "--object", "egg", *extra, "--out", str(out)]) == 2
         assert says in capsys.readouterr().err and not out.exists()
 
