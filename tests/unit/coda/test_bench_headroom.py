@@ -69,8 +69,10 @@ def test_the_best_single_antibody_is_the_one_that_held_most_and_ties_are_no_gain
 def test_bad_arguments_are_named():
     with pytest.raises(ValueError, match="unknown split 'nope'"):
         bench_headroom("nope")
-    with pytest.raises(ValueError, match="--repertoires and --seeds must be at least 1"):
+    with pytest.raises(ValueError, match="--repertoires, --seeds and --persons must be at le"):
         bench_headroom("dev", seeds=0)
+    with pytest.raises(ValueError, match="got 1, 10 and -1"):
+        bench_headroom("easy", persons=-1)
     run = subprocess.run([sys.executable, "-m", "coda.cli", "bench", "headroom", "--split",
                           "nope"], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert run.returncode != 0 and "nope" in run.stderr
