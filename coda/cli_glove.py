@@ -125,9 +125,10 @@ def run_extract(args: argparse.Namespace) -> int:
 
 def run_synth(args: argparse.Namespace) -> int:
     from services.glove.recording import write_csv
-    from services.glove.teacher import Person, check_seed, demonstrate
+    from services.glove.teacher import Person, demonstrate
     from services.glove.vmg30 import write_vmg30
     from shared.objects import ObjectSpecError, parse_object_spec
+    from shared.ranges import int_at_least
 
     try:
         spec = parse_object_spec(args.object)
@@ -140,7 +141,7 @@ def run_synth(args: argparse.Namespace) -> int:
         return EXIT_BAD_INPUT
     for flag, value in (("--person", args.person), ("--seed", args.seed)):
         try:
-            check_seed(flag, value)
+            int_at_least(flag, value, 0)
         except ValueError as exc:
             print(f"coda glove synth: {exc}", file=sys.stderr)
             return EXIT_BAD_INPUT

@@ -24,6 +24,14 @@ FORCE_MAX_N = 20.0
 DAMAGE_FORCE_N = np.array([9.0, 6.0, 6.0, 6.0, 6.0])
 
 POSTURE_SHAPE = (N_FINGERS, 2)
+
+
+def int_at_least(name: str, value: object, low: int) -> int:
+    """`value` as an int, or a ValueError naming `name` (a bool or a float is no count or seed)."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+    return int(value)
+
 LOWER = np.array([[ANGLE_MIN_DEG, FORCE_MIN_N]] * N_FINGERS)
 UPPER = np.array([[ANGLE_MAX_DEG, FORCE_MAX_N]] * N_FINGERS)
 

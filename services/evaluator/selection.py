@@ -42,17 +42,19 @@ import numpy as np
 
 from services.cloner.cloning import CloneConfig, expand
 from shared.affinity import affinity, pairwise_affinity
-from shared.ranges import ANGLE, FORCE, POSTURE_SHAPE, check_posture, check_postures, clamp
+from shared.ranges import (
+    ANGLE,
+    FORCE,
+    POSTURE_SHAPE,
+    check_posture,
+    check_postures,
+    clamp,
+    int_at_least,
+)
 from shared.reward import RewardConfig, reward
 
 RunTrials = Callable[[np.ndarray], Sequence[Mapping]]
 MutateFn = Callable[[np.ndarray, np.ndarray, np.random.Generator], np.ndarray]
-
-
-def _int_at_least(name: str, value: object, low: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
-    return int(value)
 
 
 def _number_at_least(name: str, value: object, low: float, high: float = math.inf) -> float:
@@ -155,25 +157,25 @@ class SelectionConfig:
         for v in levels:
             _number_at_least("drift_levels", v, 0.0)
         object.__setattr__(self, "drift_levels", tuple(float(v) for v in levels))
-        _int_at_least("top_k", self.top_k, 1)
+        int_at_least("top_k", self.top_k, 1)
         if self.repertoire_size is not None:
-            _int_at_least("repertoire_size", self.repertoire_size, 1)
-        _int_at_least("max_generations", self.max_generations, 1)
-        _int_at_least("trial_budget", self.trial_budget, 1)
-        _int_at_least("patience", self.patience, 1)
+            int_at_least("repertoire_size", self.repertoire_size, 1)
+        int_at_least("max_generations", self.max_generations, 1)
+        int_at_least("trial_budget", self.trial_budget, 1)
+        int_at_least("patience", self.patience, 1)
         _number_at_least("min_gain", self.min_gain, 0.0)
-        _int_at_least("n_parents", self.n_parents, 1)
+        int_at_least("n_parents", self.n_parents, 1)
         rounds = tuple(tuple(r) for r in self.confirm_rounds)
         for r in rounds:
             if len(r) != 2:
                 raise ValueError(f"confirm_rounds must hold (candidates, placements), got {r}")
-            _int_at_least("confirm_rounds candidates", r[0], 1)
-            _int_at_least("confirm_rounds placements", r[1], 1)
+            int_at_least("confirm_rounds candidates", r[0], 1)
+            int_at_least("confirm_rounds placements", r[1], 1)
         object.__setattr__(self, "confirm_rounds", tuple((int(k), int(n)) for k, n in rounds))
         if self.min_expected_reward is not None:
             _number_at_least("min_expected_reward", self.min_expected_reward, -math.inf)
         if self.seed is not None:
-            _int_at_least("seed", self.seed, 0)
+            int_at_least("seed", self.seed, 0)
 
     @property
     def m(self) -> int:

@@ -850,11 +850,9 @@ def find_hold(frames: np.ndarray, config: StableWindowConfig | None = None) -> H
     try:
         return _find_hold(frames, config, config.grip_force_n, seen)
     except NoHold:
-        light = seen.get("reach_rise_n", 0.0)
-        if not (0 < config.light_grip_n <= light and 0.5 * seen["rest_rise_n"]
-                < config.grip_force_n):
+        light, contact = seen.get("reach_rise_n", 0.0), 0.5 * seen.get("rest_rise_n", 0.0)
+        if not (0 < config.light_grip_n <= light and contact < config.grip_force_n):
             raise
-        contact = 0.5 * seen["rest_rise_n"]
         try:
             hold = _find_hold(frames, config, contact, {})
         except NoHold:

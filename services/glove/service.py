@@ -17,6 +17,7 @@ import numpy as np
 
 from services.glove.recording import RecordingError, extract, extract_recording
 from shared import schemas
+from shared.ranges import int_at_least
 from shared.runner import Service, run_service
 
 log = logging.getLogger("coda")
@@ -158,9 +159,7 @@ def serial_loop(args: argparse.Namespace, svc: Service, source: GloveSource) -> 
 
 
 def _check(args) -> None:
-    from services.glove.teacher import check_seed
-
-    check_seed("--person", args.person)
+    int_at_least("--person", args.person, 0)
 
 
 def main(argv: list[str] | None = None) -> int:

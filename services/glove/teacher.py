@@ -42,6 +42,7 @@ from shared.ranges import (
     FORCE_MAX_N,
     FORCE_MIN_N,
     N_FINGERS,
+    int_at_least,
 )
 
 __all__ = [
@@ -217,13 +218,6 @@ def sweep_flex_deg(half_width_m: float, finger_length_m: float, gap_share: float
     return float(np.clip(FLEX_PER_SWEEP * gap / finger_length_m, *FLEX_RANGE_DEG))
 
 
-def check_seed(name: str, value: object) -> int:
-    """A seed as numpy's generators take it, or a ValueError naming it (not numpy's)."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
-        raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
-    return int(value)
-
-
 @dataclass(frozen=True, eq=False)
 class Person:
     """One seeded teacher: their hand, their habits, and their glove's calibration error."""
@@ -256,7 +250,7 @@ class Person:
 
     @classmethod
     def from_seed(cls, seed: int) -> Person:
-        check_seed("person seed", seed)
+        int_at_least("person seed", seed, 0)  # numpy would only say "expected non-negative"
         rng = np.random.default_rng([int(seed), 0x70657273])
         hand_scale = rng.uniform(1.3, 1.5)
         lengths = ROBOT_FINGER_M * hand_scale * FINGER_LENGTH * rng.uniform(0.96, 1.04, N_FINGERS)
@@ -420,7 +414,7 @@ def demonstrate(
     """
     if isinstance(obj, str):
         obj = parse_object_spec(obj)
-    check_seed("demonstration seed", seed)
+    int_at_least("demonstration seed", seed, 0)
     rng = np.random.default_rng([int(seed), person.seed, 0x64656D6F])
     target = trial_posture(obj, person, seed)
     flex_hold, force_hold = target[:, 0], target[:, 1]
