@@ -118,6 +118,11 @@ class HandParams:
     # moved less than max_slip_m relative to the palm over the shake.
     success_lift_fraction: float = 0.8
     max_slip_m: float = 0.015
+    # A trial (not a live lift) stops once the object lies on the table this far below the
+    # lowest part of the hand (more than the vertical shake brings it down), checked every
+    # drop_check_steps: nothing left in the trial can touch it again, so its outcome is known.
+    drop_gap_m: float = 0.02
+    drop_check_steps: int = 12
 
     def steps(self, seconds: float) -> int:
         """Whole simulation steps covering `seconds`."""

@@ -180,6 +180,7 @@ class HandSim:
         self._fingers = np.array([[index[n] for n in names] for names in finger_joint_names()])
         self._finger_joints = self._fingers.ravel().tolist()
         self._all_joints = list(range(p.getNumJoints(hand, physicsClientId=c)))
+        self._hand_links = [self._palm, *self._finger_joints]  # what can touch the object
         self._zeros = [0.0] * len(self._all_joints)
         self._distal_finger = {int(link): f for f, link in enumerate(self._fingers[:, 2])}
         self._link_finger = {int(j): f for f in range(N_FINGERS) for j in self._fingers[f]}
@@ -504,10 +505,12 @@ class HandSim:
         pos, orn = p.getBasePositionAndOrientation(self.object_body, physicsClientId=self.client)
         return np.array(pos), orn
 
-    def _object_in_palm_frame(self) -> np.ndarray:
-        c = self.client
-        palm = p.getLinkState(self.hand, self._palm, physicsClientId=c)
-        inv = p.invertTransform(palm[4], palm[5])
+    def _palm_pose(self) -> tuple:
+        """The inverse of the palm's world transform, to express positions in its frame."""
+        palm = p.getLinkState(self.hand, self._palm, physicsClientId=self.client)
+        return p.invertTransform(palm[4], palm[5])
+
+    def _object_in_palm_frame(self, inv: tuple) -> np.ndarray:
         pos, _ = self._object_pose()
         return np.array(p.multiplyTransforms(inv[0], inv[1], pos, [0, 0, 0, 1])[0])
 
@@ -523,9 +526,41 @@ class HandSim:
             p.getContactPoints(bodyA=self.hand, bodyB=self.object_body, physicsClientId=self.client)
         )
 
-    def _shake_axis(self, axis: str, amplitude_m: float, hz: float, cycles: float) -> None:
-        """A sinusoidal shake of the arm along x (sideways) or z (vertical), from rest to rest."""
+    def _let_go(self) -> bool:
+        """The object lies on the table below the hand's reach: no phase left can touch it.
+
+        Its top is more than `drop_gap_m` under the lowest link of the hand (the vertical shake
+        lowers the hand 8 mm) and it is not moving up, so the rest of the trial cannot change
+        `held` (false), `broken`, `damage` or any peak force.
+        """
+        hp, c, body = self.params, self.client, self._body
+        if not p.getContactPoints(bodyA=body, bodyB=self.table, physicsClientId=c):
+            return False
+        if p.getBaseVelocity(body, physicsClientId=c)[0][2] > 0.05:
+            return False
+        top = aabb(body, c)[1][2]
+        low = min(
+            p.getAABB(self.hand, link, physicsClientId=c)[0][2] for link in self._hand_links
+        )
+        return low - top > hp.drop_gap_m
+
+    def _steps_watching(self, n: int, watch: bool) -> bool:
+        """Step n times; with `watch`, stop early and return True once the object is let go."""
+        every = self.params.drop_check_steps
+        for i in range(n):
+            self._step_once()
+            if watch and (i + 1) % every == 0 and self._let_go():
+                return True
+        return False
+
+    def _shake_axis(
+        self, axis: str, amplitude_m: float, hz: float, cycles: float, watch: bool = False
+    ) -> bool:
+        """A sinusoidal shake of the arm along x (sideways) or z (vertical), from rest to rest.
+
+        With `watch`, stops once the object is let go (the arm left where it is) -> True."""
         n = self.params.steps(cycles / hz)
+        every = self.params.drop_check_steps
         w = 2 * math.pi * hz
         base = self._lift
         for i in range(n):
@@ -536,14 +571,22 @@ class HandSim:
             else:
                 self._lift, self._lift_v = base + offset, speed
             self._step_once()
+            if watch and (i + 1) % every == 0 and self._let_go():
+                return True
         self._shake, self._shake_v, self._lift, self._lift_v = 0.0, 0.0, base, 0.0
+        return False
 
-    def lift_test(self) -> dict:
+    def lift_test(self, stop_once_let_go: bool = False) -> dict:
         """Lift, hold, then disturb: a sideways and a vertical shake (DESIGN section 4).
 
         `held`: the object rose with the hand, still touches it after the disturbance, and
         moved little in the palm. `success` also asks that nothing broke and the hand was not
         damaged, so a crushing grasp that holds is still a failure.
+
+        `stop_once_let_go` (what `trial` asks) ends the test from the hold on once the object
+        lies on the table out of the hand's reach (`_let_go`): its outcome is already what the
+        full test would give, at a fraction of the steps. `lift_m` is then where the object
+        lies, and `slip_m` how far it has moved in the palm's frame since the hold began.
         """
         hp = self.params
         z0 = self._object_pose()[0][2]
@@ -555,17 +598,32 @@ class HandSim:
             self._lift_v = hp.lift_height_m * 0.5 * math.pi / hp.lift_s * math.sin(math.pi * s)
             self._step_once()
         self._lift_v = 0.0
-        self.step(hp.steps(hp.hold_s))
-        rel0 = self._object_in_palm_frame()
-        self._shake_axis("x", hp.shake_amplitude_m, hp.shake_hz, hp.shake_cycles)
-        if hp.vertical_shake_cycles > 0:
-            self._shake_axis(
-                "z", hp.vertical_shake_amplitude_m, hp.vertical_shake_hz, hp.vertical_shake_cycles
+        watch = stop_once_let_go
+        if watch:
+            lifted = self._palm_pose()
+            at_lift = self._object_in_palm_frame(lifted)
+        let_go = self._steps_watching(hp.steps(hp.hold_s), watch)
+        if not let_go:
+            rel0 = self._object_in_palm_frame(self._palm_pose())
+            let_go = self._shake_axis(
+                "x", hp.shake_amplitude_m, hp.shake_hz, hp.shake_cycles, watch
             )
-        self.step(hp.steps(hp.settle_after_shake_s))
-        slip = float(np.linalg.norm(self._object_in_palm_frame() - rel0))
+        if not let_go and hp.vertical_shake_cycles > 0:
+            let_go = self._shake_axis(
+                "z", hp.vertical_shake_amplitude_m, hp.vertical_shake_hz,
+                hp.vertical_shake_cycles, watch,
+            )
+        if not let_go:
+            let_go = self._steps_watching(hp.steps(hp.settle_after_shake_s), watch)
+        if let_go:
+            slip = float(np.linalg.norm(self._object_in_palm_frame(lifted) - at_lift))
+            return self._judge(z0, slip, touching=False)
+        slip = float(np.linalg.norm(self._object_in_palm_frame(self._palm_pose()) - rel0))
+        return self._judge(z0, slip, touching=self.in_hand())
+
+    def _judge(self, z0: float, slip: float, touching: bool) -> dict:
+        hp = self.params
         lift = float(self._object_pose()[0][2] - z0)
-        touching = self.in_hand()
         held = touching and lift >= hp.success_lift_fraction * hp.lift_height_m
         held = bool(held and slip <= hp.max_slip_m)
         broken, damage = self.broken, damaged(self.peak_force_n)
@@ -606,7 +664,7 @@ class HandSim:
         angles, forces = split_posture(posture)
         jitter = self.place(spec, seed=seed, jitter_m=jitter_m)
         reading = self.grasp(posture)
-        outcome = self.lift_test()
+        outcome = self.lift_test(stop_once_let_go=True)
         peak = self.peak_force_n.copy()
         full = np.column_stack(
             [

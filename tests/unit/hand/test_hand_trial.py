@@ -163,3 +163,36 @@ def test_sensor_noise_is_seeded():
     assert a == b
     assert a["flex_deg"] != c["flex_deg"]
     assert np.allclose(a["flex_deg"], c["flex_deg"], atol=1.0)
+
+
+def _full_lift_test(sim, obj, posture_, seed):
+    """The same placement and closure, lifted through every phase (what a live lift runs)."""
+    sim.place(obj, seed=seed)
+    sim.grasp(posture_)
+    out = sim.lift_test()
+    return out, sim.t_s, sim.peak_force_n.copy()
+
+
+@pytest.mark.parametrize("obj,posture_,seed", [("cube:0.05", OPEN, 0),
+                                               ("cylinder:0.025x0.06", SHORT, 1),
+                                               ("sphere:0.027", SHORT, 1)])
+def test_a_trial_stops_once_the_object_is_let_go_with_the_full_outcome(sim, obj, posture_, seed):
+    result = sim.trial(obj, posture_, seed=seed)
+    stopped_at = sim.t_s
+    full, full_t, full_peak = _full_lift_test(sim, obj, posture_, seed)
+    assert stopped_at < full_t - 0.4  # part of the hold or the shakes was not simulated
+    for key in ("success", "held", "broken", "damage"):
+        assert getattr(result, key) == full[key], key
+    assert not result.in_hand and not full["in_hand"]
+    np.testing.assert_array_equal(result.peak_force_n, full_peak)
+    np.testing.assert_array_equal(result.object_force_n, full["object_force_n"])
+    assert result.lift_m < 0.02
+
+
+def test_a_held_grasp_runs_every_phase_of_the_trial(sim):
+    result = sim.trial("cube:0.05", FIRM, seed=1)
+    trial_t = sim.t_s
+    full, full_t, _ = _full_lift_test(sim, "cube:0.05", FIRM, 1)
+    assert result.success and full["success"]
+    assert trial_t == pytest.approx(full_t)
+    assert result.slip_m == full["slip_m"] and result.lift_m == full["lift_m"]
