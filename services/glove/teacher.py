@@ -448,6 +448,7 @@ def demonstrate(
     if release:
         flex = flex + (relaxed - flex_hold) * _min_jerk((t - t_release - 0.1) / 0.45)
         force = force * (1 - _min_jerk((t - t_release) / 0.15))
+    pressed = force  # what the fingers press with: before the sensor's creep
     held = (t >= t_hold) & (t < t_release)
     since = np.clip(t - t_hold, 0.0, hold_s)
     drift = (
@@ -460,6 +461,15 @@ def demonstrate(
     tremor = np.sin(2 * math.pi * person.tremor_hz * t + phase)
     flex = flex + person.tremor_deg * tremor
     force = force * (1 + person.tremor_force * tremor)
+    pressed = pressed * (1 + person.tremor_force * tremor)
+    if getattr(obj, "break_n", None) is not None:
+        # the person feels the object start to give: through the overshoot and the tremor
+        # the fingers press at most REPEAT_BREAK_SHARE of its break force (the FSR's creep,
+        # a sensor's drift, comes on top of what is pressed)
+        cap = REPEAT_BREAK_SHARE * obj.break_n
+        over = pressed > cap
+        force = np.where(over, force * (cap / np.where(over, pressed, 1.0)), force)
+        pressed = np.minimum(pressed, cap)
 
     angles, forces = person.glove_reading(flex, force)
     angles = angles + rng.normal(0.0, person.noise_deg, angles.shape)
@@ -484,6 +494,7 @@ def demonstrate(
             "end": float(frames[-1, 0]),
         },
         "held_frames": int(held.sum()),
+        "peak_pressed_n": pressed.max(axis=0),  # each finger's highest true force, N
         "hold_typical": hold_posture(obj, person),
         "hold_true": target,
         "hold_glove": np.column_stack([hold_angles, hold_forces]),

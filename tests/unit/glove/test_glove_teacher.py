@@ -8,6 +8,7 @@ import pytest
 
 from services.glove.recording import FRAME_WIDTH, extract_recording, validate_frames
 from services.glove.teacher import (
+    REPEAT_BREAK_SHARE,
     ROBOT_FINGER_M,
     Person,
     demonstrate,
@@ -238,6 +239,20 @@ def test_a_light_grasp_of_an_object_breaking_at_1n_is_read_back(shape):
             with pytest.raises(RecordingError, match="--grip-force"):
                 extract_recording(rec, StableWindowConfig(light_grip_n=0.0))
     assert light == 6
+
+
+def test_the_fingers_never_press_past_the_break_force_through_overshoot_and_tremor():
+    """The overshoot (up to 25 % over the hold) and the tremor would carry a hold at 0.9 of
+    the break force past it on fragile objects; what the person presses stays under it."""
+    for brk in (0.3, 0.8, 1.5, 3.0):
+        spec = parse_object_spec(f"box:0.12x0.02x0.1,mass=0.05,friction=0.9,break={brk}")
+        for seed in range(12):
+            rec = demonstrate(spec, Person.from_seed(880 + seed), seed)
+            pressed = np.asarray(rec.meta["peak_pressed_n"])
+            assert pressed.max() <= REPEAT_BREAK_SHARE * brk + 1e-9, (brk, seed, pressed)
+    sturdy = demonstrate(parse_object_spec("cube:0.05,mass=0.1"), Person.from_seed(880), 0)
+    hold = sturdy.meta["hold_true"][:, 1]
+    assert np.all(sturdy.meta["peak_pressed_n"] > hold)  # the overshoot is still there
 
 
 def test_no_take_presses_past_the_break_force_however_fragile():
