@@ -168,7 +168,8 @@ def _verdict(data: dict) -> str:
                 f"{what}, {best['success']}/{seeds} placements")
     if data["held_at_all"]:
         return ("no closure of the grid holds it cleanly: it is held only while crushing it or "
-                f"damaging the hand (best {what}); a finer search may still find a clean hold")
+                f"damaging the hand (the nearest: {what}, held at {best['held']}/{seeds} "
+                "placements); a finer search may still find a clean hold")
     return ("no closure of the grid lifts it: probably beyond what this hand can lift (the grid "
             "is coarse: docs/hand.md, Strength)")
 

@@ -48,7 +48,7 @@ def reach(sim, obj, seeds: int = 2, grid: list[tuple[str, np.ndarray]] | None = 
           base_seed: int = 10_000) -> dict:
     """Command every closure of `grid` on `seeds` placements (the benchmark's, from
     `base_seed`). Returns the per-closure counts, the share of closures that held cleanly on
-    every placement, and the best closure (most clean holds, then fewest with damage)."""
+    every placement, and the best closure (`best_closure`)."""
     if seeds < 1:
         raise ValueError(f"seeds must be 1 or more, got {seeds}")
     rows = []
@@ -62,7 +62,7 @@ def reach(sim, obj, seeds: int = 2, grid: list[tuple[str, np.ndarray]] | None = 
             "broken": sum(r.broken for r in results),
             "damage": sum(r.damage for r in results),
         })
-    best = max(rows, key=lambda r: (r["success"], -r["damage"], -r["broken"], r["held"]))
+    best = best_closure(rows)
     return {
         "object": str(obj),
         "seeds": seeds,
@@ -73,3 +73,10 @@ def reach(sim, obj, seeds: int = 2, grid: list[tuple[str, np.ndarray]] | None = 
         "best": best,
         "rows": rows,
     }
+
+
+def best_closure(rows: list[dict]) -> dict:
+    """Most clean holds; then, where none holds cleanly, the closure that held most (crushing
+    or damaging is still nearer a grasp than lifting nothing); then the fewest with damage,
+    then with breaks."""
+    return max(rows, key=lambda r: (r["success"], r["held"], -r["damage"], -r["broken"]))

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from coda import cli_sim
-from services.hand.reach import SHAPES, closures, reach
+from services.hand.reach import SHAPES, best_closure, closures, reach
 
 SMALL = closures(shapes=("power",), flex_deg=(60.0,), thumb_deg=(50.0,), limits_n=((2.0, 4.0),))
 
@@ -55,3 +55,19 @@ def test_sim_reach_json_and_bad_input(capsys, monkeypatch):
     assert "--seeds must be 1 or more, got 0" in capsys.readouterr().err
     assert _run(["sim", "reach", "--object", "sphere:-1"]) == 2
     assert "sphere:-1" in capsys.readouterr().err
+
+
+def test_where_nothing_holds_cleanly_the_best_closure_is_one_that_held():
+    """A slippery cube held only by crushing closures: the verdict names one that held it,
+    not the first that lifted nothing (which has no damage either)."""
+    posture = SMALL[0][1].tolist()
+    rows = [
+        {"shape": "power", "posture": posture, "held": 0, "success": 0, "broken": 0, "damage": 0},
+        {"shape": "power", "posture": posture, "held": 2, "success": 0, "broken": 0, "damage": 2},
+        {"shape": "power", "posture": posture, "held": 1, "success": 0, "broken": 0, "damage": 1},
+    ]
+    assert best_closure(rows) is rows[1]
+    clean = dict(rows[0], held=1, success=1)
+    assert best_closure([*rows, clean]) is clean
+    data = {"best": rows[1], "seeds": 2, "held_at_all": 2 / 3, "held_cleanly_somewhere": 0.0}
+    assert "held at 2/2 placements" in cli_sim._verdict(data)
