@@ -127,15 +127,14 @@ def run_synth(args: argparse.Namespace) -> int:
     from services.glove.recording import write_csv
     from services.glove.teacher import Person, demonstrate
     from services.glove.vmg30 import write_vmg30
-    from shared.objects import ObjectSpecError, parse_object_spec
+    from shared.objects import ObjectSpecError, parse_object_spec, read_file_size
     from shared.ranges import int_at_least
 
     try:
         spec = parse_object_spec(args.object)
-        if spec.shape in ("mesh", "urdf"):
-            from services.hand.objects import resolve_path
-
-            resolve_path(spec)  # the teacher sizes its grasp from the file: it must be there
+        unsized = None
+        if spec.shape in ("mesh", "urdf"):  # the teacher sizes its grasp from the file
+            unsized = read_file_size(spec)[1]
     except ObjectSpecError as exc:
         print(f"coda glove synth: --object: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -145,6 +144,9 @@ def run_synth(args: argparse.Namespace) -> int:
         except ValueError as exc:
             print(f"coda glove synth: {exc}", file=sys.stderr)
             return EXIT_BAD_INPUT
+    if unsized:
+        print(f"coda glove synth: warning: {unsized}; the grasp is sized from the scale alone "
+              f"({spec.scale:g} m across)", file=sys.stderr)
     person = Person.from_seed(args.person)
     rec = demonstrate(spec, person, seed=args.seed)
     try:

@@ -119,38 +119,59 @@ def obj_vertex_bounds(path: str) -> tuple[list[float], list[float]]:
     return lo, hi
 
 
-def _obj_bounds(path: str) -> tuple[float, float, float] | None:
-    try:
-        lo, hi = obj_vertex_bounds(path)
-    except (OSError, ValueError):
-        return None
+def _obj_size(path: str) -> tuple[float, float, float]:
+    lo, hi = obj_vertex_bounds(path)
     return tuple(b - a for a, b in zip(lo, hi))
+
+
+class _Unsized(ValueError):
+    """A file the simulator may load whose size cannot be read here (fatal=False), or one
+    that no part of the system can use (fatal=True)."""
+
+    def __init__(self, reason: str, fatal: bool) -> None:
+        super().__init__(reason)
+        self.fatal = fatal
 
 
 @functools.lru_cache(maxsize=256)
 def _file_extent(shape: str, path: str, scale: float) -> tuple[float, float, float] | None:
+    try:
+        return _read_extent(shape, path, scale)
+    except _Unsized:
+        return None
+
+
+def _read_extent(shape: str, path: str, scale: float) -> tuple[float, float, float]:
     found = find_file(path)
     if found is None:
-        return None
+        raise _Unsized(f"file {path!r} not found (looked as given and in pybullet_data)", True)
     if shape == "mesh":
-        size = _obj_bounds(found)
-        return None if size is None else tuple(scale * v for v in size)
+        try:
+            return tuple(scale * v for v in _obj_size(found))
+        except OSError as exc:
+            raise _Unsized(f"cannot read file {found!r}: {exc.strerror or exc}", True) from None
+        except ValueError as exc:
+            raise _Unsized(f"file {found!r}: {exc}", True) from None
     import xml.etree.ElementTree as ET
 
     try:
         geometry = ET.parse(found).getroot().find("link/collision/geometry")
-    except (OSError, ET.ParseError):
-        return None
+    except OSError as exc:
+        raise _Unsized(f"cannot read file {found!r}: {exc.strerror or exc}", True) from None
+    except ET.ParseError as exc:
+        raise _Unsized(f"file {found!r} is not a URDF (XML: {exc})", True) from None
     if geometry is None or len(geometry) == 0:
-        return None
+        raise _Unsized(f"URDF {found!r} has no link/collision/geometry to size it by", False)
     node = geometry[0]
     try:
         if node.tag == "mesh":
-            mesh = find_file(os.path.join(os.path.dirname(found), node.get("filename", "")))
-            size = _obj_bounds(mesh) if mesh else None
+            name = node.get("filename", "")
+            mesh = find_file(os.path.join(os.path.dirname(found), name))
             factors = [float(v) for v in node.get("scale", "1 1 1").split()]
-            if size is None or len(factors) != 3:
-                return None
+            if mesh is None or not mesh.lower().endswith(".obj") or len(factors) != 3:
+                raise _Unsized(f"URDF {found!r}: its collision mesh {name!r} is not an OBJ file "
+                               "beside it", False)
+            size = _obj_size(mesh)
             return tuple(scale * f * v for f, v in zip(factors, size))
         if node.tag == "box":
             return tuple(scale * float(v) for v in node.get("size", "").split()[:3])
@@ -159,9 +180,37 @@ def _file_extent(shape: str, path: str, scale: float) -> tuple[float, float, flo
         if node.tag == "cylinder":
             d = 2 * scale * float(node.get("radius"))
             return (d, d, scale * float(node.get("length")))
-    except (TypeError, ValueError):
-        return None
-    return None
+    except (OSError, TypeError, ValueError) as exc:
+        raise _Unsized(f"URDF {found!r}: its collision {node.tag} cannot be sized ({exc})",
+                       False) from None
+    raise _Unsized(f"URDF {found!r}: its collision geometry is a {node.tag}", False)
+
+
+def check_size(spec: ObjectSpec, extent) -> None:
+    """ObjectSpecError unless the object's largest side is one a hand can hold at all
+    (MIN_SIZE_M..MAX_SIZE_M, as for a primitive's sizes); a file's scale is easy to get wrong."""
+    largest = max(float(v) for v in extent)
+    if not MIN_SIZE_M <= largest <= MAX_SIZE_M:
+        raise ObjectSpecError(
+            f"object spec {str(spec)!r}: the object is {largest:.3g} m across at scale "
+            f"{spec.scale:g}; its largest side must be within {MIN_SIZE_M:g}..{MAX_SIZE_M:g} m "
+            "(change @SCALE)"
+        )
+
+
+def read_file_size(spec: ObjectSpec) -> tuple[tuple[float, float, float] | None, str | None]:
+    """A mesh's or URDF's size from its file, checked, and why it could not be read (None
+    when it was). ObjectSpecError when the file is missing, unreadable or not what it says,
+    or the size is not one a hand can hold; a URDF whose collision geometry cannot be sized
+    here (the simulator can still load it) gives (None, reason)."""
+    try:
+        extent = _read_extent(spec.shape, spec.path or "", spec.scale)
+    except _Unsized as exc:
+        if exc.fatal:
+            raise ObjectSpecError(f"object spec {str(spec)!r}: {exc}") from None
+        return None, str(exc)
+    check_size(spec, extent)
+    return extent, None
 
 
 def grasp_type(spec: ObjectSpec) -> str:

@@ -17,9 +17,11 @@ from services.hand.quiet import import_pybullet_quietly
 from shared.objects import (
     ObjectSpec,
     ObjectSpecError,
+    check_size,
     find_file,
     obj_vertex_bounds,
     parse_object_spec,
+    read_file_size,
 )
 
 p = import_pybullet_quietly()
@@ -150,6 +152,7 @@ def load_object(
     spec = as_spec(spec)
     if spec.shape == "urdf":
         path = resolve_path(spec)
+        read_file_size(spec)  # not XML: say so here, before pybullet prints its parser's error
         try:
             body = p.loadURDF(path, globalScaling=spec.scale, physicsClientId=client)
         except p.error as exc:
@@ -163,6 +166,8 @@ def load_object(
     lo, hi = (np.array(v) for v in p.getAABB(body, physicsClientId=client))
     if not np.all(np.isfinite(hi - lo)) or np.min(hi - lo) <= 1e-6:
         raise ObjectSpecError(f"object spec {str(spec)!r}: the loaded object has no extent")
+    if spec.shape in ("mesh", "urdf"):
+        check_size(spec, hi - lo)
     mu = spec.friction if friction is None else friction
     for link in range(-1, p.getNumJoints(body, physicsClientId=client)):
         p.changeDynamics(

@@ -150,6 +150,33 @@ def test_cli_synth_refuses_a_mesh_it_cannot_find(tmp_path, capsys):
     assert out.exists()
 
 
+def test_cli_synth_refuses_files_the_simulator_refuses_and_sizes_out_of_reach(tmp_path, capsys):
+    """The teacher sizes its grasp from the file: an empty mesh, text that is not a URDF or
+    a scale that makes a 165 m duck would give a demonstration of no object."""
+    empty, junk = tmp_path / "empty.obj", tmp_path / "junk.urdf"
+    empty.write_text("# nothing\n")
+    junk.write_text("not a urdf")
+    out = tmp_path / "x.csv"
+    for obj, says in [(f"mesh:{empty}@1", "empty.obj': no mesh vertices"),
+                      (f"urdf:{junk}@1", "junk.urdf' is not a URDF"),
+                      ("mesh:duck_vhacd.obj@100", "165 m across at scale 100"),
+                      ("urdf:plane.urdf@1", "within 0.005..0.5 m (change @SCALE)")]:
+        assert parse(["glove", "synth", "--object", obj, "--person", "3", "--out", str(out)]) == 2
+        assert says in capsys.readouterr().err and not out.exists(), obj
+
+
+def test_cli_synth_warns_where_a_urdf_cannot_be_sized(tmp_path, capsys):
+    visual = tmp_path / "visual_only.urdf"
+    visual.write_text("<robot name='v'><link name='base'><inertial><mass value='0.1'/>"
+                      "</inertial></link></robot>")
+    out = tmp_path / "v.csv"
+    assert parse(["glove", "synth", "--object", f"urdf:{visual}@0.05", "--person", "3",
+                  "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "warning" in err and "no link/collision/geometry" in err and "0.05 m across" in err
+    assert out.exists()
+
+
 def test_cli_synth_refuses_a_negative_seed_naming_the_flag(tmp_path, capsys):
     out = tmp_path / "x.csv"
     for extra, says in [(["--person", "-1"], "--person must be an integer >= 0, got -1"),

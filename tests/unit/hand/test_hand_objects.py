@@ -73,3 +73,10 @@ def test_simulator_still_works_after_a_bad_object(sim):
     with pytest.raises(ObjectSpecError):
         sim.trial("mesh:missing_again.obj@1", FIRM)
     assert sim.trial("cube:0.05", FIRM, seed=0).success
+
+
+def test_a_file_object_outside_the_hands_sizes_is_refused_naming_the_scale(sim):
+    with pytest.raises(ObjectSpecError, match="165 m across at scale 100.*change @SCALE"):
+        sim.trial("mesh:duck_vhacd.obj@100", FIRM)
+    with pytest.raises(ObjectSpecError, match="plane.urdf.*200 m across"):
+        sim.trial("urdf:plane.urdf@1", FIRM)
