@@ -9,6 +9,8 @@ import sys
 
 from shared.bus import BusError, add_bus_args, add_zenoh_args, config_from_args
 
+EXIT_BROKEN_PIPE = 141  # what a shell reports for a writer killed by SIGPIPE (128 + 13)
+
 
 def _teach(args: argparse.Namespace) -> int:
     from coda.client import Client, ClientError, outcome_view
@@ -407,8 +409,12 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    code = args.func(args)
-    sys.stdout.flush()
+    try:
+        code = args.func(args)
+        sys.stdout.flush()
+    except BrokenPipeError:  # `coda sim objects | head`: the reader had all it wanted
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        code = EXIT_BROKEN_PIPE
     sys.stderr.flush()
     os._exit(code)
 

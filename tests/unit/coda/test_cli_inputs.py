@@ -5,6 +5,7 @@ benchmark takes only its own options."""
 from __future__ import annotations
 
 import argparse
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -112,3 +113,16 @@ def test_a_quick_benchmark_writes_under_runs_not_docs(tmp_path):
     assert "(quick run)" in text and "| 10,000 |" in text
     assert "bench immune: [1/2] clone and evaluate N = 500" in run.stderr  # progress
     assert "docs/RESULTS.md is left as it was" in run.stderr
+
+
+def test_a_reader_that_stops_early_gets_no_traceback():
+    """`coda sim objects | head -1`: here the reader has gone before the first write."""
+    read_end, write_end = os.pipe()
+    os.close(read_end)
+    try:
+        run = subprocess.run([sys.executable, "-m", "coda.cli", "sim", "objects"], cwd=ROOT,
+                             stdout=write_end, stderr=subprocess.PIPE, text=True, timeout=60)
+    finally:
+        os.close(write_end)
+    assert run.returncode == 141
+    assert "Traceback" not in run.stderr and "BrokenPipeError" not in run.stderr, run.stderr
