@@ -308,7 +308,7 @@ class ColumnMapping:
     scale: dict[str, float] = field(default_factory=dict)
     offset: dict[str, float] = field(default_factory=dict)
     ignore: tuple[str, ...] = ()
-    delimiter: str = ","
+    delimiter: str | None = None  # None: a tab in a .tsv file or a tab-only header, else ","
     source: str = "mapping"
 
     def __post_init__(self):
@@ -334,7 +334,9 @@ class ColumnMapping:
                     or not math.isfinite(value)
                 ):
                     fail(f"{what} for {key!r} must be a finite number, got {value!r}")
-        if len(self.delimiter) != 1:
+        if self.delimiter is not None and (
+            not isinstance(self.delimiter, str) or len(self.delimiter) != 1
+        ):
             fail(f"delimiter must be one character, got {self.delimiter!r}")
 
     @classmethod
@@ -358,7 +360,7 @@ class ColumnMapping:
             scale=dict(data.get("scale", {})),
             offset=dict(data.get("offset", {})),
             ignore=tuple(ignore),
-            delimiter=data.get("delimiter", ","),
+            delimiter=data.get("delimiter"),
             source=source,
         )
 
@@ -516,8 +518,12 @@ def read_csv(path: str | Path, mapping: ColumnMapping | None = None) -> Recordin
     rows: list[np.ndarray] = []
     lines: list[int] = []
     last_t = None
+    delimiter = mapping.delimiter
     for lineno, line in _content_lines(path, meta):
-        cells = [c.strip() for c in next(csv.reader([line], delimiter=mapping.delimiter))]
+        if delimiter is None:  # tab-separated where the file says so, else commas
+            tabbed = path.suffix.lower() == ".tsv" or ("\t" in line and "," not in line)
+            delimiter = "\t" if tabbed else ","
+        cells = [c.strip() for c in next(csv.reader([line], delimiter=delimiter))]
         if header is None:
             header = cells
             picks = _header_picks(src, lineno, header, wanted, mapping)

@@ -244,6 +244,23 @@ def test_write_csv_round_trip(tmp_path):
     assert (back.object, back.person, back.glove) == ("cube:0.05", "p1", "g")
 
 
+def test_tab_separated_files_are_read_as_tabs(tmp_path):
+    """A `.tsv` file, or any file whose header has tabs and no commas, is split on tabs; a
+    mapping's own delimiter wins."""
+    rec = Recording(grasp_frames(seed=15), object="cube:0.05", person="p1", glove="g")
+    write_csv(rec, tmp_path / "r.csv")
+    tabbed = (tmp_path / "r.csv").read_text().replace(",", "\t")
+    want = extract(tmp_path / "r.csv").antigen
+    for name in ("r.tsv", "r.txt", "r.log"):
+        (tmp_path / name).write_text(tabbed)
+        np.testing.assert_array_equal(extract(tmp_path / name).antigen, want)
+    semi = ColumnMapping(delimiter=";")
+    (tmp_path / "s.csv").write_text((tmp_path / "r.csv").read_text().replace(",", ";"))
+    np.testing.assert_array_equal(extract(tmp_path / "s.csv", mapping=semi).antigen, want)
+    with pytest.raises(RecordingError, match="unknown column"):
+        extract(tmp_path / "r.tsv", mapping=ColumnMapping(delimiter=","))
+
+
 # --------------------------------------------------------------------------- bad files
 
 GOOD = "0.00,20,40,35,33,45,2.5,1.4,1.2,0.9,0.6"
