@@ -358,7 +358,10 @@ def hold_posture(obj: ObjectSpec, person: Person) -> np.ndarray:
         flex[1:] += (1 - hold) * FREE_CURL_DEG
         share = share * hold
     touch = share > 0
-    flex[1:] = np.where(touch, flex[1:], grasp.curl * FULL_CLOSE_DEG)
+    # the fingers a precision grasp leaves out curl out of the way; in a power grasp a finger
+    # past the object's edge keeps its curl from above
+    free = flex[1:] if kind == "power" else grasp.curl * FULL_CLOSE_DEG
+    flex[1:] = np.where(touch, flex[1:], free)
     flex = np.clip(flex + person.flex_habit_deg, *FLEX_RANGE_DEG)
 
     share = share / share.sum() if share.sum() > 0 else np.array(grasp.share)

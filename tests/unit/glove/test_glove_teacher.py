@@ -8,6 +8,7 @@ import pytest
 
 from services.glove.recording import FRAME_WIDTH, extract_recording, validate_frames
 from services.glove.teacher import (
+    FREE_CURL_DEG,
     REPEAT_BREAK_SHARE,
     ROBOT_FINGER_M,
     Person,
@@ -253,6 +254,21 @@ def test_the_fingers_never_press_past_the_break_force_through_overshoot_and_trem
     sturdy = demonstrate(parse_object_spec("cube:0.05,mass=0.1"), Person.from_seed(880), 0)
     hold = sturdy.meta["hold_true"][:, 1]
     assert np.all(sturdy.meta["peak_pressed_n"] > hold)  # the overshoot is still there
+
+
+def test_in_a_power_grasp_a_finger_past_the_edge_curls_further_unloaded():
+    """On a 2 cm tall disc the index and little fingers miss it: each curls FREE_CURL_DEG
+    past where it closes on a tall cylinder of the same width, with no force (it pointed
+    straight out, at 0 deg plus the person's habit)."""
+    disc, tall = parse_object_spec("cylinder:0.03x0.02"), parse_object_spec("cylinder:0.03x0.1")
+    for seed in (7, 11, 90001):
+        person = Person.from_seed(seed)
+        on_disc, on_tall = hold_posture(disc, person), hold_posture(tall, person)
+        missed = on_disc[1:, 1] == 0
+        assert missed[0] and missed[3], on_disc  # index and little
+        np.testing.assert_allclose(on_disc[1:, 0][missed] - on_tall[1:, 0][missed],
+                                   FREE_CURL_DEG)
+        np.testing.assert_array_equal(on_disc[1:, 0][~missed], on_tall[1:, 0][~missed])
 
 
 def test_no_take_presses_past_the_break_force_however_fragile():
