@@ -11,6 +11,7 @@ import argparse
 import re
 
 NEGATIVE_VALUE = re.compile(r"^-\.?\d")
+EXIT_BAD_INPUT = 2  # what every coda command exits with on input it refuses, as argparse does
 
 
 class CodaParser(argparse.ArgumentParser):

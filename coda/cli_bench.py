@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from coda.argparsing import EXIT_BAD_INPUT
 from coda.results import RESULTS, ROOT, markdown_table, save_json, write_section
 from services.trainer.td import ALGORITHMS
 
@@ -822,10 +823,16 @@ def _run(args: argparse.Namespace) -> int:
 
     results = _results_path(args)
     args.results_path = results  # where a benchmark's figures go: beside its RESULTS file
-    section = _section(args)  # a bad --section fails before the benchmark runs, not after
     what = "quick run" if getattr(args, "quick", False) else "full run"
-    with progress.job(f"bench {args.which}"):
-        title, data, md = BENCHES[args.which].run(args)
+    try:
+        section = _section(args)  # a bad --section fails before the benchmark runs, not after
+        with progress.job(f"bench {args.which}"):
+            title, data, md = BENCHES[args.which].run(args)
+    except SystemExit as exc:
+        if isinstance(exc.code, str):  # a refusal of its input, named: exit 2 as every command
+            print(exc.code, file=sys.stderr)
+            raise SystemExit(EXIT_BAD_INPUT) from None
+        raise
     if getattr(args, "quick", False):
         title += " (quick run)"
         data["quick"] = True

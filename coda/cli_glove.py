@@ -13,13 +13,13 @@ import time
 
 import numpy as np
 
+from coda.argparsing import EXIT_BAD_INPUT
 from services.glove.calibration import DEFAULT_WEIGHTS_N, CalibrationError, calibrate
 from services.glove.options import add_window_options, read_options
 from services.glove.recording import Extraction, RecordingError
 from services.glove.serial_glove import DEFAULT_BAUD, GloveTimeout, SerialGlove
 from shared.ranges import FINGERS
 
-EXIT_BAD_INPUT = 2
 READ_SECONDS = 3.0
 
 

@@ -309,6 +309,8 @@ def _options(options: list[str], text: str) -> dict:
                 "use mass=KG, friction=MU, break=N or grasp=TYPE"
             )
         value = value.strip()
+        if _OPTION_FIELDS[key] in extras:
+            raise ObjectSpecError(f"object spec {text!r}: {key} is given twice")
         if key == "grasp":
             if value.lower() not in GRASP_TYPES:
                 raise ObjectSpecError(

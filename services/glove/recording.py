@@ -1208,7 +1208,16 @@ def extract(
         ex = read_antigen_json(path)
     else:
         ex = extract_recording(read_recording(path, mapping), config, warn)
-    return replace(ex, object=object) if object else ex
+    if object:
+        return replace(ex, object=object)
+    if ex.object:  # refused here, naming the file, not by a service that cannot name it
+        from shared.objects import ObjectSpecError, parse_object_spec
+
+        try:
+            parse_object_spec(ex.object)
+        except ObjectSpecError as exc:
+            raise RecordingError(path, f"the object it names: {exc}") from None
+    return ex
 
 
 def write_csv(recording: Recording, path: str | Path) -> None:

@@ -50,7 +50,10 @@ def test_a_demonstration_file_of_the_users_own(tmp_path):
     assert "| cube:0.05 | demo:cube-p2.csv |" in text and "[95 % CI]" in text
 
 
-def test_bad_arguments_are_named():
+def test_bad_arguments_are_named(tmp_path):
+    bad_object = tmp_path / "bad-object.json"
+    bad_object.write_text('{"angles_deg": [10, 20, 30, 40, 50], "forces_n": [1, 1, 1, 1, 1], '
+                          '"object": "torus:1"}')
     for argv, says in [
         (["--sets", "dirty"], "unknown demonstration set"),
         (["--object", "cube:big"], "object spec 'cube:big'"),
@@ -65,9 +68,10 @@ def test_bad_arguments_are_named():
         (["--section", "Unseen objects"], "--section must be grasp-NAME"),
         (["--section", "grasp-test"], "--section must be grasp-NAME"),
         (["--demo", "x.csv", "--max-bad", "1.5"], "--max-bad"),
+        (["--demo", str(bad_object)], "bad-object.json: the object it names: object spec"),
     ]:
         run = _bench(*argv, "--seeds", "1")
-        assert run.returncode != 0 and says in run.stderr, (argv, run.stderr)
+        assert run.returncode == 2 and says in run.stderr, (argv, run.stderr)
         assert "done in" not in run.stderr  # refused before any work
 
 

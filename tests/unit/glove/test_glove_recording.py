@@ -424,3 +424,17 @@ def test_bad_mapping_names_mapping_file(tmp_path):
         ColumnMapping(columns={"thumb_deg": "a", "index_deg": "a"})
     with pytest.raises(RecordingError, match="scale for 't'"):
         ColumnMapping.from_dict({"scale": {"t": "fast"}})
+
+
+def test_an_object_the_file_names_is_checked_naming_the_file(tmp_path):
+    """A file naming an object no part of the system can build is refused where the file is
+    read; an object given with it (`--object`) replaces it."""
+    antigen = tmp_path / "a.json"
+    antigen.write_text('{"angles_deg": [10, 20, 30, 40, 50], "forces_n": [1, 1, 1, 1, 1], '
+                       '"object": "torus:1"}')
+    rec = Recording(grasp_frames(seed=16), object="cube:0.05,mass=0.1,mass=0.2")
+    write_csv(rec, tmp_path / "r.csv")
+    for path, says in [(antigen, "unknown shape 'torus'"), (tmp_path / "r.csv", "given twice")]:
+        with pytest.raises(RecordingError, match=f"{path.name}: the object it names: .*{says}"):
+            extract(path)
+        assert extract(path, object="cube:0.05").object == "cube:0.05"

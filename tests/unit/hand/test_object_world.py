@@ -36,6 +36,8 @@ def test_break_and_grasp_parse_and_print_back():
         ("cube:0.05,break=-1", "break must be a positive number"),
         ("cube:0.05,grasp=claw", "grasp 'claw' is not one of power, tripod, pinch, lateral"),
         ("cube:0.05,colour=red", "unknown option 'colour=red'"),
+        ("cube:0.05,mass=0.1,mass=0.2", "mass is given twice"),
+        ("egg,break=3,break=4", "break is given twice"),
         ("box:0.01x0.03", "box takes 3 size(s) in metres (XxYxZ)"),
         ("teapot", "or a catalogue object (apple, block, bottle"),
     ],
