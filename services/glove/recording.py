@@ -832,6 +832,11 @@ def _rest(t, filtered, config):
     """The rest baseline (5, 2) from the start of the recording: the median over rest_s."""
     if config.rest_s <= 0:
         return None
+    if t[0] + config.rest_s >= t[-1]:
+        raise NoHold(
+            f"{FLAGS['rest_s']} {config.rest_s:g} s is as long as the recording "
+            f"({t[-1] - t[0]:.2f} s): the rest is the still start before the reach"
+        )
     n = max(3, int(np.searchsorted(t, t[0] + config.rest_s, side="right")))
     base = np.median(filtered[:n], axis=0)
     return np.column_stack([base[:N_FINGERS], base[N_FINGERS:]])
@@ -937,7 +942,7 @@ def _find_hold(frames: np.ndarray, config: StableWindowConfig, contact_n: float,
         loaded = leave > config.leave_deg if base_a is not None else np.ones(len(t), bool)
     top = int(np.unravel_index(rise.argmax(), rise.shape)[1])
     where = (
-        f"the {base_f[top]:.2f} N rest baseline ({_fmt_fingers(base_f, 'N')} over the first "
+        f"the rest baseline ({_fmt_fingers(base_f, 'N')} over the first "
         f"{config.rest_s:g} s, {FLAGS['rest_s']})"
         if base is not None
         else "zero"

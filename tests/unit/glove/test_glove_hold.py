@@ -145,7 +145,7 @@ def test_no_grasp_message_says_what_was_seen():
     with pytest.raises(ValueError) as info:
         find_hold(frames)
     text = str(info.value)
-    assert "forces never rise above the" in text and "N rest baseline" in text
+    assert "forces never rise above the rest baseline (" in text
     assert "flex never leaves the rest posture by more than 3 deg" in text
 
 
