@@ -1143,6 +1143,9 @@ def _glitch_note(recording: Recording, dropped: np.ndarray) -> str:
     return f"dropped {len(dropped)} glitch frame(s) ({'; '.join(shown)}{more})"
 
 
+SLOW_FRAME_S = 1.0  # a glove sampling slower than once a second is a clock in other units
+
+
 def extract_recording(
     recording: Recording, config: StableWindowConfig | None = None, warn=None
 ) -> Extraction:
@@ -1153,6 +1156,10 @@ def extract_recording(
     config = config or StableWindowConfig()
     src = recording.source or "recording"
     frames = validate_frames(recording.frames, src)
+    step = float(np.median(np.diff(frames[:, 0]))) if len(frames) > 1 else 0.0
+    if step > SLOW_FRAME_S and warn is not None:  # every threshold of the reader is in seconds
+        warn(f"{src}: frames come every {step:g} s (median): is t in milliseconds? a column "
+             "mapping's scale {\"t\": 0.001} converts it")
     try:
         hold = find_hold(frames, config)
     except NoHold as exc:

@@ -438,3 +438,15 @@ def test_an_object_the_file_names_is_checked_naming_the_file(tmp_path):
         with pytest.raises(RecordingError, match=f"{path.name}: the object it names: .*{says}"):
             extract(path)
         assert extract(path, object="cube:0.05").object == "cube:0.05"
+
+
+def test_a_clock_in_milliseconds_is_pointed_out(tmp_path):
+    frames = grasp_frames(seed=17)
+    said: list[str] = []
+    extract_recording(Recording(frames, source="s.csv"), warn=said.append)
+    assert not any("milliseconds" in text for text in said)
+    slow = frames.copy()
+    slow[:, 0] *= 1000.0
+    extract_recording(Recording(slow, source="ms.csv"), warn=said.append)
+    assert any(t.startswith("ms.csv: frames come every 10 s") and '{"t": 0.001}' in t
+               for t in said), said
