@@ -8,6 +8,7 @@ is a value, so the command can say what is wrong with the number itself.
 from __future__ import annotations
 
 import argparse
+import math
 import re
 
 NEGATIVE_VALUE = re.compile(r"^-\.?\d")
@@ -21,3 +22,14 @@ class CodaParser(argparse.ArgumentParser):
         super().__init__(*args, **kwargs)
         # argparse (3.11) reads this to tell a negative number from an option
         self._negative_number_matcher = NEGATIVE_VALUE
+
+
+def seconds(text: str) -> float:
+    """An argparse type for a wait in seconds: a finite number above zero."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected seconds, got {text!r}") from None
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"must be a number of seconds above 0, got {text}")
+    return value

@@ -7,6 +7,7 @@ import json
 import os
 import sys
 
+from coda.argparsing import seconds
 from shared.bus import BusError, add_bus_args, add_zenoh_args, config_from_args
 
 EXIT_BROKEN_PIPE = 141  # what a shell reports for a writer killed by SIGPIPE (128 + 13)
@@ -102,6 +103,9 @@ def _teach(args: argparse.Namespace) -> int:
             f"({100 * view['repertoire_success_rate']:.0f}% pass)  "
             + ("stored" if view.get("stored") else f"NOT stored: {view.get('stored_reason')}")
         )
+        error = (view.get("trial") or {}).get("error")
+        if error:  # no grasp ran: say why (an empty repertoire's reason, a hand that failed)
+            print(f"no grasp: {error}")
         if best:
             print(
                 "best angles "
@@ -334,7 +338,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--object", metavar="SPEC", help="object spec (default: the one in DEMO)")
     p.add_argument(
         "--timeout",
-        type=float,
+        type=seconds,
         default=180.0,
         metavar="S",
         help="seconds to wait for the outcome (default %(default)g)",
@@ -365,7 +369,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--timeout",
-        type=float,
+        type=seconds,
         default=5.0,
         metavar="S",
         help="seconds to wait for replies (default %(default)g)",
@@ -385,7 +389,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--wait", action="store_true", help="wait for the outcome and print it")
     p.add_argument(
         "--timeout",
-        type=float,
+        type=seconds,
         default=180.0,
         metavar="S",
         help="with --wait: seconds to wait for the outcome (default %(default)g)",

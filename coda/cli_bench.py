@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from coda.argparsing import EXIT_BAD_INPUT
+from coda.argparsing import EXIT_BAD_INPUT, seconds
 from coda.results import RESULTS, ROOT, markdown_table, save_json, write_section
 from services.trainer.td import ALGORITHMS
 
@@ -641,7 +641,7 @@ def _speed(args: argparse.Namespace) -> tuple[str, dict, str]:
 def _faults_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--timeout",
-        type=float,
+        type=seconds,
         default=120.0,
         help="seconds each teach may take (default %(default)s)",
     )

@@ -85,6 +85,7 @@ class Client:
         """Every reply to a get, decoded; ClientError when the reply set is empty."""
         out = []
         extra = {"encoding": codec.MSGPACK} if payload is not None else {}
+        t0 = time.monotonic()
         for reply in self.session.get(selector, timeout=timeout, payload=payload, **extra):
             if reply.ok is not None:
                 out.append(
@@ -99,6 +100,11 @@ class Client:
                     {"key": None, "ok": False, "value": decode_reply(reply.err.payload.to_bytes())}
                 )
         if not out:
+            if time.monotonic() - t0 < 0.5 * timeout:  # the router knew at once: none serves it
+                raise ClientError(
+                    f"nothing answers {selector}: no service serves that key (the keys are in "
+                    "docs/architecture.md; `coda query supervisor/status` lists what runs)"
+                )
             raise ClientError(f"no reply to {selector} within {timeout:g} s")
         return out
 

@@ -4,6 +4,9 @@ A batch is split over every hand whose liveliness token is up, one get per hand,
 once so that the simulators work in parallel; a chunk whose hand gives no reply (it stopped,
 or timed out) is sent again to the hands live by then, with backoff, until the batch's
 deadline: a hand restarting or a router outage of seconds delays a batch, never drops it.
+A round in which every hand refuses its chunk (an error reply: an object it cannot build, a
+bad request) ends the batch at once with TrialError naming the reason, since asking again
+would get the same answer until the deadline.
 """
 
 from __future__ import annotations
@@ -108,8 +111,9 @@ def _one_round(session, keys, hands, todo, request, results, timeout, attempt) -
             log.warning("could not ask hand %s for trials: %s", hand, exc)
             pending.append((hand, idx, ()))
     failed: list[int] = []
+    refused: list[str] = []
     for hand, idx, replies in pending:
-        got = claimed_results(keys, hand, replies)
+        got = claimed_results(keys, hand, replies, refused)
         if got is None or len(got) != len(idx):
             log.warning(
                 "hand %s did not answer %d trials (attempt %d); retrying elsewhere",
@@ -121,10 +125,14 @@ def _one_round(session, keys, hands, todo, request, results, timeout, attempt) -
             continue
         for i, result in zip(idx, got):
             results[int(i)] = dict(result, hand=hand)
+    if pending and len(refused) == len(pending):  # a bad request: asking again cannot help
+        raise TrialError(f"every live hand refused the trials: {refused[0]}")
     return failed
 
 
-def claimed_results(keys: Keys, hand: str, replies) -> list[dict] | None:
+def claimed_results(
+    keys: Keys, hand: str, replies, refused: list[str] | None = None
+) -> list[dict] | None:
     """The trial results of `hand` from the replies to a get on its trial key, or None.
 
     A reply counts only when it comes from that hand's own key (`hand/<id>/trial`) and
@@ -135,7 +143,10 @@ def claimed_results(keys: Keys, hand: str, replies) -> list[dict] | None:
     found: dict[str, list[dict]] = {}
     for reply in replies:
         if reply.ok is None:
-            log.warning("hand %s refused trials: %s", hand, _err_text(reply))
+            reason = _err_text(reply)
+            log.warning("hand %s refused trials: %s", hand, reason)
+            if refused is not None:
+                refused.append(f"hand {hand}: {reason}")
             continue
         key = str(reply.ok.key_expr)
         try:

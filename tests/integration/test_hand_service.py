@@ -6,10 +6,11 @@ import queue
 import time
 
 import numpy as np
+import pytest
 import zenoh
 
-from coda.client import Client
-from shared import codec, schemas
+from coda.client import Client, ClientError
+from shared import codec, handclient, schemas
 
 
 def test_commands_states_trials_and_rejections(procs):
@@ -98,6 +99,17 @@ def test_commands_states_trials_and_rejections(procs):
         assert any("shape" in r for r in reasons) and any("msgpack" in r for r in reasons)
         bad_trial = client.query(keys.hand_trial("hand-a"), payload=b"junk")
         assert bad_trial[0]["ok"] is False
+        # an object no hand can build: the batch ends at once, naming the hand's reason
+        t0 = time.monotonic()
+        with pytest.raises(handclient.TrialError, match="doesnotexist.obj' not found"):
+            handclient.run_trials(s, keys, "mesh:doesnotexist.obj@1", postures,
+                                  np.array([0, 1]), timeout=60)
+        assert time.monotonic() - t0 < 20  # not the 60 s deadline's retries
+        # a key nothing serves is said so at once, not as a 30 s wait that never happened
+        t0 = time.monotonic()
+        with pytest.raises(ClientError, match="nothing answers .*/nosuch: no service serves"):
+            client.query(f"{keys.prefix}/nosuch", timeout=30)
+        assert time.monotonic() - t0 < 10
         assert client.alive("hand") == [("hand", "hand-a")]
         s.put(
             keys.hand_cmd("hand-a"),

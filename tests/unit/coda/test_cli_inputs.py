@@ -126,3 +126,15 @@ def test_a_reader_that_stops_early_gets_no_traceback():
         os.close(write_end)
     assert run.returncode == 141
     assert "Traceback" not in run.stderr and "BrokenPipeError" not in run.stderr, run.stderr
+
+
+@pytest.mark.parametrize("argv", [
+    ["query", "memory/stats", "--timeout", "-1"],
+    ["query", "memory/stats", "--timeout", "nan"],
+    ["teach", "data/demos/cube-p1.csv", "--timeout", "0"],
+    ["glove", "replay", "data/demos/cube-p1.csv", "--timeout", "-5"],
+])
+def test_a_wait_must_be_seconds_above_zero_before_anything_is_sent(argv):
+    run = _coda(*argv)
+    assert run.returncode == 2 and "must be a number of seconds above 0" in run.stderr, run.stderr
+    assert "Traceback" not in run.stderr and "published" not in run.stdout + run.stderr
