@@ -111,9 +111,13 @@ def _one_round(session, keys, hands, todo, request, results, timeout, attempt) -
             log.warning("could not ask hand %s for trials: %s", hand, exc)
             pending.append((hand, idx, ()))
     failed: list[int] = []
-    refused: list[str] = []
+    refused: list[str] = []  # the reasons given
+    refusing: set[str] = set()  # the hands that gave only refusals
     for hand, idx, replies in pending:
+        said = len(refused)
         got = claimed_results(keys, hand, replies, refused)
+        if got is None and len(refused) > said:
+            refusing.add(hand)
         if got is None or len(got) != len(idx):
             log.warning(
                 "hand %s did not answer %d trials (attempt %d); retrying elsewhere",
@@ -125,7 +129,7 @@ def _one_round(session, keys, hands, todo, request, results, timeout, attempt) -
             continue
         for i, result in zip(idx, got):
             results[int(i)] = dict(result, hand=hand)
-    if pending and len(refused) == len(pending):  # a bad request: asking again cannot help
+    if pending and len(refusing) == len(pending):  # a bad request: asking again cannot help
         raise TrialError(f"every live hand refused the trials: {refused[0]}")
     return failed
 
