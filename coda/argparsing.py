@@ -33,3 +33,11 @@ def seconds(text: str) -> float:
     if not math.isfinite(value) or value <= 0:
         raise argparse.ArgumentTypeError(f"must be a number of seconds above 0, got {text}")
     return value
+
+
+def spec_text(text: str) -> str:
+    """An argparse type for an object given on the command line: not empty (an empty one
+    would quietly mean "the file's object")."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("an empty object spec; give NAME or SPEC, or leave it out")
+    return text

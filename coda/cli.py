@@ -7,7 +7,7 @@ import json
 import os
 import sys
 
-from coda.argparsing import seconds
+from coda.argparsing import seconds, spec_text
 from shared.bus import BusError, add_bus_args, add_zenoh_args, config_from_args
 
 EXIT_BROKEN_PIPE = 141  # what a shell reports for a writer killed by SIGPIPE (128 + 13)
@@ -335,7 +335,8 @@ def build_parser() -> argparse.ArgumentParser:
         "outcome, printing each stage as it happens; --view also shows them in Rerun.",
     )
     p.add_argument("demo", metavar="DEMO", help="JSON antigen, or CSV/JSONL glove recording")
-    p.add_argument("--object", metavar="SPEC", help="object spec (default: the one in DEMO)")
+    p.add_argument("--object", metavar="SPEC", type=spec_text,
+                   help="object spec (default: the one in DEMO)")
     p.add_argument(
         "--timeout",
         type=seconds,
@@ -385,7 +386,8 @@ def build_parser() -> argparse.ArgumentParser:
     glove = cli_glove.register(sub)
     p = glove.add_parser("replay", help="replay a recording into a running system (one antigen)")
     p.add_argument("file", metavar="FILE", help="JSON antigen, CSV or JSONL recording")
-    p.add_argument("--object", metavar="SPEC", help="object spec (default: the one in FILE)")
+    p.add_argument("--object", metavar="SPEC", type=spec_text,
+                   help="object spec (default: the one in FILE)")
     p.add_argument("--wait", action="store_true", help="wait for the outcome and print it")
     p.add_argument(
         "--timeout",

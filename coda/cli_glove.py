@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from coda.argparsing import EXIT_BAD_INPUT
+from coda.argparsing import EXIT_BAD_INPUT, spec_text
 from services.glove.calibration import DEFAULT_WEIGHTS_N, CalibrationError, calibrate
 from services.glove.options import add_window_options, read_options
 from services.glove.recording import Extraction, RecordingError
@@ -37,7 +37,8 @@ def register(subparsers: argparse._SubParsersAction) -> argparse._SubParsersActi
     ext.add_argument("file", metavar="FILE", help="JSON antigen, CSV or JSONL recording")
     ext.add_argument("--json", action="store_true", help="print the extraction as JSON")
     ext.add_argument(
-        "--object", metavar="SPEC", help="the object grasped (written into the antigen)"
+        "--object", metavar="SPEC", type=spec_text,
+        help="the object grasped (written into the antigen)"
     )
     add_window_options(ext)
     ext.set_defaults(func=run_extract)

@@ -138,3 +138,13 @@ def test_a_wait_must_be_seconds_above_zero_before_anything_is_sent(argv):
     run = _coda(*argv)
     assert run.returncode == 2 and "must be a number of seconds above 0" in run.stderr, run.stderr
     assert "Traceback" not in run.stderr and "published" not in run.stdout + run.stderr
+
+
+@pytest.mark.parametrize("argv", [
+    ["teach", "data/demos/cube-p1.csv", "--object", ""],
+    ["glove", "extract", "data/demos/cube-p1.csv", "--object", " "],
+    ["glove", "replay", "data/demos/cube-p1.csv", "--object", ""],
+])
+def test_an_empty_object_is_refused_not_taken_for_the_files(argv):
+    run = _coda(*argv)
+    assert run.returncode == 2 and "an empty object spec" in run.stderr, run.stderr
