@@ -198,18 +198,22 @@ def check_size(spec: ObjectSpec, extent) -> None:
         )
 
 
-def read_file_size(spec: ObjectSpec) -> tuple[tuple[float, float, float] | None, str | None]:
-    """A mesh's or URDF's size from its file, checked, and why it could not be read (None
-    when it was). ObjectSpecError when the file is missing, unreadable or not what it says,
-    or the size is not one a hand can hold; a URDF whose collision geometry cannot be sized
-    here (the simulator can still load it) gives (None, reason)."""
+def read_file_size(
+    spec: ObjectSpec, checked: bool = True
+) -> tuple[tuple[float, float, float] | None, str | None]:
+    """A mesh's or URDF's size from its file, and why it could not be read (None when it
+    was). ObjectSpecError when the file is missing, unreadable or not what it says, or
+    (`checked`) the size is not one a hand can hold; a URDF whose collision geometry cannot
+    be sized here (the simulator can still load it) gives (None, reason). The simulator
+    passes checked=False: it checks the loaded body's bounds, every link included."""
     try:
         extent = _read_extent(spec.shape, spec.path or "", spec.scale)
     except _Unsized as exc:
         if exc.fatal:
             raise ObjectSpecError(f"object spec {str(spec)!r}: {exc}") from None
         return None, str(exc)
-    check_size(spec, extent)
+    if checked:
+        check_size(spec, extent)
     return extent, None
 
 

@@ -152,7 +152,9 @@ def load_object(
     spec = as_spec(spec)
     if spec.shape == "urdf":
         path = resolve_path(spec)
-        read_file_size(spec)  # not XML: say so here, before pybullet prints its parser's error
+        # not XML: say so here, before pybullet prints its parser's error (the size is
+        # checked below, on the loaded body's bounds)
+        read_file_size(spec, checked=False)
         try:
             body = p.loadURDF(path, globalScaling=spec.scale, physicsClientId=client)
         except p.error as exc:
