@@ -139,10 +139,12 @@ class Client:
         try:
             gloves = self._wait_instances("glove", 5.0)
             if not gloves:
+                watch.refuse_given_up(("glove",))
                 raise ClientError(
                     f"no live glove source under {self.keys.alive_all('glove')}; "
                     "is `coda up` running with this --prefix?"
                 )
+            watch.refuse_given_up(NEEDED)
             request = schemas.make(
                 "demo_request",
                 posture=np.asarray(posture, float),
@@ -318,22 +320,48 @@ class LiveWatch:
                 "and none came back, so this demonstration cannot finish"
             )
 
-    def _restarting(self, service: str) -> bool:
-        """Does a supervisor (`coda up`) say it is starting this service again right now?"""
+    def refuse_given_up(self, services) -> None:
+        """Before anything is sent: a needed service with no live instance that its supervisor
+        has given up on (`failed`, past its restart limit) will not come back, so the
+        demonstration would only leave a class pending in memory. Refuse it, naming the
+        service. A service that is starting, or has no supervisor, is left to `check`."""
+        with self._lock:
+            missing = [s for s in services if not self.live.get(s)]
+        for service in missing:
+            children = self._children(service)
+            if children and all(c.get("state") == "failed" for c in children.values()):
+                if self.client.alive(service, timeout=1.0):
+                    continue  # an instance outside the supervisor serves it
+                name, child = next(iter(children.items()))
+                raise ClientError(
+                    f"{service} is not live: `coda up` has given up on {name} (failed after "
+                    f"{child.get('restarts', 0)} restarts, last exit {child.get('last_exit')}); "
+                    "the demonstration was not sent. Restart `coda up` (its log says why "
+                    f"{name} kept exiting)"
+                )
+
+    def _children(self, service: str) -> dict[str, dict]:
+        """The supervisor's status entries of this service's children ({} with none)."""
         try:
             replies = self.client.query(self.client.keys.supervisor(), timeout=1.0)
         except (ClientError, zenoh.ZError):
-            return False  # no supervisor: nothing will bring it back
-        now = time.time()
+            return {}  # no supervisor
+        found = {}
         for reply in replies:
             children = (reply["value"] or {}).get("children", {}) if reply["ok"] else {}
             for name, child in children.items():
-                if name != service and not name.startswith(service + "-"):
-                    continue
-                state = child.get("state")
-                young = now - float(child.get("started") or 0.0) < RESTART_GRACE_S
-                if state in ("starting", "restarting") or (state == "running" and young):
-                    return True
+                if name == service or name.startswith(service + "-"):
+                    found[name] = child if isinstance(child, dict) else {}
+        return found
+
+    def _restarting(self, service: str) -> bool:
+        """Does a supervisor (`coda up`) say it is starting this service again right now?"""
+        now = time.time()
+        for child in self._children(service).values():
+            state = child.get("state")
+            young = now - float(child.get("started") or 0.0) < RESTART_GRACE_S
+            if state in ("starting", "restarting") or (state == "running" and young):
+                return True
         return False
 
     def close(self) -> None:

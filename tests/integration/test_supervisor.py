@@ -17,9 +17,11 @@ import time
 import uuid
 from pathlib import Path
 
+import numpy as np
+import pytest
 import zenoh
 
-from coda.client import Client
+from coda.client import Client, ClientError
 from coda.launcher import RestartPolicy, Supervisor, free_port, reaper_main
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -214,35 +216,53 @@ def test_a_killed_service_is_restarted_counted_and_live_again(tmp_path):
         up.kill()
 
 
+def _kill_until_given_up(client, name: str) -> None:
+    """SIGKILL a child, again once it is restarted: past a restart limit of 1, it is failed."""
+    first = status(client)["children"][name]["pid"]
+    os.kill(first, signal.SIGKILL)
+    second = poll(
+        lambda: (
+            (status(client)["children"][name]["pid"] or first) != first
+            and status(client)["children"][name]["pid"]
+        ),
+        20.0,
+        f"{name} to be restarted",
+    )
+    os.kill(second, signal.SIGKILL)
+    assert poll(
+        lambda: status(client)["children"][name]["state"] == "failed",
+        20.0,
+        f"{name} to be marked failed",
+    )
+
+
 def test_a_child_that_keeps_exiting_is_given_up_on_and_the_others_keep_running(tmp_path):
+    """...and a teach that needs it is refused at once, naming it, with nothing sent."""
     up = Up(tmp_path, "--restart-limit", "1", "--backoff-initial", "0.2").wait_ready()
+    demo = np.array([[40, 1.0], [50, 1.0], [50, 1.0], [50, 1.0], [50, 1.0]])
     try:
         with Client(up.bus()) as client:
-            first = status(client)["children"]["glove"]["pid"]
-            os.kill(first, signal.SIGKILL)
-            second = poll(
-                lambda: (
-                    (status(client)["children"]["glove"]["pid"] or first) != first
-                    and status(client)["children"]["glove"]["pid"]
-                ),
-                20.0,
-                "the glove source to be restarted",
-            )
-            os.kill(second, signal.SIGKILL)
-            gave_up = poll(
-                lambda: status(client)["children"]["glove"]["state"] == "failed",
-                20.0,
-                "the glove source to be marked failed",
-            )
-            assert gave_up
+            _kill_until_given_up(client, "trainer")
+            t0 = time.monotonic()
+            with pytest.raises(ClientError, match=r"trainer is not live: `coda up` has given up"
+                               r" on trainer \(failed after 1 restarts, last exit -9\).*not sent"):
+                client.teach(demo, "cube:0.05", timeout=60)
+            assert time.monotonic() - t0 < 15  # not the evaluator's work, then a timeout
+            classes = client.query(client.keys.memory("classes"))[0]["value"]
+            assert classes["n"] == 0, classes  # nothing was sent
+
+            _kill_until_given_up(client, "glove")
+            with pytest.raises(ClientError, match=r"glove is not live: `coda up` has given up"):
+                client.teach(demo, "cube:0.05", timeout=60)
             children = status(client)["children"]
             assert children["glove"]["restarts"] == 1 and children["glove"]["pid"] is None
             running = {n for n, c in children.items() if c["state"] == "running"}
-            assert running == {"router", "memory", "hand", "cloner", "evaluator", "trainer"}
-            assert {s for s, _ in client.alive()} >= {"memory", "hand", "trainer"}
+            assert running == {"router", "memory", "hand", "cloner", "evaluator"}
+            assert {s for s, _ in client.alive()} >= {"memory", "hand", "evaluator"}
         assert any("glove exited (code -9); more than 1 restarts" in x for x in up.lines), up.log()
         assert up.stop() == 6, up.log()  # stopped cleanly, but a child had failed
         assert "glove=-9 (failed)" in up.lines[-1], up.log()
+        assert "trainer=-9 (failed)" in up.lines[-1], up.log()
     finally:
         up.kill()
 
