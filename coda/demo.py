@@ -131,6 +131,11 @@ def describe(kind: str, msg: dict) -> str:
                 f"memory    recalled class {msg['class_id']} (affinity distance "
                 f"{msg['affinity']:.2f}, Eq. 4; 0 is an identical repeat)"
             )
+        if msg.get("resumes"):
+            return (
+                f"memory    class {msg['class_id']} matched but cannot answer "
+                f"({msg['resumes']}): its primary response runs again"
+            )
         return f"memory    no match: new class {msg['class_id']}"
     if kind == "antibodies":
         return f"cloner    cloned {len(msg['antibodies'])} antibodies"

@@ -128,6 +128,11 @@ class LiveView:
                 f"memory recalled class {msg['class_id']} "
                 f"(affinity distance {msg['affinity']:.2f}; 0 is an identical repeat)"
             )
+        elif msg.get("resumes"):
+            self._text(
+                f"memory: class {msg['class_id']} matched but cannot answer "
+                f"({msg['resumes']}); its primary response runs again"
+            )
         else:
             self._text(f"memory: no class near enough, new class {msg['class_id']}")
 

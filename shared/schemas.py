@@ -176,6 +176,9 @@ SCHEMAS: dict[str, dict[str, F]] = {
         "summary": F("map", required=False),
         "object_kind": F("str", required=False),
         "mature": F("map", required=False),
+        # a miss into a class that matched but cannot answer: its status (interrupted, failing,
+        # failed, pending) and why; the primary response runs again under its id
+        "resumes": F("str", required=False),
         "seeds": F("array", required=False, shape=(None, 5, 2), lo=_POSTURE_LO, hi=_POSTURE_HI),
     },
     "antibodies": {

@@ -411,6 +411,10 @@ class MemoryBook:
         with self._lock:
             return list(self._ids)
 
+    def class_status(self, class_id: str) -> tuple[str, str | None] | None:
+        """(status, status_reason) of one class, as `list_classes` gives them."""
+        return self.store.class_status(class_id)
+
     def get_class(self, class_id: str) -> dict[str, Any] | None:
         found = self.store.get_class(class_id)
         return None if found is None else self._with_flight(found)

@@ -163,7 +163,8 @@ def build(args: argparse.Namespace, svc: Service):
                 rel.primary["antigen_id"],
                 book.inflight.waiting(rel.class_id),
             )
-            send_recall(rel.primary["antigen_id"], recall_msg(rel.primary, None))
+            resumed = dict(rel.primary, resumes=f"the response it waited on: {rel.reason}")
+            send_recall(rel.primary["antigen_id"], recall_msg(resumed, None))
 
     def on_antigen(msg: dict) -> None:
         antigen_id = msg["antigen_id"]
@@ -205,6 +206,8 @@ def build(args: argparse.Namespace, svc: Service):
             return
         if stored is None:  # a new class, or one whose primary is not running: start it
             book.inflight.start(result.class_id, antigen_id, now)
+            if result.hit:  # say why the class it matched cannot answer
+                fields["resumes"] = _resumes(book, result.class_id)
         log.info(
             "antigen %s: %s class %s (affinity %.2f, among %s)",
             antigen_id,
@@ -335,6 +338,21 @@ def build(args: argparse.Namespace, svc: Service):
 
 
 _params = query_params  # the selector's parameters (shared.runner.query_params)
+
+
+def _resumes(book: MemoryBook, class_id: str) -> str:
+    """Why a class an antigen matched cannot answer it (the recall's `resumes`)."""
+    try:
+        found = book.class_status(class_id)
+    except Exception as exc:  # the miss still goes out: this is only its explanation
+        return f"cannot answer (its status could not be read: {_fault(exc)})"
+    if found is None:
+        return "unknown"
+    status, reason = found
+    if status == "ready":
+        return "ready, but it holds no policy to answer with"
+    text = f"{status}: {reason}" if reason else status
+    return text if len(text) <= 200 else text[:197] + "..."
 
 
 def _fault(exc: Exception) -> str:

@@ -901,7 +901,8 @@ class MemoryStore:
             f"SELECT {_SUMMARY_COLUMNS},"
             " (SELECT count(*) FROM antibodies a WHERE a.class_id = c.id),"
             " (SELECT count(*) FROM outcomes o WHERE o.class_id = c.id),"
-            " EXISTS (SELECT 1 FROM policies p WHERE p.class_id = c.id)"
+            " EXISTS (SELECT 1 FROM policies p WHERE p.class_id = c.id),"
+            f" {_LAST_OUTCOME_IF_UNANSWERED}"
             " FROM classes c ORDER BY seq"
         )
         out = []
@@ -909,9 +910,25 @@ class MemoryStore:
         for r in rows:
             summary = _summary(r)
             summary.update(repertoire_size=r[n], n_outcomes=r[n + 1], has_policy=bool(r[n + 2]))
-            summary["status"] = _status(summary, r[n], r[n + 1])
+            _set_status(summary, r[n], r[n + 1], r[n + 3])
             out.append(summary)
         return out
+
+    def class_status(self, class_id: str) -> tuple[str, str | None] | None:
+        """(status, status_reason) as `list_classes` gives them; None if unknown."""
+        rows = self._read(
+            f"SELECT {_SUMMARY_COLUMNS},"
+            " (SELECT count(*) FROM antibodies a WHERE a.class_id = c.id),"
+            " (SELECT count(*) FROM outcomes o WHERE o.class_id = c.id),"
+            f" {_LAST_OUTCOME_IF_UNANSWERED}"
+            " FROM classes c WHERE id = ?",
+            (class_id,),
+        )
+        if not rows:
+            return None
+        r, n = rows[0], _N_SUMMARY
+        summary = _set_status(_summary(r), r[n], r[n + 1], r[n + 2])
+        return summary["status"], summary["status_reason"]
 
     def get_class(self, class_id: str) -> dict[str, Any] | None:
         """Everything stored for a class, arrays back as numpy; None if unknown."""
@@ -943,8 +960,9 @@ class MemoryStore:
                 (class_id,),
             )
             rep = out["repertoire"]
-            out["status"] = _status(
-                out, 0 if rep is None else len(rep["antibodies"]), len(out["outcomes"])
+            last = json.dumps(out["outcomes"][-1]["outcome"]) if out["outcomes"] else None
+            _set_status(
+                out, 0 if rep is None else len(rep["antibodies"]), len(out["outcomes"]), last
             )
         out["antigens_seen"] = [
             {
@@ -1048,6 +1066,34 @@ def _status(summary: dict[str, Any], n_antibodies: int, n_outcomes: int) -> str:
     if n_antibodies or summary["best_reward"] is not None:
         return "ready"
     return "failed" if n_outcomes else "pending"
+
+
+# The newest outcome's JSON of a class with nothing to recall and no marked status (a
+# `failed` class's reason is in it); NULL for the others, so listing many classes reads little.
+_LAST_OUTCOME_IF_UNANSWERED = (
+    "CASE WHEN c.status IS NULL AND c.best_reward IS NULL THEN (SELECT outcome FROM outcomes o"
+    " WHERE o.class_id = c.id ORDER BY id DESC LIMIT 1) END"
+)
+
+
+def _set_status(
+    summary: dict[str, Any], n_antibodies: int, n_outcomes: int, last_outcome: str | None
+) -> dict[str, Any]:
+    """Fill `status`, and for a `failed` class its `status_reason`: why its newest response
+    left nothing to recall (the trial's error, as the teach printed it), which no column keeps."""
+    summary["status"] = _status(summary, n_antibodies, n_outcomes)
+    if summary["status"] == "failed" and not summary.get("status_reason"):
+        error = None
+        try:
+            error = ((json.loads(last_outcome) or {}).get("trial") or {}).get("error")
+        except (TypeError, ValueError, AttributeError):
+            pass
+        summary["status_reason"] = (
+            f"its primary response found no grasp: {error}"
+            if error
+            else "its primary response stored nothing to recall"
+        )
+    return summary
 
 
 def _validate_repertoire(repertoire: Mapping[str, Any]) -> dict[str, Any]:

@@ -316,6 +316,9 @@ def test_memory_killed_mid_teach_marks_the_class_interrupted_and_a_repeat_resume
     again = glove.teach("cube")  # recalls the interrupted class: resumes it, into it
     recall = glove.wait("recall", again, 20)
     assert (recall["hit"], recall["class_id"]) == (False, class_id)
+    assert recall["resumes"] == (
+        "interrupted: memory restarted before its primary response stored an outcome"
+    )
     try:
         outcome = glove.wait("outcome", again, 240)
         assert glove.wait("stored", again, 20)["stored"] is True

@@ -161,6 +161,12 @@ def test_repeats_of_a_class_being_learnt_wait_and_are_answered_from_its_primary(
     assert svc.take("stored")[0]["stored"] is True
     (resumed,) = svc.take("recall")
     assert resumed["antigen_id"] == "a-3" and not resumed["hit"] and resumed["class_id"] == c1
+    assert resumed["resumes"] == (
+        "the response it waited on: the primary response gave no usable outcome"
+    )
+    failed = {c["id"]: c for c in service.answer("classes", {}, svc.book)[1]["classes"]}[c1]
+    assert failed["status"] == "failed", failed  # until a-3's outcome: it says why
+    assert failed["status_reason"] == "its primary response stored nothing to recall"
     svc.handlers["outcome"](_outcome("a-3", c1))
     svc.handlers["outcome"](_outcome("a-3", c1))  # sent again: acknowledged, not stored twice
     assert [a["stored"] for a in svc.take("stored")] == [True, True]
@@ -182,6 +188,7 @@ def test_a_primary_past_its_deadline_is_resumed_by_a_waiter_or_marked(memory) ->
     recalls = {r["antigen_id"]: r for r in svc.take("recall")}
     assert list(recalls) == ["a-1"] and recalls["a-1"]["class_id"] == c0
     assert not recalls["a-1"]["hit"]
+    assert recalls["a-1"]["resumes"] == "the response it waited on: no outcome within 0.2 s"
     time.sleep(0.25)
     for fn in svc.timers:
         fn()

@@ -234,7 +234,10 @@ def test_half_way_classes_are_marked_interrupted_on_reopen_and_cleared_by_an_out
         book.store_outcome(ready, _repertoire(3), _policy(), {"antigen_id": "a-0"})
         half = book.observe(_antigen(3)).class_id
         failed = book.observe(_antigen(6)).class_id
-        book.store_outcome(failed, _empty_repertoire(), None, {"antigen_id": "a-6"})
+        refused = "every live hand refused the trials: mesh 'nosuch.obj' not found"
+        book.store_outcome(
+            failed, _empty_repertoire(), None, {"antigen_id": "a-6", "trial": {"error": refused}}
+        )
         assert {c["id"]: c["status"] for c in book.list_classes()} == {
             ready: "ready",
             half: "pending",
@@ -255,6 +258,12 @@ def test_half_way_classes_are_marked_interrupted_on_reopen_and_cleared_by_an_out
         assert classes[half]["status_reason"] == RESTART_REASON
         assert classes[ready]["status"] == "ready" and classes[ready]["status_reason"] is None
         assert classes[failed]["status"] == "failed"
+        why = f"its primary response found no grasp: {refused}"
+        assert classes[failed]["status_reason"] == why  # the teach's `no grasp:` line, kept
+        assert answer(f"class/{failed}", {}, book)[1]["class"]["status_reason"] == why
+        assert book.class_status(failed) == ("failed", why)
+        assert book.class_status(half) == ("interrupted", RESTART_REASON)
+        assert book.class_status("c-999999") is None
         json.dumps(classes)  # plain values
         # resumed on demand: a demonstration recalls it (a miss into it), its outcome arrives
         again = book.observe(_antigen(3))
