@@ -200,6 +200,8 @@ class Client:
                 if outcome is not None or not msg["stored"]:
                     return _stored(outcome or _unrecorded(msg), msg["stored"], msg.get("reason"))
                 continue
+            if kind == "outcome" and outcome is not None:
+                continue  # sent again until memory acknowledged it (a memory restart): once
             if on_event:
                 on_event(kind, msg)
             if kind == "outcome":

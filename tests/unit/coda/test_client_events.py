@@ -1,0 +1,45 @@
+"""What a teach reports as its demonstration's messages arrive (pure logic, no bus)."""
+
+from __future__ import annotations
+
+import queue
+
+from coda.client import Client
+from coda.demo import describe
+
+
+class _Watch:
+    def check(self) -> None:
+        pass
+
+
+def _client() -> Client:
+    client = Client.__new__(Client)  # no session: _await_outcome reads only the queue here
+    client._stored_record = lambda antigen_id: None
+    return client
+
+
+def test_an_outcome_sent_again_until_memory_acknowledges_it_is_reported_once() -> None:
+    events: queue.Queue = queue.Queue()
+    outcome = {"antigen_id": "a-1", "class_id": "c-1", "success": True, "response": "primary"}
+    events.put(("repertoire", {"antigen_id": "a-1"}))
+    events.put(("outcome", outcome))
+    events.put(("outcome", dict(outcome)))  # the trainer's outbox, after a memory restart
+    events.put(("outcome", {**outcome, "antigen_id": "a-2"}))  # someone else's
+    events.put(("stored", {"antigen_id": "a-1", "class_id": "c-1", "stored": True}))
+    seen = []
+    got = _client()._await_outcome(
+        "a-1", events, _Watch(), 30.0, 15.0, lambda kind, msg: seen.append(kind)
+    )
+    assert seen == ["repertoire", "outcome"]
+    assert got["success"] is True and got["stored"] is True
+
+
+def test_a_miss_into_a_class_that_cannot_answer_is_not_called_a_new_class() -> None:
+    resumed = {"hit": False, "class_id": "c-000006", "resumes": "interrupted: memory restarted"}
+    line = describe("recall", resumed)
+    assert "new class" not in line
+    assert "class c-000006 matched but cannot answer (interrupted: memory restarted)" in line
+    assert describe("recall", {"hit": False, "class_id": "c-000007"}).endswith(
+        "no match: new class c-000007"
+    )
