@@ -87,6 +87,12 @@ def build(args: argparse.Namespace, svc: Service):
     except (MemoryFileError, sqlite3.Error) as exc:
         log.error("memory: %s", exc)
         raise SystemExit(4) from None
+    try:
+        claim = claim_data_dir(data_dir, book.path)
+    except MemoryFileError as exc:
+        book.close()
+        log.error("memory: %s", exc)
+        raise SystemExit(4) from None
     keys = svc.keys
     try:
         marked = book.mark_interrupted()
@@ -333,11 +339,47 @@ def build(args: argparse.Namespace, svc: Service):
         if recluster:
             recluster.stop()
         book.close()
+        claim.close()  # last: the file is closed before another memory may open it
 
     return close
 
 
 _params = query_params  # the selector's parameters (shared.runner.query_params)
+
+
+LOCK_NAME = "memory.lock"
+
+
+def claim_data_dir(data_dir: Path, path: Path):
+    """Hold an exclusive lock on DATA_DIR/memory.lock for as long as this service runs (the
+    kernel drops it when the process dies, however it dies). A second memory on the same file
+    would recall the same demonstration into two classes and refuse each other's outcomes, so
+    it is refused at startup, naming the first one's pid. Returns the open lock file."""
+    import fcntl
+
+    lock_path = data_dir / LOCK_NAME
+    try:
+        fh = open(lock_path, "a+")
+    except OSError as exc:
+        raise MemoryFileError(
+            f"memory file {path}: cannot create its lock {lock_path}: {exc.strerror or exc}"
+        ) from None
+    try:
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        fh.seek(0)
+        holder = fh.read().strip() or "?"
+        fh.close()
+        raise MemoryFileError(
+            f"memory file {path} is in use by another memory service (pid {holder}, holding "
+            f"{lock_path}); one memory per data dir, or two would answer one demonstration "
+            "twice"
+        ) from None
+    fh.seek(0)
+    fh.truncate()
+    fh.write(f"{os.getpid()}\n")
+    fh.flush()
+    return fh
 
 
 def _resumes(book: MemoryBook, class_id: str) -> str:

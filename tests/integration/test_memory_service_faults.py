@@ -346,3 +346,29 @@ def test_a_read_only_data_dir_exits_4_at_once_with_one_line(procs, small_disk) -
     proc = procs.service("memory", "memory2", "--data-dir", str(data / "sub"))
     assert proc.wait(30) == 4
     assert "cannot create" in procs.log("memory2") and "Traceback" not in procs.log("memory2")
+
+
+def test_a_second_memory_on_the_same_data_dir_exits_4_naming_the_first(procs, tmp_path) -> None:
+    """Two memories on one file would each recall a demonstration into a class of its own and
+    refuse the other's outcome: the second is refused at startup, and the first serves on."""
+    data = tmp_path / "data"
+    procs.router()
+    first = procs.service("memory", "memory", "--data-dir", str(data))
+    from coda.client import Client
+
+    with Client(procs.bus()) as client:
+        client.wait_alive({"memory": 1}, 60)
+        second = procs.service("memory", "memory2", "--data-dir", str(data))
+        assert second.wait(60) == 4
+        log = procs.log("memory2")
+        assert "Traceback" not in log, log
+        errors = [line for line in log.splitlines() if " ERROR " in line]
+        assert len(errors) == 1, log
+        assert f"is in use by another memory service (pid {first.pid}" in errors[0], log
+        assert first.poll() is None
+        assert client.query(client.keys.memory("stats"))[0]["ok"]
+    assert procs.stop("memory") == 0
+    procs.service("memory", "memory3", "--data-dir", str(data))  # the lock went with it
+    with Client(procs.bus()) as client:
+        client.wait_alive({"memory": 1}, 60)
+    assert procs.stop("memory3") == 0
