@@ -70,13 +70,22 @@ class Reply:
 
 def query_params(text: Any) -> dict[str, str]:
     """Selector parameters split on Zenoh's `;` and also on `&`, which URLs (curl through the
-    REST plugin) and the docs' examples use: Zenoh alone reads `a=1&b=2` as a single `a`."""
+    REST plugin) and the docs' examples use: Zenoh alone reads `a=1&b=2` as a single `a`.
+    A parameter given twice is refused (MessageError): which one was meant is not known."""
     out = {}
     for part in re.split("[;&]", str(text or "")):
         if part:
             key, _, value = part.partition("=")
+            if key in out:
+                raise schemas.MessageError(
+                    f"parameter {_clip(key, 40)!r} is given twice in the selector; give it once"
+                )
             out[key] = value
     return out
+
+
+def _clip(text: str, n: int) -> str:
+    return text if len(text) <= n else f"{text[: n - 3]}..."
 
 
 def setup_logging(service: str) -> None:
@@ -595,6 +604,8 @@ class Service:
 
     def reject(self, reason: str, key: str = "") -> None:
         self.rejected += 1
+        # clipped: a selector of any length can come from any client, and must not flood the log
+        key, reason = _clip(key, 200), _clip(reason, 1000)
         log.warning("rejected message on %s: %s", key or "?", reason)
         try:
             msg = schemas.error_report(self.name, reason, key)

@@ -229,7 +229,7 @@ class RecallIndex:
             if rows.n > start:
                 diff = rows.x[start : rows.n] - q
                 d2 = np.einsum("ij,ij->i", diff, diff)
-                d2[~rows.alive[start : rows.n]] = np.inf
+                d2[~rows.alive[start : rows.n] | ~np.isfinite(d2)] = np.inf
                 j = int(np.argmin(d2))
                 d = math.sqrt(d2[j]) if math.isfinite(d2[j]) else math.inf
                 if d < best_d - _EPS or (

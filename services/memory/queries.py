@@ -18,6 +18,7 @@ itself failed. Payloads hold numpy arrays; `to_jsonable` turns them into lists f
 
 from __future__ import annotations
 
+import json
 import math
 import sqlite3
 from collections.abc import Mapping
@@ -64,6 +65,8 @@ def _check_params(name: str, params: Mapping[str, str]) -> None:
 
 def _number(name: str, text: str) -> float:
     try:
+        if "_" in text:  # float() reads 4_0 as 40: a typo, not a number a user means
+            raise ValueError(text)
         value = float(text)
     except (TypeError, ValueError):
         raise QueryError(400, f"{name} {text!r} is not a number") from None
@@ -115,7 +118,9 @@ def _match(params: Mapping[str, str], book: Any) -> dict[str, Any]:
         threshold = _number("match: threshold", params["threshold"])
         if threshold <= 0:
             raise QueryError(400, f"match: threshold {params['threshold']!r} must be > 0")
-    spec = params.get("object") or None
+    spec = params.get("object")
+    if spec is not None and not spec.strip():
+        raise QueryError(400, "match: object is empty; give a spec or leave the parameter out")
     if spec is not None and ":" in spec:  # a catalogue name (no ':') is taken as it is
         from shared.objects import ObjectSpecError, parse_object_spec
 
@@ -172,6 +177,8 @@ def answer(
     except (sqlite3.Error, MemoryFileError, OSError, ValueError, KeyError) as exc:
         # the store failed: report it (without where its file is), do not take the service down
         error = _hide_path(f"{type(exc).__name__}: {exc}", getattr(book, "path", None))
+        if isinstance(exc, json.JSONDecodeError):
+            error = f"a stored row cannot be read, the memory file may be damaged: {error}"
         return 500, {"error": error, "path": "/".join(parts)}
 
 

@@ -82,7 +82,14 @@ def build(args: argparse.Namespace, svc: Service):
         data_dir.mkdir(parents=True, exist_ok=True)
         book = MemoryBook.open(data_dir / "memory.sqlite", replace(config, cluster_on_store=False))
     except OSError as exc:
-        log.error("memory: cannot create data directory %s: %s", data_dir, exc.strerror or exc)
+        if data_dir.is_file():
+            log.error(
+                "memory: data directory %s is a file, not a directory (--data-dir names the "
+                "directory that holds memory.sqlite)",
+                data_dir,
+            )
+        else:
+            log.error("memory: cannot create data directory %s: %s", data_dir, exc.strerror or exc)
         raise SystemExit(4) from None
     except (MemoryFileError, sqlite3.Error) as exc:
         log.error("memory: %s", exc)
@@ -310,11 +317,18 @@ def build(args: argparse.Namespace, svc: Service):
 
     def on_query(request: QueryRequest) -> Reply:
         params = dict(request.params)
-        want_json = params.pop("format", "msgpack") == "json"
+        fmt = params.pop("format", "msgpack")
+        want_json = fmt == "json"
         path = keys.memory_path(request.key)
         if path in ("", "*", "**"):
             path = "stats"  # a wildcard get on memory/** gets the overview
-        status, payload = answer(path, params, book)
+        if fmt not in ("json", "msgpack"):
+            status, payload = 400, {
+                "error": f"format {fmt[:40]!r} is not json or msgpack",
+                "path": path,
+            }
+        else:
+            status, payload = answer(path, params, book)
         body = {"status": status, **payload}
         data = json.dumps(to_jsonable(body)).encode() if want_json else codec.encode(body)
         encoding = codec.JSON if want_json else codec.MSGPACK  # third-party tools decode it

@@ -834,7 +834,28 @@ class MemoryStore:
         """Every class id (creation order), antigen (K, 5, 2) and object spec: the recall index."""
         rows = self._read("SELECT id, antigen, object_spec FROM classes ORDER BY seq")
         ids = [r[0] for r in rows]
-        antigens = decode_arrays([r[1] for r in rows], POSTURE_SHAPE)
+        try:
+            antigens = decode_arrays([r[1] for r in rows], POSTURE_SHAPE)
+        except (ValueError, EOFError, TypeError):
+            antigens = None
+        bad = None
+        if antigens is None:  # name the first class whose antigen cannot be read
+            for class_id, blob, _ in rows:
+                try:
+                    decode_array(blob).reshape(POSTURE_SHAPE)
+                except (ValueError, EOFError, TypeError) as exc:
+                    bad = (class_id, f"its antigen cannot be read ({exc})")
+                    break
+            bad = bad or ("?", "an antigen cannot be read")
+        else:
+            finite = np.isfinite(antigens).all(axis=(1, 2))
+            if not finite.all():  # never accepted so: written by something else, or damaged
+                bad = (ids[int(np.argmin(finite))], "its antigen is not finite")
+        if bad is not None:
+            raise MemoryFileError(
+                f"memory file {self.path}: class {bad[0]}: {bad[1]}; the file is damaged "
+                "(keep a copy; `sqlite3 FILE .recover` may save the rest)"
+            )
         return ids, antigens, [r[2] for r in rows]
 
     def get_summary(self, class_id: str) -> dict[str, Any] | None:

@@ -14,6 +14,7 @@ import pytest
 from services.memory import service
 from shared import schemas
 from shared.keys import Keys
+from shared.runner import QueryRequest
 from shared.outbox import Outbox
 
 
@@ -32,7 +33,7 @@ class FakeService:
         self.handlers[schema] = lambda msg: handler(schemas.validate(msg, schema))
 
     def queryable(self, key, handler) -> None:
-        pass
+        self.query_handler = handler
 
     def every(self, period_s, fn) -> None:
         self.timers.append(fn)
@@ -279,6 +280,11 @@ def test_startup_errors_exit_4_with_one_line(tmp_path: Path, caplog) -> None:
     assert exit_.value.code == 4
     assert str(blocker / "data") in caplog.text and "Not a directory" in caplog.text
     caplog.clear()
+    with pytest.raises(SystemExit) as exit_:  # the file given where its directory goes
+        service.build(_args(blocker), FakeService())
+    assert exit_.value.code == 4
+    assert f"data directory {blocker} is a file, not a directory" in caplog.text
+    caplog.clear()
     bad = tmp_path / "bad"
     bad.mkdir()
     (bad / "memory.sqlite").write_bytes(b"x" * 4096)
@@ -294,6 +300,13 @@ def test_query_parameters_split_on_semicolon_and_ampersand() -> None:
         "format": "json",
     }
     assert service._params("") == {}
+
+
+def test_a_query_in_an_unknown_format_is_refused_naming_it(memory) -> None:
+    svc, _ = memory()
+    reply = svc.query_handler(QueryRequest("t/memory/stats", {"format": "xml"}))
+    assert reply.error == "format 'xml' is not json or msgpack"
+    assert svc.query_handler(QueryRequest("t/memory/stats", {"format": "json"})).error is None
 
 
 def test_an_antigen_sent_again_is_not_recalled_twice_and_its_recall_is_kept(tmp_path):

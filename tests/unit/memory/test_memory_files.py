@@ -122,3 +122,30 @@ def test_unreadable_wal_sidecars_do_not_block_reopen(tmp_path: Path) -> None:
     with MemoryStore(path) as other:  # a second opener reads it through the WAL
         assert other.has_class(cid)
     store.close()
+
+
+@pytest.mark.parametrize(
+    "damage, words",
+    [
+        (lambda blob: blob.replace(b"(5, 2)", b"(5, 3)"), "its antigen cannot be read"),
+        (lambda blob: blob[:-8] + np.float64(np.nan).tobytes(), "its antigen is not finite"),
+    ],
+    ids=["unreadable", "nan"],
+)
+def test_a_damaged_antigen_is_refused_at_open_naming_the_class(tmp_path: Path, damage, words):
+    """A blob that no longer decodes, or an antigen that is NaN (never accepted so), would
+    crash the service with a traceback, or hide every class of its kind from recall."""
+    from services.memory.book import MemoryBook
+
+    path = tmp_path / "memory.sqlite"
+    with MemoryStore(path) as store:
+        ids = [store.new_class(np.full((5, 2), float(i)), object_spec="cube") for i in range(3)]
+    with sqlite3.connect(path) as db:
+        (blob,) = db.execute("SELECT antigen FROM classes WHERE id = ?", (ids[1],)).fetchone()
+        db.execute("UPDATE classes SET antigen = ? WHERE id = ?", (damage(bytes(blob)), ids[1]))
+    db.close()
+    with pytest.raises(MemoryFileError) as err:
+        MemoryBook.open(path)
+    message = str(err.value)
+    assert str(path) in message and f"class {ids[1]}: {words}" in message, message
+    assert "damaged" in message

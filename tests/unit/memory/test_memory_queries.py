@@ -157,6 +157,18 @@ def test_clusters_and_stats(book: MemoryBook) -> None:
             400,
             "match: unknown parameter 'k' (accepted: angles, forces, object, threshold)",
         ),
+        (
+            "match",
+            {"angles": ANGLES, "forces": FORCES, "object": " "},
+            400,
+            "match: object is empty; give a spec or leave the parameter out",
+        ),
+        (
+            "match",
+            {"angles": "4_0,50,50,50,50", "forces": FORCES},
+            400,
+            "match: angles item 1 '4_0' is not a number",
+        ),
     ],
 )
 def test_errors_say_what_is_wrong(
@@ -171,6 +183,17 @@ def test_store_failure_is_a_500_not_a_crash(book: MemoryBook) -> None:
     book.store.close()
     status, payload = answer("classes", {}, book)
     assert status == 500 and "closed" in payload["error"]
+
+
+def test_a_stored_row_that_cannot_be_read_is_a_500_that_says_the_file_may_be_damaged(
+    book: MemoryBook,
+) -> None:
+    book.store._db.execute("UPDATE outcomes SET outcome = '{\"success\": tr'")
+    status, payload = answer("class/c-000001", {}, book)
+    assert status == 500, payload
+    assert payload["error"].startswith("a stored row cannot be read, the memory file may be")
+    assert "JSONDecodeError" in payload["error"]
+    assert answer("stats", {}, book)[0] == 200  # the rest still answers
 
 
 def test_to_jsonable() -> None:

@@ -5,6 +5,7 @@ reported on the errors key, and the service goes on (no network: a stand-in quer
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from shared import codec, schemas
 from shared.bus import BusConfig
@@ -122,3 +123,5 @@ def test_a_selector_query_gets_its_parameters_and_may_answer_in_its_own_format()
 def test_query_parameters_split_on_semicolon_and_ampersand():
     assert query_params("a=1&b=2;c=") == {"a": "1", "b": "2", "c": ""}
     assert query_params("") == {} and query_params(None) == {}
+    with pytest.raises(schemas.MessageError, match="parameter 'angles' is given twice"):
+        query_params("angles=1,2,3,4,5&forces=1,1,1,1,1&angles=9,9,9,9,9")
