@@ -7,7 +7,7 @@ import json
 import os
 import sys
 
-from coda.argparsing import seconds, spec_text
+from coda.argparsing import EXIT_BAD_INPUT, seconds, spec_text
 from shared.bus import BusError, add_bus_args, add_zenoh_args, config_from_args
 
 EXIT_BROKEN_PIPE = 141  # what a shell reports for a writer killed by SIGPIPE (128 + 13)
@@ -185,14 +185,22 @@ def _serve_glove(args: argparse.Namespace) -> int:
 
 
 def _query(args: argparse.Namespace) -> int:
+    import zenoh
+
     from coda.client import Client, ClientError
+    from shared.bus import zenoh_reason
     from shared.codec import to_jsonable
 
+    selector = args.selector
+    if not selector.startswith(args.prefix + "/"):
+        selector = f"{args.prefix}/{selector}"
+    try:  # before connecting: `memory/`, `a//b` or `sta*` is not a key expression
+        zenoh.KeyExpr(selector.partition("?")[0])
+    except zenoh.ZError as exc:
+        print(f"coda query: invalid selector {selector!r}: {zenoh_reason(exc)}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     try:
         with Client(config_from_args(args)) as client:
-            selector = args.selector
-            if not selector.startswith(client.keys.prefix + "/"):
-                selector = f"{client.keys.prefix}/{selector}"
             replies = client.query(selector, timeout=args.timeout)
     except (BusError, ClientError) as exc:
         print(f"coda query: {exc}", file=sys.stderr)

@@ -118,6 +118,7 @@ def add_bus_args(parser: argparse.ArgumentParser) -> None:
     env = os.environ
     parser.add_argument(
         "--prefix",
+        type=_prefix,
         default=env.get("CODA_PREFIX", DEFAULT_PREFIX),
         help="key prefix (env CODA_PREFIX, default %(default)s)",
     )
@@ -144,6 +145,18 @@ def add_bus_args(parser: argparse.ArgumentParser) -> None:
         "--multicast", action="store_true", help="enable multicast scouting (off by default)"
     )
     add_zenoh_args(parser)
+
+
+def _prefix(text: str) -> str:
+    """--prefix checked as the keys check it, so a bad one is a usage error (exit 2), not a
+    traceback when the first key is built."""
+    from shared.keys import Keys
+
+    try:
+        Keys(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
 
 
 def add_zenoh_args(parser: argparse.ArgumentParser) -> None:

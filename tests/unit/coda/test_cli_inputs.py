@@ -148,3 +148,23 @@ def test_a_wait_must_be_seconds_above_zero_before_anything_is_sent(argv):
 def test_an_empty_object_is_refused_not_taken_for_the_files(argv):
     run = _coda(*argv)
     assert run.returncode == 2 and "an empty object spec" in run.stderr, run.stderr
+
+
+@pytest.mark.parametrize("selector, says", [
+    ("memory/class/", "empty chunks are forbidden"),
+    ("memory//stats", "empty chunks are forbidden"),
+    ("memory/sta*", "`*` may only be preceded by `/` or `$`"),
+])
+def test_a_selector_that_is_no_key_expression_is_refused_before_connecting(selector, says):
+    run = _coda("query", selector, "--connect", "tcp/127.0.0.1:9", "--timeout", "1")
+    assert run.returncode == 2, run.stderr
+    assert f"coda query: invalid selector 'coda/{selector}': " in run.stderr and says in run.stderr
+    assert "Traceback" not in run.stderr and ".rs:" not in run.stderr
+
+
+@pytest.mark.parametrize("command", [["query", "memory/stats"], ["teach", "x.csv"]])
+def test_a_bad_prefix_is_a_usage_error_on_every_command(command):
+    run = _coda(*command, "--prefix", "a/*")
+    assert run.returncode == 2, run.stderr
+    assert "argument --prefix: key prefix 'a/*' must be chunks of" in run.stderr
+    assert "Traceback" not in run.stderr
