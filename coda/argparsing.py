@@ -41,3 +41,18 @@ def spec_text(text: str) -> str:
     if not text.strip():
         raise argparse.ArgumentTypeError("an empty object spec; give NAME or SPEC, or leave it out")
     return text
+
+
+def count(low: int):
+    """An argparse type for a number of processes: a whole number of at least `low`."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be {low} or more, got {value}")
+        return value
+
+    return parse

@@ -7,7 +7,7 @@ import json
 import os
 import sys
 
-from coda.argparsing import EXIT_BAD_INPUT, seconds, spec_text
+from coda.argparsing import EXIT_BAD_INPUT, count, seconds, spec_text
 from shared.bus import BusError, add_bus_args, add_zenoh_args, config_from_args
 
 EXIT_BROKEN_PIPE = 141  # what a shell reports for a writer killed by SIGPIPE (128 + 13)
@@ -257,8 +257,19 @@ def build_parser() -> argparse.ArgumentParser:
         default=os.environ.get("CODA_DATA_DIR", ".coda"),
         help="memory store directory (env CODA_DATA_DIR, default %(default)s)",
     )
-    p.add_argument("--hands", type=int, default=1, help="hand simulators (default %(default)s)")
-    p.add_argument("--evaluators", type=int, default=1, help="evaluators (default %(default)s)")
+    p.add_argument(
+        "--hands",
+        type=count(0),
+        default=1,
+        help="hand simulators (default %(default)s; 0: none here, the hands run on another host "
+        "connected to this router)",
+    )
+    p.add_argument(
+        "--evaluators",
+        type=count(0),
+        default=1,
+        help="evaluators (default %(default)s; 0: none here, as --hands 0)",
+    )
     p.add_argument(
         "--service-config",
         action="append",

@@ -168,3 +168,13 @@ def test_a_bad_prefix_is_a_usage_error_on_every_command(command):
     assert run.returncode == 2, run.stderr
     assert "argument --prefix: key prefix 'a/*' must be chunks of" in run.stderr
     assert "Traceback" not in run.stderr
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["--hands", "-1"], "argument --hands: must be 0 or more, got -1"),
+    (["--evaluators", "-2"], "argument --evaluators: must be 0 or more, got -2"),
+    (["--hands", "two"], "argument --hands: expected a whole number, got 'two'"),
+])
+def test_up_refuses_a_negative_number_of_processes(argv, says):
+    run = _coda("up", *argv)
+    assert run.returncode == 2 and says in run.stderr, run.stderr
