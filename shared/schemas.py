@@ -111,6 +111,9 @@ RECORDS: dict[str, dict[str, F]] = {
         "reward": F("float", required=False),
         "affinity": F("float", required=False, lo=0.0),
         "index": F("int", required=False, lo=0),
+        # a secondary response's: the Eq. 4 distance of this demonstration to the class it
+        # recalled (`affinity` is always the best antibody's distance to the demonstration)
+        "recall_distance": F("float", required=False, lo=0.0),
     },
     # a trainer policy (services/trainer/policy.py GraspPolicy.to_message; docs/sarsa.md
     # *Messages*): each field typed and shaped per finger where present; that all are present

@@ -29,6 +29,7 @@ from services.trainer.td import ALGORITHMS
 from services.trainer.goals import sensed_goal
 from services.trainer.training import goal_from_repertoire, preshape_of, train_grasp_policy
 from shared import handclient, schemas
+from shared.affinity import affinity
 from shared.outbox import Recent
 from shared.ranges import held_cleanly
 from shared.reward import RewardConfig, reward
@@ -310,7 +311,9 @@ def build(args: argparse.Namespace, svc: Service):
             "angles_deg": goal[:, 0].tolist(),
             "forces_n": goal[:, 1].tolist(),
             "reward": float(msg.get("best_reward") or 0.0),
-            "affinity": float(msg["affinity"]),
+            # as a primary response says it: the antibody's distance to this demonstration
+            "affinity": float(affinity(goal[None], np.asarray(msg["antigen"]))[0]),
+            "recall_distance": float(msg["affinity"]),
         }
         publish(
             dict(

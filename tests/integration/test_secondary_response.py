@@ -4,10 +4,14 @@ processes on a real router, from recordings `coda glove synth` makes."""
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
+
+from shared.affinity import affinity
 
 OBJECT = "block"  # the catalogue's 5 cm wooden block
 
@@ -21,6 +25,14 @@ def _synth(tmp_path, person: int, seed: int) -> str:
     )
     assert done.returncode == 0, done.stderr
     return str(out)
+
+
+def _antigen(path: str) -> np.ndarray:
+    done = subprocess.run([sys.executable, "-m", "coda.cli", "glove", "extract", path, "--json"],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    got = json.loads(done.stdout)
+    return np.column_stack([got["angles_deg"], got["forces_n"]])
 
 
 @pytest.fixture(scope="module")
@@ -41,6 +53,12 @@ def test_another_take_is_recalled_and_grasped_at_its_own_placement(system, takes
     assert again["response"] == "secondary" and again["class_id"] == first["class_id"], again
     assert again["success"], again  # the recalled policy holds the block where it now lies
     assert again["latency_s"] < first["latency_s"]
+    # `best.affinity` means what a primary's does, the antibody's distance to this take; the
+    # distance to the recalled class is `recall_distance`
+    best = np.column_stack([again["best"]["angles_deg"], again["best"]["forces_n"]])
+    expected = affinity(best[None], _antigen(takes["again"]))[0]
+    assert again["best"]["affinity"] == pytest.approx(expected, rel=1e-6)
+    assert 0 < again["best"]["recall_distance"] != again["best"]["affinity"]
     # another person: recalled if their take is near enough, else a primary response of its
     # own; either way the grasp is executed and its outcome stored
     other = system.teach(takes["other"])
