@@ -7,10 +7,12 @@
   given up on past a start limit while the others keep running (RestartPolicy, ChildBook);
 - a child that exits during startup fails `coda up` at once, naming it and its last log line;
 - its status (pids, states, restarts, exit codes) answers a get on `<p>/supervisor/status`.
-Only Ctrl-C or SIGTERM stops everything: the services first, the router last, each with SIGINT
-and a bounded wait. Children are started and restarted from the main thread only (the death
-signal fires when the thread that forked dies); the status queryable runs on a zenoh thread
-and only reads the books under a lock.
+Only Ctrl-C or SIGTERM stops everything: the services first, the router last, each with SIGTERM
+and a bounded wait (a child still importing when `coda up` gives up on its start dies of it
+quietly, where SIGINT printed a KeyboardInterrupt traceback from the import). Children are
+started and restarted from the main thread only (the death signal fires when the thread that
+forked dies); the status queryable runs on a zenoh thread and only reads the books under a
+lock.
 """
 
 from __future__ import annotations
@@ -431,7 +433,7 @@ class Supervisor:
         return {**extra, "children": children, "t": time.time()}
 
     def stop(self, timeout: float = 10.0) -> dict[str, int | None]:
-        """SIGINT to services (then the router), wait, SIGKILL stragglers; exit codes by name
+        """SIGTERM to services (then the router), wait, SIGKILL stragglers; exit codes by name
         (a child that was not running keeps its last one)."""
         codes: dict[str, int | None] = {}
         services = [c for c in self.children.values() if c.name != "router"]
@@ -440,7 +442,7 @@ class Supervisor:
             running = [c for c in group if c.proc is not None and c.book.state == "running"]
             for c in running:
                 if c.proc.poll() is None:
-                    c.proc.send_signal(signal.SIGINT)
+                    c.proc.send_signal(signal.SIGTERM)
             deadline = time.monotonic() + timeout
             for c in running:
                 try:

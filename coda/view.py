@@ -28,7 +28,9 @@ from __future__ import annotations
 import argparse
 import os
 import queue
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -280,6 +282,9 @@ def run(args: argparse.Namespace) -> int:
                 flush=True,
             )
             deadline = time.monotonic() + args.duration if args.duration else None
+            # `coda up --view` stops its children with SIGTERM: end as Ctrl-C does, saving it all
+            if threading.current_thread() is threading.main_thread():
+                signal.signal(signal.SIGTERM, signal.default_int_handler)
             try:
                 while deadline is None or time.monotonic() < deadline:
                     try:
