@@ -285,6 +285,8 @@ def test_a_child_exiting_during_startup_fails_coda_up_at_once_naming_it(tmp_path
         ), up.log()
         assert not up.ready.is_set()
         poll(lambda: not pids_with(up.prefix), 10.0, "the other children to be stopped")
+        # the others, stopped while some still import, die quietly (SIGTERM, not SIGINT)
+        assert not any("Traceback" in x or "KeyboardInterrupt" in x for x in up.lines), up.log()
     finally:
         up.kill()
 
