@@ -8,12 +8,13 @@ entry point of `coda/HandGrasp-v0` (see `services.hand.register_envs`).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import ClassVar
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
-from gymnasium.error import ResetNeeded
+from gymnasium.error import ClosedEnvironmentError, ResetNeeded
 
 from shared.objects import ObjectSpec, ObjectSpecError
 from shared.ranges import (
@@ -34,6 +35,9 @@ N_ACTIONS = N_FINGERS + 1  # five servo moves, then the lift signal
 LIFT = N_FINGERS  # index of the lift signal in the action
 CONTACT_N = 0.1  # a finger whose FSR reads at least this touches the object
 FORCE_MARGIN = 0.6  # the force term starts at this fraction of the damage / break force
+ACTION_TOL = 1e-6  # float32 round-off allowed past the action bounds
+ACTION_NAMES = ("thumb move", "index move", "middle move", "ring move", "little move", "lift")
+RESET_OPTIONS = ("object", "placement_seed")
 
 
 class HandGraspEnv(gym.Env):
@@ -68,6 +72,11 @@ class HandGraspEnv(gym.Env):
     its FSR reads at its `force_limit_n`, so the command can run ahead of the finger, and in
     contact the flex stalls while the command goes on. On a lift step the moves are applied and
     the physics stepped first, then the trial runs holding that command.
+
+    An action outside the bounds (beyond 1e-6 of float32 round-off), of another shape or not
+    finite is refused with a `ValueError` naming the components, before anything moves: the
+    env clamps nothing, so a policy that outputs past the bounds learns of it instead of
+    having its actions quietly changed.
 
     ## Observation Space
 
@@ -125,7 +134,10 @@ class HandGraspEnv(gym.Env):
        lift on its own: an episode the limit cuts before the agent lifted ran no trial and has
        no `success` key; count it as a failure.
 
-    Stepping after termination raises `gymnasium.error.ResetNeeded`.
+    Stepping after termination raises `gymnasium.error.ResetNeeded`. After a truncation call
+    `reset()`, as with any gymnasium env: the wrapper lets a step through, and a lift then still
+    runs a trial. After `close()`, `reset`, `step` and `render` raise
+    `gymnasium.error.ClosedEnvironmentError` (the simulator is gone); closing again is fine.
 
     ## Arguments
 
@@ -133,18 +145,24 @@ class HandGraspEnv(gym.Env):
 
     - `obj`: object spec or catalogue name (`cube:0.05`, `mesh:duck_vhacd.obj@0.035`,
       `strawberry`, `sphere:0.02,break=5`; `shared.objects`). Built at construction, so a bad
-      spec or a missing mesh file raises `ObjectSpecError` naming the spec at `make`.
-      `reset(options={"object": SPEC})` switches the object.
+      spec, a missing mesh file or a value that is neither a string nor an `ObjectSpec` raises
+      `ObjectSpecError` naming it at `make`. `reset(options={"object": SPEC})` switches the
+      object, refusing the same way.
     - `sim_steps_per_action` (6), `move_deg` (10.0): physics steps per action and degrees of
       command per unit action.
     - `jitter_m` (`shared.schemas.PLACEMENT_JITTER_M`, 0.005): placement jitter, 0..0.05 m.
     - `force_limit_n` (None): per-finger FSR limits (5,) at which each servo stops advancing.
     - `success_reward` (10), `broken_penalty` (5), `damage_penalty` (5), `contact_weight`
-      (0.5), `force_weight` (1.0): the reward terms above.
+      (0.5), `force_weight` (1.0): the reward terms above; each must be a finite number
+      (`ValueError` naming it), as a NaN would poison every return.
     - `params`: `HandParams` of the simulated hand.
     - `render_mode`: None or `"rgb_array"` (a 640x480 TinyRenderer image of the scene;
       through `gym.make` also `"rgb_array_list"`). `"human"` is refused: the simulator is
       headless; show the `rgb_array` frames yourself.
+
+    Reset options: `object` and `placement_seed` only; any other key is refused (`ValueError`
+    naming it and the accepted ones), as a misspelt option would otherwise be silently ignored.
+    A refused reset leaves `self.np_random` as it was.
 
     Seeding: `reset(seed=...)` seeds `self.np_random`, the only randomness, so a seed and an
     action sequence give the identical rollout.
@@ -176,12 +194,12 @@ class HandGraspEnv(gym.Env):
         if not 0.0 <= self.jitter_m <= MAX_JITTER_M:
             raise ValueError(f"jitter_m {jitter_m!r} is outside 0..{MAX_JITTER_M} m")
         self.force_limit_n = _force_limits(force_limit_n)
-        self.success_reward = float(success_reward)
-        self.broken_penalty = float(broken_penalty)
-        self.damage_penalty = float(damage_penalty)
-        self.contact_weight = float(contact_weight)
-        self.force_weight = float(force_weight)
-        self.obj = as_spec(obj)
+        self.success_reward = _finite(success_reward, "success_reward")
+        self.broken_penalty = _finite(broken_penalty, "broken_penalty")
+        self.damage_penalty = _finite(damage_penalty, "damage_penalty")
+        self.contact_weight = _finite(contact_weight, "contact_weight")
+        self.force_weight = _finite(force_weight, "force_weight")
+        self.obj = _spec(obj, "obj")
         self.action_space = spaces.Box(-1.0, 1.0, (N_ACTIONS,), dtype=np.float32)
         angle = np.full(N_FINGERS, ANGLE_MAX_DEG)
         high = np.concatenate([angle, np.full(N_FINGERS, FORCE_MAX_N), angle])
@@ -193,6 +211,7 @@ class HandGraspEnv(gym.Env):
         self._cmd = np.zeros(N_FINGERS)
         self._phi = 0.0
         self._done = True
+        self._closed = False
 
     def _build(self, spec: ObjectSpec) -> None:
         """Load the object and build its reset state (cached by the simulator)."""
@@ -225,6 +244,24 @@ class HandGraspEnv(gym.Env):
         near = np.clip((ratio - FORCE_MARGIN) / (1.0 - FORCE_MARGIN), 0.0, 1.0)
         return self.contact_weight * contact - self.force_weight * float(np.mean(near))
 
+    def _check_open(self) -> None:
+        if self._closed:
+            raise ClosedEnvironmentError("the environment is closed; make a new one")
+
+    def _check_action(self, action) -> np.ndarray:
+        act = np.asarray(action, dtype=np.float64)
+        if act.shape != (N_ACTIONS,) or not np.all(np.isfinite(act)):
+            raise ValueError(f"action must be 6 finite values (5 moves, lift), got {action!r}")
+        low, high = self.action_space.low, self.action_space.high
+        out = np.flatnonzero((act < low - ACTION_TOL) | (act > high + ACTION_TOL))
+        if out.size:
+            named = ", ".join(f"action[{i}] ({ACTION_NAMES[i]}) = {float(act[i])!r}" for i in out)
+            raise ValueError(
+                f"action outside the action space's bounds {low[0]:g}..{high[0]:g}: {named} "
+                "(the env clamps nothing: scale the policy's output)"
+            )
+        return np.clip(act, low, high)  # only the round-off is left to clip
+
     def _terminal_reward(self, outcome: dict) -> float:
         return (
             self.success_reward * outcome["success"]
@@ -234,14 +271,20 @@ class HandGraspEnv(gym.Env):
 
     # ------------------------------------------------------------------ gymnasium API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)
-        if options and "object" in options:
-            spec = as_spec(options["object"])
-            self._build(spec)
+        self._check_open()
+        options = _reset_options(options)
+        spec = _spec(options["object"], "options['object']") if "object" in options else None
+        given_seed = options.get("placement_seed")
+        if given_seed is not None:
+            given_seed = _placement_seed(given_seed)
+        self._done = True  # from here the old episode is gone, even if the object fails to build
+        if spec is not None:
+            self._build(spec)  # before seeding: a refused reset leaves the generator as it was
             self.obj = spec
+        super().reset(seed=seed)
         placement_seed = int(self.np_random.integers(0, 2**31 - 1))
-        if options and options.get("placement_seed") is not None:
-            placement_seed = _placement_seed(options["placement_seed"])
+        if given_seed is not None:
+            placement_seed = given_seed
         jitter = self.sim.place(self.obj, seed=placement_seed, jitter_m=self.jitter_m)
         self._cmd = np.zeros(N_FINGERS)
         self.sim.command(self._cmd, self.force_limit_n)
@@ -254,12 +297,11 @@ class HandGraspEnv(gym.Env):
         return obs, info
 
     def step(self, action):
+        self._check_open()
         if self._done:
             raise ResetNeeded("the episode has ended (or never began): call reset() first")
-        act = np.asarray(action, dtype=np.float64)
-        if act.shape != (N_ACTIONS,) or not np.all(np.isfinite(act)):
-            raise ValueError(f"action must be 6 finite values (5 moves, lift), got {action!r}")
-        move = np.clip(act[:N_FINGERS], -1.0, 1.0)
+        act = self._check_action(action)
+        move = act[:N_FINGERS]
         self._cmd = np.clip(self._cmd + move * self.move_deg, ANGLE_MIN_DEG, ANGLE_MAX_DEG)
         self.sim.command(self._cmd, self.force_limit_n)
         self.sim.step(self.sim_steps_per_action)
@@ -292,6 +334,7 @@ class HandGraspEnv(gym.Env):
         return obs, float(reward), outcome is not None, False, info
 
     def render(self):
+        self._check_open()
         if self.render_mode == "rgb_array":
             from .snapshot import render
 
@@ -300,6 +343,7 @@ class HandGraspEnv(gym.Env):
 
     def close(self):
         self.sim.close()
+        self._closed = True
 
 
 def make_hand_grasp_env(render_mode: str | None = None, **kwargs) -> gym.Env:
@@ -323,6 +367,38 @@ def _render_mode_message(render_mode) -> str:
         else ""
     )
     return f"render_mode {render_mode!r} is not supported (None or 'rgb_array'){hint}"
+
+
+def _finite(value, name: str) -> float:
+    try:
+        out = float(value)
+    except (TypeError, ValueError):
+        out = float("nan")
+    if isinstance(value, bool) or not np.isfinite(out):
+        raise ValueError(f"{name} must be a finite number, got {value!r}")
+    return out
+
+
+def _spec(obj, name: str) -> ObjectSpec:
+    if not isinstance(obj, (str, ObjectSpec)):
+        raise ObjectSpecError(
+            f"{name} must be an object spec string (e.g. 'cube:0.05') or an ObjectSpec, got {obj!r}"
+        )
+    return as_spec(obj)
+
+
+def _reset_options(options) -> Mapping:
+    if options is None:
+        return {}
+    if not isinstance(options, Mapping):
+        raise ValueError(f"reset options must be a dict, got {options!r}")
+    unknown = [key for key in options if key not in RESET_OPTIONS]
+    if unknown:
+        accepted = ", ".join(repr(key) for key in RESET_OPTIONS)
+        raise ValueError(
+            f"unknown reset option(s) {', '.join(map(repr, unknown))}; accepted: {accepted}"
+        )
+    return options
 
 
 def _positive(value, name: str) -> float:

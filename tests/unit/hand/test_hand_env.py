@@ -115,7 +115,7 @@ def test_max_episode_steps_comes_from_the_registration_and_make_overrides_it():
         assert "success" not in info  # cut by the limit before lifting: no trial ran
     finally:
         env.close()
-    env = HandGraspEnv()  # the env itself never truncates
+    env = HandGraspEnv()  # no TimeLimit around it: no limit, the env never truncates
     try:
         env.reset(seed=0)
         assert not any(env.step(OPEN)[3] for _ in range(MAX_EPISODE_STEPS + 5))
