@@ -281,6 +281,7 @@ class MemoryStore:
         self.max_outcomes = int(max_outcomes)
         self.max_antigens = int(max_antigens)
         self._lock = threading.RLock()
+        sidecars = _sidecars(self.path)  # before the read-only look, which can make them too
         if _inspect(self.path, check=check) == "missing":
             _create(self.path)
             _inspect(self.path, check=False)
@@ -300,9 +301,13 @@ class MemoryStore:
             self._probe_writable()
         except sqlite3.Error as exc:
             self._db.close()
-            raise MemoryFileError(f"memory file {self.path}: cannot open: {_why(exc)}") from None
+            _remove_new_sidecars(sidecars)
+            raise MemoryFileError(
+                f"memory file {self.path}: cannot open: {_why(exc, self.path)}"
+            ) from None
         except BaseException:
             self._db.close()
+            _remove_new_sidecars(sidecars)
             raise
 
     def _migrate(self) -> None:
@@ -1197,20 +1202,31 @@ def _inspect(path: Path, check: bool) -> str:
             f"memory file {path} is not an SQLite database (bad header, {size} bytes); "
             "refusing to use or overwrite it — move it away or pass another --data-dir"
         )
-    sidecars = [Path(f"{path}{suffix}") for suffix in ("-wal", "-shm")]
-    existed = [p.exists() for p in sidecars]
+    sidecars = _sidecars(path)
     try:
         return _inspect_sqlite(path, check)
     except MemoryFileError:
-        # a read-only look at a WAL-mode file creates empty -wal/-shm; leave no trace
-        for sidecar, was_there in zip(sidecars, existed):
+        _remove_new_sidecars(sidecars)  # a read-only look at a WAL file creates -wal/-shm
+        raise
+
+
+def _sidecars(path: Path) -> list[tuple[Path, bool]]:
+    """The file's -wal and -shm, each with whether it exists now."""
+    return [(p, p.exists()) for p in (Path(f"{path}{suffix}") for suffix in ("-wal", "-shm"))]
+
+
+def _remove_new_sidecars(sidecars: list[tuple[Path, bool]]) -> None:
+    """A refused open leaves no trace: remove the -shm, and an empty -wal, that it made."""
+    for sidecar, was_there in sidecars:
+        try:
             if (
                 not was_there
                 and sidecar.exists()
                 and (sidecar.name.endswith("-shm") or sidecar.stat().st_size == 0)
             ):
                 sidecar.unlink(missing_ok=True)
-        raise
+        except OSError:
+            pass
 
 
 def _inspect_sqlite(path: Path, check: bool) -> str:
@@ -1345,11 +1361,23 @@ def _check_ours(
         )
 
 
-def _why(exc: BaseException) -> str:
-    """The reason of an SQLite or OS error, with what to check when it is about access."""
+def _why(exc: BaseException, path: Path | None = None) -> str:
+    """The reason of an SQLite or OS error, with what to check when it is about access: the
+    file itself when it cannot be written (read-only, immutable), else its directory."""
     text = str(exc)
     if isinstance(exc, sqlite3.OperationalError) and (
         "readonly" in text or "unable to open" in text or "read-only" in text
     ):
+        if path is not None and path.exists() and not _writable(path):
+            return f"{text} (the file {path.name} itself cannot be written: is it read-only?)"
         return f"{text} (is the data directory writable?)"
     return text
+
+
+def _writable(path: Path) -> bool:
+    """Can this process open the file for writing (root ignores modes, not `chattr +i`)?"""
+    try:
+        os.close(os.open(path, os.O_WRONLY))
+    except OSError:
+        return False
+    return True

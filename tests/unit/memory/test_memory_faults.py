@@ -163,6 +163,27 @@ def test_a_read_only_file_in_a_writable_directory_is_refused(tmp_path: Path) -> 
         MemoryStore(path)
 
 
+def test_an_immutable_file_is_refused_naming_the_file_and_leaving_no_trace(tmp_path: Path):
+    """Even root cannot write a file under `chattr +i`: the refusal names the file, not the
+    directory (which is writable), and the -wal/-shm its open made are removed."""
+    import subprocess
+
+    path = tmp_path / "memory.sqlite"
+    MemoryStore(path).close()
+    before = sorted(p.name for p in tmp_path.iterdir())
+    if subprocess.run(["chattr", "+i", str(path)], capture_output=True).returncode != 0:
+        pytest.skip("chattr +i is not available on this file system")
+    try:
+        with pytest.raises(MemoryFileError) as err:
+            MemoryStore(path)
+        message = str(err.value)
+        assert "the file memory.sqlite itself cannot be written" in message, message
+        assert "is the data directory writable" not in message
+        assert sorted(p.name for p in tmp_path.iterdir()) == before
+    finally:
+        subprocess.run(["chattr", "-i", str(path)], check=True)
+
+
 # -- an older file is upgraded ----------------------------------------------------------------
 
 
