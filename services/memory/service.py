@@ -222,11 +222,11 @@ def build(args: argparse.Namespace, svc: Service):
             if result.hit:  # say why the class it matched cannot answer
                 fields["resumes"] = _resumes(book, result.class_id)
         log.info(
-            "antigen %s: %s class %s (affinity %.2f, among %s)",
+            "antigen %s: %s class %s (%s, among %s)",
             antigen_id,
             "recalled" if stored is not None else "new" if not result.hit else "resumes",
             result.class_id,
-            result.affinity if result.affinity < 1e9 else -1,
+            f"affinity {result.affinity:.2f}" if result.affinity < 1e9 else "no class to compare",
             result.scope,
         )
         send_recall(antigen_id, recall_msg(fields, stored))
