@@ -14,24 +14,15 @@ EXIT_BROKEN_PIPE = 141  # what a shell reports for a writer killed by SIGPIPE (1
 
 
 def _teach(args: argparse.Namespace) -> int:
+    from coda.cli_glove import read_demo
     from coda.client import Client, ClientError, outcome_view
-    from services.glove.options import ReadOptions, read_options
     from services.glove.recording import RecordingError
-    from shared.objects import ObjectSpecError, parse_object_spec
 
-    try:
-        # `coda glove replay --wait` comes here too, without the reading flags
-        options = read_options(args) if hasattr(args, "window_choose") else ReadOptions()
-        ex = options.extract(
-            args.demo, warn=lambda text: print(f"warning: {text}", file=sys.stderr)
-        )
-        spec = args.object or ex.object
-        if not spec:
-            raise ObjectSpecError(f"{args.demo} names no object; pass --object SPEC")
-        spec = str(parse_object_spec(spec))
-    except (RecordingError, ObjectSpecError, ValueError) as exc:
+    try:  # as `coda glove replay` reads its FILE (`replay --wait` comes here)
+        ex, spec = read_demo(args, args.demo)
+    except (RecordingError, ValueError) as exc:  # ObjectSpecError is a ValueError
         print(f"coda teach: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
     import time
 
     from coda.demo import describe
@@ -139,31 +130,38 @@ def _view_hand_states(client, live) -> list:
 
 
 def _replay(args: argparse.Namespace) -> int:
-    """`coda glove replay`: what `coda teach` does, without waiting unless asked."""
+    """`coda glove replay`: what `coda teach` does, without waiting unless asked; the file is
+    read as teach reads it (`cli_glove.read_demo`), so the two refuse the same files."""
     if args.wait:
         args.demo = args.file
         return _teach(args)
+    from coda.cli_glove import read_demo
     from coda.client import Client, ClientError
-    from services.glove.recording import RecordingError, extract
+    from services.glove.recording import RecordingError
     from shared import codec, schemas
     from shared.handclient import live_instances
 
     try:
-        ex = extract(args.file)
+        ex, spec = read_demo(args, args.file)
+    except (RecordingError, ValueError) as exc:
+        print(f"coda glove replay: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    try:
         with Client(config_from_args(args)) as client:
             gloves = live_instances(client.session, client.keys, "glove")
             if not gloves:
                 raise ClientError("no live glove source; is `coda up` running with this --prefix?")
+            meta = {"person": ex.person, "source": os.path.basename(args.file)}
             request = schemas.make(
                 "demo_request",
                 posture=ex.antigen,
-                object=args.object or ex.object,
-                source=os.path.basename(args.file),
+                object=spec,
+                **{k: v for k, v in meta.items() if v},
             )
             reply = client.query(client.keys.glove_demo(gloves[0]), payload=codec.encode(request))[
                 0
             ]
-    except (RecordingError, BusError, ClientError, schemas.MessageError) as exc:
+    except (BusError, ClientError, schemas.MessageError) as exc:
         print(f"coda glove replay: {exc}", file=sys.stderr)
         return 1
     if not reply["ok"]:
@@ -403,7 +401,13 @@ def build_parser() -> argparse.ArgumentParser:
     cli_bench.register(sub)
     report.register(sub)
     glove = cli_glove.register(sub)
-    p = glove.add_parser("replay", help="replay a recording into a running system (one antigen)")
+    p = glove.add_parser(
+        "replay",
+        help="replay a recording into a running system (one antigen)",
+        description="Hands FILE to the running system's glove source as one antigen, read "
+        "and checked as `coda teach` reads its DEMO (the same reading flags, an object "
+        "required); returns once it is published, or with --wait prints the outcome.",
+    )
     p.add_argument("file", metavar="FILE", help="JSON antigen, CSV or JSONL recording")
     p.add_argument("--object", metavar="SPEC", type=spec_text,
                    help="object spec (default: the one in FILE)")
@@ -417,6 +421,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--json", action="store_true", help="print the reply (or outcome) as JSON")
     p.set_defaults(view=False, rrd=None, viewer_url=None, camera=False)
+    from services.glove.options import add_window_options
+
+    add_window_options(p)  # FILE is read as `coda teach` reads DEMO
     add_bus_args(p)
     p.set_defaults(func=_replay)
     p = glove.add_parser(
@@ -424,7 +431,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="run a glove source: a serial glove, a file or the teacher",
         description="Runs the glove service in this process (python -m "
         "services.glove); flags after -- go to it, e.g. "
-        "coda glove serve -- --port /dev/ttyACM0 --object cube:0.05",
+        "coda glove serve -- --port /dev/ttyACM0 --object cube:0.05 "
+        "(`coda glove serve -- --help` lists them; docs/glove.md, *Your own glove*)",
     )
     p.add_argument("service_args", nargs=argparse.REMAINDER)
     p.set_defaults(func=_serve_glove)

@@ -103,6 +103,19 @@ def _warn(text: str) -> None:
     print(f"warning: {text}", file=sys.stderr)
 
 
+def read_demo(args: argparse.Namespace, path: str) -> tuple[Extraction, str]:
+    """A demonstration file read as `coda teach` reads DEMO: the reading flags, its glitch
+    frames warned about on stderr, and the object (--object, else the file's) required and
+    parsed. Raises RecordingError or ValueError (ObjectSpecError), naming the file or flag."""
+    from shared.objects import ObjectSpecError, parse_object_spec
+
+    ex = read_options(args).extract(path, warn=_warn)
+    spec = args.object or ex.object
+    if not spec:
+        raise ObjectSpecError(f"{path} names no object; pass --object SPEC")
+    return ex, str(parse_object_spec(spec))
+
+
 def run_extract(args: argparse.Namespace) -> int:
     try:
         options = read_options(args)

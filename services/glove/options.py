@@ -47,9 +47,18 @@ _WINDOW_FLAGS = (
 )
 
 
-def add_window_options(parser: argparse.ArgumentParser) -> None:
+def _dest(name: str, flat: bool) -> str:
+    return FLAGS[name].lstrip("-").replace("-", "_") if flat else f"window_{name}"
+
+
+def add_window_options(
+    parser: argparse.ArgumentParser, *, calibration: bool = True, flat: bool = False
+) -> None:
     """Add --glove, --mapping, --calibration and every hold option (not --object: the commands
-    already have their own)."""
+    already have their own). `calibration=False` leaves --calibration to a parser that has
+    its own (the glove service's serves the serial glove too). `flat`: each flag's value is
+    stored under its own name (`grip_force`), so that a service's --config file takes
+    `grip-force = 0` as it takes its other flags."""
     group = parser.add_argument_group("reading the demonstration")
     group.add_argument(
         "--glove",
@@ -61,15 +70,16 @@ def add_window_options(parser: argparse.ArgumentParser) -> None:
     group.add_argument(
         "--mapping", metavar="MAP.json", help="column mapping for another glove's CSV/JSONL"
     )
-    group.add_argument(
-        "--calibration",
-        metavar="FILE",
-        help="VMG30 scaling (JSON or TOML, docs/glove.md) instead of the default",
-    )
+    if calibration:
+        group.add_argument(
+            "--calibration",
+            metavar="FILE",
+            help="VMG30 scaling (JSON or TOML, docs/glove.md) instead of the default",
+        )
     for name, kind, metavar, text in _WINDOW_FLAGS:
         group.add_argument(
             FLAGS[name],
-            dest=f"window_{name}",
+            dest=_dest(name, flat),
             type=kind,
             default=getattr(_DEFAULTS, name),
             metavar=metavar,
@@ -77,17 +87,19 @@ def add_window_options(parser: argparse.ArgumentParser) -> None:
         )
     group.add_argument(
         "--choose",
-        dest="window_choose",
+        dest=_dest("choose", flat),
         choices=CHOICES,
         default=_DEFAULTS.choose,
         help="of several stable stretches in contact, which is the hold (default %(default)s)",
     )
+    parser.set_defaults(window_flat=flat)
 
 
 def window_config(args: argparse.Namespace) -> StableWindowConfig:
     """The hold rule the flags ask for; ValueError naming the flag for a bad value."""
-    values = {name: getattr(args, f"window_{name}") for name, *_ in _WINDOW_FLAGS}
-    return StableWindowConfig(**values, choose=args.window_choose)
+    flat = getattr(args, "window_flat", False)
+    values = {name: getattr(args, _dest(name, flat)) for name, *_ in _WINDOW_FLAGS}
+    return StableWindowConfig(**values, choose=getattr(args, _dest("choose", flat)))
 
 
 @dataclass(frozen=True)

@@ -526,7 +526,7 @@ def read_csv(path: str | Path, mapping: ColumnMapping | None = None) -> Recordin
         cells = [c.strip() for c in next(csv.reader([line], delimiter=delimiter))]
         if header is None:
             header = cells
-            picks = _header_picks(src, lineno, header, wanted, mapping)
+            picks = _header_picks(src, lineno, header, wanted, mapping, delimiter)
             continue
         if len(cells) != len(header):
             raise RecordingError(
@@ -546,7 +546,7 @@ def read_csv(path: str | Path, mapping: ColumnMapping | None = None) -> Recordin
     return _recording(path, rows, meta, lines)
 
 
-def _header_picks(src, lineno, header, wanted, mapping) -> list[int | None]:
+def _header_picks(src, lineno, header, wanted, mapping, delimiter) -> list[int | None]:
     """For each header column the FIELDS slot it fills, or None for an ignored column."""
     if all(_is_number(c) for c in header):
         raise RecordingError(
@@ -564,11 +564,25 @@ def _header_picks(src, lineno, header, wanted, mapping) -> list[int | None]:
             picks.append(wanted[name])
         elif name in mapping.ignore:
             picks.append(None)
+        elif not name:
+            raise RecordingError(
+                src,
+                f"empty column name (column {len(picks) + 1} of {len(header)}): a delimiter "
+                "at the end of the header, or two in a row?",
+                lineno,
+            )
         else:
+            split_on = next((d for d in (";", "\t", ",") if d in name and d != delimiter), None)
+            hint = (
+                f"; the header holds {split_on!r} but is split on {delimiter!r}: a mapping "
+                f"file with \"delimiter\": {json.dumps(split_on)} reads it"
+                if split_on
+                else ""
+            )
             raise RecordingError(
                 src,
                 f"unknown column {name!r}; expected {', '.join(wanted)} "
-                "(map another glove's columns with a mapping file)",
+                f"(map another glove's columns with a mapping file){hint}",
                 lineno,
             )
     missing = [name for name in wanted if name not in seen]
@@ -842,9 +856,15 @@ def _rest(t, filtered, config):
     return np.column_stack([base[:N_FINGERS], base[N_FINGERS:]])
 
 
-def _fmt_fingers(values: np.ndarray, unit: str, digits: int = 2) -> str:
-    shown = [f"{FINGERS[i]} {values[i]:.{digits}f}" for i in range(N_FINGERS) if values[i] > 0]
-    return (", ".join(shown) or "none") + f" {unit}"
+def _fmt_fingers(values: np.ndarray, unit: str, digits: int = 2, every: bool = False) -> str:
+    """`thumb 0.50, index 0.05 N`: the fingers above zero (`every`: all five, since a baseline
+    of zero is a reading too), or `0 N on every finger`."""
+    if not np.any(np.round(values, digits) > 0):
+        return f"0 {unit} on every finger"
+    shown = [
+        f"{FINGERS[i]} {values[i]:.{digits}f}" for i in range(N_FINGERS) if every or values[i] > 0
+    ]
+    return ", ".join(shown) + f" {unit}"
 
 
 def find_hold(frames: np.ndarray, config: StableWindowConfig | None = None) -> Hold:
@@ -942,15 +962,30 @@ def _find_hold(frames: np.ndarray, config: StableWindowConfig, contact_n: float,
         loaded = leave > config.leave_deg if base_a is not None else np.ones(len(t), bool)
     top = int(np.unravel_index(rise.argmax(), rise.shape)[1])
     where = (
-        f"the rest baseline ({_fmt_fingers(base_f, 'N')} over the first "
+        f"the rest baseline ({_fmt_fingers(base_f, 'N', every=True)} over the first "
         f"{config.rest_s:g} s, {FLAGS['rest_s']})"
         if base is not None
         else "zero"
     )
+    if base is not None and not loaded.any() and config.grip_force_n > 0:
+        fall = base_f - filt[:, N_FINGERS:].min(axis=0)  # a grip let go of, not a rest
+        if fall.max() >= config.grip_force_n:
+            raise NoHold(
+                f"no grasp found, and the take seems to start mid-grasp: over the first "
+                f"{config.rest_s:g} s ({FLAGS['rest_s']}) the forces already read "
+                f"{_fmt_fingers(base_f, 'N', every=True)}, and later fall by up to "
+                f"{fall.max():.2f} N ({FINGERS[int(fall.argmax())]}), so what the reader took "
+                f"for the rest is a grip; pass {FLAGS['rest_s']} 0 if the recording has no "
+                "rest (forces then count from zero)"
+            )
     if not loaded.any() or first_move is None:
         seen = (
             f"forces never rise above {where} by {config.grip_force_n:g} N "
-            f"(the most is {FINGERS[top]} {total.max():.2f} N)"
+            + (
+                f"(the most is {FINGERS[top]} {total.max():.2f} N)"
+                if round(float(total.max()), 2) > 0
+                else "(no finger's force rises at all)"
+            )
             if not loaded.any()
             else f"forces rise up to {total.max():.2f} N above {where}"
         )
@@ -1081,8 +1116,13 @@ def _find_hold(frames: np.ndarray, config: StableWindowConfig, contact_n: float,
             if rest_s
             else "no rest phase (--rest 0): forces count from zero; "
         )
-        + f"contact {t[p0]:.2f}..{t[p1]:.2f} s (force rises {_fmt_fingers(peak_rise, 'N', 1)}"
-        + f" above rest); hold {window.start_s:.2f}..{window.end_s:.2f} s: the "
+        + f"contact {t[p0]:.2f}..{t[p1]:.2f} s ("
+        + (
+            f"force rises {_fmt_fingers(peak_rise, 'N', 1)} above rest"
+            if np.any(np.round(peak_rise, 1) > 0)
+            else "no force rises above rest: contact is the flex leaving the rest posture"
+        )
+        + f"); hold {window.start_s:.2f}..{window.end_s:.2f} s: the "
         + f"{config.choose} stretch in contact with {rule}"
         + (f"; {len(dropped)} glitch frame(s) dropped" if len(dropped) else "")
     )

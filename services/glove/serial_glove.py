@@ -27,20 +27,31 @@ from dataclasses import dataclass, replace
 import numpy as np
 import serial
 
+try:  # pyserial's POSIX port flushes with termios, whose error is not an OSError
+    from termios import error as _TermiosError
+except ImportError:  # Windows
+    _TermiosError = OSError
+
 from services.glove.calibration import ADC_MAX, Calibration
 from services.glove.recording import (
     Extraction,
+    NoHold,
     RecordingError,
     StableWindowConfig,
     explain_no_window,
+    find_hold,
     stable_antigen,
 )
+from shared.ranges import N_FINGERS
 
 log = logging.getLogger(__name__)
 
 DEFAULT_BAUD = 115200
 MAX_LINE = 128  # a valid line is at most 66 bytes; longer without a newline is noise
 _LINE = re.compile(rb"F,(\d{1,10})((?:,\d{1,4}){10})(?:\*([0-9A-Fa-f]{2}))?")
+# What a port that went away raises: reading it, or flushing it (tcflush on a vanished pty or
+# USB device raises termios.error EIO)
+PORT_GONE = (serial.SerialException, OSError, _TermiosError)
 
 
 class GloveTimeout(TimeoutError):
@@ -108,9 +119,9 @@ class GloveStats:
 class SerialGlove:
     """Reads calibrated frames from a glove on `port` (a device path or a pyserial URL).
 
-    A disconnect (SerialException, the device vanishing) closes the port and retries opening
-    it every `reconnect_s` until it is back; every valid line received is passed on, no
-    invalid one is. `connected` is set while the port is open.
+    A disconnect (SerialException, the device vanishing, even while its buffer is flushed)
+    closes the port and retries opening it every `reconnect_s` until it is back; every valid
+    line received is passed on, no invalid one is. `connected` is set while the port is open.
     """
 
     def __init__(
@@ -179,7 +190,7 @@ class SerialGlove:
                         buf.clear()
                         first, discarding = True, False
                     chunk = port.read(max(1, port.in_waiting))
-                except (serial.SerialException, OSError) as exc:
+                except PORT_GONE as exc:
                     log.warning(
                         "%s: disconnected (%s); reopening every %g s",
                         self.port,
@@ -224,7 +235,7 @@ class SerialGlove:
         while True:
             try:
                 port = self._open_port()
-            except (serial.SerialException, OSError, ValueError) as exc:
+            except (*PORT_GONE, ValueError) as exc:
                 if not warned:
                     log.warning(
                         "%s: cannot open (%s); retrying every %g s",
@@ -248,7 +259,7 @@ class SerialGlove:
         self.connected.clear()
         try:
             port.close()
-        except (serial.SerialException, OSError):
+        except PORT_GONE:
             pass
 
     def _frame(self, line: bytes) -> GloveFrame | None:
@@ -273,6 +284,51 @@ class SerialGlove:
         return t
 
 
+class _Takes:
+    """Splits a live stream into takes, so that one that gave no antigen can be told: a take
+    starts when some finger closes leave_deg past the rest posture (the median of the scanned
+    frames' first rest_s; closing only, so that a hand opening after a hold the capture began
+    in is no take), and ends once the flex has been back for `settle_s`, or after `max_s`."""
+
+    def __init__(self, config: StableWindowConfig, max_s: float):
+        self.config = config
+        self.rest_win = config.rest_s or config.window_s
+        self.settle_s = max(1.0, self.rest_win)
+        self.max_s = max_s
+        self.frames: list[np.ndarray] | None = None  # the take so far, from the scan's start
+        self.first = 0  # stream index of frames[0]
+        self.ref: np.ndarray | None = None
+        self.start_s = 0.0  # when the hand left the rest posture
+        self.back_since: float | None = None
+
+    def add(self, row: np.ndarray) -> None:
+        if self.frames is not None:
+            self.frames.append(row)
+
+    def check(self, arr: np.ndarray, first: int) -> np.ndarray | None:
+        """At a scan of `arr` (stream index `first` onwards): the frames of a take that has
+        just ended, or None."""
+        now = arr[-1, 0]
+        k = self.config.spike_kernel
+        flex = np.median(arr[-k:, 1 : 1 + N_FINGERS], axis=0)
+        if self.frames is None:
+            rest = arr[arr[:, 0] <= arr[0, 0] + self.rest_win, 1 : 1 + N_FINGERS]
+            ref = np.median(rest, axis=0)
+            if (flex - ref).max() > self.config.leave_deg:
+                self.frames, self.first, self.ref, self.back_since = list(arr), first, ref, None
+                self.start_s = now
+            return None
+        if np.abs(flex - self.ref).max() > self.config.leave_deg:
+            self.back_since = None
+        elif self.back_since is None:
+            self.back_since = now
+        ended = self.back_since is not None and now - self.back_since >= self.settle_s
+        if not ended and now - self.frames[0][0] < self.max_s:
+            return None
+        take, self.frames = np.array(self.frames), None
+        return take
+
+
 def capture_antigen(
     frames: Iterable[GloveFrame],
     config: StableWindowConfig | None = None,
@@ -282,6 +338,8 @@ def capture_antigen(
     person: str | None = None,
     glove: str | None = None,
     check_s: float = 0.05,
+    on_refused: Callable[[str], None] | None = None,
+    max_take_s: float = 30.0,
 ) -> Extraction:
     """Collect live frames until the readings stay stable during the grasp (the chapter's
     protocol), and return that window's antigen: the first stretch that meets the recording
@@ -289,18 +347,24 @@ def capture_antigen(
 
     The last few seconds are scanned every `check_s` of glove time, enough for any stretch to
     be seen when it first reaches min_duration_s; window indices count from the capture's
-    first frame.
+    first frame. With `on_refused`, each take (hand off its rest posture and back, `_Takes`)
+    that gave no antigen is read whole as a file would be: its hold is returned if the scan
+    missed it (a reach slower than the scanned seconds), else on_refused(why) is called and
+    the capture goes on.
     `timeout_s` is in glove time; RecordingError if it passes or the frames end first.
     """
     config = config or StableWindowConfig()
     span_s = 2 * (config.min_duration_s + config.window_s) + 1.0
     rows: deque[np.ndarray] = deque()
+    takes = _Takes(config, max_take_s) if on_refused is not None else None
     dropped = 0
     t0 = checked = None
     for frame in frames:
         row = frame.row()
         t0 = row[0] if t0 is None else t0
         rows.append(row)
+        if takes is not None:
+            takes.add(row)
         while row[0] - rows[0][0] > span_s:
             rows.popleft()
             dropped += 1
@@ -324,6 +388,31 @@ def capture_antigen(
                 person=person,
                 glove=glove,
             )
+        take = takes.check(arr, dropped) if takes is not None else None
+        if take is not None:
+            try:
+                hold = find_hold(take, config)
+            except NoHold as exc:
+                off = (takes.back_since or take[-1, 0]) - takes.start_s
+                on_refused(f"a take ({off:.1f} s off the rest posture) gave no antigen: {exc}")
+            else:
+                first = takes.first
+                return Extraction(
+                    antigen=hold.antigen,
+                    window=replace(
+                        hold.window,
+                        start_index=hold.window.start_index + first,
+                        end_index=hold.window.end_index + first,
+                    ),
+                    frames=dropped + len(rows),
+                    source=source,
+                    object=object,
+                    person=person,
+                    glove=glove,
+                )
+            while len(rows) > 1 and rows[-1][0] - rows[0][0] > takes.settle_s:
+                rows.popleft()  # the next take's rest is what came after this one
+                dropped += 1
         if timeout_s is not None and row[0] - t0 > timeout_s:
             raise RecordingError(
                 source, f"no stable window within {timeout_s:g} s: {explain_no_window(arr, config)}"

@@ -313,3 +313,92 @@ def test_cli_calibrate_through_a_pty(tmp_path, monkeypatch, capsys):
     a, f = cal.apply(np.round(truth.counts_for(angles, forces)))
     assert np.abs(a - angles).max() < 1.0
     assert np.all(np.abs(f - forces) < 0.1 + 0.1 * forces)
+
+
+def test_a_port_gone_while_its_buffer_is_flushed_is_reopened(tmp_path):
+    """Unplugged while the service waits out --rearm: the flush that follows (tcflush, which
+    raises termios.error, not an OSError) is a disconnect like any other, and the reader
+    reopens the port once it is back instead of dying."""
+    link = str(tmp_path / "ttyGLOVE")
+    arduino = FakeArduino(link)
+    glove = SerialGlove(link, reconnect_s=0.02)
+    frames = glove.frames(idle_timeout_s=5.0)
+    got = {}
+
+    def plug_in_and_send():
+        wait_for(glove.connected.is_set)
+        arduino.frame(10, counts_for(1))
+
+    threading.Thread(target=plug_in_and_send, daemon=True).start()
+    try:
+        assert next(frames).ms == 10
+        arduino.unplug()  # the generator is parked at its yield, as during --rearm
+        glove.discard_pending()
+        reader = threading.Thread(target=lambda: got.setdefault("frame", next(frames)))
+        reader.start()
+        assert wait_for(lambda: glove.stats.disconnects == 1)
+        arduino.plug()
+        assert wait_for(lambda: glove.stats.opens == 2)
+        time.sleep(0.05)  # the reopened port flushes what came before it opened
+        arduino.frame(20, counts_for(2))
+        reader.join(5)
+        assert got["frame"].ms == 20
+    finally:
+        frames.close()
+        arduino.unplug()
+
+
+def takes(*kinds, rate=100.0):
+    """Frames of several takes in a row: each a rest, a close, a 2.5 s hold, a release.
+    `force` holds press (thumb 3 N), `none` ones read no force (a glove without FSRs)."""
+    rest = np.array([12.0, 15, 14, 13, 16])
+    grip = np.array([35.0, 45, 45, 40, 50])
+    press = np.array([3.0, 1.2, 1.0, 0.8, 0.5])
+    rng = np.random.default_rng(0)
+    t, out = 0.0, []
+    for kind in kinds:
+        for ph in np.arange(0, 6.0, 1 / rate):
+            if ph < 2:
+                s = 0.0
+            elif ph < 2.5:
+                x = (ph - 2) / 0.5
+                s = 10 * x**3 - 15 * x**4 + 6 * x**5
+            elif ph < 5:
+                s = 1.0
+            else:
+                s = max(0.0, 1 - (ph - 5) / 0.3)
+            angles = rest + s * (grip - rest) + rng.normal(0, 0.2, 5)
+            forces = np.clip(0.05 + s**3 * press + rng.normal(0, 0.02, 5), 0, None)
+            if kind == "none":
+                forces = np.zeros(5)
+            out.append(GloveFrame(t, angles, forces, np.zeros(10), round(t * 1000)))
+            t += 1 / rate
+    return out
+
+
+def test_live_capture_says_why_each_take_gave_no_antigen():
+    """Each take that gave no antigen is told as soon as the hand is back at rest (it was told
+    only when the stream ended), with the flag that relaxes it; the capture goes on."""
+    refused = []
+    ex = capture_antigen(iter(takes("none", "none", "force")), on_refused=refused.append)
+    assert len(refused) == 2
+    for why in refused:
+        assert "s off the rest posture) gave no antigen: no grasp" in why
+        assert "lower --grip-force (0 for a glove without force sensors)" in why
+    assert 12.0 + 2.0 <= ex.window.start_s < 12.0 + 5.0  # the third take's hold
+    np.testing.assert_allclose(ex.antigen[:, 1], [3.05, 1.25, 1.05, 0.85, 0.55], atol=0.1)
+    # --grip-force 0, as the refusal says: the first take gives the antigen
+    refused.clear()
+    config = StableWindowConfig(grip_force_n=0.0)
+    ex = capture_antigen(iter(takes("none", "none")), config, on_refused=refused.append)
+    assert refused == [] and ex.window.start_s < 5.0
+
+
+def test_a_hand_opening_after_a_hold_the_capture_began_in_is_no_take():
+    """The capture after --rearm may begin while the hand still holds: opening it is no
+    take to refuse (only closing past the rest posture starts one)."""
+    frames = takes("force")[300:]  # from inside the hold
+    refused = []
+    with pytest.raises(RecordingError, match="ended before a stable window"):
+        capture_antigen(iter(frames), on_refused=refused.append)
+    assert refused == []
