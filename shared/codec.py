@@ -5,6 +5,7 @@ Arrays never travel as Python lists: a batch of 1e5 antibodies is one buffer, no
 
 from __future__ import annotations
 
+import re
 from typing import Any
 
 import msgpack
@@ -39,13 +40,21 @@ def _default(obj: Any) -> Any:
 _DTYPES: dict[str, np.dtype] = {}  # dtype strings seen, so arrays decode without re-parsing
 
 
+# What np.dtype may be asked to parse: byte order, a number or boolean kind, an item size. The
+# text comes off the bus: a long structured dtype string would keep np.dtype busy for seconds.
+_DTYPE_TEXT = re.compile(r"[<>|=]?(b1|[iu][1248]|f[248])")
+
+
 def _dtype(text: Any) -> np.dtype:
     dtype = _DTYPES.get(text) if isinstance(text, str) else None
     if dtype is None:
+        if not isinstance(text, str) or not _DTYPE_TEXT.fullmatch(text):
+            shown = repr(text) if len(repr(text)) <= 40 else f"{repr(text)[:37]}..."
+            raise CodecError(
+                f"array dtype {shown} is not allowed (numbers and booleans only, as '<f8')"
+            )
         dtype = np.dtype(text)
-        if dtype.kind not in _ALLOWED_KINDS:
-            raise CodecError(f"array dtype {dtype} is not allowed (numbers and booleans only)")
-        if isinstance(text, str) and len(_DTYPES) < 64:
+        if len(_DTYPES) < 64:
             _DTYPES[text] = dtype
     return dtype
 
@@ -86,6 +95,8 @@ def decode(payload: bytes, max_bytes: int = MAX_MESSAGE_BYTES) -> dict:
         obj = msgpack.unpackb(payload, object_hook=_hook, raw=False, strict_map_key=True)
     except CodecError:
         raise
+    except msgpack.StackError:  # it carries no text of its own
+        raise CodecError("not msgpack: StackError: nested too deeply") from None
     except Exception as exc:  # msgpack raises many types on garbage
         raise CodecError(f"not msgpack: {type(exc).__name__}: {exc}") from None
     if not isinstance(obj, dict):

@@ -67,6 +67,21 @@ def test_garbage_is_refused_with_a_reason(payload, reason):
         codec.decode(payload)
 
 
+@pytest.mark.parametrize("dtype", ["f8," * 200_000, "<f8,<f8", "V8", "U3", 8, None, ["<f8"]])
+def test_an_array_dtype_off_the_bus_is_checked_before_numpy_parses_it(dtype):
+    """A structured dtype string of a few MB kept np.dtype (and the service) busy for seconds;
+    the refusal does not echo it either."""
+    array = {"__nd__": True, "dtype": dtype, "shape": [1], "data": b"\0" * 8}
+    with pytest.raises(codec.CodecError, match="is not allowed") as err:
+        codec.decode(msgpack.packb({"a": array}))
+    assert len(str(err.value)) < 200
+
+
+def test_too_deep_a_nesting_says_so():
+    with pytest.raises(codec.CodecError, match="nested too deeply"):
+        codec.decode(b"\x81\xa1a" + b"\x91" * 100_000 + b"\xc0")
+
+
 def test_size_limit():
     with pytest.raises(codec.CodecError, match="exceeds"):
         codec.decode(b"\0" * 101, max_bytes=100)
