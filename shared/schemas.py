@@ -30,6 +30,9 @@ MAX_LIST = 10_000
 # object with (evaluator, trainer, benchmarks), and the most a trial request may ask for.
 PLACEMENT_JITTER_M = 0.005
 MAX_JITTER_M = 0.05
+# Trials one request may ask of a hand: the evaluator asks tens; at about 0.25 s each this
+# is minutes of one hand, not the hours a batch of MAX_BATCH postures would hold it for.
+MAX_TRIALS_PER_REQUEST = 2048
 
 
 class MessageError(ValueError):
@@ -70,7 +73,19 @@ POSTURE = F("array", shape=(5, 2), lo=_POSTURE_LO, hi=_POSTURE_HI)
 POSTURES = F("array", shape=(None, 5, 2), lo=_POSTURE_LO, hi=_POSTURE_HI)
 ANGLES5 = F("array", shape=(5,), lo=ranges.ANGLE_MIN_DEG, hi=ranges.ANGLE_MAX_DEG)
 FORCES5 = F("array", shape=(5,), lo=0.0, hi=1000.0)
-ID = F("str")
+MAX_ID = 128
+
+
+def _id(text: str) -> None:
+    """An id is one key chunk and goes into logs as it is: printable, no spaces, short (a
+    newline in one would forge log lines)."""
+    if len(text) > MAX_ID:
+        raise MessageError(f"an id of {len(text)} characters (at most {MAX_ID})")
+    if not text.isprintable() or any(c.isspace() for c in text):
+        raise MessageError(f"id {text[:40]!r} has a space or a control character")
+
+
+ID = F("str", check=_id)
 OBJECT = F("str", required=False, check=_object_spec)
 
 # Records: maps nested in messages (a trial result, a best pair, a policy).
@@ -291,6 +306,8 @@ def _check_str(schema: str, name: str, spec: F, value: Any) -> Any:
         _fail(schema, name, "must not be empty")
     if len(value) > MAX_TEXT and spec.check is None and name != "reason":
         _fail(schema, name, f"longer than {MAX_TEXT} characters")
+    if name != "reason" and not value.isprintable():  # a newline would forge log lines
+        _fail(schema, name, f"{value[:40]!r} has a control character (a newline, a tab...)")
     if spec.choices and value not in spec.choices:
         _fail(schema, name, f"{value!r} is not one of {', '.join(spec.choices)}")
     return value
@@ -500,7 +517,7 @@ def _quick(spec: F) -> Callable[[Any], bool] | None:
         shortest, choices = (1 if spec.required else 0), spec.choices
         if choices:
             return lambda v: type(v) is str and v in choices
-        return lambda v: type(v) is str and shortest <= len(v) <= MAX_TEXT
+        return lambda v: type(v) is str and shortest <= len(v) <= MAX_TEXT and v.isprintable()
     if kind == "bool":
         return lambda v: type(v) is bool
     if kind == "int":

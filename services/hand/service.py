@@ -70,6 +70,11 @@ def build(args: argparse.Namespace, svc: Service):
         publish_state()
 
     def on_trial(msg: dict) -> dict:
+        if len(msg["postures"]) > schemas.MAX_TRIALS_PER_REQUEST:
+            raise schemas.MessageError(
+                f"trial_request.postures: {len(msg['postures'])} trials in one request (at most "
+                f"{schemas.MAX_TRIALS_PER_REQUEST}; split the batch)"
+            )
         if len(msg["seeds"]) != len(msg["postures"]):
             raise schemas.MessageError(
                 f"trial_request.seeds: {len(msg['seeds'])} seeds for "

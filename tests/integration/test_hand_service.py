@@ -99,6 +99,14 @@ def test_commands_states_trials_and_rejections(procs):
         assert any("shape" in r for r in reasons) and any("msgpack" in r for r in reasons)
         bad_trial = client.query(keys.hand_trial("hand-a"), payload=b"junk")
         assert bad_trial[0]["ok"] is False
+        n = schemas.MAX_TRIALS_PER_REQUEST + 1  # hours of one hand: refused before any runs
+        hours = schemas.make("trial_request", object="cube:0.05",
+                             postures=np.repeat(postures[:1], n, axis=0),
+                             seeds=np.arange(n), jitter_m=0.005)
+        t0 = time.monotonic()
+        too_many = client.query(keys.hand_trial("hand-a"), payload=codec.encode(hours))[0]
+        assert too_many["ok"] is False and time.monotonic() - t0 < 10
+        assert f"{n} trials in one request (at most" in too_many["value"]["reason"]
         # an object no hand can build: the batch ends at once, naming the hand's reason
         t0 = time.monotonic()
         with pytest.raises(handclient.TrialError, match="doesnotexist.obj' not found"):

@@ -53,7 +53,10 @@ def test_a_valid_message_passes_and_round_trips():
         ({"antigen_id": ""}, "antigen.antigen_id", "empty"),
         ({"antigen_id": 5}, "antigen.antigen_id", "text"),
         ({"object": "blob:1"}, "antigen.object", "unknown shape"),
-        ({"glove": "x" * 1000}, "antigen.glove", "longer"),
+        ({"glove": "x" * 1000}, "antigen.glove", "an id of 1000 characters"),
+        ({"antigen_id": "a-1\n[router] denied: FORGED"}, "antigen.antigen_id", "control"),
+        ({"glove": "my glove"}, "antigen.glove", "a space or a control character"),
+        ({"person": "alice\r\n"}, "antigen.person", "control character"),
     ],
 )
 def test_each_fault_names_the_field(over, field, why):
