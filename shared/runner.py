@@ -396,32 +396,45 @@ class Service:
 
     # declarations ---------------------------------------------------------------
     def subscribe(
-        self, key: str, schema: str, handler: Callable[[dict], None], inline: bool = True
+        self,
+        key: str,
+        schema: str,
+        handler: Callable[..., None],
+        inline: bool = True,
+        keyed: bool = False,
     ) -> None:
         """Messages on `key` of `schema`, validated, to handler(message). `inline=False`
         always hands them to the worker, even when idle: a handler that runs for seconds
         then leaves the subscription's callback thread free to queue what comes next, so
-        that the handler can see it waiting (`queued`)."""
+        that the handler can see it waiting (`queued`). `keyed`: handler(message, key), for a
+        handler that checks the message against the key it came on (who sent it)."""
         acquire, release, parse = self._handling.acquire, self._handling.release, schemas.parse
 
         def on_sample(sample: zenoh.Sample) -> None:
             payload = sample.payload.to_bytes()
+            to = handler
+            if keyed:
+                came_on = str(sample.key_expr)
+
+                def to(msg: dict) -> None:
+                    handler(msg, came_on)
+
             if not inline:
                 if not self._stopping:
-                    self._enqueue(("msg", schema, handler, str(sample.key_expr), payload))
+                    self._enqueue(("msg", schema, to, str(sample.key_expr), payload))
                 return
             # _deliver written out for messages, the kind that comes by the thousand
             if not self._pending and acquire(False):
                 try:
                     if not self._pending and not self._stopping:
                         try:
-                            handler(parse(payload, schema))
+                            to(parse(payload, schema))
                         except Exception as exc:
                             self._failed(exc, sample.key_expr)
                         return
                 finally:
                     release()
-            self._deliver(("msg", schema, handler, str(sample.key_expr), payload))
+            self._deliver(("msg", schema, to, str(sample.key_expr), payload))
 
         self._declared.append(self.session.declare_subscriber(key, on_sample))
 

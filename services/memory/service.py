@@ -179,8 +179,14 @@ def build(args: argparse.Namespace, svc: Service):
             resumed = dict(rel.primary, resumes=f"the response it waited on: {rel.reason}")
             send_recall(rel.primary["antigen_id"], recall_msg(resumed, None))
 
-    def on_antigen(msg: dict) -> None:
+    def on_antigen(msg: dict, key: str) -> None:
         antigen_id = msg["antigen_id"]
+        own = keys.antigen(msg["glove"], msg["seq"]).rsplit("/", 1)[0]
+        if key.rsplit("/", 1)[0] != own:  # who sent it is the key's to say, not the message's
+            raise schemas.MessageError(
+                f"antigen.glove: {msg['glove'][:40]!r} is not the glove of the key it came on "
+                f"({key[:120]}); a glove publishes under its own id only"
+            )
         if antigen_id in seen:
             return  # sent again by the glove: its recall is in this service's outbox
         meta = {k: msg[k] for k in ("object", "person", "glove", "source") if k in msg}
@@ -343,7 +349,7 @@ def build(args: argparse.Namespace, svc: Service):
         if removed:
             log.info("forgot %d unused class(es): %s", len(removed), ", ".join(removed))
 
-    svc.subscribe(keys.antigens(), "antigen", on_antigen)
+    svc.subscribe(keys.antigens(), "antigen", on_antigen, keyed=True)
     svc.subscribe(keys.outcome("*"), "outcome", on_outcome)
     svc.queryable(keys.memory("**"), handler=on_query)
     svc.every(args.forget_every, forget)

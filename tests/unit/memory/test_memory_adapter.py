@@ -29,8 +29,13 @@ class FakeService:
         self.rejected: list[str] = []
         self.outboxes: dict[str, Outbox] = {}
 
-    def subscribe(self, key, schema, handler) -> None:
-        self.handlers[schema] = lambda msg: handler(schemas.validate(msg, schema))
+    def subscribe(self, key, schema, handler, keyed=False) -> None:
+        if keyed:  # delivered on the key its glove publishes it under, unless a test says
+            self.handlers[schema] = lambda msg, on=None: handler(
+                schemas.validate(msg, schema), on or self.keys.antigen(msg["glove"], msg["seq"])
+            )
+        else:
+            self.handlers[schema] = lambda msg: handler(schemas.validate(msg, schema))
 
     def queryable(self, key, handler) -> None:
         self.query_handler = handler
@@ -291,6 +296,18 @@ def test_startup_errors_exit_4_with_one_line(tmp_path: Path, caplog) -> None:
     with pytest.raises(SystemExit) as exit_:
         service.build(_args(bad), FakeService())
     assert exit_.value.code == 4 and "memory.sqlite" in caplog.text
+
+
+def test_an_antigen_on_another_glove_s_key_is_refused_and_nothing_is_recorded(memory) -> None:
+    """The router lets a glove publish under its own id only; memory takes the glove (and
+    so the class's glove_id) from the key, not from what the message says of itself."""
+    svc, _ = memory()
+    forged = _antigen(0, shape=0)
+    with pytest.raises(schemas.MessageError, match="is not the glove of the key it came on"):
+        svc.handlers["antigen"](dict(forged, glove="someone-else"), svc.keys.antigen("g", 0))
+    assert svc.take("recall") == [] and svc.book.list_classes() == []
+    svc.handlers["antigen"](forged)  # on its own key: recorded
+    assert len(svc.take("recall")) == 1
 
 
 def test_query_parameters_split_on_semicolon_and_ampersand() -> None:
