@@ -21,9 +21,11 @@ from dataclasses import dataclass, field
 
 import zenoh
 
+from shared.codec import MAX_MESSAGE_BYTES
 from shared.keys import DEFAULT_PREFIX, Keys
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+MAX_RX_BYTES = MAX_MESSAGE_BYTES + 1024 * 1024  # the codec's limit, and room for the framing
 
 
 class BusError(RuntimeError):
@@ -87,6 +89,9 @@ class BusConfig:
         conf.insert_json5("connect/retry", json.dumps(retry))
         if self.mode == "router":
             conf.insert_json5("connect/exit_on_failure", "false")
+        # Zenoh's own limit (1 GiB) brought down to the codec's, with room for the framing: a
+        # larger message is dropped by the transport, before it is buffered and copied whole
+        conf.insert_json5("transport/link/rx/max_message_size", json.dumps(MAX_RX_BYTES))
         for key, value in self.cfg:
             try:
                 conf.insert_json5(key, value)

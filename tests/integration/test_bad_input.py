@@ -74,3 +74,22 @@ def test_a_thousand_malformed_payloads(system, wait_for):
         assert {s for s, _ in client.alive()} == set(SERVICES)
     outcome = system.teach("data/demos/sphere.json")
     assert outcome["response"] in ("primary", "secondary") and "success" in outcome
+
+
+def test_a_message_past_the_codec_limit_is_dropped_by_the_router_and_the_link_lives(procs):
+    """Held to the codec's limit in the transport (shared.bus.MAX_RX_BYTES), the router drops a
+    20 MB put without buffering it for anyone, and what comes after still arrives."""
+    import queue
+    import time
+
+    from shared.bus import open_session
+
+    got: queue.Queue = queue.Queue()
+    with open_session(procs.bus()) as sub, open_session(procs.bus()) as pub:
+        sub.declare_subscriber("big/**", lambda s: got.put(len(s.payload.to_bytes())))
+        time.sleep(0.5)
+        for n in (1_000_000, 20_000_000, 2_000_000):
+            pub.put("big/x", b"x" * n)
+        sizes = [got.get(timeout=10), got.get(timeout=10)]
+        time.sleep(1.0)
+        assert sizes == [1_000_000, 2_000_000] and got.empty()

@@ -352,7 +352,6 @@ def test_a_second_memory_on_the_same_data_dir_exits_4_naming_the_first(procs, tm
     """Two memories on one file would each recall a demonstration into a class of its own and
     refuse the other's outcome: the second is refused at startup, and the first serves on."""
     data = tmp_path / "data"
-    procs.router()
     first = procs.service("memory", "memory", "--data-dir", str(data))
     from coda.client import Client
 

@@ -62,6 +62,20 @@ def test_file_then_flags_then_cfg(tmp_path):
     ]
 
 
+def test_zenoh_drops_a_message_past_the_codec_limit_itself(tmp_path):
+    """Zenoh's default 1 GiB let a 300 MB message be buffered and copied whole before the
+    codec refused it; every session, the router's too, is held to the codec's limit."""
+    from shared.bus import MAX_RX_BYTES
+    from shared.codec import MAX_MESSAGE_BYTES
+
+    f = tmp_path / "router.json5"  # a file that sets Zenoh's default does not undo it
+    f.write_text("{ transport: { link: { rx: { max_message_size: 1073741824 } } } }")
+    for argv in ((), ("--mode", "router"), ("--zenoh-config", str(f))):
+        conf = config_from_args(args(*argv)).zenoh_config()
+        assert json.loads(conf.get_json("transport/link/rx/max_message_size")) == MAX_RX_BYTES
+    assert MAX_MESSAGE_BYTES < MAX_RX_BYTES < 2 * MAX_MESSAGE_BYTES
+
+
 def test_env_names_the_config_file(tmp_path, monkeypatch):
     f = tmp_path / "client.json5"
     f.write_text("{}")
