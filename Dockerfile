@@ -25,5 +25,13 @@ RUN pip install --quiet --no-index --no-deps --no-build-isolation . \
  && pip freeze --all --exclude coda-grasp --exclude pip > /app/installed.txt
 # Services connect to the router by name; the memory store keeps its file on a volume.
 ENV CODA_CONNECT=tcp/zenoh:7447 CODA_PREFIX=coda CODA_DATA_DIR=/data MPLBACKEND=Agg
+# Not root: every container runs as `coda` (uid and gid 10001, home /home/coda), which can
+# write only its home, /tmp and /data (made its own here, before VOLUME, so a new volume
+# starts owned by it). The code and the venv stay root's, read-only to it.
+RUN groupadd --system --gid 10001 coda \
+ && useradd --system --uid 10001 --gid 10001 --home-dir /home/coda --create-home \
+      --shell /usr/sbin/nologin coda \
+ && mkdir -p /data && chown 10001:10001 /data && chmod 0750 /data
 VOLUME ["/data"]
+USER 10001:10001
 CMD ["python", "-m", "services.memory"]

@@ -321,20 +321,44 @@ COMPOSE_INSTANCES = {
     "trainer": ["trainer"],
     "glove": ["glove"],
 }
+# The files the router's container mounts (docker-compose.secure.yml); each service container
+# mounts `<its instance>.json5` alone.
+COMPOSE_ROUTER_FILES = ("router.json5", "users.txt")
+# The files a container mounts are read there by the image's user (Dockerfile: uid 10001), not
+# by the host user who owns them, and a bind mount keeps the host's owner and mode: they are
+# 0644 inside the 0700 directory, which is what keeps them from other users of the host.
+COMPOSE_MOUNTED_MODE = 0o644
+
+
+def compose_mounted(directory: Path | str) -> dict[str, list[Path]]:
+    """What each container of docker-compose.secure.yml mounts from `directory`: the router
+    its configuration and the password dictionary, each service its own credentials only."""
+    d = Path(directory)
+    out = {"zenoh": [d / f for f in COMPOSE_ROUTER_FILES]}
+    for service, instances in COMPOSE_INSTANCES.items():
+        out[service] = [d / f"{inst}.json5" for inst in instances]
+    return out
 
 
 def compose_profile(directory: Path | str, prefix: str = "coda", mount: str = "/secure"):
     """The secure profile for docker-compose.secure.yml: the same files `coda up --secure`
     writes, for the compose file's instances, with the router's dictionary at `mount`
-    (where the compose file mounts `directory`). Passwords of an earlier run are kept."""
+    (where the compose file mounts it). Passwords of an earlier run are kept. The directory is
+    owner-only (0700); the files a container mounts are 0644 (COMPOSE_MOUNTED_MODE), so the
+    container's non-root user can read the one file it is given; `client.json5` (the host's
+    CLI) and the rest stay 0600."""
     members = up_members(COMPOSE_INSTANCES)
-    return write_profile(
+    profile = write_profile(
         directory,
         prefix,
         members,
         passwords=read_passwords(directory),
         dictionary_at=f"{mount}/users.txt",
     )
+    for files in compose_mounted(profile.directory).values():
+        for path in files:
+            os.chmod(path, COMPOSE_MOUNTED_MODE)
+    return profile
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -345,7 +369,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m coda.secure")
     sub = parser.add_subparsers(dest="what")
     p = sub.add_parser("compose", help="write the credentials docker-compose.secure.yml mounts")
-    p.add_argument("directory", help="where (owner-only), e.g. .coda/compose-secure")
+    p.add_argument("directory", help="where (a 0700 directory), e.g. .coda/compose-secure")
     p.add_argument("--prefix", default="coda", help="key prefix (default %(default)s)")
     args = parser.parse_args(argv)
     if args.what != "compose":

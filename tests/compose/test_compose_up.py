@@ -1,5 +1,7 @@
 """`docker compose up`, for real: a Docker engine, the image built from the lock, the seven
-containers, a teach through them from the host, memory on its volume (issue 18).
+containers, a teach through them from the host, memory on its volume (issue 18); and the
+secure profile (docker-compose.secure.yml): non-root containers, one credential file each,
+no REST plugin.
 
 Where no engine runs, one is started (Debian's docker.io and debootstrap installed with apt
 when missing and running as root) and stopped again by its pid at the end. Docker Hub is not
@@ -198,24 +200,34 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-class Project:
-    """One compose project (a unique name, a free port) on the local-router profile."""
+LOCAL = ("docker-compose.yml", "docker-compose.local.yml")
+SECURE = ("docker-compose.yml", "docker-compose.secure.yml", "docker-compose.local.yml")
 
-    def __init__(self, engine: Engine) -> None:
+
+class Project:
+    """One compose project (a unique name, a free port) on the local-router profile, or on
+    the given compose files; `login` is the CLI's Zenoh configuration, if it needs one."""
+
+    def __init__(
+        self,
+        engine: Engine,
+        files: tuple[str, ...] = LOCAL,
+        env: dict | None = None,
+        login: Path | None = None,
+    ) -> None:
         self.engine = engine
         self.name = f"coda-ci-{uuid.uuid4().hex[:6]}"
         self.port = _free_port()
-        self.env = {**engine.env, "CODA_PORT": str(self.port)}
+        self.env = {**engine.env, "CODA_PORT": str(self.port), **(env or {})}
+        self.files = [arg for f in files for arg in ("-f", f)]
+        self.login = login
 
     def compose(self, *args: str, timeout: float = 600, check: bool = True):
         return _run(
             str(COMPOSE),
             "-p",
             self.name,
-            "-f",
-            "docker-compose.yml",
-            "-f",
-            "docker-compose.local.yml",
+            *self.files,
             *args,
             timeout=timeout,
             env=self.env,
@@ -245,12 +257,17 @@ class Project:
     def logs(self) -> str:
         return self.compose("logs", "--tail", "30", check=False).stdout[-8000:]
 
-    def coda(self, *args: str, timeout: float = 240) -> subprocess.CompletedProcess:
+    def coda(
+        self, *args: str, timeout: float = 240, login: bool = True
+    ) -> subprocess.CompletedProcess:
         env = {
             **os.environ,
             "CODA_CONNECT": f"tcp/127.0.0.1:{self.port}",
             "CODA_PREFIX": "coda",
         }
+        env.pop("CODA_ZENOH_CONFIG", None)
+        if login and self.login is not None:
+            env["CODA_ZENOH_CONFIG"] = str(self.login)
         return _run(sys.executable, "-m", "coda.cli", *args, timeout=timeout, env=env, check=False)
 
     def classes(self) -> set[str]:
@@ -344,5 +361,69 @@ def test_compose_up_teach_restart_and_keep_memory_on_its_volume(engine):
         project.compose("up", "-d", "--no-build", timeout=600)
         project.wait_healthy()
         assert class_id in _wait(project.classes, 60, "memory to answer after down and up")
+    finally:
+        project.compose("down", "-v", "--remove-orphans", timeout=300, check=False)
+
+
+def _teach(project: Project) -> dict:
+    """A shipped demonstration from the host; a grasp can miss, so a second one is allowed."""
+    outcomes = []
+    for demo in ("data/demos/cube.json", "data/demos/cylinder.json"):
+        done = project.coda("teach", demo, "--json")
+        assert done.stdout.strip(), done.stderr + project.logs()
+        outcomes.append(json.loads(done.stdout))
+        if outcomes[-1]["success"]:
+            break
+    assert outcomes[-1]["success"] is True and outcomes[-1]["stored"] is True, outcomes
+    return outcomes[-1]
+
+
+@pytest.mark.timeout(1200)
+def test_the_secure_profile_one_credential_per_container_no_root_no_rest(engine, tmp_path):
+    """docker-compose.secure.yml (with the local router): every container runs as uid 10001
+    and holds only its own file under /secure, the router has no REST plugin, a teach as
+    `client` from the host is stored, and a client without credentials is refused."""
+    from coda import secure
+
+    creds = tmp_path / "compose-secure"
+    assert secure.main(["compose", str(creds)]) == 0
+    project = Project(
+        engine, SECURE, env={"CODA_SECURE_DIR": str(creds)}, login=creds / "client.json5"
+    )
+    try:
+        project.compose("up", "-d", "--no-build", timeout=600)
+        took = project.wait_healthy()
+        print(f"secure profile up to healthy in {took:.0f} s")
+
+        mounted = secure.compose_mounted("/secure")
+        for service in SERVICES:
+            cid = project.container(service)
+            ids = engine.docker("exec", cid, "id", "-u").stdout.strip()
+            ids += ":" + engine.docker("exec", cid, "id", "-g").stdout.strip()
+            assert ids == "10001:10001", (service, ids)
+            listing = engine.docker("exec", cid, "ls", "-A", "/secure").stdout.split()
+            assert sorted(listing) == sorted(p.name for p in mounted[service]), service
+        # what a compromised hand could reach: its own password, nothing else
+        hand = project.container("hand")
+        for other in ("memory.json5", "trainer.json5", "users.txt", "router.json5"):
+            done = engine.docker("exec", hand, "cat", f"/secure/{other}", check=False)
+            assert done.returncode != 0 and "password" not in done.stdout, other
+
+        # no REST plugin: nothing published, nothing listening on 8000 in the router
+        router = project.container("zenoh")
+        assert "8000" not in engine.docker("port", router).stdout
+        listening = set()
+        for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+            done = engine.docker("exec", router, "cat", table, check=False)
+            for row in done.stdout.splitlines()[1:]:
+                local, state = row.split()[1], row.split()[3]
+                if state == "0A":  # LISTEN
+                    listening.add(int(local.rsplit(":", 1)[1], 16))
+        assert 7447 in listening and 8000 not in listening, listening
+
+        outcome = _teach(project)  # memory stores it on its volume, as uid 10001
+        assert outcome["class_id"] in project.classes()
+        refused = project.coda("query", "memory/stats", "--json", timeout=60, login=False)
+        assert refused.returncode != 0, refused.stdout
     finally:
         project.compose("down", "-v", "--remove-orphans", timeout=300, check=False)

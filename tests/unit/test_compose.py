@@ -119,3 +119,80 @@ def test_the_local_profile_runs_the_router_from_the_project_image():
     assert zenoh["image"] == "coda-grasp:latest"
     assert zenoh["command"][:4] == ["python", "-m", "coda.cli", "router"]
     assert [p["host_ip"] for p in zenoh["ports"]] == ["127.0.0.1"]
+
+
+def _dockerfile_users(text: str) -> list[str]:
+    return [
+        line.split(None, 1)[1].strip() for line in text.splitlines() if line.startswith("USER ")
+    ]
+
+
+def test_the_image_runs_as_a_non_root_user_that_owns_the_data_volume():
+    text = (ROOT / "Dockerfile").read_text()
+    users = _dockerfile_users(text)
+    assert users, "the Dockerfile has no USER: every container would run as root"
+    user, _, group = users[-1].partition(":")
+    assert user not in ("root", "0") and group not in ("root", "0"), users[-1]
+    assert user == "10001"  # docker-compose.secure.yml and coda.secure count on this uid
+    # /data is the user's before VOLUME (a new volume starts with the image's ownership),
+    # and USER comes after everything that installs
+    lines = text.splitlines()
+    chown = next(i for i, line in enumerate(lines) if "chown 10001:10001 /data" in line)
+    volume = next(i for i, line in enumerate(lines) if line.startswith("VOLUME"))
+    last_user = max(i for i, line in enumerate(lines) if line.startswith("USER "))
+    last_run = max(i for i, line in enumerate(lines) if line.startswith("RUN "))
+    assert chown < volume < last_user and last_run < last_user
+    assert "useradd --system --uid 10001" in text
+
+
+def _profile(*files: str) -> dict:
+    args = []
+    for f in ("docker-compose.yml", *files):
+        args += ["-f", str(ROOT / f)]
+    done = subprocess.run(
+        [str(BINARY), *args, "config", "--format", "json"],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=60,
+    )
+    assert done.returncode == 0, done.stderr
+    return json.loads(done.stdout)["services"]
+
+
+@pytest.mark.parametrize(
+    "files",
+    [
+        ("docker-compose.secure.yml",),
+        ("docker-compose.secure.yml", "docker-compose.local.yml"),
+    ],
+)
+def test_the_secure_profile_has_no_rest_plugin_and_a_router_healthcheck_without_http(files):
+    router = _profile(*files)["zenoh"]
+    command = router["command"]
+    if "--rest-http-port" in command:  # the eclipse/zenoh router: REST explicitly off
+        assert command[command.index("--rest-http-port") + 1] == "none"
+    else:  # `coda router` from the project's image: a Python session, no REST plugin at all
+        assert command[:4] == ["python", "-m", "coda.cli", "router"]
+    assert "8000" not in command
+    assert [(p["host_ip"], p["target"]) for p in router["ports"]] == [("127.0.0.1", 7447)]
+    check = " ".join(router["healthcheck"]["test"])
+    assert "7447" in check
+    for http in ("8000", "http", "wget", "curl"):
+        assert http not in check, check
+
+
+def test_the_secure_routers_healthcheck_finds_a_listening_port_in_proc_net_tcp():
+    """The fallback of the eclipse/zenoh router's check, where busybox nc cannot -z."""
+    import re
+    import shlex
+
+    check = _profile("docker-compose.secure.yml")["zenoh"]["healthcheck"]["test"][1]
+    pattern = re.search(r"grep -qE ('[^']*') /proc/net/tcp", check)
+    assert pattern, check
+    regex = re.compile(shlex.split(pattern.group(1))[0])
+    listening = "   3: 00000000:1D17 00000000:0000 0A 00000000:00000000 00:00000000 00000000"
+    connected = "   4: 0100007F:1D17 0100007F:A2C4 01 00000000:00000000 00:00000000 00000000"
+    other = "   5: 00000000:1F40 00000000:0000 0A 00000000:00000000 00:00000000 00000000"
+    assert regex.search(listening)
+    assert not regex.search(connected) and not regex.search(other)
