@@ -169,6 +169,7 @@ def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--zenoh-config",
         metavar="FILE.json5",
+        type=_zenoh_file,
         default=os.environ.get("CODA_ZENOH_CONFIG") or None,
         help="a Zenoh configuration file applied before the other flags (env "
         "CODA_ZENOH_CONFIG); e.g. the client.json5 that `coda up --secure` writes",
@@ -182,6 +183,18 @@ def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
         help="any Zenoh setting, applied last, repeatable; VALUE is JSON5, e.g. "
         "--cfg 'transport/auth/usrpwd/user:\"me\"'",
     )
+
+
+def _zenoh_file(text: str) -> str:
+    """--zenoh-config (or CODA_ZENOH_CONFIG, its default) names a file that is there: a usage
+    error, not a traceback when the first session opens."""
+    if os.path.isdir(text):
+        raise argparse.ArgumentTypeError(f"{text} is a directory, not a Zenoh configuration file")
+    if not os.path.isfile(text):
+        raise argparse.ArgumentTypeError(
+            f"{text}: no such file (from --zenoh-config or CODA_ZENOH_CONFIG)"
+        )
+    return text
 
 
 def _cfg_arg(text: str) -> tuple[str, str]:

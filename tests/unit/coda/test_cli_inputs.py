@@ -178,3 +178,12 @@ def test_a_bad_prefix_is_a_usage_error_on_every_command(command):
 def test_up_refuses_a_negative_number_of_processes(argv, says):
     run = _coda("up", *argv)
     assert run.returncode == 2 and says in run.stderr, run.stderr
+
+
+@pytest.mark.parametrize("command", [["query", "memory/stats"], ["teach", "x.csv"], ["view"]])
+def test_a_zenoh_config_that_is_not_a_file_is_a_usage_error(command, tmp_path):
+    run = _coda(*command, "--zenoh-config", str(tmp_path / "missing.json5"))
+    assert run.returncode == 2 and "Traceback" not in run.stderr, run.stderr
+    assert f"argument --zenoh-config: {tmp_path / 'missing.json5'}: no such file" in run.stderr
+    run = _coda(*command, "--zenoh-config", str(tmp_path))
+    assert run.returncode == 2 and "is a directory, not a Zenoh configuration file" in run.stderr
