@@ -79,7 +79,7 @@ def build(args: argparse.Namespace, svc: Service):
     if args.recall_threshold is not None:
         config = replace(config, recall_threshold=args.recall_threshold)
     try:  # the service re-clusters itself, off the worker thread
-        data_dir.mkdir(parents=True, exist_ok=True)
+        data_dir.mkdir(mode=0o700, parents=True, exist_ok=True)  # a new one: owner-only
         book = MemoryBook.open(data_dir / "memory.sqlite", replace(config, cluster_on_store=False))
     except OSError as exc:
         if data_dir.is_file():

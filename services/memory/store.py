@@ -1263,13 +1263,15 @@ def _create(path: Path) -> None:
     (hard link: never over an existing file), so `path` is either absent or complete; a crash
     during creation leaves at most a stray `.memory.sqlite.init-*` file."""
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
+        path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
     except OSError as exc:
         raise MemoryFileError(
             f"memory file {path}: cannot create its directory: {exc.strerror or exc}"
         ) from None
     tmp = path.with_name(f".{path.name}.init-{os.getpid()}-{uuid.uuid4().hex[:8]}")
     try:
+        # owner-only, as SQLite's -wal and -shm then are too: it holds people's demonstrations
+        os.close(os.open(tmp, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o600))
         db = sqlite3.connect(tmp, isolation_level=None)
         try:
             db.execute("PRAGMA synchronous = FULL")

@@ -149,3 +149,13 @@ def test_a_damaged_antigen_is_refused_at_open_naming_the_class(tmp_path: Path, d
     message = str(err.value)
     assert str(path) in message and f"class {ids[1]}: {words}" in message, message
     assert "damaged" in message
+
+
+def test_a_new_memory_file_and_its_directory_are_owner_only(tmp_path: Path) -> None:
+    """It holds people's demonstrations, person ids and policies."""
+    path = tmp_path / "new" / "memory.sqlite"
+    with MemoryStore(path) as store:
+        store.new_class(np.zeros((5, 2)), object_spec="cube")
+        modes = {p.name: p.stat().st_mode & 0o777 for p in path.parent.iterdir()}
+    assert modes["memory.sqlite"] == 0o600 and modes.get("memory.sqlite-wal", 0o600) == 0o600
+    assert path.parent.stat().st_mode & 0o777 == 0o700
