@@ -18,7 +18,8 @@ user's password (`transport/auth/usrpwd/dictionary_file`) and Zenoh access contr
 - hand: puts hand/<id>/state; subscribes hand/<id>/cmd; serves hand/<id>/trial, /scene.
 - supervisor (`coda up` itself): serves supervisor/status.
 - client (`coda teach`, `coda query`, `coda view`): subscribes recall/*, antibodies/*,
-  repertoire/*, outcome/*, stored/*, hand/*/state; asks glove/*/demo, supervisor/status.
+  repertoire/*, outcome/*, stored/*, hand/*/state, errors/* (what the services refused);
+  asks glove/*/demo, supervisor/status.
 - router: everything under the prefix (a peer router that logged in as this user).
 
 Every service also puts `errors/<role>`, declares its own token, and every user may read
@@ -110,8 +111,8 @@ def _role_keys(role: str, inst: str) -> dict[str, list[str]]:
             "serve": [f"hand/{inst}/trial", f"hand/{inst}/scene"],
         },
         "supervisor": {"serve": ["supervisor/status"]},
-        "client": {
-            "sub": [*sub_client, "hand/*/state"],
+        "client": {  # errors/*: what the services refused is the operator's to read
+            "sub": [*sub_client, "hand/*/state", "errors/*"],
             "ask": ["glove/*/demo", "supervisor/status"],
         },
     }.get(role, {})

@@ -113,6 +113,9 @@ def test_rules_allow_each_role_only_its_own_keys():
         assert "p/memory/**" in allowed(m, "query", "ingress")  # any reader
     assert allowed(client, "put", "ingress") == set()
     assert allowed(client, "liveliness_token", "ingress") == set()
+    # what the services refused is the operator's to read, not the other services'
+    assert "p/errors/*" in allowed(client, "declare_subscriber", "ingress")
+    assert not any("errors" in k for k in allowed(hand, "declare_subscriber", "ingress"))
 
 
 def test_access_control_is_deny_by_default_with_one_policy_per_user():
