@@ -65,6 +65,7 @@ def _teach(args: argparse.Namespace) -> int:
                 on_event=on_event,
                 person=ex.person,
                 source=os.path.basename(args.demo),
+                recorded_with=ex.glove,
             )
             for sub in subs:
                 sub.undeclare()
@@ -151,7 +152,11 @@ def _replay(args: argparse.Namespace) -> int:
             gloves = live_instances(client.session, client.keys, "glove")
             if not gloves:
                 raise ClientError("no live glove source; is `coda up` running with this --prefix?")
-            meta = {"person": ex.person, "source": os.path.basename(args.file)}
+            meta = {
+                "person": ex.person,
+                "source": os.path.basename(args.file),
+                "recorded_with": ex.glove,
+            }
             request = schemas.make(
                 "demo_request",
                 posture=ex.antigen,

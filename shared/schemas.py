@@ -171,6 +171,8 @@ SCHEMAS: dict[str, dict[str, F]] = {
         "object": OBJECT,
         "person": F("str", required=False),
         "source": F("str", required=False),
+        # the glove a recording names (`# glove: ID`); `glove` is the source that published it
+        "recorded_with": F("str", required=False),
         "window": F("map", required=False),
     },
     "demo_request": {
@@ -178,6 +180,7 @@ SCHEMAS: dict[str, dict[str, F]] = {
         "object": OBJECT,
         "person": F("str", required=False),
         "source": F("str", required=False),
+        "recorded_with": F("str", required=False),
         "window": F("map", required=False),
     },
     "recall": {

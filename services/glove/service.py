@@ -113,6 +113,7 @@ def build(args: argparse.Namespace, svc: Service):
             req.get("object"),
             person=req.get("person"),
             source=req.get("source"),
+            recorded_with=req.get("recorded_with"),
             window=req.get("window"),
         )
         return schemas.make(

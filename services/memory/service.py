@@ -189,7 +189,9 @@ def build(args: argparse.Namespace, svc: Service):
             )
         if antigen_id in seen:
             return  # sent again by the glove: its recall is in this service's outbox
-        meta = {k: msg[k] for k in ("object", "person", "glove", "source") if k in msg}
+        meta = {
+            k: msg[k] for k in ("object", "person", "glove", "source", "recorded_with") if k in msg
+        }
         meta["antigen_id"] = antigen_id
         now = time.time()
         try:

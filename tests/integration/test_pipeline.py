@@ -36,6 +36,9 @@ def test_a_demonstration_is_taught_and_stored(system, wait_for):
 
     cls = wait_for(stored, 15, "the class to be stored")
     assert cls["id"] == outcome["class_id"]
+    # glove_id is the source that published it (the key's); the file's glove is kept beside
+    assert cls["person_id"] == "p1" and cls["glove_id"] == "glove"
+    assert cls["meta"]["recorded_with"] == "sim-glove-1"
 
     # an independent zenoh client, not the coda CLI, sees the memory store
     with zenoh.open(system.bus().zenoh_config()) as session:
