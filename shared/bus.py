@@ -259,17 +259,30 @@ def open_session(config: BusConfig) -> zenoh.Session:
                 " is `coda up` or `coda router` running?"
             )
             if _port_open(where.split(",")[0].strip()):
-                message = (
-                    f"the Zenoh router at {where} refused this session (wrong or missing "
-                    "credentials? a secure system needs --zenoh-config "
-                    "DATA_DIR/secure/client.json5, see deploy/secure/README.md)"
-                )
+                message = f"the Zenoh router at {where} refused this session ({_refusal(config)})"
         else:
             message = (
                 f"could not reach a Zenoh router at {where} ({reason}); "
                 "is `coda up` or `coda router` running?"
             )
         raise BusError(message) from None
+
+
+def _refusal(config: BusConfig) -> str:
+    """What to check when a router that listens refused the session: the transport if the
+    endpoints are TLS (a `tcp/` client at a `tls/` listener, a CA it does not trust), else the
+    credentials, naming the file this process logged in with."""
+    if any(e.startswith(("tls/", "quic/")) for e in config.connect):
+        return (
+            "a TLS handshake that failed? check that the router listens on tls/ at this port "
+            "and that --cfg transport/link/tls/root_ca_certificate names its CA"
+        )
+    used = f"the credentials in {config.zenoh_file}" if config.zenoh_file else "no credentials"
+    return (
+        f"wrong or missing credentials? this session used {used}; a secure system needs "
+        "--zenoh-config with its own file (DATA_DIR/secure/<user>.json5; the CLI's is "
+        "client.json5), and a TLS listener a tls/ endpoint; see deploy/secure/README.md"
+    )
 
 
 def _port_open(endpoint: str) -> bool:

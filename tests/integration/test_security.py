@@ -112,14 +112,14 @@ def test_stats_names_the_file_not_where_it_lies(secure):
 
 
 def test_no_or_wrong_credentials_cannot_connect(secure, tmp_path):
-    with pytest.raises(BusError, match="refused this session"):
+    with pytest.raises(BusError, match="refused this session .*this session used no credentials"):
         open_session(bus(secure, None))
     assert wait_log(secure, "denied: UsrPwd extension - Recv InitSyn. Expected extension")
     wrong = tmp_path / "wrong.json5"
     wrong.write_text(
         json.dumps({"transport": {"auth": {"usrpwd": {"user": "trainer", "password": "guess"}}}})
     )
-    with pytest.raises(BusError, match="refused this session"):
+    with pytest.raises(BusError, match=f"used the credentials in {wrong}"):
         open_session(bus(secure, None, wrong))
     assert wait_log(secure, "denied: UsrPwd extension - Recv OpenSyn. Invalid password")
 
