@@ -858,9 +858,29 @@ class DenialFilter:
     each verdict (`caching permissions for ...` and nine lines after it, in that thread);
     those are not messages that were dropped, so they are skipped."""
 
-    def __init__(self) -> None:
+    REPEAT_S = 5.0  # an identical denial within this of the one shown is counted, not shown
+
+    def __init__(self, clock: Callable[[], float] = time.monotonic) -> None:
         self._cache: dict[tuple[str, str, str], int] = {}
         self._faces: dict[str, str] = {}  # zid -> "Interface(lo)+Username(hand-1)+..."
+        self._clock = clock
+        self._last: str | None = None  # the denial last shown, when, and its repeats since
+        self._last_at = 0.0
+        self._repeats = 0
+
+    def _once(self, denial: str) -> str | None:
+        """A flood of one denial (a client retrying a wrong password, a peer putting where it
+        may not thousands of times a second) is one line, then a count of its repeats."""
+        now = self._clock()
+        if denial == self._last and now - self._last_at < self.REPEAT_S:
+            self._repeats += 1
+            return None
+        count = self._repeats
+        self._last, self._last_at, self._repeats = denial, now, 0
+        if count:
+            times = "time" if count == 1 else "times"
+            return f"coda router: (the denial before repeated {count} more {times})\n{denial}"
+        return denial
 
     def __call__(self, line: str) -> str | None:
         text = re.sub(r"\x1b\[[0-9;]*m", "", line).rstrip()
@@ -881,7 +901,8 @@ class DenialFilter:
             return None
         if any(mark in text for mark in _DENIED):
             what = text.split(": ", 1)[-1] if ": " in text else text
-            return "coda router: denied: " + re.sub(r"\s*at /\S+\.rs:\d+\.?", "", what)
+            what = re.sub(r"\s*at /\S+\.rs:\d+\.?", "", what)
+            return self._once(f"coda router: denied: {what}")
         if " WARN " in text or " ERROR " in text:
             return text
         return None

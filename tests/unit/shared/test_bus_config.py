@@ -164,6 +164,21 @@ def test_the_router_log_keeps_denials_only():
     shown = [s for s in map(show, lines) if s]
     assert shown == [
         f"coda router: denied: {FACE} is unauthorized to Put (ingress) on p/outcome/x",
-        f"coda router: denied: {FACE} is unauthorized to Put (ingress) on p/outcome/x",
+        "coda router: (the denial before repeated 1 more time)\n"
         "coda router: denied: UsrPwd extension - Recv OpenSyn. Invalid password.",
     ]
+
+
+def test_a_flood_of_one_denial_is_one_line_and_a_count():
+    now = [0.0]
+    show = DenialFilter(clock=lambda: now[0])
+    put = f"{ACL} {FACE} is unauthorized to Put (ingress) on p/outcome/x"
+    shown = []
+    for i in range(3000):  # 3,000 denied puts in a burst
+        now[0] = i * 1e-5
+        shown.append(show(put))
+    assert sum(1 for s in shown if s) == 1
+    now[0] = 10.0  # after a quiet spell the same denial is shown again, with the count
+    again = show(put)
+    assert again.startswith("coda router: (the denial before repeated 2999 more times)\n")
+    assert again.endswith("unauthorized to Put (ingress) on p/outcome/x")
