@@ -674,6 +674,9 @@ def up(args: argparse.Namespace) -> int:
             for service in SERVICE_ORDER:
                 for instance in instances[service]:
                     extra = ["--data-dir", args.data_dir] if service == "memory" else []
+                    if service == "hand" and settings.secure is not None:
+                        # a hand anyone on the bus may ask for trials opens no file of its host
+                        extra += ["--objects-dir", os.path.join(args.data_dir, "objects")]
                     if service in service_configs:
                         extra += ["--config", service_configs[service]]
                     extra += settings.argv(instance)

@@ -34,9 +34,54 @@ def as_spec(obj: ObjectSpec | str) -> ObjectSpec:
     return obj if isinstance(obj, ObjectSpec) else parse_object_spec(obj)
 
 
+_ROOTS: list[str] | None = None  # with restrict_object_files: where mesh/urdf files may lie
+
+
+def restrict_object_files(roots: list[str] | None) -> None:
+    """Let mesh: and urdf: specs name only files under these directories and pybullet_data
+    (None: anywhere). A hand that anyone on the bus may ask for trials must not open, or say
+    whether there is, any file of its host (`coda up --secure` sets DATA_DIR/objects)."""
+    global _ROOTS
+    _ROOTS = None if roots is None else [os.path.realpath(r) for r in roots]
+
+
+def _find_within(path: str) -> str | None:
+    """Under restrict_object_files: an absolute path must lie in a root, a relative one is
+    looked up in each root, then pybullet_data; the file itself, symlinks and `..` resolved,
+    must be inside. ObjectSpecError (saying nothing of the file) for an absolute path outside."""
+    import pybullet_data
+
+    roots = [*(_ROOTS or []), os.path.realpath(pybullet_data.getDataPath())]
+    candidates = [path] if os.path.isabs(path) else [os.path.join(r, path) for r in roots]
+    inside_any = False
+    for candidate in candidates:
+        real = os.path.realpath(candidate)
+        if any(real == r or real.startswith(r + os.sep) for r in roots):
+            inside_any = True
+            if os.path.isfile(real):
+                return real
+    if not inside_any:
+        raise ObjectSpecError(
+            f"file {path!r}: this hand opens files only under {', '.join(roots)}"
+        )
+    return None
+
+
 def resolve_path(spec: ObjectSpec) -> str:
-    """The file a mesh/urdf spec names: as given, else relative to pybullet_data."""
+    """The file a mesh/urdf spec names: as given, else relative to pybullet_data (with
+    restrict_object_files, only inside its directories)."""
     path = spec.path or ""
+    if _ROOTS is not None:
+        try:
+            found = _find_within(path)
+        except ObjectSpecError as exc:
+            raise ObjectSpecError(f"object spec {str(spec)!r}: {exc}") from None
+        if found is None:
+            raise ObjectSpecError(
+                f"object spec {str(spec)!r}: file {path!r} not found under "
+                f"{', '.join(_ROOTS)} or pybullet_data"
+            )
+        return found
     found = find_file(path)
     if found is None:
         raise ObjectSpecError(

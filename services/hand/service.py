@@ -15,6 +15,7 @@ import time
 
 import numpy as np
 
+from services.hand.objects import restrict_object_files
 from services.hand.sim import HandSim
 from shared import schemas
 from shared.objects import ObjectSpecError, parse_object_spec
@@ -31,10 +32,19 @@ def add_args(parser: argparse.ArgumentParser) -> None:
         default=0.1,
         help="simulated seconds stepped after each command before the state reply",
     )
+    parser.add_argument(
+        "--objects-dir",
+        action="append",
+        metavar="DIR",
+        help="open mesh: and urdf: files only under DIR (repeatable) and pybullet_data; "
+        "`coda up --secure` gives DATA_DIR/objects (default: any file)",
+    )
 
 
 def build(args: argparse.Namespace, svc: Service):
     hand_id = svc.instance
+    if args.objects_dir:
+        restrict_object_files(args.objects_dir)
     live = HandSim()
     trials = HandSim()
     state = {"seq": 0, "cmd_seq": -1, "object": None}
