@@ -217,6 +217,50 @@ def _query(args: argparse.Namespace) -> int:
     return 0 if all(r["ok"] for r in replies) else 1
 
 
+def _errors(args: argparse.Namespace) -> int:
+    """`coda errors`: the services' refusals (`error` messages), one line each."""
+    import queue
+    import time
+
+    from coda.client import Client
+    from shared import schemas
+
+    seen: queue.Queue = queue.Queue()
+    deadline = None if args.duration is None else time.monotonic() + args.duration
+    shown = 0
+    try:
+        with Client(config_from_args(args)) as client:
+
+            def on_error(sample) -> None:
+                try:
+                    seen.put(schemas.parse(sample.payload.to_bytes(), "error"))
+                except schemas.MessageError:
+                    pass  # not a service's report: nothing to show
+
+            client.session.declare_subscriber(client.keys.errors_all(), on_error)
+            print(f"coda errors: watching {client.keys.errors_all()}", file=sys.stderr, flush=True)
+            while (args.count is None or shown < args.count) and (
+                deadline is None or time.monotonic() < deadline
+            ):
+                try:
+                    msg = seen.get(timeout=0.2)
+                except queue.Empty:
+                    continue
+                shown += 1
+                at = time.strftime("%H:%M:%S", time.localtime(msg["t"]))
+                if args.json:
+                    print(json.dumps({k: msg.get(k) for k in ("service", "key", "reason", "t")}))
+                else:
+                    print(f"{at} {msg['service']} refused {msg.get('key') or '?'}: {msg['reason']}")
+                sys.stdout.flush()
+    except BusError as exc:
+        print(f"coda errors: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        pass
+    return 0
+
+
 def _up(args: argparse.Namespace) -> int:
     from coda.launcher import up
 
@@ -400,6 +444,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the replies as one JSON list")
     add_bus_args(p)
     p.set_defaults(func=_query)
+    p = sub.add_parser(
+        "errors",
+        help="what the running services refuse, as it happens (<prefix>/errors/*)",
+        description="Prints each message, query or demonstration a service refused, with "
+        "the service, the key it came on and why, until --count of them or --duration s "
+        "(else Ctrl-C). Under --secure, log in as the client user.",
+    )
+    p.add_argument("--count", type=count(1), metavar="N", help="stop after N refusals")
+    p.add_argument("--duration", type=seconds, metavar="S", help="stop after S seconds")
+    p.add_argument("--json", action="store_true", help="one JSON object per line")
+    add_bus_args(p)
+    p.set_defaults(func=_errors)
     view.register(sub)
 
     cli_sim.register(sub)

@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import json
+import os
+from pathlib import Path
 
 import zenoh
 
 from coda.client import Client
 from shared import codec
 from shared.keys import SERVICES
+
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_six_services_are_live_by_liveliness(system):
@@ -60,3 +64,26 @@ def test_bad_query_gets_an_error_reply_that_says_why(system):
     assert done.returncode == 1
     reply = json.loads(done.stdout)[0]
     assert reply["ok"] is False and "angles" in json.dumps(reply["value"])
+
+
+def test_coda_errors_shows_what_a_service_refused(system):
+    """An operator sees the refusals the docs point to (`<p>/errors/*`) without writing code."""
+    import subprocess
+    import sys
+    import time
+
+    env = {**os.environ, "CODA_PREFIX": system.prefix, "CODA_CONNECT": system.endpoint}
+    watch = subprocess.Popen(
+        [sys.executable, "-m", "coda.cli", "errors", "--count", "1", "--duration", "60"],
+        cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    try:
+        time.sleep(3.0)  # subscribed by then (it says so on stderr)
+        with zenoh.open(system.bus().zenoh_config()) as session:
+            session.put(f"{system.prefix}/antigen/g/1", b"not a message")
+        out, err = watch.communicate(timeout=60)
+    finally:
+        watch.kill()
+    assert watch.returncode == 0, err
+    assert "coda errors: watching" in err
+    assert " refused " in out and "antigen/g/1: " in out and "msgpack" in out, out
