@@ -45,7 +45,8 @@ def malformed(i: int) -> bytes:
 
 def test_a_thousand_malformed_payloads(system, wait_for):
     payloads = [malformed(i) for i in range(995)]
-    payloads += [b"\x00" * (10 * 1024 * 1024)] * 5  # 10 MB each
+    # past the codec's limit, within the transport's (a larger one Zenoh drops itself: below)
+    payloads += [b"\x00" * (codec.MAX_MESSAGE_BYTES + 100_000)] * 5
     errors: list[dict] = []
     lock = threading.Lock()
 
