@@ -86,6 +86,17 @@ def _id(text: str) -> None:
 
 
 ID = F("str", check=_id)
+
+
+def _one_line(text: str) -> None:
+    """Who and where a demonstration came from is stored and shown as it is: one line."""
+    if len(text) > MAX_TEXT:
+        raise MessageError(f"longer than {MAX_TEXT} characters")
+    if not text.isprintable():
+        raise MessageError(f"{text[:40]!r} has a control character (a newline, a tab...)")
+
+
+LABEL = F("str", required=False, check=_one_line)  # person, source, the recording's glove
 OBJECT = F("str", required=False, check=_object_spec)
 
 # Records: maps nested in messages (a trial result, a best pair, a policy).
@@ -169,18 +180,18 @@ SCHEMAS: dict[str, dict[str, F]] = {
         "posture": POSTURE,
         "t": F("float"),
         "object": OBJECT,
-        "person": F("str", required=False),
-        "source": F("str", required=False),
+        "person": LABEL,
+        "source": LABEL,
         # the glove a recording names (`# glove: ID`); `glove` is the source that published it
-        "recorded_with": F("str", required=False),
+        "recorded_with": LABEL,
         "window": F("map", required=False),
     },
     "demo_request": {
         "posture": POSTURE,
         "object": OBJECT,
-        "person": F("str", required=False),
-        "source": F("str", required=False),
-        "recorded_with": F("str", required=False),
+        "person": LABEL,
+        "source": LABEL,
+        "recorded_with": LABEL,
         "window": F("map", required=False),
     },
     "recall": {
@@ -309,8 +320,6 @@ def _check_str(schema: str, name: str, spec: F, value: Any) -> Any:
         _fail(schema, name, "must not be empty")
     if len(value) > MAX_TEXT and spec.check is None and name != "reason":
         _fail(schema, name, f"longer than {MAX_TEXT} characters")
-    if name != "reason" and not value.isprintable():  # a newline would forge log lines
-        _fail(schema, name, f"{value[:40]!r} has a control character (a newline, a tab...)")
     if spec.choices and value not in spec.choices:
         _fail(schema, name, f"{value!r} is not one of {', '.join(spec.choices)}")
     return value
@@ -520,7 +529,7 @@ def _quick(spec: F) -> Callable[[Any], bool] | None:
         shortest, choices = (1 if spec.required else 0), spec.choices
         if choices:
             return lambda v: type(v) is str and v in choices
-        return lambda v: type(v) is str and shortest <= len(v) <= MAX_TEXT and v.isprintable()
+        return lambda v: type(v) is str and shortest <= len(v) <= MAX_TEXT
     if kind == "bool":
         return lambda v: type(v) is bool
     if kind == "int":
