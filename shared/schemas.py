@@ -520,6 +520,10 @@ def _quick(spec: F) -> Callable[[Any], bool] | None:
     """A predicate true only for values the full check would pass unchanged, in a few
     operations (every message on the bus passes here); anything it does not pass, or a field
     it has none for, gets the full check, which names what is wrong."""
+    if spec is ID:  # every message carries ids: the full check's verdict, in a few operations
+        return lambda v: (
+            type(v) is str and 0 < len(v) <= MAX_ID and v.isprintable() and " " not in v
+        )
     if spec.check is not None or spec.of is not None or not spec.cast:
         return None
     kind = spec.kind

@@ -205,3 +205,14 @@ def test_an_error_report_about_a_long_key_still_passes_its_own_schema():
     assert schemas.validate(report, "error")["key"].startswith("coda/memory/kkk")
     assert len(report["key"]) <= schemas.MAX_TEXT and "chars)" in report["key"]
     assert len(report["reason"]) == 2000
+
+
+@pytest.mark.parametrize("text", ["a", "a b", "a\nb", "x" * 128, "x" * 129, "", "ü-1", "a\u00a0b"])
+def test_the_fast_id_check_passes_only_what_the_full_one_does(text):
+    quick = schemas._quick(schemas.ID)(text)
+    try:
+        schemas._check_field("t", "id", schemas.ID, text)
+        full = True
+    except MessageError:
+        full = False
+    assert quick == full
