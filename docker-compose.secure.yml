@@ -51,6 +51,9 @@ services:
         read_only: true
         bind: {create_host_path: false}
   hand:
+    # mesh: and urdf: files only from pybullet_data and /objects (mount your own there), as
+    # `coda up --secure` does: a trial request must not make the hand open any other file
+    command: ["python", "-m", "services.hand", "--id", "hand-1", "--objects-dir", "/objects"]
     environment:
       CODA_ZENOH_CONFIG: /secure/hand-1.json5
     volumes:

@@ -182,6 +182,20 @@ def test_the_secure_profile_has_no_rest_plugin_and_a_router_healthcheck_without_
         assert http not in check, check
 
 
+@pytest.mark.parametrize(
+    "files",
+    [
+        ("docker-compose.secure.yml",),
+        ("docker-compose.secure.yml", "docker-compose.local.yml"),
+    ],
+)
+def test_the_secure_hand_opens_object_files_only_under_its_objects_dir(files):
+    command = _profile(*files)["hand"]["command"]
+    assert command[:3] == ["python", "-m", "services.hand"]
+    assert command[command.index("--objects-dir") + 1] == "/objects"
+    assert command[command.index("--id") + 1] == "hand-1"  # its credential's id
+
+
 def test_the_secure_routers_healthcheck_finds_a_listening_port_in_proc_net_tcp():
     """The fallback of the eclipse/zenoh router's check, where busybox nc cannot -z."""
     import re
