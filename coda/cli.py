@@ -14,6 +14,7 @@ EXIT_BROKEN_PIPE = 141  # what a shell reports for a writer killed by SIGPIPE (1
 
 
 def _teach(args: argparse.Namespace) -> int:
+    who = getattr(args, "command_name", "coda teach")  # `coda glove replay --wait` comes here
     from coda.cli_glove import read_demo
     from coda.client import Client, ClientError, outcome_view
     from services.glove.recording import RecordingError
@@ -21,7 +22,7 @@ def _teach(args: argparse.Namespace) -> int:
     try:  # as `coda glove replay` reads its FILE (`replay --wait` comes here)
         ex, spec = read_demo(args, args.demo)
     except (RecordingError, ValueError) as exc:  # ObjectSpecError is a ValueError
-        print(f"coda teach: {exc}", file=sys.stderr)
+        print(f"{who}: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     import time
 
@@ -35,10 +36,10 @@ def _teach(args: argparse.Namespace) -> int:
         try:
             live = LiveView(open_recording(args.rrd, args.viewer_url), camera=args.camera)
         except ViewError as exc:
-            print(f"coda teach: {exc}", file=sys.stderr)
+            print(f"{who}: {exc}", file=sys.stderr)
             return 2
     elif args.rrd or args.viewer_url or args.camera:
-        print("coda teach: --rrd, --viewer-url and --camera go with --view", file=sys.stderr)
+        print(f"{who}: --rrd, --viewer-url and --camera go with --view", file=sys.stderr)
         return 2
     t0 = time.monotonic()
     print(
@@ -70,7 +71,7 @@ def _teach(args: argparse.Namespace) -> int:
             for sub in subs:
                 sub.undeclare()
     except (BusError, ClientError) as exc:
-        print(f"coda teach: {exc}", file=sys.stderr)
+        print(f"{who}: {exc}", file=sys.stderr)
         return 1
     finally:
         if live is not None:
@@ -134,7 +135,7 @@ def _replay(args: argparse.Namespace) -> int:
     """`coda glove replay`: what `coda teach` does, without waiting unless asked; the file is
     read as teach reads it (`cli_glove.read_demo`), so the two refuse the same files."""
     if args.wait:
-        args.demo = args.file
+        args.demo, args.command_name = args.file, "coda glove replay"
         return _teach(args)
     from coda.cli_glove import read_demo
     from coda.client import Client, ClientError

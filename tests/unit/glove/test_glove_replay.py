@@ -100,3 +100,8 @@ def test_replay_hands_over_the_object_person_and_reading_flags(files, bus, capsy
     assert run(["glove", "replay", files["noobj"], "--object", "cube:0.045"]) == 0
     assert bus[0]["object"] == "cube:0.045"
     np.testing.assert_array_equal(bus[0]["posture"], extract(DEMOS / "cube-p2.csv").antigen)
+
+
+def test_replay_wait_names_itself_in_its_refusals(capsys):
+    assert run(["glove", "replay", "/no/such.csv", "--wait"]) == 2
+    assert capsys.readouterr().err.startswith("coda glove replay: /no/such.csv: no such file")
