@@ -308,8 +308,13 @@ class _BenchService:
         self.handlers: dict[str, Any] = {}
         self.sent: list[tuple[str, dict]] = []
 
-    def subscribe(self, key, schema, handler) -> None:
-        self.handlers[schema] = handler
+    def subscribe(self, key, schema, handler, keyed=False) -> None:
+        if keyed:  # each antigen on its glove's own key, as the glove service puts it
+            self.handlers[schema] = lambda msg: handler(
+                msg, self.keys.antigen(msg["glove"], msg["seq"])
+            )
+        else:
+            self.handlers[schema] = handler
 
     def queryable(self, key, handler) -> None:
         pass

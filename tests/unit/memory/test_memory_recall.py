@@ -140,3 +140,11 @@ def test_book_ready_after_outcome(tmp_path: Path) -> None:
         assert book.observe(BASE, now=2.0).ready is True
     with MemoryBook.open(tmp_path) as book:
         assert book.match(BASE).ready is True
+
+
+def test_the_secondary_response_benchmark_runs_the_memory_service_and_recalls(tmp_path):
+    """`coda bench memory`'s end-to-end part drives the service's own handlers."""
+    from services.memory.bench import bench_secondary
+
+    got = bench_secondary(50, seed=0, data_dir=tmp_path)
+    assert got["n_classes"] == 50 and got["hits"] == got["repeats"] == 50
