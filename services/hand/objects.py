@@ -9,6 +9,7 @@ real test objects (the duck, the teddy, ...) work by name. A missing or unreadab
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 import os
 
 import numpy as np
@@ -199,7 +200,7 @@ def load_object(
         path = resolve_path(spec)
         # not XML: say so here, before pybullet prints its parser's error (the size is
         # checked below, on the loaded body's bounds)
-        read_file_size(spec, checked=False)
+        read_file_size(replace(spec, path=path), checked=False)  # the file resolved above
         try:
             body = p.loadURDF(path, globalScaling=spec.scale, physicsClientId=client)
         except p.error as exc:

@@ -49,3 +49,25 @@ def test_without_roots_any_file_is_used_as_given(tmp_path):
     outside = tmp_path / "any.urdf"
     outside.write_text("<robot/>")
     assert resolve_path(parse_object_spec(f"urdf:{outside}@1")) == str(outside)
+
+
+def test_a_restricted_hand_loads_a_urdf_of_its_own_directory_by_name(roots):
+    """Sized and loaded from the file found under the root, not one of the same name in
+    the working directory."""
+    from services.hand.objects import load_object
+    from services.hand.quiet import import_pybullet_quietly
+
+    mine, _ = roots
+    (mine / "block.urdf").write_text(
+        '<robot name="block"><link name="base"><inertial><mass value="0.1"/>'
+        '<inertia ixx="1e-4" iyy="1e-4" izz="1e-4" ixy="0" ixz="0" iyz="0"/></inertial>'
+        '<collision><geometry><box size="0.04 0.04 0.04"/></geometry></collision>'
+        "</link></robot>"
+    )
+    p = import_pybullet_quietly()
+    client = p.connect(p.DIRECT)
+    try:
+        body = load_object(parse_object_spec("urdf:block.urdf@1"), client)
+        assert p.getNumBodies(physicsClientId=client) == 1 and body >= 0
+    finally:
+        p.disconnect(client)
