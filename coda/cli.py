@@ -18,6 +18,7 @@ def _teach(args: argparse.Namespace) -> int:
     from coda.cli_glove import read_demo
     from coda.client import Client, ClientError, outcome_view
     from services.glove.recording import RecordingError
+    from shared import schemas
 
     try:  # as `coda glove replay` reads its FILE (`replay --wait` comes here)
         ex, spec = read_demo(args, args.demo)
@@ -73,6 +74,9 @@ def _teach(args: argparse.Namespace) -> int:
     except (BusError, ClientError) as exc:
         print(f"{who}: {exc}", file=sys.stderr)
         return 1
+    except schemas.MessageError as exc:  # the request itself: a label the bus refuses
+        print(f"{who}: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     finally:
         if live is not None:
             live.close()
@@ -248,7 +252,10 @@ def _errors(args: argparse.Namespace) -> int:
                 except queue.Empty:
                     continue
                 shown += 1
-                at = time.strftime("%H:%M:%S", time.localtime(msg["t"]))
+                try:
+                    at = time.strftime("%H:%M:%S", time.localtime(msg["t"]))
+                except (OverflowError, OSError, ValueError):  # any client may put a report
+                    at = "?"
                 if args.json:
                     print(json.dumps({k: msg.get(k) for k in ("service", "key", "reason", "t")}))
                 else:

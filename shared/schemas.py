@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import time
+import unicodedata
 from dataclasses import dataclass
 from typing import Any
 from collections.abc import Callable
@@ -86,13 +87,14 @@ def _id(text: str) -> None:
 
 
 ID = F("str", check=_id)
+check_id = _id  # for a command line's --id: the rule every id field is held to
 
 
 def _one_line(text: str) -> None:
     """Who and where a demonstration came from is stored and shown as it is: one line."""
     if len(text) > MAX_TEXT:
         raise MessageError(f"longer than {MAX_TEXT} characters")
-    if not text.isprintable():
+    if any(unicodedata.category(c) in ("Cc", "Zl", "Zp") for c in text):  # not Cf: ZWNJ
         raise MessageError(f"{text[:40]!r} has a control character (a newline, a tab...)")
 
 

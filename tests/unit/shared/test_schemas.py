@@ -216,3 +216,11 @@ def test_the_fast_id_check_passes_only_what_the_full_one_does(text):
     except MessageError:
         full = False
     assert quick == full
+
+
+def test_a_label_may_be_any_name_of_one_line():
+    for name in ("فاطمه\u200cزهرا", "Zoë", "a\u00adb", "👩\u200d🔬"):  # ZWNJ, soft hyphen, ZWJ
+        schemas.validate(antigen(person=name, source=name), "antigen")
+    for bad in ("a\u2028b", "a\x85b", "a\tb"):
+        with pytest.raises(MessageError, match="control character"):
+            schemas.validate(antigen(person=bad), "antigen")
