@@ -147,6 +147,7 @@ def build(args: argparse.Namespace, svc: Service):
                 ex.object,
                 person=ex.person,
                 source=ex.source,
+                recorded_with=ex.glove,
                 window=ex.window.to_dict() if ex.window else None,
             )
 

@@ -78,8 +78,10 @@ def build(args: argparse.Namespace, svc: Service):
     config = MemoryConfig(primary_deadline_s=args.primary_deadline)
     if args.recall_threshold is not None:
         config = replace(config, recall_threshold=args.recall_threshold)
+    claim = None
     try:  # the service re-clusters itself, off the worker thread
         data_dir.mkdir(mode=0o700, parents=True, exist_ok=True)  # a new one: owner-only
+        claim = claim_data_dir(data_dir, data_dir / "memory.sqlite")  # before it opens it
         book = MemoryBook.open(data_dir / "memory.sqlite", replace(config, cluster_on_store=False))
     except OSError as exc:
         if data_dir.is_file():
@@ -92,12 +94,8 @@ def build(args: argparse.Namespace, svc: Service):
             log.error("memory: cannot create data directory %s: %s", data_dir, exc.strerror or exc)
         raise SystemExit(4) from None
     except (MemoryFileError, sqlite3.Error) as exc:
-        log.error("memory: %s", exc)
-        raise SystemExit(4) from None
-    try:
-        claim = claim_data_dir(data_dir, book.path)
-    except MemoryFileError as exc:
-        book.close()
+        if claim is not None:
+            claim.close()
         log.error("memory: %s", exc)
         raise SystemExit(4) from None
     keys = svc.keys
@@ -339,6 +337,14 @@ def build(args: argparse.Namespace, svc: Service):
             status, payload = answer(path, params, book)
         body = {"status": status, **payload}
         data = json.dumps(to_jsonable(body)).encode() if want_json else codec.encode(body)
+        if len(data) > codec.MAX_MESSAGE_BYTES:  # the transport would drop it: say so instead
+            status, payload = 413, {
+                "error": f"the reply to {path} is {len(data)} bytes, over the bus's "
+                f"{codec.MAX_MESSAGE_BYTES}: filter classes by cluster=N or ask class/<id>",
+                "path": path,
+            }
+            body = {"status": status, **payload}
+            data = json.dumps(body).encode() if want_json else codec.encode(body)
         encoding = codec.JSON if want_json else codec.MSGPACK  # third-party tools decode it
         if status >= 400:
             return Reply(data, encoding, error=payload.get("error", "bad query"))
