@@ -84,8 +84,15 @@ def run_trials(
         attempt += 1
         left = min(timeout, max(left, 0.5))
         hands = live_instances(session, keys, "hand", timeout=min(2.0, left))
-        if hands:
+        waiting = []
+        if hands:  # at most MAX_TRIALS_PER_REQUEST to a hand at once; the rest next round
+            cut = len(hands) * schemas.MAX_TRIALS_PER_REQUEST
+            todo, waiting = todo[:cut], todo[cut:]
             todo = _one_round(session, keys, hands, todo, request, results, left, attempt)
+        if waiting and not todo:  # all answered: the next round at once, no backoff
+            todo = waiting
+            continue
+        todo += waiting
         if todo:
             pause = min(wait, max(deadline - time.monotonic(), 0.0))
             if not hands:
