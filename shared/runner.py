@@ -97,10 +97,28 @@ def setup_logging(service: str) -> None:
     )
 
 
+MAX_INSTANCE_ID = 100  # an id of the messages' kind, with room for what a glove adds to it
+
+
+def _instance_id(text: str) -> str:
+    """--id as every message's id field must be (shared.schemas ID), short enough that the
+    ids made from it (a glove's `<id>-<8 hex>-<seq>`) are too: refused at start, not on every
+    message it sends."""
+    if len(text) > MAX_INSTANCE_ID:
+        raise argparse.ArgumentTypeError(f"at most {MAX_INSTANCE_ID} characters, got {len(text)}")
+    try:
+        schemas.check_id(text)
+    except schemas.MessageError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
 def service_parser(service: str, description: str) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=f"python -m services.{service}", description=description)
     add_bus_args(parser)
-    parser.add_argument("--id", default=None, help="instance id (default: host-pid)")
+    parser.add_argument(
+        "--id", type=_instance_id, default=None, help="instance id (default: host-pid)"
+    )
     parser.add_argument(
         "--config",
         metavar="FILE",

@@ -160,3 +160,13 @@ def test_a_subscription_not_inline_hands_even_an_idle_message_to_the_worker():
     svc.stop()
     on_sample(_Sample(_cmd(2)))
     assert svc.work.empty()
+
+
+def test_an_instance_id_that_no_message_could_carry_is_refused_at_start():
+    import subprocess
+    import sys
+
+    for bad, says in (("hand 1", "has a space"), ("x" * 101, "at most 100 characters")):
+        run = subprocess.run([sys.executable, "-m", "services.cloner", "--id", bad],
+                             capture_output=True, text=True, timeout=60)
+        assert run.returncode == 2 and says in run.stderr, run.stderr
