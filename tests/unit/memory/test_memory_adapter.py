@@ -344,3 +344,14 @@ def test_an_antigen_sent_again_is_not_recalled_twice_and_its_recall_is_kept(tmp_
     recalls = svc.take("recall")
     assert len(recalls) == 1 and recalls[0]["hit"] is False
     assert "g-1" in svc.outboxes["cloner"]  # kept until the cloner's batch shows up
+
+
+def test_a_reply_over_the_bus_limit_is_a_413_that_says_how_to_ask(memory, monkeypatch) -> None:
+    """The transport would drop it and the caller would wait out its timeout."""
+    from shared import codec
+
+    svc, _ = memory()
+    svc.handlers["antigen"](_antigen(0, shape=0))
+    monkeypatch.setattr(codec, "MAX_MESSAGE_BYTES", 100)
+    reply = svc.query_handler(QueryRequest("t/memory/classes", {"format": "json"}))
+    assert reply.error.startswith("the reply to classes is ") and "cluster=N" in reply.error
