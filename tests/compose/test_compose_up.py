@@ -327,17 +327,8 @@ def test_compose_up_teach_restart_and_keep_memory_on_its_volume(engine):
         took = project.wait_healthy()
         print(f"up to healthy in {took:.0f} s")
 
-        # a shipped demonstration from the host, through the published router port; a grasp
-        # can miss, so a second shipped demonstration is allowed before it counts as broken
-        outcomes = []
-        for demo in ("data/demos/cube.json", "data/demos/cylinder.json"):
-            done = project.coda("teach", demo, "--json")
-            assert done.stdout.strip(), done.stderr + project.logs()
-            outcomes.append(json.loads(done.stdout))
-            if outcomes[-1]["success"]:
-                break
-        assert outcomes[-1]["success"] is True and outcomes[-1]["stored"] is True, outcomes
-        class_id = outcomes[-1]["class_id"]
+        # a shipped demonstration from the host, through the published router port
+        class_id = _teach(project)["class_id"]
         assert class_id in project.classes()
 
         project.compose("restart", "memory", timeout=300)
