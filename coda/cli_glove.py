@@ -16,6 +16,7 @@ import numpy as np
 from coda.argparsing import EXIT_BAD_INPUT, spec_text
 from services.glove.calibration import DEFAULT_WEIGHTS_N, CalibrationError, calibrate
 from services.glove.options import add_window_options, read_options
+from services.glove.options import read_demo as options_read_demo
 from services.glove.recording import Extraction, RecordingError
 from services.glove.serial_glove import DEFAULT_BAUD, GloveTimeout, SerialGlove
 from shared.ranges import FINGERS
@@ -104,16 +105,10 @@ def _warn(text: str) -> None:
 
 
 def read_demo(args: argparse.Namespace, path: str) -> tuple[Extraction, str]:
-    """A demonstration file read as `coda teach` reads DEMO: the reading flags, its glitch
-    frames warned about on stderr, and the object (--object, else the file's) required and
-    parsed. Raises RecordingError or ValueError (ObjectSpecError), naming the file or flag."""
-    from shared.objects import ObjectSpecError, parse_object_spec
-
-    ex = read_options(args).extract(path, warn=_warn)
-    spec = args.object or ex.object
-    if not spec:
-        raise ObjectSpecError(f"{path} names no object; pass --object SPEC")
-    return ex, str(parse_object_spec(spec))
+    """A demonstration file read as `coda teach` reads DEMO (`options.read_demo`), its
+    glitch frames warned about on stderr; the extraction and its object's spec."""
+    ex = options_read_demo(args, path, warn=_warn)
+    return ex, ex.object
 
 
 def run_extract(args: argparse.Namespace) -> int:

@@ -5,7 +5,7 @@ settings, and errors that name the flags (`services.glove.recording.FLAGS`)."""
 from __future__ import annotations
 
 import argparse
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -136,3 +136,28 @@ def read_options(args: argparse.Namespace) -> ReadOptions:
     if calibration is not None and args.glove == "coda":
         raise RecordingError(args.calibration, "--calibration is for --glove vmg30")
     return ReadOptions(config, args.glove, mapping, calibration)
+
+
+def object_flag(flag: str, text: str) -> str:
+    """The canonical spec of an object given on the command line; ValueError naming the flag."""
+    from shared.objects import ObjectSpecError, parse_object_spec
+
+    try:
+        return str(parse_object_spec(text))
+    except ObjectSpecError as exc:
+        raise ValueError(f"{flag} {text}: {exc}") from None
+
+
+def read_demo(args: argparse.Namespace, path: str | Path, warn=None) -> Extraction:
+    """A demonstration file as every reader of one takes it (`coda teach`, `coda glove
+    replay`, the glove service's --file): the reading flags, glitch frames passed to `warn`,
+    and the object (--object, else the file's) required, its canonical spec in `.object`.
+
+    One function so that they all refuse the same files. Raises RecordingError or
+    ValueError, naming the file or the flag."""
+    ex = read_options(args).extract(path, warn=warn)  # checks the object the file names
+    if args.object:
+        return replace(ex, object=object_flag("--object", args.object))
+    if not ex.object:
+        raise ValueError(f"{path} names no object; pass --object SPEC")
+    return replace(ex, object=object_flag("the object of " + str(path), ex.object))

@@ -16,11 +16,10 @@ import sys
 import threading
 import time
 import uuid
-from dataclasses import replace
 
 import numpy as np
 
-from services.glove.options import add_window_options, read_options, window_config
+from services.glove.options import add_window_options, object_flag, read_demo, window_config
 from services.glove.recording import RecordingError, extract_recording
 from shared import schemas
 from shared.ranges import int_at_least
@@ -229,15 +228,6 @@ def serial_loop(args: argparse.Namespace, svc: Service, source: GloveSource) -> 
         glove.discard_pending()
 
 
-def _object(flag: str, text: str) -> str:
-    from shared.objects import ObjectSpecError, parse_object_spec
-
-    try:
-        return str(parse_object_spec(text))
-    except ObjectSpecError as exc:
-        raise ValueError(f"{flag} {text}: {exc}") from None
-
-
 def _prepare(args: argparse.Namespace) -> None:
     """Check every flag and read what the source needs (`args.glove_take`); ValueError with
     one line naming the flag or file, before anything starts."""
@@ -256,21 +246,17 @@ def _prepare(args: argparse.Namespace) -> None:
                 raise ValueError(f"{flag} is for reading a --file")
     if args.file:
         warnings: list[str] = []
-        ex = read_options(args).extract(args.file, object=args.object, warn=warnings.append)
-        if not ex.object:
-            raise ValueError(f"{args.file} names no object; pass --object SPEC")
-        # extract checked the object the file names; --object it leaves to its caller
-        args.glove_take = (replace(ex, object=_object("--object", ex.object)), warnings)
+        args.glove_take = (read_demo(args, args.file, warn=warnings.append), warnings)
     elif args.teacher:
         from shared.objects import parse_object_spec
 
-        args.glove_take = (parse_object_spec(_object("--teacher", args.teacher)), config)
+        args.glove_take = (parse_object_spec(object_flag("--teacher", args.teacher)), config)
     elif args.port:
         from services.glove.calibration import Calibration
 
         if not args.object:
             raise ValueError("--port needs --object SPEC: a live glove cannot say what it grasps")
-        args.object = _object("--object", args.object)
+        args.object = object_flag("--object", args.object)
         calibration = Calibration.load(args.calibration) if args.calibration else None
         args.glove_take = (calibration, config)
 

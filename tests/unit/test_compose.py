@@ -3,7 +3,6 @@ its build contexts checked by hand, since no Docker engine runs here."""
 
 from __future__ import annotations
 
-import json
 import subprocess
 from pathlib import Path
 
@@ -41,10 +40,8 @@ def test_compose_rejects_a_broken_file(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def config() -> dict:
-    done = run_compose("config", "--format", "json")
-    assert done.returncode == 0, done.stderr
-    return json.loads(done.stdout)
+def config(compose_services) -> dict:
+    return {"services": compose_services()}
 
 
 def test_router_and_six_services(config):
@@ -97,25 +94,8 @@ def test_the_dockerfile_takes_its_base_and_wheelhouse_as_arguments():
     assert "--no-index --find-links /wheels" in text
 
 
-def test_the_local_profile_runs_the_router_from_the_project_image():
-    done = subprocess.run(
-        [
-            str(BINARY),
-            "-f",
-            str(ROOT / "docker-compose.yml"),
-            "-f",
-            str(ROOT / "docker-compose.local.yml"),
-            "config",
-            "--format",
-            "json",
-        ],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-        timeout=60,
-    )
-    assert done.returncode == 0, done.stderr
-    zenoh = json.loads(done.stdout)["services"]["zenoh"]
+def test_the_local_profile_runs_the_router_from_the_project_image(compose_services):
+    zenoh = compose_services("docker-compose.local.yml")["zenoh"]
     assert zenoh["image"] == "coda-grasp:latest"
     assert zenoh["command"][:4] == ["python", "-m", "coda.cli", "router"]
     assert [p["host_ip"] for p in zenoh["ports"]] == ["127.0.0.1"]
@@ -145,21 +125,6 @@ def test_the_image_runs_as_a_non_root_user_that_owns_the_data_volume():
     assert "useradd --system --uid 10001" in text
 
 
-def _profile(*files: str) -> dict:
-    args = []
-    for f in ("docker-compose.yml", *files):
-        args += ["-f", str(ROOT / f)]
-    done = subprocess.run(
-        [str(BINARY), *args, "config", "--format", "json"],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-        timeout=60,
-    )
-    assert done.returncode == 0, done.stderr
-    return json.loads(done.stdout)["services"]
-
-
 @pytest.mark.parametrize(
     "files",
     [
@@ -167,8 +132,10 @@ def _profile(*files: str) -> dict:
         ("docker-compose.secure.yml", "docker-compose.local.yml"),
     ],
 )
-def test_the_secure_profile_has_no_rest_plugin_and_a_router_healthcheck_without_http(files):
-    router = _profile(*files)["zenoh"]
+def test_the_secure_profile_has_no_rest_plugin_and_a_router_healthcheck_without_http(
+    files, compose_services
+):
+    router = compose_services(*files)["zenoh"]
     command = router["command"]
     if "--rest-http-port" in command:  # the eclipse/zenoh router: REST explicitly off
         assert command[command.index("--rest-http-port") + 1] == "none"
@@ -189,19 +156,19 @@ def test_the_secure_profile_has_no_rest_plugin_and_a_router_healthcheck_without_
         ("docker-compose.secure.yml", "docker-compose.local.yml"),
     ],
 )
-def test_the_secure_hand_opens_object_files_only_under_its_objects_dir(files):
-    command = _profile(*files)["hand"]["command"]
+def test_the_secure_hand_opens_object_files_only_under_its_objects_dir(files, compose_services):
+    command = compose_services(*files)["hand"]["command"]
     assert command[:3] == ["python", "-m", "services.hand"]
     assert command[command.index("--objects-dir") + 1] == "/objects"
     assert command[command.index("--id") + 1] == "hand-1"  # its credential's id
 
 
-def test_the_secure_routers_healthcheck_finds_a_listening_port_in_proc_net_tcp():
+def test_the_secure_routers_healthcheck_finds_a_listening_port_in_proc_net_tcp(compose_services):
     """The fallback of the eclipse/zenoh router's check, where busybox nc cannot -z."""
     import re
     import shlex
 
-    check = _profile("docker-compose.secure.yml")["zenoh"]["healthcheck"]["test"][1]
+    check = compose_services("docker-compose.secure.yml")["zenoh"]["healthcheck"]["test"][1]
     pattern = re.search(r"grep -qE ('[^']*') /proc/net/tcp", check)
     assert pattern, check
     regex = re.compile(shlex.split(pattern.group(1))[0])

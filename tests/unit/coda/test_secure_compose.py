@@ -5,16 +5,13 @@ from __future__ import annotations
 
 import json
 import stat
-import subprocess
 from pathlib import Path
 
-import compose
 import zenoh
 
 from coda import secure
 
 ROOT = Path(__file__).resolve().parents[3]
-BINARY = Path(compose.__file__).parent / "docker-compose"
 
 
 def test_the_compose_profile_has_a_user_per_compose_instance_and_keeps_passwords(tmp_path):
@@ -42,25 +39,8 @@ def test_the_compose_profile_has_a_user_per_compose_instance_and_keeps_passwords
     assert secure.read_passwords(out) == users  # a re-run keeps every password
 
 
-def test_every_service_of_the_secure_compose_file_logs_in_with_its_own_file():
-    done = subprocess.run(
-        [
-            str(BINARY),
-            "-f",
-            str(ROOT / "docker-compose.yml"),
-            "-f",
-            str(ROOT / "docker-compose.secure.yml"),
-            "config",
-            "--format",
-            "json",
-        ],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-        timeout=60,
-    )
-    assert done.returncode == 0, done.stderr
-    services = json.loads(done.stdout)["services"]
+def test_every_service_of_the_secure_compose_file_logs_in_with_its_own_file(compose_services):
+    services = compose_services("docker-compose.secure.yml")
     ids = {
         name: svc["command"][svc["command"].index("--id") + 1]
         for name, svc in services.items()
@@ -72,29 +52,15 @@ def test_every_service_of_the_secure_compose_file_logs_in_with_its_own_file():
     assert services["zenoh"]["command"][:2] == ["-c", "/secure/router.json5"]
 
 
-def _secure_services(*extra: str) -> dict:
-    args = []
-    for f in ("docker-compose.yml", "docker-compose.secure.yml", *extra):
-        args += ["-f", str(ROOT / f)]
-    done = subprocess.run(
-        [str(BINARY), *args, "config", "--format", "json"],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-        timeout=60,
-        env={"PATH": "/usr/bin:/bin", "CODA_SECURE_DIR": "/srv/creds"},
-    )
-    assert done.returncode == 0, done.stderr
-    return json.loads(done.stdout)["services"]
-
-
 def _binds(service: dict) -> list[dict]:
     return [v for v in service.get("volumes", []) if v["type"] == "bind"]
 
 
-def test_each_secure_container_mounts_only_its_own_credentials_read_only():
+def test_each_secure_container_mounts_only_its_own_credentials_read_only(compose_services):
     for extra in ((), ("docker-compose.local.yml",)):
-        services = _secure_services(*extra)
+        services = compose_services(
+            "docker-compose.secure.yml", *extra, env={"CODA_SECURE_DIR": "/srv/creds"}
+        )
         expected = secure.compose_mounted("/srv/creds")
         assert set(expected) == set(services)
         for name, service in services.items():

@@ -1,6 +1,7 @@
-"""`coda glove replay` reads its FILE exactly as `coda teach` reads DEMO: the same flags, the
-same refusals (exit 2, nothing sent), an object required, glitch frames warned about; and the
-request it hands the glove source carries the file's person."""
+"""`coda glove replay` reads its FILE exactly as `coda teach` reads DEMO, and the glove
+source its --file: the same flags, the same refusals (exit 2, nothing sent), an object
+required, glitch frames warned about; and the request it hands the glove source carries the
+file's person."""
 
 from __future__ import annotations
 
@@ -12,7 +13,9 @@ import pytest
 from coda.cli import build_parser
 from services.glove.recording import extract
 from shared import schemas
+from services.glove import service
 from shared.keys import Keys
+from shared.runner import parse_service_args, service_parser
 
 ROOT = Path(__file__).resolve().parents[3]
 DEMOS = ROOT / "data" / "demos"
@@ -82,6 +85,16 @@ def test_replay_refuses_what_teach_refuses_with_the_same_line(argv, files, bus, 
     assert teach.startswith("coda teach: ") and replay.startswith("coda glove replay: ")
     assert replay.removeprefix("coda glove replay: ") == teach.removeprefix("coda teach: ")
     assert bus == []  # nothing published: no phantom class of no object in memory
+    # the glove source's --file reads through the same function, before it starts
+    parser = service_parser("glove", "test")
+    service.add_args(parser)
+    args = parse_service_args(parser, ["--file", *argv])
+    with pytest.raises(SystemExit):
+        service._check(args)
+    source = capsys.readouterr().err.strip().splitlines()[-1]
+    assert source.removeprefix("python -m services.glove: error: ") == teach.removeprefix(
+        "coda teach: "
+    )
 
 
 def test_replay_hands_over_the_object_person_and_reading_flags(files, bus, capsys):

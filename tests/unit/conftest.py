@@ -1,0 +1,36 @@
+"""Helpers more than one unit-test module needs."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from pathlib import Path
+
+import compose
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+COMPOSE = Path(compose.__file__).parent / "docker-compose"  # the binary: its wrapper drops rc
+
+
+@pytest.fixture(scope="session")
+def compose_services():
+    """`docker compose config` of docker-compose.yml with the given override files, as the
+    services it resolves to; `env`, if given, is the whole environment besides PATH."""
+
+    def services(*files: str, env: dict[str, str] | None = None) -> dict:
+        args = []
+        for f in ("docker-compose.yml", *files):
+            args += ["-f", str(ROOT / f)]
+        done = subprocess.run(
+            [str(COMPOSE), *args, "config", "--format", "json"],
+            capture_output=True,
+            text=True,
+            cwd=ROOT,
+            timeout=60,
+            env=None if env is None else {"PATH": "/usr/bin:/bin", **env},
+        )
+        assert done.returncode == 0, done.stderr
+        return json.loads(done.stdout)["services"]
+
+    return services
