@@ -11,8 +11,6 @@ import zenoh
 
 from coda import secure
 
-ROOT = Path(__file__).resolve().parents[3]
-
 
 def test_the_compose_profile_has_a_user_per_compose_instance_and_keeps_passwords(tmp_path):
     out = tmp_path / "sec"
