@@ -193,7 +193,9 @@ def _grasp_options(p: argparse.ArgumentParser) -> None:
         help="dev: catalogue objects and people for tuning; test: other objects and people, "
         "never used to choose anything; easy: the first benchmark's ten objects; probe: 16 "
         "drawn objects and other people, on the dev side; fragile: 16 drawn objects that all "
-        "break at 5-10 N, and other people, on the dev side (default %(default)s)",
+        "break at 5-10 N; delicate: 16 drawn light objects that break at 2-5 N; heavy: 16 "
+        "drawn objects of 0.15-0.5 kg; fragile, delicate and heavy each with other people, "
+        "on the dev side (default %(default)s)",
     )
     p.add_argument(
         "--persons",

@@ -134,3 +134,12 @@ def test_the_command_line_offers_the_benchmark_s_splits():
     from coda.cli_bench import GRASP_SPLITS
 
     assert GRASP_SPLITS == SPLITS
+    grasp = subprocess.run(
+        [sys.executable, "-m", "coda.cli", "bench", "grasp", "--help"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    ).stdout
+    said = " ".join(grasp.split("--split")[2].split("--persons")[0].split())  # its help text
+    for split in SPLITS:
+        assert f"{split}:" in said, split  # each split says what it is
