@@ -136,6 +136,7 @@ def service_parser(service: str, description: str) -> argparse.ArgumentParser:
 # --config file and the flags, in that order; a bad value is an error naming the flag or key.
 
 _ORIGIN = "_config_origin"  # args attribute: dest -> "config file F key K" for file values
+_FLAG_ORIGIN = "_config_flag_origin"  # args attribute: the same, by flag (--object -> ...)
 
 
 def add_config_args(parser: argparse.ArgumentParser, section: str, cls: type) -> None:
@@ -230,12 +231,34 @@ def parse_service_args(
 ) -> argparse.Namespace:
     """Parse the flags over the --config file's settings (the flags win)."""
     pre, _ = parser.parse_known_args(argv)
+    settings: dict[str, Any] = {}
     if getattr(pre, "config", None):
         try:
-            parser.set_defaults(**load_config_file(pre.config, parser))
+            settings = load_config_file(pre.config, parser)
         except ValueError as exc:
             parser.error(str(exc))
-    return parser.parse_args(argv)
+        parser.set_defaults(**settings)
+    args = parser.parse_args(argv)
+    if settings:  # a value the command line gave instead is the flag's to answer for
+        setattr(args, _ORIGIN, {
+            dest: where
+            for dest, where in settings[_ORIGIN].items()
+            if getattr(args, dest, None) == settings[dest]
+        })
+        flags = {a.dest: a.option_strings for a in parser._actions}
+        setattr(args, _FLAG_ORIGIN, {
+            flag: where for dest, where in getattr(args, _ORIGIN).items() for flag in flags[dest]
+        })
+    return args
+
+
+def as_given(args: argparse.Namespace, message: str) -> str:
+    """A check's error, which names a flag, naming the config file's key instead where the
+    value came from that file: a user who never typed --object looks in the file for it."""
+    for flag, where in (getattr(args, _FLAG_ORIGIN, {}) or {}).items():
+        if message.startswith(flag) and message[len(flag) : len(flag) + 1] in (" ", ":", ""):
+            return where + message[len(flag) :]
+    return message
 
 
 def _flatten(data: dict, prefix: str = "") -> list[tuple[str, Any]]:
@@ -829,7 +852,7 @@ def run_service(
         try:
             check(args)
         except ValueError as exc:
-            parser.error(str(exc))
+            parser.error(as_given(args, str(exc)))
     setup_logging(name)
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     try:

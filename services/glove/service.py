@@ -23,7 +23,7 @@ from services.glove.options import add_window_options, object_flag, read_demo, w
 from services.glove.recording import RecordingError, extract_recording
 from shared import schemas
 from shared.ranges import int_at_least
-from shared.runner import Service, run_service
+from shared.runner import Service, as_given, run_service
 
 log = logging.getLogger("coda")
 PROG = "python -m services.glove"
@@ -265,7 +265,7 @@ def _check(args: argparse.Namespace) -> None:
     try:
         _prepare(args)
     except ValueError as exc:  # RecordingError, CalibrationError and ObjectSpecError too
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        print(f"{PROG}: error: {as_given(args, str(exc))}", file=sys.stderr)
         raise SystemExit(2) from None
 
 

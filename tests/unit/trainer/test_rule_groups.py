@@ -236,3 +236,13 @@ def test_preshape_starts_the_loop_from_the_antibody_under_its_force_limits():
     execute(policy, hand)
     np.testing.assert_array_equal(hand.sent[0][0], np.zeros(5))
     assert hand.sent[0][1] is None
+
+
+def test_a_flag_given_over_the_config_file_is_named_as_the_flag(tmp_path, capsys):
+    path = tmp_path / "trainer.toml"
+    path.write_text("[grasp.squeeze]\nsteps = 3\n")
+    with pytest.raises(SystemExit):
+        service.main(["--config", str(path), "--grasp.squeeze.steps", "-2",
+                      "--connect", "tcp/127.0.0.1:9"])
+    err = capsys.readouterr().err
+    assert "--grasp.squeeze.steps -2: squeeze.steps" in err and "config file" not in err
