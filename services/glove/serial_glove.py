@@ -17,6 +17,7 @@ after 49 days; frame times are kept increasing across both by continuing from th
 from __future__ import annotations
 
 import logging
+import errno
 import re
 import threading
 import time
@@ -52,6 +53,32 @@ _LINE = re.compile(rb"F,(\d{1,10})((?:,\d{1,4}){10})(?:\*([0-9A-Fa-f]{2}))?")
 # What a port that went away raises: reading it, or flushing it (tcflush on a vanished pty or
 # USB device raises termios.error EIO)
 PORT_GONE = (serial.SerialException, OSError, _TermiosError)
+
+
+_ERRNO = re.compile(r"\[Errno (\d+)\] ([^:]+)")
+_HINTS = {  # what a user can do about the usual causes
+    errno.ENOENT: "no such port; is the glove plugged in?",
+    errno.ENODEV: "no such device; is the glove plugged in?",
+    errno.ENXIO: "no such device; is the glove plugged in?",
+    errno.EACCES: "permission denied; on Linux, add yourself to the dialout group",
+    errno.EBUSY: "the port is in use by another program",
+    errno.EAGAIN: "the port is in use by another program",
+    errno.EIO: "input/output error: the device went away",
+}
+
+
+def port_trouble(exc: BaseException) -> str:
+    """One short reason for a port error. pyserial nests the OS error in its own message and
+    repeats the port's path twice; termios.error is a bare (errno, text) pair."""
+    code, text = getattr(exc, "errno", None), str(exc)
+    if isinstance(exc, _TermiosError) and len(exc.args) == 2:
+        code, text = exc.args
+    found = _ERRNO.findall(text)
+    if found:  # the innermost OS error
+        code, text = int(found[-1][0]), found[-1][1].strip()
+    if "returned no data" in text:  # pyserial's read of a port whose device is gone
+        return "the device went away"
+    return _HINTS.get(code, str(text)) if isinstance(code, int) else str(text)
 
 
 class GloveTimeout(TimeoutError):
@@ -194,7 +221,7 @@ class SerialGlove:
                     log.warning(
                         "%s: disconnected (%s); reopening every %g s",
                         self.port,
-                        exc,
+                        port_trouble(exc),
                         self.reconnect_s,
                     )
                     self._close(port)
@@ -240,13 +267,13 @@ class SerialGlove:
                     log.warning(
                         "%s: cannot open (%s); retrying every %g s",
                         self.port,
-                        exc,
+                        port_trouble(exc),
                         self.reconnect_s,
                     )
                     warned = True
                 idle = time.monotonic() - last_frame
                 if idle_timeout_s is not None and idle > idle_timeout_s:
-                    raise GloveTimeout(f"{self.port}: cannot open: {exc}") from None
+                    raise GloveTimeout(f"{self.port}: cannot open: {port_trouble(exc)}") from None
                 if stop.wait(self.reconnect_s):
                     return None
                 continue

@@ -2,17 +2,21 @@
 
 from __future__ import annotations
 
+import errno
 import os
+import termios
 import threading
 import time
 import tty
 
 import numpy as np
 import pytest
+import serial
 
 from services.glove.calibration import Calibration
 from services.glove.recording import RecordingError, StableWindowConfig
 from services.glove.serial_glove import (
+    port_trouble,
     GloveFrame,
     GloveTimeout,
     SerialGlove,
@@ -165,10 +169,40 @@ def test_pty_half_line_garbage_disconnect_reconnect(tmp_path):
         np.testing.assert_array_equal(f.forces, forces)
 
 
-def test_idle_timeout_when_no_port(tmp_path):
+def test_idle_timeout_when_no_port(tmp_path, caplog):
     glove = SerialGlove(str(tmp_path / "absent"), reconnect_s=0.02)
-    with pytest.raises(GloveTimeout, match="cannot open"):
+    with pytest.raises(GloveTimeout, match="cannot open: no such port; is the glove plugged in"):
         next(glove.frames(idle_timeout_s=0.2))
+    said = [r.getMessage() for r in caplog.records if "cannot open" in r.getMessage()]
+    assert said == [f"{tmp_path / 'absent'}: cannot open (no such port; is the glove plugged "
+                    "in?); retrying every 0.02 s"]  # once, the path once, no Errno
+
+
+@pytest.mark.parametrize(
+    "exc, said",
+    [  # as pyserial 3.5 and termios raise them
+        (serial.SerialException(2, "could not open port /dev/x: [Errno 2] No such file or "
+                                   "directory: '/dev/x'"),
+         "no such port; is the glove plugged in?"),
+        (serial.SerialException(13, "could not open port /dev/x: [Errno 13] Permission denied: "
+                                    "'/dev/x'"), "permission denied; on Linux, add yourself to "
+                                                 "the dialout group"),
+        (serial.SerialException(11, "Could not exclusively lock port /dev/x: [Errno 11] "
+                                    "Resource temporarily unavailable"),
+         "the port is in use by another program"),
+        (serial.SerialException("read failed: [Errno 5] Input/output error"),
+         "input/output error: the device went away"),
+        (serial.SerialException("device reports readiness to read but returned no data (device "
+                                "disconnected or multiple access on port?)"),
+         "the device went away"),
+        (termios.error(5, "Input/output error"), "input/output error: the device went away"),
+        (OSError(errno.ELOOP, "Too many levels of symbolic links"),
+         "Too many levels of symbolic links"),
+        (ValueError("Not a valid baudrate: -5"), "Not a valid baudrate: -5"),
+    ],
+)
+def test_a_port_error_is_one_short_reason(exc, said):
+    assert port_trouble(exc) == said
 
 
 def test_time_the_caller_holds_a_frame_is_not_idle(tmp_path):
