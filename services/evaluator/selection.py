@@ -80,6 +80,11 @@ class SelectionConfig:
         passed, the threshold is multiplied by this for the next one: the demonstration's
         neighbourhood held nothing (a glove that misreads the thumb, a person whose grip does
         not fit the robot's hand), so the search reaches further from it; 1 keeps it fixed.
+    suppression_growth: on the same condition, the suppression radius is multiplied by
+        this: the next candidates keep further from every antibody that was trialled, all of
+        which failed, so the search leaves the neighbourhood that held nothing instead of
+        trying it again (diversity, the chapter's reason for its mutation operators); 1 keeps
+        it fixed.
     top_k: antibodies confirmed by grasp trial per generation.
     repertoire_size: M, the size of the final repertoire; None means top_k.
     suppression_radius: candidates closer than this (normalised units) to a better candidate or
@@ -121,6 +126,7 @@ class SelectionConfig:
 
     affinity_threshold: float = 4.5
     affinity_growth: float = 1.5
+    suppression_growth: float = 1.0
     top_k: int = 10
     repertoire_size: int | None = None
     suppression_radius: float = 0.5
@@ -146,6 +152,7 @@ class SelectionConfig:
     def __post_init__(self) -> None:
         _number_at_least("affinity_threshold", self.affinity_threshold, 0.0)
         _number_at_least("affinity_growth", self.affinity_growth, 1.0)
+        _number_at_least("suppression_growth", self.suppression_growth, 1.0)
         _number_at_least("suppression_radius", self.suppression_radius, 0.0)
         _number_at_least("affinity_weight", self.affinity_weight, 0.0)
         _number_at_least("sensed_weight", self.sensed_weight, 0.0, 1.0)
@@ -629,12 +636,14 @@ def select(
     last_kept_score = np.empty(0)
 
     generation, threshold = 0, cfg.affinity_threshold
+    radius = cfg.suppression_radius
     for generation in range(1, cfg.max_generations + 1):
         if generation > 1:
             parents, fitness = _parents(pool, last_kept, last_kept_score, ag, cfg, rcfg)
             candidates = clamp(check_postures(mutate_fn(parents, fitness, rng), "mutate_fn output"))
-            if not pool.passed.any():  # nothing near the demonstration held: reach further
-                threshold *= cfg.affinity_growth
+            if not pool.passed.any():  # nothing near the demonstration held: reach further,
+                threshold *= cfg.affinity_growth  # and away from all that failed
+                radius *= cfg.suppression_growth
         kept, aff, _ = filter_by_affinity(candidates, ag, threshold)
         rew = reward(kept, ag, rcfg)
         sc = rew - cfg.affinity_weight * aff
@@ -645,7 +654,7 @@ def select(
         last_kept, last_kept_score = kept[order], sc[order]
         available = cfg.trial_budget - trials_used - _reserve(pool, cfg)
         limit = max(min(cfg.top_k, available), 0)
-        pick = order[suppress(kept[order], cfg.suppression_radius, limit, taken=pool.x)]
+        pick = order[suppress(kept[order], radius, limit, taken=pool.x)]
         passed_now, first_pass = 0, None
         if len(pick):
             results, ok, dmg = _run_trials(run_trials, kept[pick])
@@ -661,6 +670,7 @@ def select(
             {
                 "generation": generation,
                 "affinity_threshold": threshold,
+                "suppression_radius": radius,
                 "candidates": len(candidates),
                 "kept": len(kept),
                 "trialled": len(pick),

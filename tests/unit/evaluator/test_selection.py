@@ -18,7 +18,7 @@ from services.evaluator.selection import (
     sensed_reward,
     suppress,
 )
-from shared.affinity import ANGLE_UNIT_DEG, FORCE_UNIT_N, affinity
+from shared.affinity import ANGLE_UNIT_DEG, FORCE_UNIT_N, affinity, pairwise_affinity
 from shared.reward import RewardConfig, damaged, reward
 
 CONTACT_DEG = 35.0
@@ -548,3 +548,35 @@ def test_default_budget_fits_the_primary_response():
     cfg = SelectionConfig()
     reserve = sum(k * n for k, n in cfg.confirm_rounds)
     assert cfg.trial_budget <= 48 and reserve < cfg.trial_budget
+
+
+class _Recording(FarHand):
+    """FarHand that keeps every posture it was sent, in order."""
+
+    def __init__(self):
+        super().__init__()
+        self.sent: list[np.ndarray] = []
+
+    def __call__(self, postures: np.ndarray) -> list[dict]:
+        self.sent.append(np.array(postures))
+        return super().__call__(postures)
+
+
+def test_when_nothing_holds_the_next_trials_keep_further_from_every_failed_one():
+    def run(growth: float):
+        hand = _Recording()
+        cfg = SelectionConfig(affinity_threshold=2.0, affinity_growth=1.8, patience=4,
+                              suppression_growth=growth, confirm_rounds=())
+        batch = clone(ANTIGEN, CloneConfig(n=200), np.random.default_rng(0))
+        return select(ANTIGEN, batch, hand, cfg, rng=np.random.default_rng(0)), hand.sent
+
+    (fixed, _), (grown, sent) = run(1.0), run(2.0)
+    assert [h["suppression_radius"] for h in fixed.history] == [0.5] * fixed.generations
+    radii = [h["suppression_radius"] for h in grown.history]
+    assert radii[:2] == [0.5, 1.0]  # grown after the generation that held nothing ...
+    first = next(i for i, h in enumerate(grown.history) if h["passed"])
+    assert len(set(radii[first:])) == 1  # ... and no further once something held
+    failed = sent[0]  # generation 1 held nothing: generation 2 keeps 1.0 from all of it
+    assert pairwise_affinity(sent[1], failed).min() > 1.0
+    with pytest.raises(ValueError, match="suppression_growth"):
+        SelectionConfig(suppression_growth=0.9)

@@ -54,7 +54,7 @@ def test_every_selection_field_has_a_flag():
     add_args(parser)
     dests = {a.dest for a in parser._actions}
     assert {f"selection.{f.name}" for f in fields(SelectionConfig)} <= dests
-    assert len(fields(SelectionConfig)) == 23
+    assert len(fields(SelectionConfig)) == 24
 
 
 def test_the_generic_flags_reach_the_config_and_the_short_ones_win():
