@@ -28,7 +28,10 @@ x-service: &service
 services:
   zenoh:
     image: eclipse/zenoh:1.10.0
-    command: ["--rest-http-port", "8000", "-l", "tcp/0.0.0.0:7447"]
+    # the message limit every CODA session sets (shared.bus.MAX_RX_BYTES: the codec's 8 MiB
+    # and framing), so that the router drops an oversized message instead of buffering it
+    command: ["--rest-http-port", "8000", "-l", "tcp/0.0.0.0:7447",
+              "--cfg", "transport/link/rx/max_message_size:9437184"]
     ports:
       - "127.0.0.1:${CODA_PORT:-7447}:7447"
       - "127.0.0.1:${CODA_REST_PORT:-8000}:8000"

@@ -249,6 +249,8 @@ def write_profile(
     the router will find the dictionary, when not here (a container's mount)."""
     import zenoh
 
+    from shared.bus import MAX_RX_BYTES
+
     members = list(members)
     d = private_dir(directory)
     passwords = dict(passwords or {})
@@ -264,6 +266,8 @@ def write_profile(
         conf.insert_json5("transport/auth/usrpwd/user", json.dumps(uplink[0]))
         conf.insert_json5("transport/auth/usrpwd/password", json.dumps(uplink[1]))
     conf.insert_json5("access_control", json.dumps(access_control(members, prefix, trusted_zids)))
+    # what every CODA session sets, for a router that is not `coda router` (the compose one)
+    conf.insert_json5("transport/link/rx/max_message_size", json.dumps(MAX_RX_BYTES))
     router = d / "router.json5"
     _write_private(router, str(conf) + "\n")
     for m in members:

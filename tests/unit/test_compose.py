@@ -9,6 +9,8 @@ from pathlib import Path
 import compose
 import pytest
 
+from shared.bus import MAX_RX_BYTES
+
 ROOT = Path(__file__).resolve().parents[2]
 BINARY = Path(compose.__file__).parent / "docker-compose"
 SERVICES = {"memory", "hand", "cloner", "evaluator", "trainer", "glove"}
@@ -50,6 +52,8 @@ def test_router_and_six_services(config):
     router = services["zenoh"]
     assert router["image"].startswith("eclipse/zenoh:") and not router["image"].endswith(":latest")
     assert "--rest-http-port" in router["command"] and "8000" in router["command"]
+    cfg = router["command"][router["command"].index("--cfg") + 1]
+    assert cfg == f"transport/link/rx/max_message_size:{MAX_RX_BYTES}"  # as every session's
     for name in SERVICES:
         svc = services[name]
         assert svc["environment"]["CODA_CONNECT"] == "tcp/zenoh:7447"

@@ -10,6 +10,7 @@ from pathlib import Path
 import zenoh
 
 from coda import secure
+from shared.bus import MAX_RX_BYTES
 
 
 def test_the_compose_profile_has_a_user_per_compose_instance_and_keeps_passwords(tmp_path):
@@ -33,6 +34,8 @@ def test_the_compose_profile_has_a_user_per_compose_instance_and_keeps_passwords
     assert json.loads(router.get_json("transport/auth/usrpwd/dictionary_file")) == (
         "/secure/users.txt"
     )
+    # the compose router is zenohd, not `coda router`: the message limit is in its file
+    assert json.loads(router.get_json("transport/link/rx/max_message_size")) == MAX_RX_BYTES
     assert secure.main(["compose", str(out)]) == 0
     assert secure.read_passwords(out) == users  # a re-run keeps every password
 
