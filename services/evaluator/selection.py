@@ -80,11 +80,13 @@ class SelectionConfig:
         passed, the threshold is multiplied by this for the next one: the demonstration's
         neighbourhood held nothing (a glove that misreads the thumb, a person whose grip does
         not fit the robot's hand), so the search reaches further from it; 1 keeps it fixed.
-    suppression_growth: on the same condition, the suppression radius is multiplied by
-        this: the next candidates keep further from every antibody that was trialled, all of
-        which failed, so the search leaves the neighbourhood that held nothing instead of
-        trying it again (diversity, the chapter's reason for its mutation operators); 1 keeps
-        it fixed.
+    suppression_growth: on the same condition, and while no trial so far has broken the
+        object, the suppression radius is multiplied by this: the next candidates keep
+        further from every antibody that was trialled, all of which failed, so the search
+        leaves the neighbourhood that held nothing instead of trying it again (diversity, the
+        chapter's reason for its mutation operators). A crush is left out: it says the grasp
+        is in the right place but too hard, and `release_on_break` corrects it by a small
+        step, which a grown radius would suppress. 1 keeps it fixed.
     top_k: antibodies confirmed by grasp trial per generation.
     repertoire_size: M, the size of the final repertoire; None means top_k.
     suppression_radius: candidates closer than this (normalised units) to a better candidate or
@@ -642,8 +644,9 @@ def select(
             parents, fitness = _parents(pool, last_kept, last_kept_score, ag, cfg, rcfg)
             candidates = clamp(check_postures(mutate_fn(parents, fitness, rng), "mutate_fn output"))
             if not pool.passed.any():  # nothing near the demonstration held: reach further,
-                threshold *= cfg.affinity_growth  # and away from all that failed
-                radius *= cfg.suppression_growth
+                threshold *= cfg.affinity_growth
+                if not any(r.get("broken") for r in pool.results):  # and away from all that
+                    radius *= cfg.suppression_growth  # failed, unless a crush is to be released
         kept, aff, _ = filter_by_affinity(candidates, ag, threshold)
         rew = reward(kept, ag, rcfg)
         sc = rew - cfg.affinity_weight * aff

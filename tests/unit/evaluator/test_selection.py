@@ -580,3 +580,19 @@ def test_when_nothing_holds_the_next_trials_keep_further_from_every_failed_one()
     assert pairwise_affinity(sent[1], failed).min() > 1.0
     with pytest.raises(ValueError, match="suppression_growth"):
         SelectionConfig(suppression_growth=0.9)
+
+
+class _Crushing(FarHand):
+    """FarHand whose grasps that fail crush the object (as a fragile one under a hard grip)."""
+
+    def __call__(self, postures: np.ndarray) -> list[dict]:
+        return [r | {"broken": not r["success"]} for r in super().__call__(postures)]
+
+
+def test_a_crush_keeps_the_radius_so_the_release_can_correct_it_nearby():
+    cfg = SelectionConfig(affinity_threshold=2.0, affinity_growth=1.8, patience=4,
+                          suppression_growth=2.0, confirm_rounds=())
+    batch = clone(ANTIGEN, CloneConfig(n=200), np.random.default_rng(0))
+    rep = select(ANTIGEN, batch, _Crushing(), cfg, rng=np.random.default_rng(0))
+    assert [h["suppression_radius"] for h in rep.history] == [0.5] * rep.generations
+    assert [h["affinity_threshold"] for h in rep.history][:2] == [2.0, 3.6]  # this still grows
