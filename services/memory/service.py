@@ -33,7 +33,7 @@ from services.memory.index import object_kind
 from services.memory.inflight import DEFAULT_DEADLINE_S, Release
 from services.memory.queries import answer, to_jsonable
 from services.memory.recall import MemoryConfig
-from services.memory.store import MemoryFileError, UnknownClassError
+from services.memory.store import MemoryFileError, UnknownClassError, exposed
 from shared import codec, schemas
 from shared.outbox import Recent
 from shared.runner import QueryRequest, Reply, Service, query_params, run_service
@@ -99,6 +99,13 @@ def build(args: argparse.Namespace, svc: Service):
         log.error("memory: %s", exc)
         raise SystemExit(4) from None
     keys = svc.keys
+    loose = exposed(book.path)
+    if loose:  # not changed behind the owner's back: said, with the command that fixes it
+        log.warning(
+            "memory: others may read or write %s; it holds people's demonstrations: "
+            "chmod 700 %s && chmod 600 %s*",
+            ", ".join(loose), book.path.parent, book.path,
+        )
     try:
         marked = book.mark_interrupted()
     except sqlite3.Error as exc:  # a full disk: serve anyway, resume on demand as if marked

@@ -1258,6 +1258,22 @@ def _inspect_sqlite(path: Path, check: bool) -> str:
         db.close()
 
 
+def exposed(path: Path) -> list[str]:
+    """What of a memory file (its directory, the file, its -wal and -shm) others may read or
+    write, each as "PATH (MODE)": files made before they were created owner-only (0600 in a
+    0700 directory) keep the mode they were made with."""
+    out = []
+    for p in (path.parent, path, path.with_name(path.name + "-wal"),
+              path.with_name(path.name + "-shm")):
+        try:
+            mode = p.stat().st_mode & 0o777
+        except OSError:
+            continue
+        if mode & 0o077:
+            out.append(f"{p} ({mode:04o})")
+    return out
+
+
 def _create(path: Path) -> None:
     """Build a fully initialised database beside `path`, then move it into place atomically
     (hard link: never over an existing file), so `path` is either absent or complete; a crash

@@ -371,3 +371,25 @@ def test_a_second_memory_on_the_same_data_dir_exits_4_naming_the_first(procs, tm
     with Client(procs.bus()) as client:
         client.wait_alive({"memory": 1}, 60)
     assert procs.stop("memory3") == 0
+
+
+def test_a_memory_file_others_may_read_is_said_at_startup_and_left_as_it_is(procs, tmp_path):
+    """Files from before memory made them owner-only keep their mode: the owner is told, with
+    the command, and nothing changes behind their back."""
+    from services.memory.store import MemoryStore
+
+    data = tmp_path / "data"
+    with MemoryStore(data / "memory.sqlite") as store:
+        store.new_class(np.zeros((5, 2)), object_spec="cube:0.05")
+    os.chmod(data, 0o755)
+    os.chmod(data / "memory.sqlite", 0o644)
+    procs.service("memory", "memory", "--data-dir", str(data))
+    from coda.client import Client
+
+    with Client(procs.bus()) as client:
+        client.wait_alive({"memory": 1}, 60)
+    log = procs.log("memory")
+    assert f"others may read or write {data} (0755), {data / 'memory.sqlite'} (0644)" in log, log
+    assert f"chmod 700 {data} && chmod 600 {data / 'memory.sqlite'}*" in log, log
+    assert (data / "memory.sqlite").stat().st_mode & 0o777 == 0o644  # as it was
+    assert procs.stop("memory") == 0

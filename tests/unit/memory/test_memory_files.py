@@ -9,7 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.memory.store import APPLICATION_ID, SCHEMA_VERSION, MemoryFileError, MemoryStore
+from services.memory.store import (
+    APPLICATION_ID,
+    SCHEMA_VERSION,
+    MemoryFileError,
+    MemoryStore,
+    exposed,
+)
 
 
 def _snapshot(directory: Path) -> dict[str, bytes]:
@@ -159,3 +165,13 @@ def test_a_new_memory_file_and_its_directory_are_owner_only(tmp_path: Path) -> N
         modes = {p.name: p.stat().st_mode & 0o777 for p in path.parent.iterdir()}
     assert modes["memory.sqlite"] == 0o600 and modes.get("memory.sqlite-wal", 0o600) == 0o600
     assert path.parent.stat().st_mode & 0o777 == 0o700
+
+
+def test_a_file_made_before_files_were_owner_only_is_named_with_its_mode(tmp_path: Path) -> None:
+    path = tmp_path / "old" / "memory.sqlite"
+    with MemoryStore(path) as store:
+        store.new_class(np.zeros((5, 2)), object_spec="cube")
+    assert exposed(path) == []
+    os.chmod(path.parent, 0o755)  # as an older CODA, or a umask of 022, left them
+    os.chmod(path, 0o644)
+    assert exposed(path) == [f"{path.parent} (0755)", f"{path} (0644)"]
