@@ -31,7 +31,7 @@ ENV CODA_CONNECT=tcp/zenoh:7447 CODA_PREFIX=coda CODA_DATA_DIR=/data MPLBACKEND=
 RUN groupadd --system --gid 10001 coda \
  && useradd --system --uid 10001 --gid 10001 --home-dir /home/coda --create-home \
       --shell /usr/sbin/nologin coda \
- && mkdir -p /data && chown 10001:10001 /data && chmod 0750 /data
+ && mkdir -p /data && chown 10001:10001 /data && chmod 0700 /data
 VOLUME ["/data"]
 USER 10001:10001
 CMD ["python", "-m", "services.memory"]

@@ -247,17 +247,21 @@ def parse_service_args(
         })
         flags = {a.dest: a.option_strings for a in parser._actions}
         setattr(args, _FLAG_ORIGIN, {
-            flag: where for dest, where in getattr(args, _ORIGIN).items() for flag in flags[dest]
+            flag: (where, settings[dest])
+            for dest, where in getattr(args, _ORIGIN).items()
+            for flag in flags[dest]
         })
     return args
 
 
 def as_given(args: argparse.Namespace, message: str) -> str:
-    """A check's error, which names a flag, naming the config file's key instead where the
-    value came from that file: a user who never typed --object looks in the file for it."""
-    for flag, where in (getattr(args, _FLAG_ORIGIN, {}) or {}).items():
-        if message.startswith(flag) and message[len(flag) : len(flag) + 1] in (" ", ":", ""):
-            return where + message[len(flag) :]
+    """A check's error about a flag's value (`--object VALUE: why`, `--grip-force must ...`)
+    naming the config file's key instead where the value came from that file: a user who
+    never typed --object looks in the file for it. Other messages are left as they are."""
+    for flag, (where, value) in (getattr(args, _FLAG_ORIGIN, {}) or {}).items():
+        rest = message[len(flag) :] if message.startswith(flag) else None
+        if rest is not None and rest.startswith((f" {value}:", " must ", ":")):
+            return where + rest
     return message
 
 

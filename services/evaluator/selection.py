@@ -81,7 +81,8 @@ class SelectionConfig:
         neighbourhood held nothing (a glove that misreads the thumb, a person whose grip does
         not fit the robot's hand), so the search reaches further from it; 1 keeps it fixed.
     suppression_growth: on the same condition, and while no trial so far has broken the
-        object, the suppression radius is multiplied by this: the next candidates keep
+        object (after one, the radius stops growing), the suppression radius is multiplied by
+        this: the next candidates keep
         further from every antibody that was trialled, all of which failed, so the search
         leaves the neighbourhood that held nothing instead of trying it again (diversity, the
         chapter's reason for its mutation operators). A crush is left out: it says the grasp

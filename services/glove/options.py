@@ -155,9 +155,10 @@ def read_demo(args: argparse.Namespace, path: str | Path, warn=None) -> Extracti
 
     One function so that they all refuse the same files. Raises RecordingError or
     ValueError, naming the file or the flag."""
-    ex = read_options(args).extract(path, warn=warn)  # checks the object the file names
-    if args.object:
+    if args.object:  # it replaces the file's, which is then not checked
+        ex = read_options(args).extract(path, object=args.object, warn=warn)
         return replace(ex, object=object_flag("--object", args.object))
+    ex = read_options(args).extract(path, warn=warn)  # checks the object the file names
     if not ex.object:
         raise ValueError(f"{path} names no object; pass --object SPEC")
     return replace(ex, object=object_flag("the object of " + str(path), ex.object))

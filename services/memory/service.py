@@ -102,7 +102,8 @@ def build(args: argparse.Namespace, svc: Service):
     loose = exposed(book.path)
     if loose:  # not changed behind the owner's back: said, with the command that fixes it
         log.warning(
-            "memory: others may read or write %s; it holds people's demonstrations: "
+            "memory: users other than its owner may read or write %s; it holds people's "
+            "demonstrations: "
             "chmod 700 %s && chmod 600 %s*",
             ", ".join(loose), book.path.parent, book.path,
         )

@@ -389,7 +389,8 @@ def test_a_memory_file_others_may_read_is_said_at_startup_and_left_as_it_is(proc
     with Client(procs.bus()) as client:
         client.wait_alive({"memory": 1}, 60)
     log = procs.log("memory")
-    assert f"others may read or write {data} (0755), {data / 'memory.sqlite'} (0644)" in log, log
+    said = f"other than its owner may read or write {data} (0755), {data / 'memory.sqlite'} (0644)"
+    assert said in log, log
     assert f"chmod 700 {data} && chmod 600 {data / 'memory.sqlite'}*" in log, log
     assert (data / "memory.sqlite").stat().st_mode & 0o777 == 0o644  # as it was
     assert procs.stop("memory") == 0

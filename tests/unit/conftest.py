@@ -6,24 +6,25 @@ import json
 import subprocess
 from pathlib import Path
 
-import compose
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-COMPOSE = Path(compose.__file__).parent / "docker-compose"  # the binary: its wrapper drops rc
 
 
 @pytest.fixture(scope="session")
 def compose_services():
     """`docker compose config` of docker-compose.yml with the given override files, as the
     services it resolves to; `env`, if given, is the whole environment besides PATH."""
+    import compose  # the binary inside it: its Python wrapper drops the exit code
+
+    binary = Path(compose.__file__).parent / "docker-compose"
 
     def services(*files: str, env: dict[str, str] | None = None) -> dict:
         args = []
         for f in ("docker-compose.yml", *files):
             args += ["-f", str(ROOT / f)]
         done = subprocess.run(
-            [str(COMPOSE), *args, "config", "--format", "json"],
+            [str(binary), *args, "config", "--format", "json"],
             capture_output=True,
             text=True,
             cwd=ROOT,

@@ -89,8 +89,9 @@ def test_replay_refuses_what_teach_refuses_with_the_same_line(argv, files, bus, 
     parser = service_parser("glove", "test")
     service.add_args(parser)
     args = parse_service_args(parser, ["--file", *argv])
-    with pytest.raises(SystemExit):
+    with pytest.raises(SystemExit) as info:
         service._check(args)
+    assert info.value.code == 2
     source = capsys.readouterr().err.strip().splitlines()[-1]
     assert source.removeprefix("python -m services.glove: error: ") == teach.removeprefix(
         "coda teach: "
@@ -118,3 +119,21 @@ def test_replay_hands_over_the_object_person_and_reading_flags(files, bus, capsy
 def test_replay_wait_names_itself_in_its_refusals(capsys):
     assert run(["glove", "replay", "/no/such.csv", "--wait"]) == 2
     assert capsys.readouterr().err.startswith("coda glove replay: /no/such.csv: no such file")
+
+
+def test_object_replaces_a_file_s_bad_object_line_for_every_reader(files, bus, capsys, tmp_path):
+    """--object replaces the object the file names, which is then not checked (docs/glove.md):
+    teach, replay and the glove source's --file all take the file."""
+    bad = tmp_path / "bad.csv"
+    bad.write_text((DEMOS / "cube-p2.csv").read_text().replace("# object: cube:0.05",
+                                                              "# object: cubcube:0.05"))
+    assert "cubcube" in bad.read_text()
+    assert run(["teach", str(bad)]) == 2  # without --object it is refused, naming the file
+    assert "bad.csv" in capsys.readouterr().err
+    assert run(["glove", "replay", str(bad), "--object", "cube:0.05"]) == 0
+    assert bus[-1]["object"] == "cube:0.05"
+    parser = service_parser("glove", "test")
+    service.add_args(parser)
+    args = parse_service_args(parser, ["--file", str(bad), "--object", "cube:0.05"])
+    service._check(args)
+    assert args.glove_take[0].object == "cube:0.05"

@@ -200,3 +200,16 @@ def test_a_bad_value_in_a_settings_file_is_named_by_the_file_and_key(
         service._check(args)
     assert info.value.code == 2
     assert said.format(toml=toml) in capsys.readouterr().err
+
+
+def test_a_settings_file_s_value_that_is_not_the_fault_is_not_blamed(tmp_path, capsys):
+    """The port in the file is fine; what is missing is an object: the message stays."""
+    toml = tmp_path / "glove.toml"
+    toml.write_text('port = "/dev/ttyNOPE"\n')
+    parser = service_parser("glove", "test")
+    service.add_args(parser)
+    args = parse_service_args(parser, ["--config", str(toml)])
+    with pytest.raises(SystemExit) as info:
+        service._check(args)
+    err = capsys.readouterr().err
+    assert info.value.code == 2 and "error: --port needs --object SPEC" in err, err
