@@ -16,8 +16,8 @@ after 49 days; frame times are kept increasing across both by continuing from th
 
 from __future__ import annotations
 
-import logging
 import errno
+import logging
 import re
 import threading
 import time
