@@ -85,10 +85,10 @@ class SelectionConfig:
         this: the next candidates keep further from every antibody that was trialled, all of
         which failed, so the search leaves the neighbourhood that held nothing instead of
         trying it again (diversity, the chapter's reason for its mutation operators). A crush
-        is left out: it says the grasp
-        is in the right place but too hard, and `release_on_break` corrects it by a small
-        step, which a grown radius would suppress. 1 keeps it fixed: 2 was tried on the dev
-        side and not adopted (docs/RESULTS.md, choices).
+        is left out: it says the grasp is in the right place but too hard, and
+        `release_on_break` corrects it by a small step, which a grown radius would suppress.
+        1 keeps it fixed: 2 was tried on the dev side and not adopted (docs/RESULTS.md,
+        choices).
     top_k: antibodies confirmed by grasp trial per generation.
     repertoire_size: M, the size of the final repertoire; None means top_k.
     suppression_radius: candidates closer than this (normalised units) to a better candidate or
