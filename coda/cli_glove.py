@@ -15,7 +15,7 @@ import numpy as np
 
 from coda.argparsing import EXIT_BAD_INPUT, spec_text
 from services.glove.calibration import DEFAULT_WEIGHTS_N, CalibrationError, calibrate
-from services.glove.options import add_window_options, read_options
+from services.glove.options import add_window_options, object_flag, read_options
 from services.glove.options import read_demo as options_read_demo
 from services.glove.recording import Extraction, RecordingError
 from services.glove.serial_glove import DEFAULT_BAUD, GloveTimeout, SerialGlove
@@ -116,12 +116,7 @@ def run_extract(args: argparse.Namespace) -> int:
         options = read_options(args)
         extraction = options.extract(args.file, object=args.object, warn=_warn)
         if args.object:
-            from shared.objects import ObjectSpecError, parse_object_spec
-
-            try:
-                parse_object_spec(args.object)
-            except ObjectSpecError as exc:
-                raise ValueError(f"--object: {exc}") from None
+            object_flag("--object", args.object)  # checked as teach and replay check it
     except (RecordingError, ValueError) as exc:
         print(f"coda glove extract: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -9,8 +9,8 @@ real test objects (the duck, the teddy, ...) work by name. A missing or unreadab
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 import os
+from dataclasses import replace
 
 import numpy as np
 

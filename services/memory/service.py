@@ -103,9 +103,10 @@ def build(args: argparse.Namespace, svc: Service):
     if loose:  # not changed behind the owner's back: said, with the command that fixes it
         log.warning(
             "memory: users other than its owner may read or write %s; it holds people's "
-            "demonstrations: "
-            "chmod 700 %s && chmod 600 %s*",
-            ", ".join(loose), book.path.parent, book.path,
+            "demonstrations: chmod 700 %s && chmod 600 %s*",
+            ", ".join(loose),
+            book.path.parent,
+            book.path,
         )
     try:
         marked = book.mark_interrupted()

@@ -137,3 +137,12 @@ def test_object_replaces_a_file_s_bad_object_line_for_every_reader(files, bus, c
     args = parse_service_args(parser, ["--file", str(bad), "--object", "cube:0.05"])
     service._check(args)
     assert args.glove_take[0].object == "cube:0.05"
+
+
+def test_extract_refuses_a_bad_object_with_teach_s_line(capsys):
+    demo = str(DEMOS / "cube-p1.csv")
+    assert run(["teach", demo, "--object", "cub:0.05"]) == 2
+    teach = capsys.readouterr().err.strip().splitlines()[-1]
+    assert run(["glove", "extract", demo, "--object", "cub:0.05"]) == 2
+    extract = capsys.readouterr().err.strip().splitlines()[-1]
+    assert extract.removeprefix("coda glove extract: ") == teach.removeprefix("coda teach: ")
