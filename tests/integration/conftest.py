@@ -55,11 +55,18 @@ TRAINER_TOML = "[grasp.grip]\nepisodes = 3\nskip_if_held = 0\n"
 class System:
     """`coda up` in its own process group, its output collected for failure reports."""
 
-    def __init__(self, tmp: Path, hands: int = 1, evaluators: int = 1, extra: list[str] = ()):
+    def __init__(
+        self,
+        tmp: Path,
+        hands: int = 1,
+        evaluators: int = 1,
+        extra: list[str] = (),
+        data_dir: Path | None = None,
+    ):
         self.port = free_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         self.prefix = f"test-{uuid.uuid4().hex[:8]}"
-        self.data_dir = tmp / "data"
+        self.data_dir = data_dir or tmp / "data"
         # a smaller primary response, as the Procs tests' FAST: 3 grip episodes, not 12
         self.trainer_config = tmp / "trainer.toml"
         self.trainer_config.write_text(TRAINER_TOML)
@@ -86,7 +93,8 @@ class System:
         ]
         self.proc: subprocess.Popen | None = None
 
-    def start(self, timeout: float = 60.0) -> System:
+    def launch(self) -> System:
+        """Start `coda up` without waiting for it to be ready."""
         self.proc = subprocess.Popen(
             self.argv,
             cwd=ROOT,
@@ -96,7 +104,12 @@ class System:
             bufsize=1,
             start_new_session=True,
         )
-        threading.Thread(target=self._read, daemon=True).start()
+        self.reader = threading.Thread(target=self._read, daemon=True)
+        self.reader.start()
+        return self
+
+    def start(self, timeout: float = 60.0) -> System:
+        self.launch()
         if not self.ready.wait(timeout):
             self.stop()
             raise AssertionError("coda up not ready:\n" + self.log())
@@ -112,17 +125,27 @@ class System:
         return "".join(self.lines[-400:])
 
     def stop(self, timeout: float = 20.0) -> int:
-        if self.proc is None or self.proc.poll() is not None:
-            return self.proc.returncode if self.proc else 0
-        self.proc.send_signal(signal.SIGINT)
+        if self.proc is None:
+            return 0
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.kill()
+                raise AssertionError(
+                    "coda up did not stop within %.0f s:\n%s" % (timeout, self.log())
+                ) from None
+        self.reader.join(timeout=5)
+        return self.proc.returncode
+
+    def kill(self) -> None:
+        """Backstop for a failed test: `coda up`'s process group."""
         try:
-            return self.proc.wait(timeout)
-        except subprocess.TimeoutExpired:
             os.killpg(self.proc.pid, signal.SIGKILL)
-            self.proc.wait()
-            raise AssertionError(
-                "coda up did not stop within %.0f s:\n%s" % (timeout, self.log())
-            ) from None
+        except OSError:
+            pass
+        self.proc.wait()
 
     def coda(self, *args: str, timeout: float = 180.0) -> subprocess.CompletedProcess:
         """Run a `coda` command against this system."""

@@ -12,9 +12,7 @@ import signal
 import socket
 import subprocess
 import sys
-import threading
 import time
-import uuid
 from pathlib import Path
 
 import numpy as np
@@ -23,83 +21,32 @@ import zenoh
 
 from coda.client import Client, ClientError
 from coda.launcher import RestartPolicy, Supervisor, free_port, reaper_main
+from conftest import System
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
-class Up:
-    """`coda up` on a free port with a unique prefix; its output kept for failure reports."""
+class Up(System):
+    """`coda up` launched at once, with a backstop that kills every process of its prefix."""
 
     def __init__(self, tmp: Path, *extra: str, data_dir: Path | None = None):
-        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
-        self.prefix = f"sup-{uuid.uuid4().hex[:8]}"
-        self.lines: list[str] = []
-        self.ready = threading.Event()
-        self.proc = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "coda.cli",
-                "up",
-                "--prefix",
-                self.prefix,
-                "--listen",
-                self.endpoint,
-                "--data-dir",
-                str(data_dir or tmp / "data"),
-                *extra,
-            ],
-            cwd=ROOT,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-            bufsize=1,
-            start_new_session=True,
-        )
-        self.reader = threading.Thread(target=self._read, daemon=True)
-        self.reader.start()
-
-    def _read(self) -> None:
-        for line in iter(self.proc.stdout.readline, ""):
-            self.lines.append(line)
-            if line.startswith("coda up: ready"):
-                self.ready.set()
-
-    def log(self) -> str:
-        return "".join(self.lines[-300:])
+        super().__init__(tmp, extra=list(extra), data_dir=data_dir)
+        self.launch()
 
     def wait_ready(self, timeout: float = 90.0) -> Up:
         assert self.ready.wait(timeout), "coda up not ready:\n" + self.log()
         return self
 
-    def bus(self):
-        from shared.bus import BusConfig
-
-        return BusConfig(connect=[self.endpoint], prefix=self.prefix)
-
     def stop(self, timeout: float = 30.0) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
-            try:
-                self.proc.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.kill()
-                raise AssertionError(
-                    f"coda up did not stop in {timeout} s:\n{self.log()}"
-                ) from None
-        self.reader.join(timeout=5)
-        return self.proc.returncode
+        return super().stop(timeout)
 
     def kill(self) -> None:
-        """Backstop for a failed test: every process carrying this prefix."""
         for pid in pids_with(self.prefix):
             try:
                 os.kill(pid, signal.SIGKILL)
             except OSError:
                 pass
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait()
+        super().kill()
 
 
 def alive(pid: int) -> bool:
