@@ -231,26 +231,32 @@ def parse_service_args(
 ) -> argparse.Namespace:
     """Parse the flags over the --config file's settings (the flags win)."""
     pre, _ = parser.parse_known_args(argv)
-    settings: dict[str, Any] = {}
-    if getattr(pre, "config", None):
-        try:
-            settings = load_config_file(pre.config, parser)
-        except ValueError as exc:
-            parser.error(str(exc))
-        parser.set_defaults(**settings)
-    args = parser.parse_args(argv)
-    if settings:  # a value the command line gave instead is the flag's to answer for
-        setattr(args, _ORIGIN, {
-            dest: where
-            for dest, where in settings[_ORIGIN].items()
-            if getattr(args, dest, None) == settings[dest]
-        })
-        flags = {a.dest: a.option_strings for a in parser._actions}
-        setattr(args, _FLAG_ORIGIN, {
-            flag: (where, settings[dest])
-            for dest, where in getattr(args, _ORIGIN).items()
-            for flag in flags[dest]
-        })
+    if not getattr(pre, "config", None):
+        return parser.parse_args(argv)
+    try:
+        settings = load_config_file(pre.config, parser)
+    except ValueError as exc:
+        parser.error(str(exc))
+    origin = settings.pop(_ORIGIN)
+    given: set[str] = set()
+
+    class Typed(argparse.Namespace):
+        def __setattr__(self, name: str, value: Any) -> None:
+            given.add(name)
+            super().__setattr__(name, value)
+
+    # the file's values go in first, so argparse sets only what the command line gave
+    typed = Typed(**settings)
+    given.clear()
+    args = argparse.Namespace(**vars(parser.parse_args(argv, namespace=typed)))
+    # a value the command line gave (even the file's own) is the flag's to answer for
+    setattr(args, _ORIGIN, {dest: where for dest, where in origin.items() if dest not in given})
+    flags = {a.dest: a.option_strings for a in parser._actions}
+    setattr(args, _FLAG_ORIGIN, {
+        flag: (where, settings[dest])
+        for dest, where in getattr(args, _ORIGIN).items()
+        for flag in flags[dest]
+    })
     return args
 
 

@@ -183,13 +183,17 @@ def test_a_demo_request_that_names_no_object_is_refused():
         ('object = "cub:0.05"', [], "config file {toml} key object cub:0.05: object spec"),
         ("grip-force = -1", [], "config file {toml} key grip-force must be a number >= 0"),
         ('object = "cube:0.05"', ["--object", "cub:0.05"], "error: --object cub:0.05: object"),
+        # typed with the file's own value: what was typed is named
+        ('object = "cub:0.05"', ["--object", "cub:0.05"], "error: --object cub:0.05: object"),
+        ("grip-force = -1", ["--grip-force=-1"], "error: --grip-force must be a number >= 0"),
     ],
 )
 def test_a_bad_value_in_a_settings_file_is_named_by_the_file_and_key(
     setting, argv, said, tmp_path, capsys
 ):
     """Under `coda up --service-config glove=glove.toml` nobody typed --object: the error
-    names where the value came from, and a flag given as well (flags win) is named as such."""
+    names where the value came from, and a flag given as well (flags win, even with the
+    file's own value) is named as such."""
     toml = tmp_path / "glove.toml"
     toml.write_text(f'port = "/dev/ttyNOPE"\nobject = "cube:0.05"\n{setting}\n'.replace(
         'object = "cube:0.05"\nobject', "object"))
