@@ -84,7 +84,23 @@ def _hook(obj: dict) -> Any:
 
 
 def encode(message: dict) -> bytes:
+    """TypeError on what cannot travel, a map carrying the array marker key included: it
+    would come back as an array, or as an error."""
+    _check_marker(message)
     return msgpack.packb(message, default=_default, use_bin_type=True)
+
+
+def _check_marker(obj: Any) -> None:
+    if isinstance(obj, dict):
+        if _ND in obj:
+            raise TypeError(f"the key {_ND!r} is reserved for arrays; rename it")
+        for value in obj.values():
+            if isinstance(value, (dict, list, tuple)):
+                _check_marker(value)
+    else:
+        for value in obj:
+            if isinstance(value, (dict, list, tuple)):
+                _check_marker(value)
 
 
 def decode(payload: bytes, max_bytes: int = MAX_MESSAGE_BYTES) -> dict:

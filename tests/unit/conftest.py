@@ -7,8 +7,20 @@ import subprocess
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 
 ROOT = Path(__file__).resolve().parents[2]
+
+# `make test` draws the same examples on every run, so that a commit's result repeats;
+# `pytest --hypothesis-profile explore tests/unit` draws new ones, as it did when it found
+# that a map carrying the codec's array key came back as a malformed array.
+settings.register_profile("repeatable", derandomize=True)
+settings.register_profile("explore", derandomize=False)
+
+
+def pytest_configure(config):
+    if config.getoption("hypothesis_profile", None) is None:
+        settings.load_profile("repeatable")
 
 
 @pytest.fixture(scope="session")

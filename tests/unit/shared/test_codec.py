@@ -26,7 +26,7 @@ def test_arrays_round_trip_with_dtype_and_shape(data):
 
 @given(
     st.dictionaries(
-        st.text(max_size=8),
+        st.text(max_size=8).filter(lambda key: key != "__nd__"),  # the arrays' key: below
         st.one_of(
             st.integers(-(2**63), 2**64 - 1),
             st.floats(allow_nan=False),
@@ -90,3 +90,10 @@ def test_size_limit():
 def test_object_arrays_cannot_be_sent():
     with pytest.raises(TypeError):
         codec.encode({"a": np.array([object()])})
+
+
+@pytest.mark.parametrize("message", [{"__nd__": True}, {"a": [{"__nd__": 1}]}])
+def test_a_map_carrying_the_array_key_is_refused_naming_it(message):
+    """{"__nd__": True} came back as a malformed array: hypothesis found it."""
+    with pytest.raises(TypeError, match="'__nd__' is reserved"):
+        codec.encode(message)
