@@ -34,6 +34,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from shared.net import endpoint_address, listening
+
 if TYPE_CHECKING:  # the reaper imports this module and must stay light: no zenoh at import
     from shared.bus import BusConfig
 
@@ -41,32 +43,14 @@ SERVICE_ORDER = ("memory", "hand", "cloner", "evaluator", "trainer", "glove")
 STATES = ("starting", "running", "restarting", "failed", "stopped")
 
 
-def endpoint_address(endpoint: str) -> tuple[str, int]:
-    """tcp/127.0.0.1:7447 -> ("127.0.0.1", 7447)."""
-    try:
-        _, addr = endpoint.split("/", 1)
-        host, port = addr.rsplit(":", 1)
-        return host.strip("[]"), int(port)
-    except ValueError:
-        raise ValueError(f"endpoint {endpoint!r} must look like tcp/HOST:PORT") from None
-
-
 def wait_port(endpoint: str, timeout: float) -> None:
     host, port = endpoint_address(endpoint)
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        if port_open(host, port):
+        if listening(host, port, local=True):
             return
         time.sleep(0.05)
     raise RuntimeError(f"router did not listen on {endpoint} within {timeout:g} s")
-
-
-def port_open(host: str, port: int) -> bool:
-    try:
-        with socket.create_connection((host, port), timeout=0.2):
-            return True
-    except OSError:
-        return False
 
 
 def listen_problem(endpoint: str) -> str | None:
@@ -748,7 +732,7 @@ def _wait_router(sup: Supervisor, listen: str, timeout: float, stop: StopFlag) -
         if failure:
             print(failure, file=sys.stderr, flush=True)
             return 3
-        if port_open(host, port):
+        if listening(host, port, local=True):
             return 0
         if time.monotonic() > deadline:
             print(

@@ -23,6 +23,7 @@ import zenoh
 
 from shared.codec import MAX_MESSAGE_BYTES
 from shared.keys import DEFAULT_PREFIX, Keys
+from shared.net import endpoint_address, listening
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 MAX_RX_BYTES = MAX_MESSAGE_BYTES + 1024 * 1024  # the codec's limit, and room for the framing
@@ -258,7 +259,7 @@ def open_session(config: BusConfig) -> zenoh.Session:
                 f"could not reach a Zenoh router at {where} within {config.timeout_ms / 1000:g} s;"
                 " is `coda up` or `coda router` running?"
             )
-            if _port_open(where.split(",")[0].strip()):
+            if _listens(where.split(",")[0].strip()):
                 message = f"the Zenoh router at {where} refused this session ({_refusal(config)})"
         else:
             message = (
@@ -285,13 +286,9 @@ def _refusal(config: BusConfig) -> str:
     )
 
 
-def _port_open(endpoint: str) -> bool:
+def _listens(endpoint: str) -> bool:
     """Something listens at a tcp/tls endpoint: a refused session is then not a missing router."""
-    import socket
-
     try:
-        host, port = endpoint.split("/", 1)[1].rsplit(":", 1)
-        with socket.create_connection((host.strip("[]"), int(port)), timeout=0.2):
-            return True
-    except (OSError, ValueError, IndexError):
+        return listening(*endpoint_address(endpoint))
+    except ValueError:
         return False

@@ -62,9 +62,10 @@ class System:
         evaluators: int = 1,
         extra: list[str] = (),
         data_dir: Path | None = None,
+        transport: str = "tcp",
     ):
         self.port = free_port()
-        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.endpoint = f"{transport}/127.0.0.1:{self.port}"
         self.prefix = f"test-{uuid.uuid4().hex[:8]}"
         self.data_dir = data_dir or tmp / "data"
         # a smaller primary response, as the Procs tests' FAST: 3 grip episodes, not 12

@@ -1,0 +1,50 @@
+"""Whether a router listens, seen without connecting to it on this host: a connect that
+sends nothing made a TLS router log a failed handshake at every `coda up`."""
+
+import socket
+
+import pytest
+
+from coda.launcher import wait_port
+from shared.net import endpoint_address, listening, listening_ports
+
+
+@pytest.fixture
+def listener():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        s.setblocking(False)
+        yield s
+
+
+def nothing_connected(s: socket.socket) -> bool:
+    try:
+        s.accept()[0].close()
+    except BlockingIOError:
+        return True
+    return False
+
+
+def test_a_local_listener_is_seen_without_a_connection(listener):
+    port = listener.getsockname()[1]
+    assert port in listening_ports()
+    assert listening("127.0.0.1", port) and listening("localhost", port, local=True)
+    wait_port(f"tls/127.0.0.1:{port}", 2)
+    assert nothing_connected(listener)
+
+
+def test_a_closed_port_is_not_listening(listener):
+    port = listener.getsockname()[1]
+    listener.close()
+    assert port not in listening_ports()
+    assert not listening("127.0.0.1", port)
+    with pytest.raises(RuntimeError, match=f"did not listen on tcp/127.0.0.1:{port}"):
+        wait_port(f"tcp/127.0.0.1:{port}", 0.2)
+
+
+def test_endpoints_are_parsed_or_named():
+    assert endpoint_address("tcp/127.0.0.1:7447") == ("127.0.0.1", 7447)
+    assert endpoint_address("tls/[::1]:7448") == ("::1", 7448)
+    with pytest.raises(ValueError, match="'udp/nowhere' must look like tcp/HOST:PORT"):
+        endpoint_address("udp/nowhere")
