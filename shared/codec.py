@@ -60,8 +60,10 @@ def _dtype(text: Any) -> np.dtype:
 
 
 def _hook(obj: dict) -> Any:
-    if obj.get(_ND) is not True:
+    if _ND not in obj:
         return obj
+    if obj[_ND] is not True:
+        raise CodecError(f"malformed array: {_ND!r} must be true")
     try:
         dtype = _dtype(obj["dtype"])
         shape = tuple(int(s) for s in obj["shape"])

@@ -3,10 +3,12 @@ wait for its router and a client's reason for a refused session."""
 
 from __future__ import annotations
 
+import ipaddress
 import socket
 
 _LISTEN = "0A"  # the TCP state of a listening socket in /proc/net/tcp
 _LOOPBACK = ("localhost", "::1")
+Address = ipaddress.IPv4Address | ipaddress.IPv6Address
 
 
 def endpoint_address(endpoint: str) -> tuple[str, int]:
@@ -21,12 +23,11 @@ def endpoint_address(endpoint: str) -> tuple[str, int]:
 
 def listening(host: str, port: int, local: bool = False) -> bool:
     """Something listens at host:port. On this host (`local`, or a loopback address) the
-    kernel's socket table says so without connecting: a connect that sends nothing makes a
-    TLS router log a failed handshake. Elsewhere, or without /proc, a connect."""
-    if local or host in _LOOPBACK or host.startswith("127."):
-        ports = listening_ports()
-        if ports is not None:
-            return port in ports
+    kernel's socket table is read first, without connecting: a connect that sends nothing
+    makes a TLS router log a failed handshake. A connect decides what the table does not
+    show (another host, no /proc, a table that lists nothing)."""
+    if (local or host in _LOOPBACK or host.startswith("127.")) and _in_table(host, port):
+        return True
     try:
         with socket.create_connection((host, port), timeout=0.2):
             return True
@@ -34,20 +35,39 @@ def listening(host: str, port: int, local: bool = False) -> bool:
         return False
 
 
-def listening_ports() -> set[int] | None:
-    """The ports of this network namespace's listening TCP sockets, or None without
-    /proc/net/tcp (not Linux)."""
-    ports: set[int] = set()
-    found = False
-    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+def _in_table(host: str, port: int) -> bool:
+    try:
+        wanted = {ipaddress.ip_address(info[4][0].split("%")[0])
+                  for info in socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)}
+    except (OSError, ValueError):
+        return False
+    for address, bound in listening_sockets():
+        if bound == port and (address.is_unspecified or address in wanted
+                              or getattr(address, "ipv4_mapped", None) in wanted):
+            return True
+    return False
+
+
+def listening_sockets() -> list[tuple[Address, int]]:
+    """(address, port) of this network namespace's listening TCP sockets, from
+    /proc/net/tcp and tcp6; none where there is no /proc (not Linux)."""
+    out = []
+    for table, size in (("/proc/net/tcp", 4), ("/proc/net/tcp6", 16)):
         try:
             with open(table) as f:
                 lines = f.read().splitlines()[1:]
         except OSError:  # no tcp6 where IPv6 is off
             continue
-        found = True
         for line in lines:
             fields = line.split()
             if len(fields) > 3 and fields[3] == _LISTEN:
-                ports.add(int(fields[1].rsplit(":", 1)[1], 16))
-    return ports if found else None
+                address, bound = fields[1].rsplit(":", 1)
+                out.append((_address(address, size), int(bound, 16)))
+    return out
+
+
+def _address(text: str, size: int) -> Address:
+    """The kernel's hex address: 32-bit words, each in host (little-endian) byte order."""
+    raw = bytes.fromhex(text)
+    words = b"".join(raw[i : i + 4][::-1] for i in range(0, size, 4))
+    return ipaddress.ip_address(words)

@@ -218,9 +218,11 @@ def load_config_file(path: str, parser: argparse.ArgumentParser) -> dict[str, An
             out[dest] = _file_value(action, value)
         except (ValueError, TypeError, argparse.ArgumentTypeError) as exc:
             raise ValueError(f"{where}: {exc}") from None
-        if action.choices is not None and out[dest] not in action.choices:
+        given = out[dest] if isinstance(action, argparse._AppendAction) else [out[dest]]
+        wrong = [v for v in given if action.choices is not None and v not in action.choices]
+        if wrong:
             choices = ", ".join(map(str, action.choices))
-            raise ValueError(f"{where}: {value!r} is not one of {choices}")
+            raise ValueError(f"{where}: {wrong[0]!r} is not one of {choices}")
         origin[dest] = where
     out[_ORIGIN] = origin
     return out
@@ -283,10 +285,19 @@ def _flatten(data: dict, prefix: str = "") -> list[tuple[str, Any]]:
 
 
 def _file_value(action: argparse.Action, value: Any) -> Any:
-    if action.nargs == 0:  # store_true / store_false
+    if action.nargs == 0:  # store_true / store_false / --x and --no-x
         if not isinstance(value, bool):
             raise ValueError(f"expected true or false, got {value!r}")
+        if isinstance(action, argparse.BooleanOptionalAction):
+            return value
         return value if action.const is True else not value
+    if isinstance(action, argparse._AppendAction):  # a repeatable flag: a list, or one value
+        values = value if isinstance(value, list) else [value]
+        return [_one_value(action, v) for v in values]
+    return _one_value(action, value)
+
+
+def _one_value(action: argparse.Action, value: Any) -> Any:
     convert = action.type
     if convert is None:
         return value if isinstance(value, str) else str(value)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 from pathlib import Path
 
@@ -12,15 +13,11 @@ from hypothesis import settings
 ROOT = Path(__file__).resolve().parents[2]
 
 # `make test` draws the same examples on every run, so that a commit's result repeats;
-# `pytest --hypothesis-profile explore tests/unit` draws new ones, as it did when it found
-# that a map carrying the codec's array key came back as a malformed array.
+# CODA_HYPOTHESIS=explore draws new ones, as it did when it found that a map carrying the
+# codec's array key came back as a malformed array.
 settings.register_profile("repeatable", derandomize=True)
 settings.register_profile("explore", derandomize=False)
-
-
-def pytest_configure(config):
-    if config.getoption("hypothesis_profile", None) is None:
-        settings.load_profile("repeatable")
+settings.load_profile(os.environ.get("CODA_HYPOTHESIS", "repeatable"))
 
 
 @pytest.fixture(scope="session")

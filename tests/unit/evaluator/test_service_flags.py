@@ -110,3 +110,32 @@ def test_a_bad_generic_flag_is_named(capsys):
     with pytest.raises(SystemExit):
         main(["--selection.best_from_pool", "maybe", "--connect", "tcp/127.0.0.1:9"])
     assert "expected true or false, got 'maybe'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("value", [True, False])
+def test_a_settings_file_s_on_off_flag_reads_as_written(tmp_path, value):
+    """--yield-to-primary / --no-yield-to-primary: `true` in the file was read as off."""
+    from shared.runner import parse_service_args, service_parser
+
+    path = tmp_path / "evaluator.toml"
+    path.write_text(f"yield-to-primary = {str(value).lower()}\n")
+    parser = service_parser("evaluator", "test")
+    add_args(parser)
+    assert parse_service_args(parser, ["--config", str(path)]).yield_to_primary is value
+
+
+def test_a_settings_file_s_repeatable_flag_takes_a_list_and_the_flags_add_to_it(tmp_path):
+    """--connect and --cfg from a file: a TOML list was read as one string, and the same flag
+    on the command line then crashed on it."""
+    from shared.runner import parse_service_args, service_parser
+
+    path = tmp_path / "evaluator.toml"
+    path.write_text('connect = ["tcp/10.0.0.1:7447", "tcp/10.0.0.2:7447"]\n'
+                    "cfg = 'scouting/multicast/enabled:false'\n")
+    parser = service_parser("evaluator", "test")
+    add_args(parser)
+    args = parse_service_args(parser, ["--config", str(path)])
+    assert args.connect == ["tcp/10.0.0.1:7447", "tcp/10.0.0.2:7447"]
+    assert args.cfg == [("scouting/multicast/enabled", "false")]  # as --cfg parses it
+    args = parse_service_args(parser, ["--config", str(path), "--connect", "tcp/10.0.0.3:7447"])
+    assert args.connect == ["tcp/10.0.0.1:7447", "tcp/10.0.0.2:7447", "tcp/10.0.0.3:7447"]

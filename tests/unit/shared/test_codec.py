@@ -60,6 +60,7 @@ def test_arrays_travel_as_bytes_not_lists():
             "not allowed",
         ),
         (b"\x80" + b"\0" * 20, "not msgpack"),
+        (msgpack.packb({"window": {"__nd__": 1}}), "'__nd__' must be true"),
     ],
 )
 def test_garbage_is_refused_with_a_reason(payload, reason):

@@ -6,7 +6,9 @@ import socket
 import pytest
 
 from coda.launcher import wait_port
-from shared.net import endpoint_address, listening, listening_ports
+import ipaddress
+
+from shared.net import endpoint_address, listening, listening_sockets
 
 
 @pytest.fixture
@@ -28,7 +30,7 @@ def nothing_connected(s: socket.socket) -> bool:
 
 def test_a_local_listener_is_seen_without_a_connection(listener):
     port = listener.getsockname()[1]
-    assert port in listening_ports()
+    assert (ipaddress.ip_address("127.0.0.1"), port) in listening_sockets()
     assert listening("127.0.0.1", port) and listening("localhost", port, local=True)
     wait_port(f"tls/127.0.0.1:{port}", 2)
     assert nothing_connected(listener)
@@ -37,7 +39,7 @@ def test_a_local_listener_is_seen_without_a_connection(listener):
 def test_a_closed_port_is_not_listening(listener):
     port = listener.getsockname()[1]
     listener.close()
-    assert port not in listening_ports()
+    assert port not in {bound for _, bound in listening_sockets()}
     assert not listening("127.0.0.1", port)
     with pytest.raises(RuntimeError, match=f"did not listen on tcp/127.0.0.1:{port}"):
         wait_port(f"tcp/127.0.0.1:{port}", 0.2)
@@ -48,3 +50,22 @@ def test_endpoints_are_parsed_or_named():
     assert endpoint_address("tls/[::1]:7448") == ("::1", 7448)
     with pytest.raises(ValueError, match="'udp/nowhere' must look like tcp/HOST:PORT"):
         endpoint_address("udp/nowhere")
+
+
+def test_a_listener_on_another_address_of_the_port_is_not_the_router():
+    """127.0.0.2:P (or [::1]:P) listening does not make 127.0.0.1:P a router."""
+    with socket.socket() as other:
+        other.bind(("127.0.0.2", 0))
+        other.listen()
+        port = other.getsockname()[1]
+        assert (ipaddress.ip_address("127.0.0.2"), port) in listening_sockets()
+        assert listening("127.0.0.2", port) and not listening("127.0.0.1", port)
+
+
+def test_a_wildcard_listener_serves_loopback():
+    with socket.socket() as anywhere:
+        anywhere.bind(("0.0.0.0", 0))
+        anywhere.listen()
+        anywhere.setblocking(False)
+        port = anywhere.getsockname()[1]
+        assert listening("127.0.0.1", port, local=True) and nothing_connected(anywhere)
