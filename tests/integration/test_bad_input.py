@@ -88,7 +88,16 @@ def test_a_message_past_the_codec_limit_is_dropped_by_the_router_and_the_link_li
     got: queue.Queue = queue.Queue()
     with open_session(procs.bus()) as sub, open_session(procs.bus()) as pub:
         sub.declare_subscriber("big/**", lambda s: got.put(len(s.payload.to_bytes())))
+        # the route is there once a small put arrives (a fixed sleep lost the first put now
+        # and then on a busy machine)
+        deadline = time.monotonic() + 10
+        while got.empty() and time.monotonic() < deadline:
+            pub.put("big/ping", b"p")
+            time.sleep(0.1)
+        assert not got.empty(), "the subscriber never received a put"
         time.sleep(0.5)
+        while not got.empty():
+            got.get()
         for n in (1_000_000, 20_000_000, 2_000_000):
             pub.put("big/x", b"x" * n)
         sizes = [got.get(timeout=10), got.get(timeout=10)]
