@@ -23,7 +23,7 @@ import zenoh
 
 from shared.codec import MAX_MESSAGE_BYTES
 from shared.keys import DEFAULT_PREFIX, Keys
-from shared.net import endpoint_address, listening
+from shared.net import endpoint_address, listening, speaks_tls
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 MAX_RX_BYTES = MAX_MESSAGE_BYTES + 1024 * 1024  # the codec's limit, and room for the framing
@@ -271,12 +271,18 @@ def open_session(config: BusConfig) -> zenoh.Session:
 
 def _refusal(config: BusConfig) -> str:
     """What to check when a router that listens refused the session: the transport if the
-    endpoints are TLS (a `tcp/` client at a `tls/` listener, a CA it does not trust), else the
-    credentials, naming the file this process logged in with."""
+    endpoints are TLS (a CA it does not trust) or the listener speaks TLS to a `tcp/` client,
+    else the credentials, naming the file this process logged in with."""
     if any(e.startswith(("tls/", "quic/")) for e in config.connect):
         return (
             "a TLS handshake that failed? check that the router listens on tls/ at this port "
             "and that --cfg transport/link/tls/root_ca_certificate names its CA"
+        )
+    plain = next((e for e in config.connect if e.startswith("tcp/")), None)
+    if plain is not None and _speaks_tls(plain):
+        return (
+            f"it speaks TLS at this port: connect with tls/{plain[4:]} and --cfg "
+            "transport/link/tls/root_ca_certificate naming its CA; see deploy/secure/README.md"
         )
     used = f"the credentials in {config.zenoh_file}" if config.zenoh_file else "no credentials"
     return (
@@ -284,6 +290,13 @@ def _refusal(config: BusConfig) -> str:
         "--zenoh-config with its own file (DATA_DIR/secure/<user>.json5; the CLI's is "
         "client.json5), and a TLS listener a tls/ endpoint; see deploy/secure/README.md"
     )
+
+
+def _speaks_tls(endpoint: str) -> bool:
+    try:
+        return speaks_tls(*endpoint_address(endpoint))
+    except ValueError:
+        return False
 
 
 def _listens(endpoint: str) -> bool:

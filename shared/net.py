@@ -71,3 +71,19 @@ def _address(text: str, size: int) -> Address:
     raw = bytes.fromhex(text)
     words = b"".join(raw[i : i + 4][::-1] for i in range(0, size, 4))
     return ipaddress.ip_address(words)
+
+
+def speaks_tls(host: str, port: int, timeout: float = 1.0) -> bool:
+    """The listener at host:port completes a TLS handshake (its certificate unchecked): a
+    `tcp/` client refused there should connect with `tls/`."""
+    import ssl
+
+    context = ssl.create_default_context()
+    context.check_hostname = False
+    context.verify_mode = ssl.CERT_NONE
+    try:
+        with socket.create_connection((host, port), timeout=timeout) as raw:
+            with context.wrap_socket(raw, server_hostname=host):
+                return True
+    except (OSError, ssl.SSLError):  # SSLError is an OSError; named for the reader
+        return False

@@ -1,7 +1,7 @@
 """`coda up --listen tls/...` with a real router and the six real services: the TLS settings
 pass through to every process (docs: deploy/secure/README.md, *TLS*), a teach succeeds over
 it, and a client that does not trust the CA is refused naming the TLS handshake; one that
-speaks plain TCP to it is refused naming credentials and a tls/ endpoint as what to check.
+speaks plain TCP to it is told to connect with tls/.
 The certificates are made by trustme: a CA and a leaf it signed."""
 
 from __future__ import annotations
@@ -68,5 +68,6 @@ def test_a_client_that_does_not_trust_the_ca_is_refused_naming_tls(tls, tmp_path
 
 def test_a_plain_tcp_client_at_the_tls_port_is_refused(tls):
     plain = BusConfig(connect=[f"tcp/127.0.0.1:{tls.port}"], prefix=tls.prefix)
-    with pytest.raises(BusError, match="refused this session .*a TLS listener a tls/ endpoint"):
+    with pytest.raises(BusError, match=f"refused this session .it speaks TLS at this port: "
+                       f"connect with tls/127.0.0.1:{tls.port} "):
         open_session(plain)

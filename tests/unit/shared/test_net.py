@@ -1,14 +1,16 @@
 """Whether a router listens, seen without connecting to it on this host: a connect that
 sends nothing made a TLS router log a failed handshake at every `coda up`."""
 
+import ipaddress
 import socket
+import ssl
+import threading
 
 import pytest
+import trustme
 
 from coda.launcher import wait_port
-import ipaddress
-
-from shared.net import endpoint_address, listening, listening_sockets
+from shared.net import endpoint_address, listening, listening_sockets, speaks_tls
 
 
 @pytest.fixture
@@ -69,3 +71,29 @@ def test_a_wildcard_listener_serves_loopback():
         anywhere.setblocking(False)
         port = anywhere.getsockname()[1]
         assert listening("127.0.0.1", port, local=True) and nothing_connected(anywhere)
+
+
+def test_a_tls_listener_is_told_from_a_plain_one(listener):
+    ca = trustme.CA()
+    context = ssl.SSLContext(ssl.PROTOCOL_TLS_SERVER)
+    ca.issue_cert("127.0.0.1").configure_cert(context)
+    with socket.socket() as tls:
+        tls.bind(("127.0.0.1", 0))
+        tls.listen()
+
+        def serve():
+            conn, _ = tls.accept()
+            try:
+                context.wrap_socket(conn, server_side=True).close()
+            except (OSError, ssl.SSLError):
+                conn.close()
+
+        server = threading.Thread(target=serve, daemon=True)
+        server.start()
+        assert speaks_tls("127.0.0.1", tls.getsockname()[1])
+        server.join(5)
+    listener.setblocking(True)
+    plain = threading.Thread(target=lambda: listener.accept()[0].close(), daemon=True)
+    plain.start()  # accepts and hangs up, as a listener that does not speak TLS would
+    assert not speaks_tls("127.0.0.1", listener.getsockname()[1])
+    plain.join(5)
