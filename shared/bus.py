@@ -259,7 +259,7 @@ def open_session(config: BusConfig) -> zenoh.Session:
                 f"could not reach a Zenoh router at {where} within {config.timeout_ms / 1000:g} s;"
                 " is `coda up` or `coda router` running?"
             )
-            if _listens(where.split(",")[0].strip()):
+            if _probe(listening, where.split(",")[0].strip()):
                 message = f"the Zenoh router at {where} refused this session ({_refusal(config)})"
         else:
             message = (
@@ -279,7 +279,7 @@ def _refusal(config: BusConfig) -> str:
             "and that --cfg transport/link/tls/root_ca_certificate names its CA"
         )
     plain = next((e for e in config.connect if e.startswith("tcp/")), None)
-    if plain is not None and _speaks_tls(plain):
+    if plain is not None and _probe(speaks_tls, plain):
         return (
             f"it speaks TLS at this port: connect with tls/{plain[4:]} and --cfg "
             "transport/link/tls/root_ca_certificate naming its CA; see deploy/secure/README.md"
@@ -292,16 +292,10 @@ def _refusal(config: BusConfig) -> str:
     )
 
 
-def _speaks_tls(endpoint: str) -> bool:
+def _probe(check, endpoint: str) -> bool:
+    """`check(host, port)` at an endpoint (`listening`: a refused session is then not a
+    missing router; `speaks_tls`); False for an endpoint that names no host and port."""
     try:
-        return speaks_tls(*endpoint_address(endpoint))
-    except ValueError:
-        return False
-
-
-def _listens(endpoint: str) -> bool:
-    """Something listens at a tcp/tls endpoint: a refused session is then not a missing router."""
-    try:
-        return listening(*endpoint_address(endpoint))
+        return check(*endpoint_address(endpoint))
     except ValueError:
         return False

@@ -96,13 +96,10 @@ def _check_marker(obj: Any) -> None:
     if isinstance(obj, dict):
         if _ND in obj:
             raise TypeError(f"the key {_ND!r} is reserved for arrays; rename it")
-        for value in obj.values():
-            if isinstance(value, (dict, list, tuple)):
-                _check_marker(value)
-    else:
-        for value in obj:
-            if isinstance(value, (dict, list, tuple)):
-                _check_marker(value)
+        obj = obj.values()
+    for value in obj:
+        if isinstance(value, (dict, list, tuple)):
+            _check_marker(value)
 
 
 def decode(payload: bytes, max_bytes: int = MAX_MESSAGE_BYTES) -> dict:
