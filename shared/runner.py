@@ -24,6 +24,7 @@ import sys
 import threading
 import time
 import uuid
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 from collections.abc import Callable, Iterable
@@ -228,11 +229,25 @@ def load_config_file(path: str, parser: argparse.ArgumentParser) -> dict[str, An
     return out
 
 
+@contextmanager
+def _not_required(actions: list[argparse.Action]):
+    for action in actions:
+        action.required = False
+    try:
+        yield
+    finally:
+        for action in actions:
+            action.required = True
+
+
 def parse_service_args(
     parser: argparse.ArgumentParser, argv: list[str] | None
 ) -> argparse.Namespace:
-    """Parse the flags over the --config file's settings (the flags win)."""
-    pre, _ = parser.parse_known_args(argv)
+    """Parse the flags over the --config file's settings (the flags win). A required flag
+    (the hand bridge's --port) may come from the file instead."""
+    required = [a for a in parser._actions if a.required]
+    with _not_required(required):  # the pre-pass looks only for --config
+        pre, _ = parser.parse_known_args(argv)
     if not getattr(pre, "config", None):
         return parser.parse_args(argv)
     try:
@@ -250,7 +265,8 @@ def parse_service_args(
     # the file's values go in first, so argparse sets only what the command line gave
     typed = Typed(**settings)
     given.clear()
-    args = argparse.Namespace(**vars(parser.parse_args(argv, namespace=typed)))
+    with _not_required([a for a in required if a.dest in settings]):
+        args = argparse.Namespace(**vars(parser.parse_args(argv, namespace=typed)))
     # a value the command line gave (even the file's own) is the flag's to answer for
     setattr(args, _ORIGIN, {dest: where for dest, where in origin.items() if dest not in given})
     flags = {a.dest: a.option_strings for a in parser._actions}

@@ -3,8 +3,8 @@
 Two pybullet worlds per process: the live hand that the trainer drives step by step over
 `hand/<id>/cmd` and `hand/<id>/state` (its scene placed and lifted through `hand/<id>/scene`),
 and a trial world that answers batches on `hand/<id>/trial` without disturbing the live one.
-A bridge to a real InMoov hand would serve the same cmd/state/scene keys but could not run
-trials; none ships (docs/hand.md, *A real hand*).
+A real hand's bridge (services/hand/bridge.py) serves the same cmd/state/scene keys, but no
+trials, under a liveliness service of its own (docs/hand.md, *A real hand*).
 """
 
 from __future__ import annotations

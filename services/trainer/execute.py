@@ -22,8 +22,9 @@ from services.trainer.grip import GripTable
 from services.trainer.policy import GraspPolicy
 from shared.ranges import ANGLE_MAX_DEG, ANGLE_MIN_DEG, damaged
 
-# What the object physics issue adds to a lift's result; a trial passes them on when present.
-LIFT_FIELDS = ("held", "broken", "object_force_n")
+# What a lift's result may add, passed on when present: the object physics issue's fields, and
+# a real hand's `judged_by` (a hand bridge judges a hold by contact: no arm lifts it).
+LIFT_FIELDS = ("held", "broken", "object_force_n", "judged_by")
 
 
 @runtime_checkable

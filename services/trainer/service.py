@@ -38,6 +38,9 @@ from shared.seeding import demonstration_seed
 
 log = logging.getLogger("coda")
 
+EXECUTE_ON = ("auto", "simulator", "bridge")
+SIMULATOR, BRIDGE = "hand", "hand-bridge"  # the two hand roles' liveliness services
+
 
 def add_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--algorithm", choices=ALGORITHMS, default="sarsa")
@@ -54,6 +57,14 @@ def add_args(parser: argparse.ArgumentParser) -> None:
         default=60.0,
         help="seconds within which a grasp interrupted by a hand that stopped answering is "
         "run again on a live hand (default %(default)s)",
+    )
+    parser.add_argument(
+        "--execute-on",
+        choices=EXECUTE_ON,
+        default="auto",
+        help="where the learnt grasp runs: a live hand bridge (a real hand) if there is one, "
+        "else a simulator (auto); only simulators; only a bridge (default %(default)s). "
+        "The grip rule's episodes always run on simulators",
     )
     add_config_args(parser, "grasp", GraspConfig)  # --grasp.squeeze.enabled false, ...
 
@@ -86,19 +97,30 @@ def build(args: argparse.Namespace, svc: Service):
             links[hand] = HandLink(svc.session, keys, hand, svc.instance)
         return links[hand]
 
+    def live_hands(execute: bool) -> tuple[list[str], str]:
+        """Live hand ids for the grasp (`execute`, by --execute-on) or for the grip episodes
+        (simulators only), and what to call them in an error."""
+        if not execute or args.execute_on == "simulator":
+            return handclient.live_instances(svc.session, keys, SIMULATOR), "hand simulator"
+        bridges = handclient.live_instances(svc.session, keys, BRIDGE)
+        if bridges or args.execute_on == "bridge":
+            return bridges, "hand bridge"
+        return handclient.live_instances(svc.session, keys, SIMULATOR), "hand simulator"
+
     def on_live_hand(work, every: bool = False):
-        """`work(hand)` on the first live hand (`every`: `work(hands)` on all of them); a hand
-        that stops answering (killed, restarting, the router away) is dropped and the whole
-        of `work` runs again on whichever hands are live, with backoff, until
-        args.grasp_deadline."""
+        """`work(hand)` on the first live hand that executes grasps (`every`: `work(hands)` on
+        every live simulator, for the grip episodes); a hand that stops answering (killed,
+        restarting, the router away) is dropped and the whole of `work` runs again on
+        whichever hands are live, with backoff, until args.grasp_deadline."""
         deadline = time.monotonic() + args.grasp_deadline
         wait = 0.2
         while True:
-            hands = handclient.live_instances(svc.session, keys, "hand")
+            hands, kind = live_hands(execute=not every)
             used = hands if every else hands[:1]
             try:
                 if not hands:
-                    raise HandError("no live hand simulator to execute the grasp on")
+                    purpose = "learn the grip on" if every else "execute the grasp on"
+                    raise HandError(f"no live {kind} to {purpose}")
                 return work([link(h) for h in used] if every else link(used[0]))
             except HandError as exc:
                 for h in used:

@@ -11,12 +11,14 @@ import pytest
 
 from shared.runner import parse_service_args, service_parser
 
-SERVICES = ("glove", "cloner", "evaluator", "trainer", "memory", "hand")
+SERVICES = ("glove", "cloner", "evaluator", "trainer", "memory", "hand", "hand.bridge")
+REQUIRED = {"hand.bridge": {"port": "/dev/ttyACM0"}}  # flags without a default
 
 
 def parser_of(service: str) -> argparse.ArgumentParser:
     parser = service_parser(service, "test")
-    importlib.import_module(f"services.{service}.service").add_args(parser)
+    module = f"services.{service}" if "." in service else f"services.{service}.service"
+    importlib.import_module(module).add_args(parser)
     return parser
 
 
@@ -63,6 +65,7 @@ def test_a_settings_file_gives_what_the_same_flags_give(service, tmp_path):
     parser = parser_of(service)
     settings = file_settings(parser)
     assert settings, "no flag with a default"
+    settings.update(REQUIRED.get(service, {}))
     path = tmp_path / f"{service}.json"
     path.write_text(json.dumps(settings))
     from_file = vars(parse_service_args(parser_of(service), ["--config", str(path)]))
@@ -71,3 +74,18 @@ def test_a_settings_file_gives_what_the_same_flags_give(service, tmp_path):
         if dest.startswith("_") or dest == "config":
             continue
         assert from_file[dest] == from_flags[dest], (service, dest)
+
+
+def test_a_required_flag_comes_from_the_file_or_the_command_line(tmp_path, capsys):
+    path = tmp_path / "bridge.toml"
+    path.write_text('port = "/dev/ttyACM3"\n')
+    args = parse_service_args(parser_of("hand.bridge"), ["--config", str(path)])
+    assert args.port == "/dev/ttyACM3"
+    args = parse_service_args(parser_of("hand.bridge"), ["--config", str(path), "--port", "x"])
+    assert args.port == "x"
+    path.write_text("rate = 10\n")
+    with pytest.raises(SystemExit):
+        parse_service_args(parser_of("hand.bridge"), ["--config", str(path)])
+    assert "required: --port" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # the parser is as it was: --port still required
+        parse_service_args(parser_of("hand.bridge"), [])

@@ -1,0 +1,248 @@
+"""Hand bridge service: a real hand (services/hand/serial_hand.py) on the hand's keys.
+
+It serves what the trainer's closed loop uses, `hand/<id>/cmd` in and `hand/<id>/state` out,
+and `hand/<id>/scene`, under a liveliness token of its own service, `hand-bridge`, not
+`hand`: the evaluator sends its trial batches only to `hand` instances (simulators), and the
+trainer executes the grasp on a live bridge when there is one (its `--execute-on`). A physical
+hand cannot run 48 seeded placements per demonstration; it executes the one grasp learnt.
+
+Scene actions, with a person in place of the simulator's table and arm: `place` waits
+--place-wait seconds (say, for the person to put the object in the open hand) and answers;
+`lift` holds the grasp --hold seconds and judges it held if the thumb and a finger kept
+pressing (services.hand.serial_hand.held_by_contact), since no arm lifts it; `open` opens.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import threading
+import time
+
+import numpy as np
+
+from services.hand.serial_hand import (
+    DEFAULT_BAUD,
+    HandCalibration,
+    SerialHand,
+    control_step,
+    held_by_contact,
+)
+from shared import schemas
+from shared.ranges import N_FINGERS, damaged
+from shared.runner import Service, run_service
+
+log = logging.getLogger("coda")
+
+SERVICE = "hand-bridge"
+
+
+class BridgeError(schemas.MessageError):
+    """The hand gave no reading: the reply names the port's trouble."""
+
+
+def add_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--port", required=True, help="serial device or pyserial URL of the hand")
+    parser.add_argument("--baud", type=int, default=DEFAULT_BAUD, help="default %(default)s")
+    parser.add_argument(
+        "--calibration", metavar="FILE", help="hand calibration JSON (docs/hand.md; "
+        "default: servo 0..180 over 0..90 deg of flex, nominal FSRs)"
+    )
+    parser.add_argument("--rate", type=float, default=20.0, help="state messages per second")
+    parser.add_argument(
+        "--control-hz", type=float, default=50.0, help="servo updates per second while moving"
+    )
+    parser.add_argument(
+        "--speed", type=float, default=180.0, help="finger speed while moving, flex deg/s"
+    )
+    parser.add_argument(
+        "--settle", type=float, default=0.2,
+        help="seconds waited after a move, before the state that answers it",
+    )
+    parser.add_argument(
+        "--move-timeout", type=float, default=3.0,
+        help="seconds a move may take before it is answered where it stands",
+    )
+    parser.add_argument(
+        "--place-wait", type=float, default=0.0,
+        help="seconds `place` waits before answering (for a person to place the object)",
+    )
+    parser.add_argument("--hold", type=float, default=1.0, help="seconds `lift` holds the grasp")
+    parser.add_argument(
+        "--contact", type=float, default=0.3,
+        help="newtons the thumb and a finger must keep pressing through `lift` to count as held",
+    )
+    parser.add_argument(
+        "--reading-timeout", type=float, default=1.0,
+        help="seconds without a reading from the hand before a command or scene is refused",
+    )
+
+
+def check(args: argparse.Namespace) -> None:
+    for name in ("rate", "control_hz", "speed", "move_timeout", "reading_timeout"):
+        if not getattr(args, name) > 0:
+            raise ValueError(f"--{name.replace('_', '-')} must be > 0, got {getattr(args, name)}")
+    for name in ("settle", "place_wait", "hold", "contact"):
+        if not getattr(args, name) >= 0:
+            raise ValueError(f"--{name.replace('_', '-')} must be >= 0, got {getattr(args, name)}")
+    if args.calibration:
+        HandCalibration.load(args.calibration)  # CalibrationError is a ValueError
+
+
+class Bridge:
+    """The hand's command, limits and peak force, moved one control tick at a time."""
+
+    def __init__(self, hand: SerialHand, args: argparse.Namespace):
+        self.hand, self.args = hand, args
+        self.command = np.zeros(N_FINGERS)  # flex degrees sent
+        self.target = np.zeros(N_FINGERS)
+        self.limits = np.full(N_FINGERS, np.nan)
+        self.peak_force_n = np.zeros(N_FINGERS)
+        self.seq = 0
+        self.lock = threading.Lock()
+
+    def reading(self, after: float):
+        r = self.hand.wait(after, self.args.reading_timeout)
+        if r is None:
+            why = self.hand.trouble or "no reading"
+            raise BridgeError(
+                f"hand on {self.hand.port} sent no reading for {self.args.reading_timeout:g} s "
+                f"({why})"
+            )
+        self.peak_force_n = np.maximum(self.peak_force_n, r.fsr_n)
+        return r
+
+    def move(self, target: np.ndarray, limits: np.ndarray | None, settle_s: float):
+        """Step toward target under the force limits until it is reached, every finger still
+        due to move is held back by its limit, or move_timeout; then settle."""
+        a = self.args
+        with self.lock:
+            self.target = np.asarray(target, float)
+            self.limits = np.full(N_FINGERS, np.nan) if limits is None else np.asarray(limits)
+            step, period = a.speed / a.control_hz, 1.0 / a.control_hz
+            deadline = time.monotonic() + a.move_timeout
+            r = self.reading(0.0)
+            while time.monotonic() < deadline:
+                nxt = control_step(self.command, self.target, self.limits, r.fsr_n, step)
+                if np.allclose(nxt, self.command):
+                    break
+                self._send(nxt)
+                t = time.time()
+                time.sleep(period)
+                r = self.reading(t)
+            t = time.time()
+            time.sleep(settle_s)
+            return self.reading(t)
+
+    def hold(self) -> None:
+        """A tick while still: a finger pressed past its limit backs off (the object creeps)."""
+        with self.lock:
+            r = self.hand.latest
+            if r is None:
+                return
+            self.peak_force_n = np.maximum(self.peak_force_n, r.fsr_n)
+            step = self.args.speed / self.args.control_hz
+            nxt = control_step(self.command, self.command, self.limits, r.fsr_n, step)
+            if not np.allclose(nxt, self.command):
+                self._send(nxt)
+
+    def _send(self, flex: np.ndarray) -> None:
+        self.seq = self.seq % (2**31 - 2) + 1
+        self.command = flex
+        self.hand.send(self.seq, flex)
+
+
+def build(args: argparse.Namespace, svc: Service):
+    hand_id = svc.instance
+    calibration = HandCalibration.load(args.calibration) if args.calibration else None
+    hand = SerialHand(args.port, args.baud, calibration).start()
+    bridge = Bridge(hand, args)
+    state = {"seq": 0, "cmd_seq": -1, "object": None}
+    keys = svc.keys
+    send_state = svc.publisher(keys.hand_state(hand_id), block=False)
+
+    def publish_state(r) -> None:
+        state["seq"] += 1
+        stalled = np.abs(r.flex_deg - bridge.command) > 15.0  # held back, or a servo stuck
+        send_state(
+            schemas.make(
+                "hand_state",
+                hand=hand_id,
+                seq=state["seq"],
+                cmd_seq=state["cmd_seq"],
+                t=r.t,
+                flex_deg=np.asarray(r.flex_deg, float),
+                fsr_n=np.asarray(r.fsr_n, float),
+                palm_force_n=0.0,  # the InMoov has no palm sensor
+                stalled=stalled,
+                object=state["object"],
+            )
+        )
+
+    def on_cmd(msg: dict) -> None:
+        if msg.get("wrist_deg"):
+            log.warning("hand_cmd %d: wrist_deg ignored (the bridge drives five servos)",
+                        msg["seq"])
+        r = bridge.move(msg["angles_deg"], msg.get("force_limit_n"),
+                        msg.get("settle_s", args.settle))
+        state["cmd_seq"] = msg["seq"]
+        publish_state(r)
+
+    def tick() -> None:
+        bridge.hold()
+        if hand.latest is not None and time.time() - hand.latest.t < args.reading_timeout:
+            publish_state(hand.latest)
+
+    def on_scene(msg: dict) -> dict:
+        action = msg["action"]
+        result: dict = {}
+        if action == "place":
+            if not msg.get("object"):
+                raise schemas.MessageError("scene.object: place needs an object spec")
+            log.info("place %s in the open hand (%g s)", msg["object"], args.place_wait)
+            time.sleep(args.place_wait)
+            bridge.peak_force_n = np.zeros(N_FINGERS)
+            state["object"] = msg["object"]
+            result = {"jitter": [0.0, 0.0, 0.0]}
+        elif action == "lift":
+            t0 = time.time()
+            fsr = [bridge.reading(0.0).fsr_n]
+            while time.time() - t0 < args.hold:
+                fsr.append(bridge.reading(fsr_t := time.time()).fsr_n)
+                time.sleep(max(0.0, 1.0 / args.control_hz - (time.time() - fsr_t)))
+            held = held_by_contact(np.array(fsr), args.contact)
+            damage = damaged(bridge.peak_force_n)
+            result = {
+                "success": held and not damage,
+                "held": held,
+                "damage": damage,
+                "lift_m": 0.0,  # no arm: the grasp is held in place, not lifted
+                "slip_m": 0.0,
+                "in_hand": held,
+                "judged_by": "contact",
+                "peak_force_n": bridge.peak_force_n.tolist(),
+            }
+        elif action == "open":
+            bridge.move(np.zeros(N_FINGERS), None, args.settle)
+        state["cmd_seq"] = -1
+        reply = schemas.make("scene_reply", hand=hand_id, action=action, result=result)
+        if hand.latest is not None:
+            publish_state(hand.latest)
+        return reply
+
+    svc.subscribe(keys.hand_cmd(hand_id), "hand_cmd", on_cmd, inline=False)
+    svc.queryable(keys.hand_scene(hand_id), "scene", on_scene)
+    svc.every(1.0 / args.rate, tick)
+    return hand.close
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_service(
+        SERVICE, "CODA hand bridge: a real hand on a serial port", build, add_args, argv,
+        check=check,
+    )
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,186 @@
+"""The hand bridge as a process, with a pseudo-terminal standing in for the hand's Arduino:
+servo commands and readings over the bus, force limits held by the fingertip FSRs, the scene,
+and the roles: beside `coda up`'s simulator the bridge executes the learnt grasp, while
+every trial of the evaluator still runs on the simulator."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+import tty
+
+import numpy as np
+import zenoh
+from conftest import ROOT, System
+
+from services.glove.calibration import ADC_MAX
+from services.hand.bridge import SERVICE
+from services.hand.serial_hand import format_state, parse_command
+from services.trainer.handlink import HandLink
+from shared import handclient
+
+CONTACT_DEG = np.array([35.0, 45.0, 45.0, 50.0, 55.0])  # flex where each finger meets the object
+STIFFNESS_N_PER_DEG = 0.1  # fingertip force per degree commanded past contact
+
+
+class Arduino:
+    """The sketch of docs/hand.md on a pty, with a hand holding an object: each finger
+    moves toward its command at 300 deg/s of flex, stops where it meets the object, and
+    presses in proportion to how far its command is past that (nominal calibration:
+    servo = 2 x flex, counts = flex / 90 x 1023, FSR force = x)."""
+
+    def __init__(self):
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.master)
+        self.commands: list[tuple[int, np.ndarray]] = []
+        self.seq, self.cmd, self.pos = 0, np.zeros(5), np.zeros(5)
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+
+    @property
+    def path(self) -> str:
+        return os.ttyname(self.slave)
+
+    def __enter__(self) -> Arduino:
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop.set()
+        self.thread.join(5)
+        os.close(self.master)
+        os.close(self.slave)
+
+    def force(self) -> np.ndarray:
+        return STIFFNESS_N_PER_DEG * np.maximum(self.cmd - CONTACT_DEG, 0.0)
+
+    def _run(self) -> None:
+        os.set_blocking(self.master, False)
+        buf, t0 = bytearray(), time.monotonic()
+        os.write(self.master, b"0,512*3F\r\n")  # the tail of a line from before the port opened
+        while not self.stop.is_set():
+            try:
+                buf += os.read(self.master, 4096)
+            except BlockingIOError:
+                pass
+            while (end := buf.find(b"\n")) >= 0:
+                parsed = parse_command(bytes(buf[:end]))
+                del buf[: end + 1]
+                if parsed is not None:
+                    self.seq, servo = parsed
+                    self.cmd = servo / 2.0
+                    self.commands.append((self.seq, self.cmd.copy()))
+            goal = np.minimum(self.cmd, CONTACT_DEG)  # a finger stops where it meets the object
+            self.pos += np.clip(goal - self.pos, -6.0, 6.0)  # 300 deg/s at 50 Hz
+            x = np.where(self.pos >= CONTACT_DEG - 0.5, self.force(), 0.0)
+            counts = np.concatenate([self.pos / 90.0 * ADC_MAX, ADC_MAX * x / (1.0 + x)])
+            ms = int((time.monotonic() - t0) * 1000)
+            os.write(self.master, format_state(ms, self.seq, np.rint(counts).astype(int)))
+            time.sleep(0.02)
+
+
+def _wait_alive(session, bus, service: str, timeout: float = 30.0) -> str:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        ids = handclient.live_instances(session, bus.keys, service, timeout=1.0)
+        if ids:
+            return ids[0]
+        time.sleep(0.2)
+    raise AssertionError(f"no live {service} within {timeout:g} s")
+
+
+def test_bridge_drives_the_hand_under_force_limits(procs):
+    with Arduino() as hand:
+        procs.service("hand.bridge", "bridge-1", "--port", hand.path)
+        bus = procs.bus()
+        with zenoh.open(bus.zenoh_config()) as session:
+            _wait_alive(session, bus, SERVICE)
+            link = HandLink(session, bus.keys, "bridge-1", "test")
+            try:
+                free = link.command(np.array([20.0, 20, 20, 20, 20]))
+                np.testing.assert_allclose(free["flex_deg"], 20.0, atol=2.0)
+                assert np.all(free["fsr_n"] < 0.05)
+
+                # no limit: every finger is commanded to 70 and presses past contact
+                pressed = link.command(np.full(5, 70.0))
+                np.testing.assert_allclose(hand.cmd, 70.0, atol=0.5)
+                np.testing.assert_allclose(pressed["flex_deg"], CONTACT_DEG, atol=2.0)
+                assert np.all(pressed["fsr_n"] > 1.0)
+
+                # a 0.8 N limit: the FSRs stop each finger near it, short of the 70 commanded
+                link.command(np.full(5, 20.0))
+                limited = link.command(np.full(5, 70.0), np.full(5, 0.8))
+                assert np.all(limited["fsr_n"] <= 0.8 * 1.25 + 0.4), limited["fsr_n"]
+                assert np.all(limited["fsr_n"] >= 0.4), limited["fsr_n"]
+                assert np.all(hand.cmd < 70.0 - 5.0), hand.cmd
+
+                link.scene("place", object="cube:0.05")
+                held = link.scene("lift")
+                assert held["held"] and held["success"] and held["judged_by"] == "contact"
+                link.scene("open")
+                np.testing.assert_allclose(hand.cmd, 0.0, atol=0.5)
+                assert not link.scene("lift")["held"]  # an open hand holds nothing
+            finally:
+                link.close()
+    assert procs.stop("bridge-1") == 0, procs.log("bridge-1")
+
+
+def test_bridge_refuses_a_command_while_the_hand_is_silent(procs):
+    """A hand that sends nothing (wrong port, sketch not running): a scene query is refused
+    with the reason, and the bridge keeps running."""
+    master, slave = os.openpty()
+    try:
+        procs.service("hand.bridge", "bridge-quiet", "--port", os.ttyname(slave))
+        bus = procs.bus()
+        with zenoh.open(bus.zenoh_config()) as session:
+            _wait_alive(session, bus, SERVICE)
+            link = HandLink(session, bus.keys, "bridge-quiet", "test")
+            try:
+                link.scene("place", object="cube:0.05")
+                try:
+                    link.scene("lift")
+                except Exception as exc:  # HandError
+                    assert "sent no reading" in str(exc) and os.ttyname(slave) in str(exc)
+                else:
+                    raise AssertionError("a silent hand's lift was answered")
+            finally:
+                link.close()
+        assert procs.procs["bridge-quiet"].poll() is None
+        assert procs.stop("bridge-quiet") == 0
+    finally:
+        os.close(master)
+        os.close(slave)
+
+
+def test_a_teach_executes_on_the_bridge_and_trials_stay_on_the_simulator(tmp_path):
+    up = System(tmp_path).start()
+    bridge = None
+    try:
+        with Arduino() as hand:
+            bridge = subprocess.Popen(
+                [sys.executable, "-m", "services.hand.bridge", "--prefix", up.prefix,
+                 "--connect", up.endpoint, "--id", "inmoov-1", "--port", hand.path],
+                cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+            )
+            bus = up.bus()
+            with zenoh.open(bus.zenoh_config()) as session:
+                _wait_alive(session, bus, SERVICE)
+                sims = handclient.live_instances(session, bus.keys, "hand")
+            assert sims and "inmoov-1" not in sims  # the bridge is no simulator
+            out = up.teach("data/demos/cube.json")
+            assert out["trial"]["hand"] == "inmoov-1", out
+            assert out["trial"]["judged_by"] == "contact"
+            assert out["stages"]["grip_hands"] and "inmoov-1" not in out["stages"]["grip_hands"]
+            assert hand.commands, "the bridge sent the hand no command"
+            assert out["repertoire_size"] > 0  # the evaluator's trials, on the simulator
+    finally:
+        if bridge is not None:
+            bridge.send_signal(signal.SIGINT)
+            log = bridge.communicate(timeout=15)[0]
+            assert bridge.returncode == 0, log
+        code = up.stop()
+    assert code == 0, up.log()
