@@ -320,6 +320,13 @@ def build_parser() -> argparse.ArgumentParser:
         "connected to this router)",
     )
     p.add_argument(
+        "--hand-port",
+        action="append",
+        metavar="PORT",
+        help="a real hand on this serial port, run as a hand bridge (docs/hand.md, *A real "
+        "hand*; repeatable): it executes the learnt grasps, the simulators still run the trials",
+    )
+    p.add_argument(
         "--evaluators",
         type=count(0),
         default=1,

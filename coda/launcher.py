@@ -39,7 +39,8 @@ from shared.net import endpoint_address, listening
 if TYPE_CHECKING:  # the reaper imports this module and must stay light: no zenoh at import
     from shared.bus import BusConfig
 
-SERVICE_ORDER = ("memory", "hand", "cloner", "evaluator", "trainer", "glove")
+SERVICE_ORDER = ("memory", "hand", "hand-bridge", "cloner", "evaluator", "trainer", "glove")
+MODULES = {"hand-bridge": "hand.bridge"}  # a service's module under services/, if not its name
 STATES = ("starting", "running", "restarting", "failed", "stopped")
 
 
@@ -478,7 +479,7 @@ def service_argv(
     return [
         sys.executable,
         "-m",
-        f"services.{service}",
+        f"services.{MODULES.get(service, service)}",
         "--prefix",
         prefix,
         "--connect",
@@ -587,6 +588,7 @@ def up(args: argparse.Namespace) -> int:
     wanted = {
         "memory": 1,
         "hand": args.hands,
+        "hand-bridge": len(getattr(args, "hand_port", None) or []),
         "cloner": 1,
         "evaluator": args.evaluators,
         "trainer": 1,
@@ -661,6 +663,8 @@ def up(args: argparse.Namespace) -> int:
                     if service == "hand" and settings.secure is not None:
                         # a hand anyone on the bus may ask for trials opens no file of its host
                         extra += ["--objects-dir", os.path.join(args.data_dir, "objects")]
+                    if service == "hand-bridge":
+                        extra += ["--port", args.hand_port[instances[service].index(instance)]]
                     if service in service_configs:
                         extra += ["--config", service_configs[service]]
                     extra += settings.argv(instance)

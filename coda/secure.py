@@ -16,6 +16,7 @@ user's password (`transport/auth/usrpwd/dictionary_file`) and Zenoh access contr
 - trainer: puts outcome/*, hand/*/cmd; subscribes repertoire/*, recall/*, stored/*,
   hand/*/state; asks hand/*/scene.
 - hand: puts hand/<id>/state; subscribes hand/<id>/cmd; serves hand/<id>/trial, /scene.
+- hand-bridge (a real hand, `coda up --hand-port`): as a hand, but serves no trial.
 - supervisor (`coda up` itself): serves supervisor/status.
 - client (`coda teach`, `coda query`, `coda view`): subscribes recall/*, antibodies/*,
   repertoire/*, outcome/*, stored/*, hand/*/state, errors/* (what the services refused);
@@ -44,11 +45,12 @@ ROLES = (
     "evaluator",
     "trainer",
     "hand",
+    "hand-bridge",
     "supervisor",
     "client",
     "router",
 )
-SERVICE_ROLES = ("glove", "memory", "cloner", "evaluator", "trainer", "hand")
+SERVICE_ROLES = ("glove", "memory", "cloner", "evaluator", "trainer", "hand", "hand-bridge")
 ALL_MESSAGES = (
     "put",
     "delete",
@@ -109,6 +111,11 @@ def _role_keys(role: str, inst: str) -> dict[str, list[str]]:
             "put": [f"hand/{inst}/state"],
             "sub": [f"hand/{inst}/cmd"],
             "serve": [f"hand/{inst}/trial", f"hand/{inst}/scene"],
+        },
+        "hand-bridge": {  # a real hand: no trials
+            "put": [f"hand/{inst}/state"],
+            "sub": [f"hand/{inst}/cmd"],
+            "serve": [f"hand/{inst}/scene"],
         },
         "supervisor": {"serve": ["supervisor/status"]},
         "client": {  # errors/*: what the services refused is the operator's to read

@@ -5,8 +5,8 @@ every trial of the evaluator still runs on the simulator."""
 
 from __future__ import annotations
 
+import json
 import os
-import signal
 import subprocess
 import sys
 import threading
@@ -22,6 +22,7 @@ from services.hand.bridge import SERVICE
 from services.hand.serial_hand import format_state, parse_command
 from services.trainer.handlink import HandLink
 from shared import handclient
+from shared.bus import BusConfig
 
 CONTACT_DEG = np.array([35.0, 45.0, 45.0, 50.0, 55.0])  # flex where each finger meets the object
 STIFFNESS_N_PER_DEG = 0.1  # fingertip force per degree commanded past contact
@@ -157,30 +158,30 @@ def test_bridge_refuses_a_command_while_the_hand_is_silent(procs):
 
 
 def test_a_teach_executes_on_the_bridge_and_trials_stay_on_the_simulator(tmp_path):
-    up = System(tmp_path).start()
-    bridge = None
-    try:
-        with Arduino() as hand:
-            bridge = subprocess.Popen(
-                [sys.executable, "-m", "services.hand.bridge", "--prefix", up.prefix,
-                 "--connect", up.endpoint, "--id", "inmoov-1", "--port", hand.path],
-                cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-            )
-            bus = up.bus()
+    """`coda up --secure --hand-port PTY`: the bridge is one more supervised child with a
+    user of its own role, and the access control lets the teach through."""
+    with Arduino() as hand:
+        up = System(tmp_path, extra=["--secure", "--hand-port", hand.path]).start()
+        try:
+            client = up.data_dir / "secure" / "client.json5"
+            bus = BusConfig(connect=[up.endpoint], prefix=up.prefix, zenoh_file=str(client))
             with zenoh.open(bus.zenoh_config()) as session:
-                _wait_alive(session, bus, SERVICE)
-                sims = handclient.live_instances(session, bus.keys, "hand")
-            assert sims and "inmoov-1" not in sims  # the bridge is no simulator
-            out = up.teach("data/demos/cube.json")
-            assert out["trial"]["hand"] == "inmoov-1", out
+                assert handclient.live_instances(session, bus.keys, SERVICE) == ["hand-bridge"]
+                assert handclient.live_instances(session, bus.keys, "hand") == ["hand"]
+            env = {**os.environ, "CODA_PREFIX": up.prefix, "CODA_CONNECT": up.endpoint,
+                   "CODA_ZENOH_CONFIG": str(client)}
+            done = subprocess.run(
+                [sys.executable, "-m", "coda.cli", "teach", "data/demos/cube.json", "--json"],
+                cwd=ROOT, env=env, capture_output=True, text=True, timeout=180,
+            )
+            assert done.returncode in (0, 1), done.stderr + up.log()
+            out = json.loads(done.stdout)
+            assert out["trial"]["hand"] == "hand-bridge", out
             assert out["trial"]["judged_by"] == "contact"
-            assert out["stages"]["grip_hands"] and "inmoov-1" not in out["stages"]["grip_hands"]
             assert hand.commands, "the bridge sent the hand no command"
             assert out["repertoire_size"] > 0  # the evaluator's trials, on the simulator
-    finally:
-        if bridge is not None:
-            bridge.send_signal(signal.SIGINT)
-            log = bridge.communicate(timeout=15)[0]
-            assert bridge.returncode == 0, log
-        code = up.stop()
+            assert out["stages"]["grip_hands"] == ["hand"]
+            assert "denied" not in up.log(), up.log()
+        finally:
+            code = up.stop()
     assert code == 0, up.log()

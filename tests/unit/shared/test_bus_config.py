@@ -116,6 +116,14 @@ def test_rules_allow_each_role_only_its_own_keys():
     # what the services refused is the operator's to read, not the other services'
     assert "p/errors/*" in allowed(client, "declare_subscriber", "ingress")
     assert not any("errors" in k for k in allowed(hand, "declare_subscriber", "ingress"))
+    # a real hand's bridge: a hand's keys for its own id, but no trials and no hand token
+    bridge = Member("hand-bridge", "hand-bridge", "hand-bridge")
+    assert allowed(bridge, "liveliness_token", "ingress") == {"p/alive/hand-bridge/hand-bridge"}
+    assert allowed(bridge, "declare_queryable", "ingress") == {"p/hand/hand-bridge/scene"}
+    assert allowed(bridge, "put", "ingress") == {
+        "p/hand/hand-bridge/state",
+        "p/errors/hand-bridge",
+    }
 
 
 def test_access_control_is_deny_by_default_with_one_policy_per_user():
