@@ -41,7 +41,19 @@ def test_the_same_demonstration_under_another_id_gets_the_same_batch(procs):
             bus.keys.antibodies("*"),
             lambda s: batches.put(schemas.parse(s.payload.to_bytes(), "antibodies")),
         )
-        time.sleep(0.5)
+        # the route from the cloner's publisher to this subscriber is there once a warm-up
+        # recall's batch comes back (a fixed sleep was not always long enough)
+        warm = POSTURE.copy()
+        warm[0, 0] += 10.0
+        deadline = time.monotonic() + 30
+        for n in range(1000):  # a new id each time: the cloner answers an id once
+            warm_id = f"glove-warmup-{n}"
+            client.session.put(bus.keys.recall(warm_id), _miss(warm_id, warm))
+            try:
+                batches.get(timeout=1.0)
+                break
+            except queue.Empty:
+                assert time.monotonic() < deadline, procs.log("cloner-a")
         moved = POSTURE.copy()
         moved[1, 0] += 2.0
         for antigen_id, posture in (
@@ -55,9 +67,10 @@ def test_the_same_demonstration_under_another_id_gets_the_same_batch(procs):
                 congestion_control=zenoh.CongestionControl.BLOCK,
             )
         got = {}
-        for _ in range(3):
+        while len(got) < 3:  # a warm-up batch sent again by the cloner's outbox is skipped
             b = batches.get(timeout=30)
-            got[b["antigen_id"]] = b
+            if not b["antigen_id"].startswith("glove-warmup-"):
+                got[b["antigen_id"]] = b
     first, again, other = (
         got[k] for k in ("glove-1a2b3c4d-0", "glove-9f8e7d6c-0", "glove-9f8e7d6c-1")
     )

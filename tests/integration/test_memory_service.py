@@ -14,12 +14,12 @@ import zenoh
 from shared import codec, schemas
 
 
-def _antigen(i: int) -> bytes:
+def _antigen(i: int, antigen_id: str | None = None) -> bytes:
     posture = np.column_stack([np.full(5, 5.0 + 7.0 * i), np.full(5, 0.5 + 0.1 * i)])
     return codec.encode(
         schemas.make(
             "antigen",
-            antigen_id=f"g-{i}",
+            antigen_id=antigen_id or f"g-{i}",
             glove="g",
             seq=i,
             t=time.time(),
@@ -72,8 +72,13 @@ def test_kill_9_and_restart_keep_every_acknowledged_class(procs, tmp_path, wait_
         session.declare_subscriber(
             bus.keys.recall("*"), lambda s: got.put(codec.decode(s.payload.to_bytes()))
         )
-        time.sleep(0.3)
-        session.put(bus.keys.antigen("g", 99), _antigen(3))
+        deadline = time.monotonic() + 10
+        for take in range(100):  # a new take until the route to this subscriber is there
+            assert time.monotonic() < deadline, "no recall of a stored antigen after restart"
+            session.put(bus.keys.antigen("g", 99 + take), _antigen(3, f"g-again-{take}"))
+            time.sleep(0.5)
+            if not got.empty():
+                break
         again = got.get(timeout=10)
         assert again["class_id"] == acked["g-3"]
     assert procs.stop("memory") == 0
