@@ -81,8 +81,8 @@ class SelectionConfig:
         neighbourhood held nothing (a glove that misreads the thumb, a person whose grip does
         not fit the robot's hand), so the search reaches further from it; 1 keeps it fixed.
     suppression_growth: on the same condition, and while no trial so far has broken the
-        object (after one, the radius stops growing), the suppression radius is multiplied by
-        this: the next candidates keep further from every antibody that was trialled, all of
+        object (after one, the radius is back at suppression_radius), the suppression radius
+        is multiplied by this: the next candidates keep further from every antibody that was trialled, all of
         which failed, so the search leaves the neighbourhood that held nothing instead of
         trying it again (diversity, the chapter's reason for its mutation operators). A crush
         is left out: it says the grasp is in the right place but too hard, and
@@ -647,8 +647,10 @@ def select(
             candidates = clamp(check_postures(mutate_fn(parents, fitness, rng), "mutate_fn output"))
             if not pool.passed.any():  # nothing near the demonstration held: reach further,
                 threshold *= cfg.affinity_growth
-                if not any(r.get("broken") for r in pool.results):  # and away from all that
-                    radius *= cfg.suppression_growth  # failed, unless a crush is to be released
+                if any(r.get("broken") for r in pool.results):  # a crush is to be released
+                    radius = cfg.suppression_radius  # by a small step: back to the start
+                else:  # and away from all that failed
+                    radius *= cfg.suppression_growth
         kept, aff, _ = filter_by_affinity(candidates, ag, threshold)
         rew = reward(kept, ag, rcfg)
         sc = rew - cfg.affinity_weight * aff

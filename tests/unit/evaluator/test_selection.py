@@ -596,3 +596,26 @@ def test_a_crush_keeps_the_radius_so_the_release_can_correct_it_nearby():
     rep = select(ANTIGEN, batch, _Crushing(), cfg, rng=np.random.default_rng(0))
     assert [h["suppression_radius"] for h in rep.history] == [0.5] * rep.generations
     assert [h["affinity_threshold"] for h in rep.history][:2] == [2.0, 3.6]  # this still grows
+
+
+class _CrushingLater(FarHand):
+    """FarHand whose failed grasps crush the object from its second batch on."""
+
+    def __init__(self):
+        super().__init__()
+        self.batches = 0
+
+    def __call__(self, postures: np.ndarray) -> list[dict]:
+        self.batches += 1
+        crush = self.batches > 1
+        return [r | {"broken": crush and not r["success"]} for r in super().__call__(postures)]
+
+
+def test_a_crush_after_the_radius_grew_takes_it_back_to_the_start():
+    cfg = SelectionConfig(affinity_threshold=2.0, affinity_growth=1.8, patience=4,
+                          suppression_growth=2.0, confirm_rounds=())
+    batch = clone(ANTIGEN, CloneConfig(n=200), np.random.default_rng(0))
+    rep = select(ANTIGEN, batch, _CrushingLater(), cfg, rng=np.random.default_rng(0))
+    radii = [h["suppression_radius"] for h in rep.history]
+    assert radii[:2] == [0.5, 1.0]  # generation 1 failed without a crush: grown
+    assert rep.generations >= 3 and radii[2] == 0.5, radii  # generation 2 crushed: back
