@@ -282,7 +282,7 @@ def _router(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from coda import cli_bench, cli_glove, cli_sim, report, view
+    from coda import cli_bench, cli_glove, cli_hand, cli_sim, report, view
     from coda.argparsing import CodaParser
     from coda.view import add_view_args as view_args
 
@@ -474,6 +474,7 @@ def build_parser() -> argparse.ArgumentParser:
     view.register(sub)
 
     cli_sim.register(sub)
+    cli_hand.register(sub)
     cli_bench.register(sub)
     report.register(sub)
     glove = cli_glove.register(sub)

@@ -114,8 +114,14 @@ def _instance_id(text: str) -> str:
     return text
 
 
-def service_parser(service: str, description: str) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog=f"python -m services.{service}", description=description)
+def service_parser(
+    service: str, description: str, module: str | None = None
+) -> argparse.ArgumentParser:
+    """The flags every service has; `module` (default: the service's name) is what
+    `python -m services.MODULE` runs."""
+    parser = argparse.ArgumentParser(
+        prog=f"python -m services.{module or service}", description=description
+    )
     add_bus_args(parser)
     parser.add_argument(
         "--id", type=_instance_id, default=None, help="instance id (default: host-pid)"
@@ -878,10 +884,11 @@ def run_service(
     add_args: Callable[[argparse.ArgumentParser], None] | None = None,
     argv: list[str] | None = None,
     check: Callable[[argparse.Namespace], Any] | None = None,
+    module: str | None = None,
 ) -> int:
     """The main() of every service: parse flags, set up logging, run until stopped.
     `check(args)` raising ValueError rejects the flags before anything starts."""
-    parser = service_parser(name, description)
+    parser = service_parser(name, description, module)
     if add_args:
         add_args(parser)
     args = parse_service_args(parser, argv)

@@ -82,11 +82,12 @@ class SelectionConfig:
         not fit the robot's hand), so the search reaches further from it; 1 keeps it fixed.
     suppression_growth: on the same condition, and while no trial so far has broken the
         object (after one, the radius is back at suppression_radius), the suppression radius
-        is multiplied by this: the next candidates keep further from every antibody that was trialled, all of
-        which failed, so the search leaves the neighbourhood that held nothing instead of
-        trying it again (diversity, the chapter's reason for its mutation operators). A crush
-        is left out: it says the grasp is in the right place but too hard, and
-        `release_on_break` corrects it by a small step, which a grown radius would suppress.
+        is multiplied by this: the next candidates keep further from every antibody that was
+        trialled, all of which failed, so the search leaves the neighbourhood that held
+        nothing instead of trying it again (diversity, the chapter's reason for its mutation
+        operators). A crush is left out: it says the grasp is in the right place but too
+        hard, and `release_on_break` corrects it by a small step, which a grown radius would
+        suppress.
         1 keeps it fixed: 2 was tried on the dev side and not adopted (docs/RESULTS.md,
         choices).
     top_k: antibodies confirmed by grasp trial per generation.

@@ -57,9 +57,9 @@ PORT_GONE = (serial.SerialException, OSError, _TermiosError)
 
 _ERRNO = re.compile(r"\[Errno (\d+)\] ([^:]+)")
 _HINTS = {  # what a user can do about the usual causes
-    errno.ENOENT: "no such port; is the glove plugged in?",
-    errno.ENODEV: "no such device; is the glove plugged in?",
-    errno.ENXIO: "no such device; is the glove plugged in?",
+    errno.ENOENT: "no such port; is the {device} plugged in?",
+    errno.ENODEV: "no such device; is the {device} plugged in?",
+    errno.ENXIO: "no such device; is the {device} plugged in?",
     errno.EACCES: "permission denied; on Linux, add yourself to the dialout group",
     errno.EBUSY: "the port is in use by another program",
     errno.EAGAIN: "the port is in use by another program",
@@ -67,7 +67,7 @@ _HINTS = {  # what a user can do about the usual causes
 }
 
 
-def port_trouble(exc: BaseException) -> str:
+def port_trouble(exc: BaseException, device: str = "glove") -> str:
     """One short reason for a port error. pyserial nests the OS error in its own message and
     repeats the port's path twice; termios.error is a bare (errno, text) pair."""
     code, text = getattr(exc, "errno", None), str(exc)
@@ -78,7 +78,8 @@ def port_trouble(exc: BaseException) -> str:
         code, text = int(found[-1][0]), found[-1][1].strip()
     if "returned no data" in text:  # pyserial's read of a port whose device is gone
         return "the device went away"
-    return _HINTS.get(code, str(text)) if isinstance(code, int) else str(text)
+    hint = _HINTS.get(code) if isinstance(code, int) else None
+    return hint.format(device=device) if hint else str(text)
 
 
 class GloveTimeout(TimeoutError):

@@ -240,7 +240,7 @@ def build(args: argparse.Namespace, svc: Service):
 def main(argv: list[str] | None = None) -> int:
     return run_service(
         SERVICE, "CODA hand bridge: a real hand on a serial port", build, add_args, argv,
-        check=check,
+        check=check, module="hand.bridge",
     )
 
 

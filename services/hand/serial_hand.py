@@ -34,7 +34,13 @@ from typing import Any
 import numpy as np
 import serial
 
-from services.glove.calibration import ADC_MAX, Calibration, CalibrationError
+from services.glove.calibration import (
+    ADC_MAX,
+    MIN_FLEX_SPAN,
+    Calibration,
+    CalibrationError,
+    conductance,
+)
 from services.glove.serial_glove import MAX_LINE, PORT_GONE, checksum, port_trouble
 from shared.ranges import ANGLE_MAX_DEG, ANGLE_MIN_DEG, FINGERS, N_FINGERS
 
@@ -122,6 +128,9 @@ class HandCalibration:
             "sensors": self.sensors.to_dict(),
         }
 
+    def save(self, path: str | Path) -> None:
+        Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n", encoding="utf-8")
+
     @classmethod
     def load(cls, path: str | Path) -> HandCalibration:
         try:
@@ -203,6 +212,7 @@ class HandReading:
     seq: int
     flex_deg: np.ndarray
     fsr_n: np.ndarray
+    counts: np.ndarray  # as the hand sent them: position counts, then FSR counts
 
 
 class SerialHand:
@@ -248,7 +258,7 @@ class SerialHand:
                 port.write(line)
                 return True
             except PORT_GONE as exc:
-                self.trouble = port_trouble(exc)
+                self.trouble = port_trouble(exc, "hand")
                 return False
 
     def wait(self, after: float, timeout: float) -> HandReading | None:
@@ -279,7 +289,7 @@ class SerialHand:
                 try:
                     port = serial.serial_for_url(self.port, baudrate=self.baud, timeout=0.05)
                 except (*PORT_GONE, ValueError) as exc:
-                    trouble = port_trouble(exc)
+                    trouble = port_trouble(exc, "hand")
                     if trouble != warned:
                         log.warning("%s: cannot open (%s); retrying every %g s",
                                     self.port, trouble, self.reconnect_s)
@@ -295,7 +305,7 @@ class SerialHand:
             try:
                 chunk = self._serial.read(max(1, self._serial.in_waiting))
             except PORT_GONE as exc:
-                self.trouble = port_trouble(exc)
+                self.trouble = port_trouble(exc, "hand")
                 log.warning("%s: disconnected (%s); reopening every %g s",
                             self.port, self.trouble, self.reconnect_s)
                 self._drop()
@@ -317,5 +327,62 @@ class SerialHand:
         ms, seq, counts = parsed
         flex, fsr = self.calibration.sensors.apply(counts.astype(np.float64))
         with self._new:
-            self.latest = HandReading(time.time(), ms, seq, flex, fsr)
+            self.latest = HandReading(time.time(), ms, seq, flex, fsr, counts)
             self._new.notify_all()
+
+
+def calibrate_hand(
+    hand: SerialHand,
+    servo_open: np.ndarray,
+    servo_closed: np.ndarray,
+    settle_s: float = 1.5,
+    seconds: float = 0.5,
+    timeout_s: float = 5.0,
+) -> HandCalibration:
+    """Measure the sensors' calibration of an empty hand: its position counts with every
+    finger at servo_open (0 deg of flex) and at servo_closed (90 deg), and each FSR's unloaded
+    reading (x0) with the hand open. The FSRs' gain stays the glove's nominal one (force = x
+    above x0): a weight on a fingertip of a hand is not as easy to place as on a glove's, and
+    the grasp's force limits are the demonstration's own readings of the same kind of FSR.
+    The hand is left open. CalibrationError names a finger whose feedback did not move."""
+    guess = HandCalibration(servo_open, servo_closed)
+    hand.calibration = guess
+
+    def hold_at(flex: float, seq: int) -> np.ndarray:
+        if not hand.send(seq, np.full(N_FINGERS, flex)):
+            raise CalibrationError(f"{hand.port}: cannot send ({hand.trouble or 'not open'})")
+        time.sleep(settle_s)
+        t0, rows = time.time(), []
+        while time.time() - t0 < seconds or not rows:
+            r = hand.wait(rows[-1][0] if rows else t0, timeout_s)
+            if r is None:
+                raise CalibrationError(
+                    f"{hand.port}: no reading for {timeout_s:g} s ({hand.trouble or 'no data'})"
+                )
+            rows.append((r.t, r.counts))
+        return np.median(np.array([c for _, c in rows], float), axis=0)
+
+    if hand.wait(0.0, timeout_s) is None:
+        raise CalibrationError(f"{hand.port}: no reading for {timeout_s:g} s "
+                               f"({hand.trouble or 'is the sketch running?'})")
+    opened = hold_at(ANGLE_MIN_DEG, 1)
+    closed = hold_at(ANGLE_MAX_DEG, 2)
+    hand.send(3, np.zeros(N_FINGERS))
+    span = np.abs(closed[:N_FINGERS] - opened[:N_FINGERS])
+    if span.min() < MIN_FLEX_SPAN:
+        finger = FINGERS[int(span.argmin())]
+        raise CalibrationError(
+            f"{finger}: its position feedback moved {span.min():.0f} counts between open and "
+            f"closed (at least {MIN_FLEX_SPAN}): is the servo's wiper wired, or did the "
+            "finger not move?"
+        )
+    nominal = nominal_sensors()
+    sensors = Calibration(
+        flex_open=opened[:N_FINGERS],
+        flex_closed=closed[:N_FINGERS],
+        fist_angle_deg=np.full(N_FINGERS, ANGLE_MAX_DEG),
+        fsr_a=nominal.fsr_a,
+        fsr_b=nominal.fsr_b,
+        fsr_x0=conductance(opened[N_FINGERS:]),
+    )
+    return HandCalibration(guess.servo_open, guess.servo_closed, sensors)

@@ -101,3 +101,94 @@ def test_bridge_flags_are_checked_before_it_starts(tmp_path):
     args = parser.parse_args(["--port", "/dev/null", "--calibration", str(tmp_path / "no.json")])
     with pytest.raises(ValueError, match="no.json: cannot read"):
         bridge.check(args)
+
+
+def coda(argv: list[str]) -> int:
+    """A `coda` command in this process (cli.main ends the process with os._exit)."""
+    from coda.cli import build_parser
+
+    args = build_parser().parse_args(argv)
+    return args.func(args)
+
+
+class _Device:
+    """A hand's Arduino on a pty: position counts 100 + 4 x servo degrees (but `stuck`
+    fingers stay where they are), FSRs unloaded at 30 counts; 100 lines a second."""
+
+    def __init__(self, stuck=()):
+        import os
+        import threading
+        import tty
+
+        self.os = os
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.master)
+        self.servo, self.stuck = np.zeros(5), list(stuck)
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self):
+        os = self.os
+        os.set_blocking(self.master, False)
+        buf = bytearray()
+        while not self.stop.is_set():
+            try:
+                buf += os.read(self.master, 4096)
+            except BlockingIOError:
+                pass
+            while (end := buf.find(b"\n")) >= 0:
+                parsed = parse_command(bytes(buf[:end]))
+                del buf[: end + 1]
+                if parsed is not None:
+                    moving = np.ones(5, bool)
+                    moving[self.stuck] = False
+                    self.servo = np.where(moving, parsed[1], self.servo)
+            counts = np.concatenate([100 + 4 * self.servo, np.full(5, 30)]).astype(int)
+            os.write(self.master, format_state(0, 0, np.minimum(counts, 1023)))
+            self.stop.wait(0.01)
+
+    def close(self):
+        self.stop.set()
+        self.thread.join(2)
+        self.os.close(self.master)
+        self.os.close(self.slave)
+
+
+def test_calibrate_hand_measures_open_closed_and_the_unloaded_fsrs(tmp_path):
+    import os
+
+    from services.glove.calibration import conductance
+
+    device = _Device()
+    try:
+        out = tmp_path / "hand.json"
+        code = coda(["hand", "calibrate", "--port", os.ttyname(device.slave), "--out", str(out),
+                     "--servo-open", "10,170,10,10,10", "--servo-closed", "170,10,160,160,160",
+                     "--settle", "0.2"])
+        assert code == 0
+        cal = HandCalibration.load(out)
+        np.testing.assert_allclose(cal.sensors.flex_open, [140, 780, 140, 140, 140])
+        np.testing.assert_allclose(cal.sensors.flex_closed, [780, 140, 740, 740, 740])
+        np.testing.assert_allclose(cal.sensors.fsr_x0, conductance(np.full(5, 30)))
+        np.testing.assert_allclose(device.servo, [10, 170, 10, 10, 10])  # left open
+        # the bridge's reading of a half-closed hand through that calibration: 45 deg
+        flex, fsr = cal.sensors.apply(np.concatenate([100 + 4 * cal.servo_deg(np.full(5, 45)),
+                                                      np.full(5, 30)]))
+        np.testing.assert_allclose(flex, 45.0)
+        np.testing.assert_allclose(fsr, 0.0, atol=1e-9)
+    finally:
+        device.close()
+
+
+def test_calibrate_hand_names_a_finger_whose_feedback_did_not_move(capsys):
+    import os
+
+    device = _Device(stuck=[2])
+    try:
+        code = coda(["hand", "calibrate", "--port", os.ttyname(device.slave),
+                     "--out", "/nonexistent/never-written.json", "--settle", "0.2"])
+        assert code == 2
+        assert "middle: its position feedback moved 0 counts" in capsys.readouterr().err
+    finally:
+        device.close()
