@@ -29,7 +29,7 @@ from services.hand.serial_hand import (
     control_step,
     held_by_contact,
 )
-from shared import schemas
+from shared import handclient, schemas
 from shared.ranges import N_FINGERS, damaged
 from shared.runner import Service, run_service
 
@@ -102,13 +102,17 @@ class Bridge:
         self.seq = 0
         self.lock = threading.Lock()
 
-    def reading(self, after: float):
-        r = self.hand.wait(after, self.args.reading_timeout)
+    def reading(self, after: float | None = None):
+        """The first reading after monotonic time `after` (default: any at most
+        --reading-timeout old); BridgeError names the port's trouble if none comes."""
+        timeout = self.args.reading_timeout
+        if after is None:
+            after = time.monotonic() - timeout
+        r = self.hand.wait(after, timeout)
         if r is None:
             why = self.hand.trouble or "no reading"
             raise BridgeError(
-                f"hand on {self.hand.port} sent no reading for {self.args.reading_timeout:g} s "
-                f"({why})"
+                f"hand on {self.hand.port} sent no reading for {timeout:g} s ({why})"
             )
         self.peak_force_n = np.maximum(self.peak_force_n, r.fsr_n)
         return r
@@ -122,24 +126,34 @@ class Bridge:
             self.limits = np.full(N_FINGERS, np.nan) if limits is None else np.asarray(limits)
             step, period = a.speed / a.control_hz, 1.0 / a.control_hz
             deadline = time.monotonic() + a.move_timeout
-            r = self.reading(0.0)
+            r = self.reading()
+            if r.seq != self.seq:  # the hand reset, or a line was lost: where it should be
+                self._send(self.command)
             while time.monotonic() < deadline:
                 nxt = control_step(self.command, self.target, self.limits, r.fsr_n, step)
                 if np.allclose(nxt, self.command):
                     break
                 self._send(nxt)
-                t = time.time()
+                t = time.monotonic()
                 time.sleep(period)
                 r = self.reading(t)
-            t = time.time()
-            time.sleep(settle_s)
-            return self.reading(t)
+            for _ in range(2):  # the state that answers: the hand must have taken the command
+                t = time.monotonic()
+                time.sleep(settle_s)
+                r = self.reading(t)
+                if r.seq == self.seq:
+                    return r
+                self._send(self.command)
+            raise BridgeError(
+                f"hand on {self.hand.port} did not take command {self.seq} (it reports "
+                f"{r.seq}): is the sketch of docs/hand.md running?"
+            )
 
     def hold(self) -> None:
         """A tick while still: a finger pressed past its limit backs off (the object creeps)."""
         with self.lock:
-            r = self.hand.latest
-            if r is None:
+            r = self.hand.fresh(self.args.reading_timeout)
+            if r is None:  # nothing to act on: the command stays as it was
                 return
             self.peak_force_n = np.maximum(self.peak_force_n, r.fsr_n)
             step = self.args.speed / self.args.control_hz
@@ -149,12 +163,19 @@ class Bridge:
 
     def _send(self, flex: np.ndarray) -> None:
         self.seq = self.seq % (2**31 - 2) + 1
+        if not self.hand.send(self.seq, flex):
+            raise BridgeError(
+                f"hand on {self.hand.port}: cannot send ({self.hand.trouble or 'not open'})"
+            )
         self.command = flex
-        self.hand.send(self.seq, flex)
 
 
 def build(args: argparse.Namespace, svc: Service):
     hand_id = svc.instance
+    if hand_id in handclient.live_instances(svc.session, svc.keys, "hand", timeout=1.0):
+        log.error("hand-bridge: a hand simulator is live as %s: its keys are hand/%s/*; give "
+                  "the bridge another --id", hand_id, hand_id)
+        raise SystemExit(4)
     calibration = HandCalibration.load(args.calibration) if args.calibration else None
     hand = SerialHand(args.port, args.baud, calibration).start()
     bridge = Bridge(hand, args)
@@ -191,8 +212,9 @@ def build(args: argparse.Namespace, svc: Service):
 
     def tick() -> None:
         bridge.hold()
-        if hand.latest is not None and time.time() - hand.latest.t < args.reading_timeout:
-            publish_state(hand.latest)
+        r = hand.fresh(args.reading_timeout)
+        if r is not None:
+            publish_state(r)
 
     def on_scene(msg: dict) -> dict:
         action = msg["action"]
@@ -200,17 +222,20 @@ def build(args: argparse.Namespace, svc: Service):
         if action == "place":
             if not msg.get("object"):
                 raise schemas.MessageError("scene.object: place needs an object spec")
+            bridge.reading()  # a hand that does not answer is refused before anyone waits
             log.info("place %s in the open hand (%g s)", msg["object"], args.place_wait)
             time.sleep(args.place_wait)
             bridge.peak_force_n = np.zeros(N_FINGERS)
             state["object"] = msg["object"]
             result = {"jitter": [0.0, 0.0, 0.0]}
         elif action == "lift":
-            t0 = time.time()
-            fsr = [bridge.reading(0.0).fsr_n]
-            while time.time() - t0 < args.hold:
-                fsr.append(bridge.reading(fsr_t := time.time()).fsr_n)
-                time.sleep(max(0.0, 1.0 / args.control_hz - (time.time() - fsr_t)))
+            t0 = time.monotonic()
+            fsr = [bridge.reading().fsr_n]
+            while time.monotonic() - t0 < args.hold:
+                t = time.monotonic()
+                fsr.append(bridge.reading(t).fsr_n)
+                bridge.hold()  # the force limits hold while the grasp is judged
+                time.sleep(max(0.0, 1.0 / args.control_hz - (time.monotonic() - t)))
             held = held_by_contact(np.array(fsr), args.contact)
             damage = damaged(bridge.peak_force_n)
             result = {
@@ -227,8 +252,9 @@ def build(args: argparse.Namespace, svc: Service):
             bridge.move(np.zeros(N_FINGERS), None, args.settle)
         state["cmd_seq"] = -1
         reply = schemas.make("scene_reply", hand=hand_id, action=action, result=result)
-        if hand.latest is not None:
-            publish_state(hand.latest)
+        r = hand.fresh(args.reading_timeout)
+        if r is not None:
+            publish_state(r)
         return reply
 
     svc.subscribe(keys.hand_cmd(hand_id), "hand_cmd", on_cmd, inline=False)

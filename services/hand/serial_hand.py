@@ -96,7 +96,7 @@ class HandCalibration:
 
     servo_open: np.ndarray = field(default_factory=lambda: np.zeros(N_FINGERS))
     servo_closed: np.ndarray = field(default_factory=lambda: np.full(N_FINGERS, 180.0))
-    sensors: Calibration = field(default_factory=lambda: nominal_sensors())
+    sensors: Calibration | None = None  # None: nominal_sensors of this servo line
 
     def __post_init__(self):
         for name in ("servo_open", "servo_closed"):
@@ -108,6 +108,8 @@ class HandCalibration:
         if same.any():
             finger = FINGERS[int(np.argmax(same))]
             raise CalibrationError(f"hand calibration: {finger} servo_open equals servo_closed")
+        if self.sensors is None:
+            object.__setattr__(self, "sensors", nominal_sensors(self.servo_open, self.servo_closed))
 
     def servo_deg(self, flex_deg: np.ndarray) -> np.ndarray:
         frac = np.clip(np.asarray(flex_deg, float), ANGLE_MIN_DEG, ANGLE_MAX_DEG) / ANGLE_MAX_DEG
@@ -147,7 +149,7 @@ class HandCalibration:
             sensors = (
                 Calibration.from_dict(data["sensors"], source=f"{path}: sensors")
                 if "sensors" in data
-                else nominal_sensors()
+                else None
             )
             return cls(
                 servo_open=data.get("servo_open", np.zeros(N_FINGERS)),
@@ -158,14 +160,15 @@ class HandCalibration:
             raise CalibrationError(f"{path}: {exc}") from None
 
 
-def nominal_sensors() -> Calibration:
-    """The sketch's feedback without a feedback wire (0..180 servo degrees on 0..1023
-    counts, so 90 deg of flex at 1023 with the nominal servo line) and FSRs as the glove's
-    nominal ones."""
+def nominal_sensors(servo_open, servo_closed) -> Calibration:
+    """What the sketch reports without a feedback wire, its commanded servo angle on
+    0..1023 counts (0..180 deg), read through the servo line (so a servo mounted the other
+    way round reads the right way), and FSRs as the glove's nominal ones."""
     nominal = Calibration.nominal()
+    counts = float(ADC_MAX) / SERVO_MAX_DEG
     return Calibration(
-        flex_open=np.zeros(N_FINGERS),
-        flex_closed=np.full(N_FINGERS, float(ADC_MAX)),
+        flex_open=np.asarray(servo_open, float) * counts,
+        flex_closed=np.asarray(servo_closed, float) * counts,
         fist_angle_deg=np.full(N_FINGERS, ANGLE_MAX_DEG),
         fsr_a=nominal.fsr_a,
         fsr_b=nominal.fsr_b,
@@ -207,7 +210,8 @@ def held_by_contact(fsr_n: np.ndarray, contact_n: float) -> bool:
 
 @dataclass
 class HandReading:
-    t: float  # host clock when the line arrived (time.time)
+    t: float  # host wall clock when the line arrived (time.time), for the bus
+    mono: float  # the same instant on the monotonic clock, for waiting
     ms: int
     seq: int
     flex_deg: np.ndarray
@@ -216,9 +220,12 @@ class HandReading:
 
 
 class SerialHand:
-    """The port, its reader thread and the latest reading. A port that goes away is reopened
-    every reconnect_s; until a reading arrives again, `latest` stays the last one and `wait`
-    times out, so the bridge can say the hand stopped answering."""
+    """The port, its reader thread and the latest reading. A port that goes away (or takes
+    no more bytes for `write_timeout_s`) is closed and reopened every reconnect_s; until a
+    reading arrives again, `fresh` gives nothing and `wait` times out, so the bridge can say
+    the hand stopped answering. The last command is sent again every `keepalive_s` without a
+    new one, so the sketch's watchdog (docs/hand.md) opens the hand only when the host is
+    gone, and a hand that reset takes the command up again."""
 
     def __init__(
         self,
@@ -226,13 +233,18 @@ class SerialHand:
         baud: int = DEFAULT_BAUD,
         calibration: HandCalibration | None = None,
         reconnect_s: float = 0.5,
+        write_timeout_s: float = 0.2,
+        keepalive_s: float = 0.5,
     ):
         self.port, self.baud, self.reconnect_s = port, baud, reconnect_s
+        self.write_timeout_s, self.keepalive_s = write_timeout_s, keepalive_s
         self.calibration = calibration or HandCalibration()
         self.latest: HandReading | None = None
         self.garbled = 0
         self.trouble: str | None = None  # why the port is closed, while it is
         self._serial: serial.SerialBase | None = None
+        self._last_line: bytes | None = None
+        self._last_sent = 0.0
         self._new = threading.Condition()
         self._write = threading.Lock()
         self._stop = threading.Event()
@@ -245,50 +257,80 @@ class SerialHand:
     def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=2.0)
-        self._drop()
+        self._drop(self._serial)
 
     def send(self, seq: int, flex_deg: np.ndarray) -> bool:
-        """Command the servos to these flex angles; False while the port is closed."""
+        """Command the servos to these flex angles; False while the port is closed or the
+        write failed (`trouble` says why)."""
         line = format_command(seq, self.calibration.servo_deg(flex_deg))
         with self._write:
-            port = self._serial
-            if port is None:
-                return False
-            try:
-                port.write(line)
-                return True
-            except PORT_GONE as exc:
-                self.trouble = port_trouble(exc, "hand")
-                return False
+            self._last_line = line
+            return self._put(line)
+
+    def _put(self, line: bytes) -> bool:
+        port = self._serial
+        if port is None:
+            return False
+        try:
+            port.write(line)
+            self._last_sent = time.monotonic()
+            return True
+        except PORT_GONE as exc:  # SerialTimeoutException too: a device that stopped reading
+            self.trouble = port_trouble(exc, "hand")
+            log.warning("%s: write failed (%s); reopening", self.port, self.trouble)
+            self._serial = None  # the reader closes it and opens the port again
+            return False
+
+    def fresh(self, max_age_s: float) -> HandReading | None:
+        """The latest reading if it is at most max_age_s old."""
+        r = self.latest
+        return r if r is not None and time.monotonic() - r.mono <= max_age_s else None
 
     def wait(self, after: float, timeout: float) -> HandReading | None:
-        """The first reading that arrived after host time `after`, or None within timeout."""
+        """The first reading that arrived after monotonic time `after`, or None within
+        timeout."""
         deadline = time.monotonic() + timeout
         with self._new:
-            while self.latest is None or self.latest.t <= after:
+            while self.latest is None or self.latest.mono <= after:
                 left = deadline - time.monotonic()
                 if left <= 0:
                     return None
                 self._new.wait(left)
             return self.latest
 
-    def _drop(self) -> None:
+    def _drop(self, port) -> None:
+        """Close `port`, which is then no longer the open one."""
         with self._write:
-            port, self._serial = self._serial, None
+            if self._serial is port:
+                self._serial = None
         if port is not None:
             try:
                 port.close()
             except PORT_GONE:
                 pass
 
+    def _open(self):
+        try:
+            return serial.serial_for_url(
+                self.port, baudrate=self.baud, timeout=0.05,
+                write_timeout=self.write_timeout_s, exclusive=True,
+            )
+        except TypeError:  # a URL handler (socket://, loop://) without `exclusive`
+            return serial.serial_for_url(
+                self.port, baudrate=self.baud, timeout=0.05, write_timeout=self.write_timeout_s
+            )
+
     def _read_loop(self) -> None:
         buf = bytearray()
-        warned = None
+        warned, port, dropping = None, None, False
         while not self._stop.is_set():
-            if self._serial is None:
+            if port is None or self._serial is not port:
+                if port is not None:  # a write found it gone
+                    self._drop(port)
                 try:
-                    port = serial.serial_for_url(self.port, baudrate=self.baud, timeout=0.05)
+                    port = self._open()
                 except (*PORT_GONE, ValueError) as exc:
+                    port = None
                     trouble = port_trouble(exc, "hand")
                     if trouble != warned:
                         log.warning("%s: cannot open (%s); retrying every %g s",
@@ -299,25 +341,40 @@ class SerialHand:
                     continue
                 with self._write:
                     self._serial = port
-                self.trouble, warned = None, None
+                    if self._last_line is not None:  # a reopened port: the command again
+                        self._put(self._last_line)
+                self.trouble, warned, dropping = None, None, True
                 buf.clear()
                 log.info("%s: open", self.port)
             try:
-                chunk = self._serial.read(max(1, self._serial.in_waiting))
+                chunk = port.read(max(1, port.in_waiting))
             except PORT_GONE as exc:
                 self.trouble = port_trouble(exc, "hand")
                 log.warning("%s: disconnected (%s); reopening every %g s",
                             self.port, self.trouble, self.reconnect_s)
-                self._drop()
+                self._drop(port)
+                port = None
                 continue
             buf += chunk
             while (end := buf.find(b"\n")) >= 0:
                 line = bytes(buf[:end])
                 del buf[: end + 1]
-                self._line(line)
+                if dropping:  # the rest of a line cut when the port opened, or noise
+                    dropping = False
+                    continue
+                try:
+                    self._line(line)
+                except Exception:  # never let one line stop the reader
+                    log.exception("%s: a line the reader could not take: %r", self.port, line)
             if len(buf) > MAX_LINE:
                 self.garbled += 1
                 buf.clear()
+                dropping = True
+            with self._write:
+                if (self._last_line is not None
+                        and time.monotonic() - self._last_sent > self.keepalive_s):
+                    self._put(self._last_line)
+        self._drop(port)
 
     def _line(self, line: bytes) -> None:
         parsed = parse_state(line)
@@ -327,7 +384,7 @@ class SerialHand:
         ms, seq, counts = parsed
         flex, fsr = self.calibration.sensors.apply(counts.astype(np.float64))
         with self._new:
-            self.latest = HandReading(time.time(), ms, seq, flex, fsr, counts)
+            self.latest = HandReading(time.time(), time.monotonic(), ms, seq, flex, fsr, counts)
             self._new.notify_all()
 
 
@@ -352,14 +409,14 @@ def calibrate_hand(
         if not hand.send(seq, np.full(N_FINGERS, flex)):
             raise CalibrationError(f"{hand.port}: cannot send ({hand.trouble or 'not open'})")
         time.sleep(settle_s)
-        t0, rows = time.time(), []
-        while time.time() - t0 < seconds or not rows:
+        t0, rows = time.monotonic(), []
+        while time.monotonic() - t0 < seconds or not rows:
             r = hand.wait(rows[-1][0] if rows else t0, timeout_s)
             if r is None:
                 raise CalibrationError(
                     f"{hand.port}: no reading for {timeout_s:g} s ({hand.trouble or 'no data'})"
                 )
-            rows.append((r.t, r.counts))
+            rows.append((r.mono, r.counts))
         return np.median(np.array([c for _, c in rows], float), axis=0)
 
     if hand.wait(0.0, timeout_s) is None:
@@ -376,7 +433,7 @@ def calibrate_hand(
             f"closed (at least {MIN_FLEX_SPAN}): is the servo's wiper wired, or did the "
             "finger not move?"
         )
-    nominal = nominal_sensors()
+    nominal = Calibration.nominal()
     sensors = Calibration(
         flex_open=opened[:N_FINGERS],
         flex_closed=closed[:N_FINGERS],

@@ -54,10 +54,7 @@ class HandLink:
         ):
             if reply.ok is not None:
                 return schemas.parse(reply.ok.payload.to_bytes(), "scene_reply")["result"]
-            raise HandError(
-                f"hand {self.hand} refused {action}: "
-                f"{codec.decode(reply.err.payload.to_bytes()).get('reason')}"
-            )
+            raise HandError(f"hand {self.hand} refused {action}: {_reason(reply.err)}")
         raise HandError(f"hand {self.hand} gave no reply to {action} within {self.timeout} s")
 
     def command(self, angles: np.ndarray, force_limit: np.ndarray | None = None) -> dict:
@@ -84,3 +81,14 @@ class HandLink:
                 continue
             if state["cmd_seq"] == self.seq:
                 return state
+
+
+def _reason(err) -> str:
+    """An error reply's reason: a service's msgpack `error` map, or Zenoh's own text (a
+    query that timed out is answered `Timeout`)."""
+    raw = err.payload.to_bytes()
+    try:
+        msg = codec.decode(raw)
+    except codec.CodecError:
+        return raw.decode("utf-8", "replace")[:200] or "no reason given"
+    return str(msg.get("reason")) if isinstance(msg, dict) else repr(msg)[:200]

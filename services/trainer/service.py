@@ -59,6 +59,14 @@ def add_args(parser: argparse.ArgumentParser) -> None:
         "run again on a live hand (default %(default)s)",
     )
     parser.add_argument(
+        "--bridge-timeout",
+        type=float,
+        default=30.0,
+        help="seconds a hand bridge (a real hand) may take to answer a command or a scene "
+        "action, such as a `place` that waits for a person (default %(default)s; a simulator "
+        "gets 5)",
+    )
+    parser.add_argument(
         "--execute-on",
         choices=EXECUTE_ON,
         default="auto",
@@ -92,9 +100,10 @@ def build(args: argparse.Namespace, svc: Service):
     maturing: OrderedDict[str, dict] = OrderedDict()  # maturation antigen -> what memory said
     send = svc.hand_over("memory", [keys.stored("*")])
 
-    def link(hand: str) -> HandLink:
+    def link(hand: str, kind: str = "hand simulator") -> HandLink:
         if hand not in links:
-            links[hand] = HandLink(svc.session, keys, hand, svc.instance)
+            timeout = args.bridge_timeout if kind == "hand bridge" else 5.0
+            links[hand] = HandLink(svc.session, keys, hand, svc.instance, timeout=timeout)
         return links[hand]
 
     def live_hands(execute: bool) -> tuple[list[str], str]:
@@ -121,7 +130,7 @@ def build(args: argparse.Namespace, svc: Service):
                 if not hands:
                     purpose = "learn the grip on" if every else "execute the grasp on"
                     raise HandError(f"no live {kind} to {purpose}")
-                return work([link(h) for h in used] if every else link(used[0]))
+                return work([link(h, kind) for h in used] if every else link(used[0], kind))
             except HandError as exc:
                 for h in used:
                     if h in links:
@@ -376,5 +385,13 @@ def main(argv: list[str] | None = None) -> int:
         build,
         add_args,
         argv,
-        check=grasp_config,
+        check=check,
     )
+
+
+def check(args: argparse.Namespace) -> GraspConfig:
+    """The flags, before the trainer starts: ValueError names a bad one."""
+    for name in ("bridge_timeout", "grasp_deadline"):
+        if not getattr(args, name) > 0:
+            raise ValueError(f"--{name.replace('_', '-')} must be > 0, got {getattr(args, name)}")
+    return grasp_config(args)

@@ -20,7 +20,7 @@ from conftest import ROOT, System
 from services.glove.calibration import ADC_MAX
 from services.hand.bridge import SERVICE
 from services.hand.serial_hand import format_state, parse_command
-from services.trainer.handlink import HandLink
+from services.trainer.handlink import HandError, HandLink
 from shared import handclient
 from shared.bus import BusConfig
 
@@ -55,6 +55,10 @@ class Arduino:
         self.thread.join(5)
         os.close(self.master)
         os.close(self.slave)
+
+    def reset(self) -> None:
+        """As opening the port resets an Arduino: the servos home, no command applied."""
+        self.seq, self.cmd = 0, np.zeros(5)
 
     def force(self) -> np.ndarray:
         return STIFFNESS_N_PER_DEG * np.maximum(self.cmd - CONTACT_DEG, 0.0)
@@ -119,6 +123,15 @@ def test_bridge_drives_the_hand_under_force_limits(procs):
                 assert np.all(limited["fsr_n"] >= 0.4), limited["fsr_n"]
                 assert np.all(hand.cmd < 70.0 - 5.0), hand.cmd
 
+                # the hand resets (servos home, seq 0): the bridge sends its command again
+                link.command(np.full(5, 25.0))
+                hand.reset()
+                time.sleep(0.1)
+                again = link.command(np.full(5, 25.0))
+                np.testing.assert_allclose(hand.cmd, 25.0, atol=0.5)
+                np.testing.assert_allclose(again["flex_deg"], 25.0, atol=2.0)
+
+                link.command(np.full(5, 70.0), np.full(5, 0.8))
                 link.scene("place", object="cube:0.05")
                 held = link.scene("lift")
                 assert held["held"] and held["success"] and held["judged_by"] == "contact"
@@ -141,13 +154,13 @@ def test_bridge_refuses_a_command_while_the_hand_is_silent(procs):
             _wait_alive(session, bus, SERVICE)
             link = HandLink(session, bus.keys, "bridge-quiet", "test")
             try:
-                link.scene("place", object="cube:0.05")
-                try:
-                    link.scene("lift")
-                except Exception as exc:  # HandError
-                    assert "sent no reading" in str(exc) and os.ttyname(slave) in str(exc)
-                else:
-                    raise AssertionError("a silent hand's lift was answered")
+                for action, fields in (("place", {"object": "cube:0.05"}), ("lift", {})):
+                    try:  # refused before anyone is asked to place an object
+                        link.scene(action, **fields)
+                    except HandError as exc:
+                        assert "sent no reading" in str(exc) and os.ttyname(slave) in str(exc)
+                    else:
+                        raise AssertionError(f"a silent hand's {action} was answered")
             finally:
                 link.close()
         assert procs.procs["bridge-quiet"].poll() is None

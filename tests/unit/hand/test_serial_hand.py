@@ -192,3 +192,13 @@ def test_calibrate_hand_names_a_finger_whose_feedback_did_not_move(capsys):
         assert "middle: its position feedback moved 0 counts" in capsys.readouterr().err
     finally:
         device.close()
+
+
+def test_without_a_sensors_block_feedback_reads_through_the_servo_line():
+    """The sketch without feedback wires reports the commanded servo angle as counts: a
+    servo mounted the other way round (180 open, 0 closed) must still read 0 deg open."""
+    cal = HandCalibration(servo_open=[180] * 5, servo_closed=[0] * 5)
+    for flex in (0.0, 30.0, 90.0):
+        servo = cal.servo_deg(np.full(5, flex))
+        counts = np.concatenate([servo / 180 * 1023, np.zeros(5)])
+        np.testing.assert_allclose(cal.sensors.apply(counts)[0], flex, atol=1e-9)
