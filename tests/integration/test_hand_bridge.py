@@ -198,3 +198,23 @@ def test_a_teach_executes_on_the_bridge_and_trials_stay_on_the_simulator(tmp_pat
         finally:
             code = up.stop()
     assert code == 0, up.log()
+
+
+def test_a_teach_whose_bridge_does_not_answer_fails_naming_the_port(tmp_path):
+    """The bridge is live but its hand is silent: no fallback to the simulator, and the
+    outcome says why once --grasp-deadline has passed."""
+    master, slave = os.openpty()
+    up = System(tmp_path, extra=["--hand-port", os.ttyname(slave)])
+    up.trainer_config.write_text("grasp-deadline = 3\n" + up.trainer_config.read_text())
+    try:
+        up.start()
+        out = up.teach("data/demos/cube.json")
+        assert out["success"] is False
+        error = out["trial"]["error"]
+        assert "hand-bridge refused place" in error and "sent no reading" in error, out
+        assert os.ttyname(slave) in error
+    finally:
+        code = up.stop()
+        os.close(master)
+        os.close(slave)
+    assert code == 0, up.log()
