@@ -29,6 +29,7 @@ from services.hand.serial_hand import (
     control_step,
     held_by_contact,
 )
+from services.hand.states import StateSender
 from shared import handclient, schemas
 from shared.ranges import N_FINGERS, damaged
 from shared.runner import Service, run_service
@@ -179,27 +180,12 @@ def build(args: argparse.Namespace, svc: Service):
     calibration = HandCalibration.load(args.calibration) if args.calibration else None
     hand = SerialHand(args.port, args.baud, calibration).start()
     bridge = Bridge(hand, args)
-    state = {"seq": 0, "cmd_seq": -1, "object": None}
+    state = StateSender(svc, hand_id)
     keys = svc.keys
-    send_state = svc.publisher(keys.hand_state(hand_id), block=False)
 
     def publish_state(r) -> None:
-        state["seq"] += 1
         stalled = np.abs(r.flex_deg - bridge.command) > 15.0  # held back, or a servo stuck
-        send_state(
-            schemas.make(
-                "hand_state",
-                hand=hand_id,
-                seq=state["seq"],
-                cmd_seq=state["cmd_seq"],
-                t=r.t,
-                flex_deg=np.asarray(r.flex_deg, float),
-                fsr_n=np.asarray(r.fsr_n, float),
-                palm_force_n=0.0,  # the InMoov has no palm sensor
-                stalled=stalled,
-                object=state["object"],
-            )
-        )
+        state.send(r.t, r.flex_deg, r.fsr_n, 0.0, stalled)  # 0: the InMoov has no palm sensor
 
     def on_cmd(msg: dict) -> None:
         if msg.get("wrist_deg"):
@@ -207,7 +193,7 @@ def build(args: argparse.Namespace, svc: Service):
                         msg["seq"])
         r = bridge.move(msg["angles_deg"], msg.get("force_limit_n"),
                         msg.get("settle_s", args.settle))
-        state["cmd_seq"] = msg["seq"]
+        state.cmd_seq = msg["seq"]
         publish_state(r)
 
     def tick() -> None:
@@ -226,7 +212,7 @@ def build(args: argparse.Namespace, svc: Service):
             log.info("place %s in the open hand (%g s)", msg["object"], args.place_wait)
             time.sleep(args.place_wait)
             bridge.peak_force_n = np.zeros(N_FINGERS)
-            state["object"] = msg["object"]
+            state.object = msg["object"]
             result = {"jitter": [0.0, 0.0, 0.0]}
         elif action == "lift":
             t0 = time.monotonic()
@@ -250,7 +236,7 @@ def build(args: argparse.Namespace, svc: Service):
             }
         elif action == "open":
             bridge.move(np.zeros(N_FINGERS), None, args.settle)
-        state["cmd_seq"] = -1
+        state.cmd_seq = -1
         reply = schemas.make("scene_reply", hand=hand_id, action=action, result=result)
         r = hand.fresh(args.reading_timeout)
         if r is not None:

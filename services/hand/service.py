@@ -17,6 +17,7 @@ import numpy as np
 
 from services.hand.objects import restrict_object_files
 from services.hand.sim import HandSim
+from services.hand.states import StateSender
 from shared import schemas
 from shared.objects import ObjectSpecError, parse_object_spec
 from shared.runner import Service, run_service
@@ -47,32 +48,17 @@ def build(args: argparse.Namespace, svc: Service):
         restrict_object_files(args.objects_dir)
     live = HandSim()
     trials = HandSim()
-    state = {"seq": 0, "cmd_seq": -1, "object": None}
+    state = StateSender(svc, hand_id)
     keys = svc.keys
-    send_state = svc.publisher(keys.hand_state(hand_id), block=False)
 
     def publish_state() -> None:
         r = live.read()
-        state["seq"] += 1
-        send_state(
-            schemas.make(
-                "hand_state",
-                hand=hand_id,
-                seq=state["seq"],
-                cmd_seq=state["cmd_seq"],
-                t=time.time(),
-                flex_deg=np.asarray(r.flex_deg, float),
-                fsr_n=np.asarray(r.fsr_n, float),
-                palm_force_n=float(r.palm_force_n),
-                stalled=np.asarray(r.stalled, bool),
-                object=state["object"],
-            )
-        )
+        state.send(time.time(), r.flex_deg, r.fsr_n, r.palm_force_n, r.stalled)
 
     def on_cmd(msg: dict) -> None:
         live.command(msg["angles_deg"], msg.get("force_limit_n"), msg.get("wrist_deg", 0.0))
         live.step(live.params.steps(msg.get("settle_s", args.settle)))
-        state["cmd_seq"] = msg["seq"]
+        state.cmd_seq = msg["seq"]
         publish_state()
 
     def tick() -> None:
@@ -111,7 +97,7 @@ def build(args: argparse.Namespace, svc: Service):
                 jitter = live.place(
                     spec, seed=msg.get("seed", 0), jitter_m=msg.get("jitter_m", 0.0)
                 )
-                state["object"] = str(spec)
+                state.object = str(spec)
                 result = {"jitter": list(jitter)}
             elif action == "lift":
                 result = dict(live.lift_test())
@@ -121,7 +107,7 @@ def build(args: argparse.Namespace, svc: Service):
                 live.step(live.params.steps(0.3))
         except (ObjectSpecError, ValueError) as exc:
             raise schemas.MessageError(str(exc)) from None
-        state["cmd_seq"] = -1
+        state.cmd_seq = -1
         reply = schemas.make("scene_reply", hand=hand_id, action=action, result=result)
         publish_state()  # the scene's new state (cmd_seq -1: it answers no command)
         return reply
