@@ -4,7 +4,9 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -74,6 +76,11 @@ def run_calibrate(args: argparse.Namespace) -> int:
         servo_closed = _angles(args.servo_closed, "--servo-closed")
     except ValueError as exc:
         print(f"{who}: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    out_dir = Path(args.out).resolve().parent
+    if not out_dir.is_dir() or not os.access(out_dir, os.W_OK):
+        print(f"{who}: --out {args.out}: {out_dir} is not a directory this user may write "
+              "(checked before the hand moves)", file=sys.stderr)
         return EXIT_BAD_INPUT
     hand = SerialHand(args.port, args.baud).start()
     try:

@@ -536,6 +536,8 @@ def secure_profile(args: argparse.Namespace, wanted: dict[str, list[str]]):
     DATA_DIR/secure. Passwords of an earlier run are kept, so the CLI's file stays valid."""
     from coda import secure
 
+    # a data dir made here is owner-only, as memory asks of it (one already there is left)
+    Path(args.data_dir).mkdir(parents=True, exist_ok=True, mode=0o700)
     directory = Path(args.data_dir) / secure.SECURE_DIR
     members = secure.up_members(wanted)
     profile = secure.write_profile(

@@ -44,44 +44,35 @@ class BridgeError(schemas.MessageError):
 
 
 def add_args(parser: argparse.ArgumentParser) -> None:
+    def number(flag: str, default: float, text: str) -> None:
+        parser.add_argument(flag, type=float, default=default,
+                            help=f"{text} (default %(default)s)")
+
     parser.add_argument("--port", required=True, help="serial device or pyserial URL of the hand")
     parser.add_argument("--baud", type=int, default=DEFAULT_BAUD, help="default %(default)s")
     parser.add_argument(
-        "--calibration", metavar="FILE", help="hand calibration JSON (docs/hand.md; "
+        "--calibration", metavar="FILE", help="hand calibration JSON (`coda hand calibrate`; "
         "default: servo 0..180 over 0..90 deg of flex, nominal FSRs)"
     )
-    parser.add_argument("--rate", type=float, default=20.0, help="state messages per second")
-    parser.add_argument(
-        "--control-hz", type=float, default=50.0, help="servo updates per second while moving"
-    )
-    parser.add_argument(
-        "--speed", type=float, default=180.0, help="finger speed while moving, flex deg/s"
-    )
-    parser.add_argument(
-        "--settle", type=float, default=0.2,
-        help="seconds waited after a move, before the state that answers it",
-    )
-    parser.add_argument(
-        "--move-timeout", type=float, default=3.0,
-        help="seconds a move may take before it is answered where it stands",
-    )
-    parser.add_argument(
-        "--place-wait", type=float, default=0.0,
-        help="seconds `place` waits before answering (for a person to place the object)",
-    )
-    parser.add_argument("--hold", type=float, default=1.0, help="seconds `lift` holds the grasp")
-    parser.add_argument(
-        "--contact", type=float, default=0.3,
-        help="newtons the thumb and a finger must keep pressing through `lift` to count as held",
-    )
-    parser.add_argument(
-        "--reading-timeout", type=float, default=1.0,
-        help="seconds without a reading from the hand before a command or scene is refused",
-    )
+    number("--rate", 20.0, "state messages per second while idle")
+    number("--control-hz", 50.0, "servo updates per second while moving")
+    number("--speed", 180.0, "finger speed while moving, flex deg/s")
+    number("--settle", 0.2, "seconds waited after a move, before the state that answers it")
+    number("--move-timeout", 3.0, "seconds a move may take before it is answered where it stands")
+    number("--place-wait", 0.0,
+           "seconds `place` waits before answering (for a person to place the object)")
+    number("--hold", 1.0, "seconds `lift` holds the grasp")
+    number("--contact", 0.3,
+           "newtons the thumb and a finger must keep pressing through `lift` to count as held")
+    number("--startup-timeout", 5.0,
+           "seconds the hand has to send its first reading before the bridge gives up")
+    number("--reading-timeout", 1.0,
+           "seconds without a reading from the hand before a command or scene is refused")
 
 
 def check(args: argparse.Namespace) -> None:
-    for name in ("rate", "control_hz", "speed", "move_timeout", "reading_timeout"):
+    for name in ("rate", "control_hz", "speed", "move_timeout", "reading_timeout",
+                 "startup_timeout"):
         if not getattr(args, name) > 0:
             raise ValueError(f"--{name.replace('_', '-')} must be > 0, got {getattr(args, name)}")
     for name in ("settle", "place_wait", "hold", "contact"):
@@ -179,6 +170,15 @@ def build(args: argparse.Namespace, svc: Service):
         raise SystemExit(4)
     calibration = HandCalibration.load(args.calibration) if args.calibration else None
     hand = SerialHand(args.port, args.baud, calibration).start()
+    first = hand.wait(0.0, args.startup_timeout)
+    if first is None:  # not ready: `coda up` says so at once, rather than a teach later
+        log.error("hand-bridge: no reading from the hand on %s within %g s (%s); it must run "
+                  "the sketch of docs/hand.md", args.port, args.startup_timeout,
+                  hand.trouble or "no data")
+        hand.close()
+        raise SystemExit(4)
+    log.info("%s: the hand answers; calibration %s", args.port,
+             args.calibration or "nominal (no --calibration)")
     bridge = Bridge(hand, args)
     state = StateSender(svc, hand_id)
     keys = svc.keys

@@ -51,6 +51,7 @@ VERSION = 1
 DEFAULT_BAUD = 115200
 SERVO_MAX_DEG = 180
 MAX_SEQ = 2**31 - 1
+EMPTY_HAND_N = 0.3  # what an FSR may read closed on nothing (calibrate_hand)
 _STATE = re.compile(rb"H,(\d{1,10}),(\d{1,10})((?:,\d{1,4}){10})\*([0-9A-Fa-f]{2})")
 
 
@@ -135,6 +136,7 @@ class HandCalibration:
 
     @classmethod
     def load(cls, path: str | Path) -> HandCalibration:
+        """A calibration file; CalibrationError names the file and the key at fault."""
         try:
             data = json.loads(Path(path).read_text(encoding="utf-8"))
         except OSError as exc:
@@ -145,18 +147,27 @@ class HandCalibration:
             raise CalibrationError(f"{path}: not a hand calibration (schema {SCHEMA!r})")
         if data.get("v") != VERSION:
             raise CalibrationError(f"{path}: version {data.get('v')!r} (want {VERSION})")
+        unknown = sorted(set(data) - {"schema", "v", "servo_open", "servo_closed", "sensors"})
+        if unknown:
+            raise CalibrationError(f"{path}: unknown key(s) {', '.join(unknown)} (keys: "
+                                   "servo_open, servo_closed, sensors)")
+        angles = {}
+        for key in ("servo_open", "servo_closed"):
+            value = data.get(key)
+            if not (isinstance(value, list) and len(value) == N_FINGERS and all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) for v in value
+            )):
+                raise CalibrationError(
+                    f"{path}: {key} must be a list of {N_FINGERS} servo angles (0..180), "
+                    f"thumb to little, got {value!r}"[:300]
+                )
+            angles[key] = value
+        sensors = None
+        if "sensors" in data:  # its errors name the file and "sensors" already
+            sensors = Calibration.from_dict(data["sensors"], source=f"{path}: sensors")
         try:
-            sensors = (
-                Calibration.from_dict(data["sensors"], source=f"{path}: sensors")
-                if "sensors" in data
-                else None
-            )
-            return cls(
-                servo_open=data.get("servo_open", np.zeros(N_FINGERS)),
-                servo_closed=data.get("servo_closed", np.full(N_FINGERS, 180.0)),
-                sensors=sensors,
-            )
-        except (CalibrationError, ValueError, TypeError) as exc:
+            return cls(**angles, sensors=sensors)
+        except CalibrationError as exc:
             raise CalibrationError(f"{path}: {exc}") from None
 
 
@@ -433,6 +444,14 @@ def calibrate_hand(
             f"closed (at least {MIN_FLEX_SPAN}): is the servo's wiper wired, or did the "
             "finger not move?"
         )
+    x0 = conductance(opened[N_FINGERS:])
+    pressed = conductance(closed[N_FINGERS:]) - x0  # newtons, with the nominal FSR gain
+    if pressed.max() > EMPTY_HAND_N:
+        finger = FINGERS[int(pressed.argmax())]
+        raise CalibrationError(
+            f"{finger}: its FSR read {pressed.max():.2f} N more closed than open (at most "
+            f"{EMPTY_HAND_N:g}): is something in the hand? Calibrate it empty"
+        )
     nominal = Calibration.nominal()
     sensors = Calibration(
         flex_open=opened[:N_FINGERS],
@@ -440,6 +459,6 @@ def calibrate_hand(
         fist_angle_deg=np.full(N_FINGERS, ANGLE_MAX_DEG),
         fsr_a=nominal.fsr_a,
         fsr_b=nominal.fsr_b,
-        fsr_x0=conductance(opened[N_FINGERS:]),
+        fsr_x0=x0,
     )
     return HandCalibration(guess.servo_open, guess.servo_closed, sensors)

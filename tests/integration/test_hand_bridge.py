@@ -20,7 +20,7 @@ from conftest import ROOT, System
 from services.glove.calibration import ADC_MAX
 from services.hand.bridge import SERVICE
 from services.hand.serial_hand import format_state, parse_command
-from services.trainer.handlink import HandError, HandLink
+from services.trainer.handlink import HandLink
 from shared import handclient
 from shared.bus import BusConfig
 
@@ -40,6 +40,7 @@ class Arduino:
         self.commands: list[tuple[int, np.ndarray]] = []
         self.seq, self.cmd, self.pos = 0, np.zeros(5), np.zeros(5)
         self.stop = threading.Event()
+        self.mute = threading.Event()  # set: the hand sends nothing more (a sketch that hung)
         self.thread = threading.Thread(target=self._run, daemon=True)
 
     @property
@@ -84,7 +85,8 @@ class Arduino:
             x = np.where(self.pos >= CONTACT_DEG - 0.5, self.force(), 0.0)
             counts = np.concatenate([self.pos / 90.0 * ADC_MAX, ADC_MAX * x / (1.0 + x)])
             ms = int((time.monotonic() - t0) * 1000)
-            os.write(self.master, format_state(ms, self.seq, np.rint(counts).astype(int)))
+            if not self.mute.is_set():
+                os.write(self.master, format_state(ms, self.seq, np.rint(counts).astype(int)))
             time.sleep(0.02)
 
 
@@ -143,28 +145,17 @@ def test_bridge_drives_the_hand_under_force_limits(procs):
     assert procs.stop("bridge-1") == 0, procs.log("bridge-1")
 
 
-def test_bridge_refuses_a_command_while_the_hand_is_silent(procs):
-    """A hand that sends nothing (wrong port, sketch not running): a scene query is refused
-    with the reason, and the bridge keeps running."""
+def test_a_bridge_whose_hand_is_silent_does_not_start(procs):
+    """A hand that sends nothing (wrong port, sketch not running): the bridge exits before it
+    declares itself live, naming the port, so `coda up` fails at once, not a teach later."""
     master, slave = os.openpty()
     try:
-        procs.service("hand.bridge", "bridge-quiet", "--port", os.ttyname(slave))
-        bus = procs.bus()
-        with zenoh.open(bus.zenoh_config()) as session:
-            _wait_alive(session, bus, SERVICE)
-            link = HandLink(session, bus.keys, "bridge-quiet", "test")
-            try:
-                for action, fields in (("place", {"object": "cube:0.05"}), ("lift", {})):
-                    try:  # refused before anyone is asked to place an object
-                        link.scene(action, **fields)
-                    except HandError as exc:
-                        assert "sent no reading" in str(exc) and os.ttyname(slave) in str(exc)
-                    else:
-                        raise AssertionError(f"a silent hand's {action} was answered")
-            finally:
-                link.close()
-        assert procs.procs["bridge-quiet"].poll() is None
-        assert procs.stop("bridge-quiet") == 0
+        proc = procs.service("hand.bridge", "bridge-quiet", "--port", os.ttyname(slave),
+                             "--startup-timeout", "1")
+        assert proc.wait(30) == 4
+        log = procs.log("bridge-quiet")
+        assert "no reading from the hand on " + os.ttyname(slave) in log, log
+        assert "ready as" not in log
     finally:
         os.close(master)
         os.close(slave)
@@ -201,20 +192,20 @@ def test_a_teach_executes_on_the_bridge_and_trials_stay_on_the_simulator(tmp_pat
 
 
 def test_a_teach_whose_bridge_does_not_answer_fails_naming_the_port(tmp_path):
-    """The bridge is live but its hand is silent: no fallback to the simulator, and the
-    outcome says why once --grasp-deadline has passed."""
-    master, slave = os.openpty()
-    up = System(tmp_path, extra=["--hand-port", os.ttyname(slave)])
-    up.trainer_config.write_text("grasp-deadline = 3\n" + up.trainer_config.read_text())
-    try:
-        up.start()
-        out = up.teach("data/demos/cube.json")
-        assert out["success"] is False
-        error = out["trial"]["error"]
-        assert "hand-bridge refused place" in error and "sent no reading" in error, out
-        assert os.ttyname(slave) in error
-    finally:
-        code = up.stop()
-        os.close(master)
-        os.close(slave)
+    """The bridge is live but its hand has gone silent: every scene action is refused with
+    the port's trouble, there is no fallback to the simulator, and the outcome says why once
+    --grasp-deadline has passed."""
+    with Arduino() as hand:
+        up = System(tmp_path, extra=["--hand-port", hand.path])
+        up.trainer_config.write_text("grasp-deadline = 3\n" + up.trainer_config.read_text())
+        try:
+            up.start()
+            hand.mute.set()
+            out = up.teach("data/demos/cube.json")
+            assert out["success"] is False
+            error = out["trial"]["error"]
+            assert "hand-bridge refused place" in error and "sent no reading" in error, out
+            assert hand.path in error
+        finally:
+            code = up.stop()
     assert code == 0, up.log()

@@ -96,6 +96,9 @@ def test_a_teach_succeeds_under_the_secure_profile(secure):
 
 def test_credentials_are_owner_only(secure):
     assert stat.S_IMODE(secure.secret.stat().st_mode) == 0o700
+    # coda up made the data dir itself, owner-only, so memory has nothing to warn about
+    assert stat.S_IMODE(secure.data_dir.stat().st_mode) == 0o700
+    assert "may read or write" not in secure.log()
     files = list(secure.secret.iterdir())
     assert {"users.txt", "router.json5", "client.json5", "hand.json5"} <= {f.name for f in files}
     for f in files:

@@ -124,6 +124,7 @@ class _Device:
         self.master, self.slave = os.openpty()
         tty.setraw(self.master)
         self.servo, self.stuck = np.zeros(5), list(stuck)
+        self.closed_fsr = 30  # FSR counts with the fingers closed: 30, nothing in the hand
         self.stop = threading.Event()
         self.thread = threading.Thread(target=self._run, daemon=True)
         self.thread.start()
@@ -144,7 +145,9 @@ class _Device:
                     moving = np.ones(5, bool)
                     moving[self.stuck] = False
                     self.servo = np.where(moving, parsed[1], self.servo)
-            counts = np.concatenate([100 + 4 * self.servo, np.full(5, 30)]).astype(int)
+            closed = self.servo > 90  # fingers past half way press on any object there
+            fsr = np.where(closed, self.closed_fsr, 30)
+            counts = np.concatenate([100 + 4 * self.servo, fsr]).astype(int)
             os.write(self.master, format_state(0, 0, np.minimum(counts, 1023)))
             self.stop.wait(0.01)
 
@@ -181,15 +184,16 @@ def test_calibrate_hand_measures_open_closed_and_the_unloaded_fsrs(tmp_path):
         device.close()
 
 
-def test_calibrate_hand_names_a_finger_whose_feedback_did_not_move(capsys):
+def test_calibrate_hand_names_a_finger_whose_feedback_did_not_move(capsys, tmp_path):
     import os
 
     device = _Device(stuck=[2])
     try:
         code = coda(["hand", "calibrate", "--port", os.ttyname(device.slave),
-                     "--out", "/nonexistent/never-written.json", "--settle", "0.2"])
+                     "--out", str(tmp_path / "never-written.json"), "--settle", "0.2"])
         assert code == 2
         assert "middle: its position feedback moved 0 counts" in capsys.readouterr().err
+        assert not (tmp_path / "never-written.json").exists()
     finally:
         device.close()
 
@@ -202,3 +206,36 @@ def test_without_a_sensors_block_feedback_reads_through_the_servo_line():
         servo = cal.servo_deg(np.full(5, flex))
         counts = np.concatenate([servo / 180 * 1023, np.zeros(5)])
         np.testing.assert_allclose(cal.sensors.apply(counts)[0], flex, atol=1e-9)
+
+
+def test_calibrate_refuses_a_hand_with_something_in_it_and_an_unwritable_out(capsys, tmp_path):
+    import os
+
+    device = _Device()
+    try:
+        port = os.ttyname(device.slave)
+        code = coda(["hand", "calibrate", "--port", port, "--out", str(tmp_path / "no" / "x.json")])
+        assert code == 2 and "before the hand moves" in capsys.readouterr().err
+        assert device.servo.tolist() == [0] * 5  # nothing was sent
+        device.closed_fsr = 300  # an object the closed fingers press on
+        code = coda(["hand", "calibrate", "--port", port, "--out", str(tmp_path / "x.json"),
+                     "--settle", "0.2"])
+        assert code == 2 and "is something in the hand?" in capsys.readouterr().err
+        assert not (tmp_path / "x.json").exists()
+    finally:
+        device.close()
+
+
+def test_a_calibration_file_must_name_both_servo_lines_and_nothing_else(tmp_path):
+    path = tmp_path / "hand.json"
+    base = {"schema": "coda.hand.calibration", "v": 1}
+    path.write_text(json.dumps(base))
+    with pytest.raises(CalibrationError, match="servo_open must be a list of 5"):
+        HandCalibration.load(path)
+    path.write_text(json.dumps(base | {"servo_open": [0, 0, 0], "servo_closed": [180] * 5}))
+    with pytest.raises(CalibrationError, match=r"servo_open must be a list of 5 .* \[0, 0, 0\]"):
+        HandCalibration.load(path)
+    path.write_text(json.dumps(base | {"servo_open": [0] * 5, "servo_closed": [180] * 5,
+                                       "sensor": {}}))
+    with pytest.raises(CalibrationError, match="unknown key.s. sensor "):
+        HandCalibration.load(path)
