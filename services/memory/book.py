@@ -43,6 +43,13 @@ log = logging.getLogger("coda")
 RESTART_REASON = "memory restarted before its primary response stored an outcome"
 
 
+def grasp_ran(outcome: Mapping[str, Any]) -> bool:
+    """Whether an outcome's grasp ran on a hand: the trainer's outcome for a grasp that could
+    not run carries `trial.error` in place of a trial result."""
+    trial = outcome.get("trial")
+    return not (isinstance(trial, Mapping) and trial.get("error"))
+
+
 class MemoryBook:
     """Recall-or-create on each antigen, outcome storage, clustering and forgetting; and the
     primary responses running now, with the demonstrations waiting on them (`inflight`)."""
@@ -269,13 +276,16 @@ class MemoryBook:
           just failed; otherwise the class is kept as it was.
 
         Every success adds to the class's successes (forgetting: strength) and ends its run of
-        failures; every failed take (primary or secondary) lengthens the run, and `fail_limit`
+        failures; every failed take (primary or secondary) lengthens the run, but not one
+        whose grasp never ran (`grasp_ran`: no hand to execute it on, a real hand unplugged),
+        which says nothing of the class's grasp, and `fail_limit`
         failures in a row mark the class `failing`. A maturation that did not help leaves the
         class as it was, its run included: it was not an answer from the class. Returns what
         was stored and what changed.
         """
         class_id = str(outcome["class_id"])
         success = bool(outcome.get("success"))
+        ran = grasp_ran(outcome)
         summary = dict(outcome)
         if seen.get("response") == MATURATION:
             summary["response"] = "matured"
@@ -312,7 +322,11 @@ class MemoryBook:
                 policy,
                 summary,
                 now,
-                result="success" if success else None if response == "matured" else "failure",
+                result=(
+                    "success" if success
+                    else None if response == "matured" or not ran
+                    else "failure"
+                ),
                 fail_limit=self.config.fail_limit,
                 matured=bool(improved),
             )
@@ -323,6 +337,7 @@ class MemoryBook:
             **result,
             "response": response,
             "success": success,
+            "ran": ran,
             "changed": changed,
             "improved": improved,
             "failing": after.get("status") == FAILING,

@@ -273,7 +273,7 @@ def build(args: argparse.Namespace, svc: Service):
             release(book.inflight.finished(class_id, antigen_id, False, time.time()))
             return
         maturation = None
-        if info["response"] == "secondary" and not info["success"]:
+        if info["response"] == "secondary" and not info["success"] and info["ran"]:
             try:
                 maturation = book.begin_maturation(class_id, antigen_id)
             except Exception as exc:  # the outcome is stored; only the maturation is lost

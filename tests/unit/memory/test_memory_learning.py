@@ -352,3 +352,26 @@ def test_a_version_2_file_is_upgraded_and_knows_its_antigens(tmp_path: Path) -> 
             "EXPLAIN QUERY PLAN SELECT class_id FROM antigens_seen WHERE antigen_id = ?", ("a",)
         ).fetchall()
         assert "antigens_by_id" in str(plan)
+
+
+def test_a_response_whose_grasp_never_ran_is_stored_but_not_a_failure(svc: FakeService) -> None:
+    """No hand to execute on (a real hand unplugged): the teach ends, but the class's grasp
+    was not tried, so no failure is counted and no maturation starts."""
+    cid = _teach(svc, 0, REST)
+    book = svc.book
+    for n in (1, 2, 3):  # more than fail_limit such responses in a row
+        svc.handlers["antigen"](_antigen(n, REST))
+        assert svc.take("recall")[-1]["hit"]
+        outcome = _outcome(f"a-{n}", cid, "secondary", False)
+        outcome["trial"] = {"error": "hand hand-bridge refused place: no reading"}
+        svc.handlers["outcome"](outcome)
+        assert svc.take("stored")[0]["stored"]
+        assert svc.take("recall") == []  # no maturation
+    got = book.get_class(cid)
+    assert got["fail_streak"] == 0 and got["status"] != "failing"
+    # a grasp that ran and failed still counts
+    svc.handlers["antigen"](_antigen(4, REST))
+    svc.take("recall")
+    svc.handlers["outcome"](_outcome("a-4", cid, "secondary", False))
+    svc.take("stored")
+    assert book.get_class(cid)["fail_streak"] == 1
