@@ -181,8 +181,9 @@ class Client:
                 )
             if outcome is None and now > deadline:
                 raise ClientError(f"no outcome for antigen {antigen_id} within {timeout:g} s")
-            if outcome is None:
-                watch.check()  # ClientError naming a service gone for good
+            # ClientError naming a service gone for good; once the outcome is in, only memory
+            # (whose acknowledgement is awaited) can still stop the teach
+            watch.check(None if outcome is None else ("memory",))
             if now >= next_ask:  # a message missed while the router was away: ask memory
                 next_ask = now + ASK_EVERY_S
                 ack = self._stored_record(antigen_id)
@@ -297,7 +298,9 @@ class LiveWatch:
                 if not self.live[service]:
                     self.since.setdefault(service, time.monotonic())
 
-    def check(self) -> None:
+    def check(self, only: tuple[str, ...] | None = None) -> None:
+        """ClientError if the router, or a watched service (of `only`, if given), has been
+        gone for longer than its grace."""
         now = time.monotonic()
         if not self.client.session.info.routers_zid():
             self.no_router_since = self.no_router_since or now
@@ -309,7 +312,10 @@ class LiveWatch:
             return
         self.no_router_since = None
         with self._lock:
-            gone = [s for s, t in self.since.items() if now - t > self.gone_after_s]
+            gone = [
+                s for s, t in self.since.items()
+                if now - t > self.gone_after_s and (only is None or s in only)
+            ]
         for service in gone:
             if self.client.alive(service, timeout=1.0):  # a token missed: it is back
                 with self._lock:

@@ -9,7 +9,7 @@ from coda.demo import describe
 
 
 class _Watch:
-    def check(self) -> None:
+    def check(self, only=None) -> None:
         pass
 
 
