@@ -336,8 +336,11 @@ class SerialHand:
         warned, port, dropping = None, None, False
         while not self._stop.is_set():
             if port is None or self._serial is not port:
-                if port is not None:  # a write found it gone
+                if port is not None:  # a write found it gone: close it, wait, open again
                     self._drop(port)
+                    port = None
+                    self._stop.wait(self.reconnect_s)
+                    continue
                 try:
                     port = self._open()
                 except (*PORT_GONE, ValueError) as exc:
