@@ -13,7 +13,7 @@ import numpy as np
 from coda.argparsing import EXIT_BAD_INPUT
 from services.glove.calibration import CalibrationError
 from services.hand.serial_hand import DEFAULT_BAUD, SerialHand, calibrate_hand
-from shared.ranges import N_FINGERS
+from shared.ranges import FINGERS, N_FINGERS
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -97,7 +97,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
         hand.close()
     calibration.save(args.out)
     s = calibration.sensors
-    for i, finger in enumerate(("thumb", "index", "middle", "ring", "little")):
+    for i, finger in enumerate(FINGERS):
         print(f"  {finger:<7} position {s.flex_open[i]:6.0f} -> {s.flex_closed[i]:6.0f} counts,"
               f" FSR x0 {s.fsr_x0[i]:.3f}")
     print(f"calibration written to {args.out}; run the bridge with --calibration {args.out}")

@@ -40,6 +40,7 @@ from services.glove.calibration import (
     Calibration,
     CalibrationError,
     conductance,
+    read_json,
 )
 from services.glove.serial_glove import MAX_LINE, PORT_GONE, checksum, port_trouble
 from shared.ranges import ANGLE_MAX_DEG, ANGLE_MIN_DEG, FINGERS, N_FINGERS
@@ -137,12 +138,7 @@ class HandCalibration:
     @classmethod
     def load(cls, path: str | Path) -> HandCalibration:
         """A calibration file; CalibrationError names the file and the key at fault."""
-        try:
-            data = json.loads(Path(path).read_text(encoding="utf-8"))
-        except OSError as exc:
-            raise CalibrationError(f"{path}: cannot read: {exc.strerror or exc}") from None
-        except json.JSONDecodeError as exc:
-            raise CalibrationError(f"{path}:{exc.lineno}: not valid JSON: {exc.msg}") from None
+        data = read_json(path)
         if not isinstance(data, dict) or data.get("schema") != SCHEMA:
             raise CalibrationError(f"{path}: not a hand calibration (schema {SCHEMA!r})")
         if data.get("v") != VERSION:
