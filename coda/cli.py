@@ -27,7 +27,7 @@ def _teach(args: argparse.Namespace) -> int:
         return EXIT_BAD_INPUT
     import time
 
-    from coda.demo import describe
+    from coda.demo import describe, describe_wait
 
     progress = sys.stderr if args.json else sys.stdout
     live = None
@@ -55,6 +55,10 @@ def _teach(args: argparse.Namespace) -> int:
         if live is not None and kind in ("recall", "antibodies", "repertoire", "outcome"):
             live.handle(kind, msg)
 
+    def on_quiet(kind: str | None, msg: dict | None, quiet_s: float) -> None:
+        took = time.monotonic() - t0
+        print(f"{took:6.1f} s  {describe_wait(kind, msg, quiet_s)}", file=progress, flush=True)
+
     subs = []
     try:
         with Client(config_from_args(args)) as client:
@@ -65,6 +69,7 @@ def _teach(args: argparse.Namespace) -> int:
                 spec,
                 timeout=args.timeout,
                 on_event=on_event,
+                on_quiet=on_quiet,
                 person=ex.person,
                 source=os.path.basename(args.demo),
                 recorded_with=ex.glove,
@@ -507,8 +512,8 @@ def build_parser() -> argparse.ArgumentParser:
         "serve",
         help="run a glove source: a serial glove, a file or the teacher",
         description="Runs the glove service in this process (python -m "
-        "services.glove); flags after -- go to it, e.g. "
-        "coda glove serve -- --port /dev/ttyACM0 --object cube:0.05 "
+        "services.glove); every flag after serve goes to it, e.g. "
+        "coda glove serve --port /dev/ttyACM0 --object cube:0.05 "
         "(`coda glove serve -- --help` lists them; docs/glove.md, *Your own glove*)",
     )
     p.add_argument("service_args", nargs=argparse.REMAINDER)
@@ -516,9 +521,23 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+PASS_THROUGH = (("glove", "serve"), ("hand", "serve"))  # their flags are a service's own
+
+
+def pass_through(argv: list[str]) -> list[str]:
+    """`coda hand serve --port P` as `coda hand serve -- --port P`: argparse hands a
+    REMAINDER nothing that starts with a dash, and would call the service's flags unknown.
+    `-h`/`--help` right after the command stay coda's (they say where the flags go)."""
+    for words in PASS_THROUGH:
+        n = len(words)
+        if tuple(argv[:n]) == words and len(argv) > n and argv[n] not in ("--", "-h", "--help"):
+            return [*argv[:n], "--", *argv[n:]]
+    return argv
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(pass_through(sys.argv[1:] if argv is None else list(argv)))
     try:
         code = args.func(args)
         sys.stdout.flush()

@@ -46,7 +46,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "serve",
         help="run the hand bridge: a real hand on a serial port, on the bus",
         description="Runs the hand bridge in this process (python -m services.hand.bridge); "
-        "flags after -- go to it, e.g. coda hand serve -- --port /dev/ttyACM0 "
+        "every flag after serve goes to it, e.g. coda hand serve --port /dev/ttyACM0 "
         "(`coda hand serve -- --help` lists them; docs/hand.md, *A real hand*)",
     )
     srv.add_argument("service_args", nargs=argparse.REMAINDER)

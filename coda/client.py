@@ -117,12 +117,16 @@ class Client:
         gone_after_s: float = 5.0,
         router_grace_s: float = 30.0,
         ack_timeout_s: float = 15.0,
+        on_quiet: Callable[[str | None, dict | None, float], None] | None = None,
+        quiet_s: float = 10.0,
         **meta: Any,
     ) -> dict:
         """Hand a demonstration to a live glove source; return its outcome once memory has
         acknowledged storing it (`stored` true, or false with `stored_reason`). Fails early,
         naming the service, when one the demonstration needs has no live instance for
-        gone_after_s (or the router for router_grace_s) rather than wait out `timeout`."""
+        gone_after_s (or the router for router_grace_s) rather than wait out `timeout`.
+        on_quiet(last kind, its message, seconds) is called every quiet_s without news, so a
+        caller can say the teach is waiting, not hung."""
         events: queue.Queue = queue.Queue()
         watched = ("recall", "antibodies", "repertoire", "outcome", "stored")
         subs = []
@@ -160,19 +164,36 @@ class Client:
             antigen_id = reply["value"]["antigen_id"]
             if on_event:
                 on_event("antigen", reply["value"])
-            return self._await_outcome(antigen_id, events, watch, timeout, ack_timeout_s, on_event)
+            return self._await_outcome(
+                antigen_id, events, watch, timeout, ack_timeout_s, on_event, on_quiet, quiet_s
+            )
         finally:
             watch.close()
             for sub in subs:
                 sub.undeclare()
 
-    def _await_outcome(self, antigen_id, events, watch, timeout, ack_timeout_s, on_event) -> dict:
+    def _await_outcome(
+        self,
+        antigen_id,
+        events,
+        watch,
+        timeout,
+        ack_timeout_s,
+        on_event,
+        on_quiet=None,
+        quiet_s: float = 10.0,
+    ) -> dict:
         deadline = time.monotonic() + timeout
         outcome: dict | None = None
         ack_by = None
         next_ask = time.monotonic() + ASK_EVERY_S
+        last: tuple[str | None, dict | None] = (None, None)  # the last message, for on_quiet
+        heard = next_quiet = time.monotonic()
         while True:
             now = time.monotonic()
+            if on_quiet and now - next_quiet >= quiet_s:
+                next_quiet = now
+                on_quiet(*last, now - heard)
             if outcome is not None and now > ack_by:
                 return _stored(
                     outcome,
@@ -203,6 +224,8 @@ class Client:
                 continue
             if kind == "outcome" and outcome is not None:
                 continue  # sent again until memory acknowledged it (a memory restart): once
+            last, heard = (kind, msg), time.monotonic()
+            next_quiet = heard
             if on_event:
                 on_event(kind, msg)
             if kind == "outcome":

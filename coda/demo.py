@@ -77,11 +77,16 @@ def main(argv: list[str] | None = None) -> int:
                     took = time.monotonic() - t_teach
                     print(f"   {took:5.1f} s  " + describe(kind, msg), flush=True)
 
+                def on_quiet(kind, msg, quiet_s, t_teach=t_teach) -> None:
+                    took = time.monotonic() - t_teach
+                    print(f"   {took:5.1f} s  " + describe_wait(kind, msg, quiet_s), flush=True)
+
                 msg = client.teach(
                     ex.antigen,
                     ex.object,
                     timeout=180,
                     on_event=on_event,
+                    on_quiet=on_quiet,
                     person=ex.person,
                     source=demo,
                 )
@@ -148,6 +153,26 @@ def describe(kind: str, msg: dict) -> str:
     return (
         f"trainer   {msg['response']} response, grasp {'succeeded' if msg['success'] else 'failed'}"
     )
+
+
+def awaited(kind: str | None, msg: dict | None) -> str:
+    """What a teach waits for after its last message `kind` (None: nothing came yet), so that
+    a long wait (a grasp retried on a silent hand) names the stage it sits in."""
+    if kind in (None, "antigen"):
+        return "memory's recall"
+    if kind == "recall":
+        if (msg or {}).get("hit"):
+            return "the trainer's secondary response (the grasp on the hand)"
+        return "the cloner's antibodies"
+    if kind == "antibodies":
+        return "the evaluator's repertoire (its grasp trials)"
+    if kind == "repertoire":
+        return "the trainer's outcome (training, then the grasp on the hand)"
+    return "memory's acknowledgement that it stored the outcome"
+
+
+def describe_wait(kind: str | None, msg: dict | None, quiet_s: float) -> str:
+    return f"teach     still waiting for {awaited(kind, msg)}: nothing new for {quiet_s:.0f} s"
 
 
 if __name__ == "__main__":

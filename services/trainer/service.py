@@ -332,12 +332,19 @@ def build(args: argparse.Namespace, svc: Service):
             trial, execution = {"error": str(exc), "success": False, "damage": False}, {}
             execution["first_cmd_t"] = time.time()
         latency = execution["first_cmd_t"] - msg["t_antigen"]
-        log.info(
-            "antigen %s: secondary response from class %s, first command after %.1f ms",
-            msg["antigen_id"],
-            msg["class_id"],
-            latency * 1e3,
-        )
+        if "error" in trial:  # no command went to any hand: no first-command time to log
+            log.info(
+                "antigen %s: secondary response from class %s, no grasp ran",
+                msg["antigen_id"],
+                msg["class_id"],
+            )
+        else:
+            log.info(
+                "antigen %s: secondary response from class %s, first command after %.1f ms",
+                msg["antigen_id"],
+                msg["class_id"],
+                latency * 1e3,
+            )
         best = {
             "angles_deg": goal[:, 0].tolist(),
             "forces_n": goal[:, 1].tolist(),

@@ -187,3 +187,22 @@ def test_a_zenoh_config_that_is_not_a_file_is_a_usage_error(command, tmp_path):
     assert f"argument --zenoh-config: {tmp_path / 'missing.json5'}: no such file" in run.stderr
     run = _coda(*command, "--zenoh-config", str(tmp_path))
     assert run.returncode == 2 and "is a directory, not a Zenoh configuration file" in run.stderr
+
+
+@pytest.mark.parametrize("words", [("glove", "serve"), ("hand", "serve")])
+def test_serve_takes_its_services_flags_with_or_without_a_double_dash(words):
+    from coda.cli import pass_through
+
+    parser = build_parser()
+    plain = parser.parse_args(pass_through([*words, "--port", "/dev/ttyACM0", "--baud", "9600"]))
+    dashed = parser.parse_args(pass_through([*words, "--", "--port", "/dev/ttyACM0"]))
+    assert [a for a in plain.service_args if a != "--"] == ["--port", "/dev/ttyACM0",
+                                                            "--baud", "9600"]
+    assert [a for a in dashed.service_args if a != "--"] == ["--port", "/dev/ttyACM0"]
+    assert pass_through([*words, "--help"]) == [*words, "--help"]  # coda's own help
+    assert pass_through(["sim", "trial", "--seed", "1"]) == ["sim", "trial", "--seed", "1"]
+
+
+def test_glove_serve_without_double_dash_reaches_the_service():
+    run = _coda("glove", "serve", "--port", "/dev/ttyACM0")  # the service's own check answers
+    assert run.returncode == 2 and "--port needs --object SPEC" in run.stderr, run.stderr

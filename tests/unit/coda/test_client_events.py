@@ -5,7 +5,7 @@ from __future__ import annotations
 import queue
 
 from coda.client import Client
-from coda.demo import describe
+from coda.demo import describe, describe_wait
 
 
 class _Watch:
@@ -43,3 +43,29 @@ def test_a_miss_into_a_class_that_cannot_answer_is_not_called_a_new_class() -> N
     assert describe("recall", {"hit": False, "class_id": "c-000007"}).endswith(
         "no match: new class c-000007"
     )
+
+
+def test_a_long_wait_names_the_stage_it_waits_in() -> None:
+    events: queue.Queue = queue.Queue()
+    events.put(("repertoire", {"antigen_id": "a-1", "antibodies": []}))
+    quiet: list[tuple] = []
+
+    def on_quiet(kind, msg, quiet_s):  # the outcome comes only after two quiet spells
+        quiet.append((kind, quiet_s))
+        if len(quiet) == 2:
+            events.put(("outcome", {"antigen_id": "a-1", "success": False,
+                                    "response": "primary", "class_id": "c-1"}))
+            events.put(("stored", {"antigen_id": "a-1", "class_id": "c-1", "stored": True}))
+
+    got = _client()._await_outcome(
+        "a-1", events, _Watch(), 30.0, 15.0, None, on_quiet=on_quiet, quiet_s=0.3
+    )
+    assert got["stored"] is True
+    assert [k for k, _ in quiet] == ["repertoire", "repertoire"]
+    assert quiet[1][1] > quiet[0][1] >= 0.3  # seconds since the repertoire, growing
+    assert "the trainer's outcome (training, then the grasp on the hand)" in describe_wait(
+        "repertoire", {}, 12
+    )
+    assert "memory's recall" in describe_wait(None, None, 10)
+    assert "the trainer's secondary response" in describe_wait("recall", {"hit": True}, 10)
+    assert "the cloner's antibodies" in describe_wait("recall", {"hit": False}, 10)
