@@ -684,7 +684,9 @@ def up(args: argparse.Namespace) -> int:
                     print(f"coda up: status reply failed: {exc}", file=sys.stderr, flush=True)
 
             client.session.declare_queryable(key, on_status)
-            code = _wait_ready(sup, client, wanted, args.ready_timeout, stop)
+            code = _wait_ready(
+                sup, client, wanted, args.ready_timeout, stop, secure=settings.secure is not None
+            )
         if not code and not stop.is_set():
             ready = True
             if getattr(args, "view", False):  # a child like the others: it dies with coda up
@@ -751,8 +753,10 @@ def _wait_router(sup: Supervisor, listen: str, timeout: float, stop: StopFlag) -
     return 0
 
 
-def _wait_ready(sup, client, wanted: dict[str, int], timeout: float, stop) -> int:
-    """Until every wanted liveliness token is there; a child exiting fails at once."""
+def _wait_ready(sup, client, wanted: dict[str, int], timeout: float, stop, secure=False) -> int:
+    """Until every wanted liveliness token is there; a child exiting fails at once. Under
+    --secure a child may run and say ready while the router drops its token (an access
+    control that denies it): only the router's log says so, and the message points there."""
     deadline = time.monotonic() + timeout
     while not stop.is_set():
         failure = _startup_failure(sup)
@@ -767,8 +771,14 @@ def _wait_ready(sup, client, wanted: dict[str, int], timeout: float, stop) -> in
             return 0
         if time.monotonic() > deadline:
             gone = ", ".join(f"{s} ({counts.get(s, 0)}/{n})" for s, n in missing.items())
+            hint = (
+                "; under --secure a running service's token the access control denies is "
+                "dropped by the router, whose log (`coda router: denied: ...`) names the rule"
+                if secure
+                else ""
+            )
             print(
-                f"coda up: services not live after {timeout:g} s: {gone}",
+                f"coda up: services not live after {timeout:g} s: {gone}{hint}",
                 file=sys.stderr,
                 flush=True,
             )

@@ -159,3 +159,36 @@ def test_coda_up_refuses_a_bad_service_config_before_starting_anything(tmp_path)
     )
     assert done.returncode == 2, done.stderr
     assert "--service-config" in done.stderr and "no such file" in done.stderr
+
+
+class _NoExits:
+    def exited(self):
+        return []
+
+
+class _Tokens:
+    def __init__(self, live):
+        self.live = live
+
+    def alive(self, timeout=1.0):
+        return self.live
+
+
+class _Flag:
+    def is_set(self):
+        return False
+
+    def wait(self, s):
+        return False
+
+
+@pytest.mark.parametrize("secure", [False, True])
+def test_not_ready_names_who_is_missing_and_under_secure_where_a_denial_shows(secure, capsys):
+    from coda.launcher import _wait_ready
+
+    tokens = _Tokens([("cloner", "cloner-1"), ("hand", "hand-1")])
+    code = _wait_ready(_NoExits(), tokens, {"cloner": 1, "hand": 2}, 0.0, _Flag(), secure=secure)
+    err = capsys.readouterr().err
+    assert code == 4 and "services not live after 0 s: hand (1/2)" in err
+    assert "cloner" not in err.split("services not live")[1]
+    assert ("coda router: denied" in err) is secure
