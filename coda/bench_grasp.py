@@ -480,13 +480,20 @@ def demo_cases(
     from shared.objects import parse_object_spec
 
     reading = reading or ReadOptions()
+    twice = sorted({p for p in paths if paths.count(p) > 1})
+    if twice:
+        raise ValueError(f"--demo {twice[0]} is given twice")
+    names = [Path(p).name for p in paths]
     cases = []
-    for path in paths:
+    for path, name in zip(paths, names):
         ex = reading.extract(path)  # RecordingError names the file and what is wrong with it
         spec = obj or ex.object
         if not spec:
             raise ValueError(f"{path}: the recording names no object; pass --object SPEC")
-        cases.append((str(parse_object_spec(spec)), f"demo:{Path(path).name}", ex.antigen))
+        # the file's name labels its rows; two files of one name (a/take.csv, b/take.csv)
+        # are told apart by their paths, never pooled into one case
+        label = f"demo:{path if names.count(name) > 1 else name}"
+        cases.append((str(parse_object_spec(spec)), label, ex.antigen))
     return cases
 
 

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from coda.argparsing import EXIT_BAD_INPUT, seconds
+from coda.argparsing import EXIT_BAD_INPUT, count, seconds
 from coda.results import RESULTS, ROOT, markdown_table, save_json, write_section
 from services.trainer.td import ALGORITHMS
 
@@ -189,13 +189,12 @@ def _grasp_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--split",
         choices=GRASP_SPLITS,
-        default="easy",
         help="dev: catalogue objects and people for tuning; test: other objects and people, "
         "never used to choose anything; easy: the first benchmark's ten objects; probe: 16 "
         "drawn objects and other people, on the dev side; fragile: 16 drawn objects that all "
         "break at 5-10 N; delicate: 16 drawn light objects that break at 2-5 N; heavy: 16 "
         "drawn objects of 0.15-0.5 kg; fragile, delicate and heavy each with other people, "
-        "on the dev side (default %(default)s)",
+        "on the dev side (default easy; not with --demo, whose files are the cases)",
     )
     p.add_argument(
         "--persons",
@@ -274,7 +273,7 @@ def _grasp_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sets", help="easy split: demonstration sets, comma-separated: "
                    "clean,noisy,other-person")
     p.add_argument(
-        "--workers", type=int, default=2, help="worker processes (default %(default)s)"
+        "--workers", type=count(1), default=2, help="worker processes (default %(default)s)"
     )
     p.add_argument(
         "--section",
@@ -295,6 +294,8 @@ def _grasp(args: argparse.Namespace) -> tuple[str, dict, Table]:
     from services.glove.options import read_options
     from services.glove.recording import RecordingError
 
+    _demo_or_split(args, "grasp", ("--split", "--quick", "--sets"))
+    args.split = split_of(args)
     _section(args)  # a bad --section fails before the benchmark runs, not after
     try:
         reading = read_options(args)
@@ -327,16 +328,37 @@ def _grasp(args: argparse.Namespace) -> tuple[str, dict, Table]:
     return title, data, lambda: grasp_markdown(data)
 
 
+# --split has no argparse default: beside --demo a given --split is refused, and a default
+# must not look given
+DEFAULT_SPLIT = {"grasp": "easy", "headroom": "dev"}
+
+
+def split_of(args: argparse.Namespace) -> str:
+    return args.split or DEFAULT_SPLIT[args.which]
+
+
+def _demo_or_split(args: argparse.Namespace, name: str, flags: tuple[str, ...]) -> None:
+    """--demo files are the cases: a flag that chooses the synthetic people's cases would be
+    ignored beside them, so it is refused, named."""
+    given = [f for f in flags if getattr(args, f[2:].replace("-", "_"), None)]
+    if args.demo and given:
+        raise SystemExit(
+            f"coda bench {name}: {', '.join(given)} chooses a split's cases, and --demo gives "
+            "the cases itself: use one or the other"
+        )
+
+
 def _headroom_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--split", choices=GRASP_SPLITS,
-                   default="dev", help="the split whose cases are searched (default %(default)s)")
+                   help="the split whose cases are searched (default dev; not with --demo, "
+                   "whose files are the cases)")
     p.add_argument("--persons", type=int, default=1, metavar="N",
                    help="people demonstrating each object (default %(default)s)")
     p.add_argument("--repertoires", type=int, default=1, metavar="N",
                    help="repertoire seeds per case (default %(default)s)")
     p.add_argument("--seeds", type=int, default=10, metavar="N",
                    help="placements per repertoire (default %(default)s)")
-    p.add_argument("--workers", type=int, default=2, metavar="N",
+    p.add_argument("--workers", type=count(1), default=2, metavar="N",
                    help="processes (default %(default)s)")
     p.add_argument("--object", action="append", metavar="NAME|SPEC",
                    help="objects instead of the split's own (repeatable); with --demo, the one "
@@ -366,6 +388,8 @@ def _headroom(args: argparse.Namespace) -> tuple[str, dict, Table]:
     from services.glove.options import read_options
     from services.glove.recording import RecordingError
 
+    _demo_or_split(args, "headroom", ("--split",))
+    args.split = split_of(args)
     _section(args)  # a bad --section fails before the search runs, not after
     try:
         data = bench_headroom(args.split, args.persons, args.repertoires, args.seeds,
@@ -737,7 +761,7 @@ def _baselines_options(p: argparse.ArgumentParser) -> None:
         help="placements per posture and dev object (default %(default)s)",
     )
     p.add_argument(
-        "--workers", type=int, default=2, help="worker processes (default %(default)s)"
+        "--workers", type=count(1), default=2, help="worker processes (default %(default)s)"
     )
 
 
@@ -791,9 +815,9 @@ def _section(args: argparse.Namespace) -> str:
         )
     if name is None:
         if args.which == "grasp" and not _custom(args):
-            return f"grasp-{args.split}"
+            return f"grasp-{split_of(args)}"
         if args.which == "headroom":
-            return "headroom-demo" if args.demo else f"headroom-{args.split}"
+            return "headroom-demo" if args.demo else f"headroom-{split_of(args)}"
         return args.which
     if args.which == "headroom":
         own = {f"headroom-{split}" for split in (*GRASP_SPLITS, "demo")}

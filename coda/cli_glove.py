@@ -10,6 +10,7 @@ import argparse
 import json
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -53,7 +54,9 @@ def register(subparsers: argparse._SubParsersAction) -> argparse._SubParsersActi
     )
     syn.add_argument("--object", required=True, metavar="NAME|SPEC", help="object name or spec")
     syn.add_argument("--person", required=True, type=int, metavar="SEED", help="person seed")
-    syn.add_argument("--out", required=True, metavar="FILE", help="CSV recording to write")
+    syn.add_argument(
+        "--out", required=True, metavar="FILE", help="CSV recording to write (.csv or .txt)"
+    )
     syn.add_argument(
         "--seed", type=int, default=0, metavar="N", help="demonstration seed (default 0)"
     )
@@ -127,6 +130,14 @@ def run_extract(args: argparse.Namespace) -> int:
     return 0
 
 
+READ_AS = {  # suffixes services.glove.recording reads as something synth does not write
+    ".json": "a JSON antigen",
+    ".jsonl": "JSON lines",
+    ".ndjson": "JSON lines",
+    ".tsv": "tab-separated text",
+}
+
+
 def run_synth(args: argparse.Namespace) -> int:
     from services.glove.recording import write_csv
     from services.glove.teacher import Person, demonstrate
@@ -148,6 +159,15 @@ def run_synth(args: argparse.Namespace) -> int:
         except ValueError as exc:
             print(f"coda glove synth: {exc}", file=sys.stderr)
             return EXIT_BAD_INPUT
+    read_as = READ_AS.get(Path(args.out).suffix.lower())
+    if read_as:  # the readers choose by suffix: such a file would not be read back as written
+        print(
+            f"coda glove synth: --out {args.out}: synth writes comma-separated text, which "
+            f"a {Path(args.out).suffix} file is not read as (it is read as {read_as}); "
+            "name it .csv (or .txt)",
+            file=sys.stderr,
+        )
+        return EXIT_BAD_INPUT
     if unsized:
         print(f"coda glove synth: warning: {unsized}; the grasp is sized from the scale alone "
               f"({spec.scale:g} m across)", file=sys.stderr)

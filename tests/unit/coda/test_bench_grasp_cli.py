@@ -69,6 +69,10 @@ def test_bad_arguments_are_named(tmp_path):
         (["--section", "grasp-test"], "--section must be grasp-NAME"),
         (["--demo", "x.csv", "--max-bad", "1.5"], "--max-bad"),
         (["--demo", str(bad_object)], "bad-object.json: the object it names: object spec"),
+        (["--demo", "x.csv", "--split", "test"], "--split chooses a split's cases, and --demo"),
+        (["--demo", "x.csv", "--quick"], "--quick chooses a split's cases"),
+        (["--workers", "0"], "--workers: must be 1 or more, got 0"),
+        (["--demo", "x.csv", "--demo", "x.csv"], "--demo x.csv is given twice"),
     ]:
         run = _bench(*argv, "--seeds", "1")
         assert run.returncode == 2 and says in run.stderr, (argv, run.stderr)
@@ -135,3 +139,20 @@ def test_the_algorithm_reaches_both_tables_and_is_recorded(tmp_path):
     assert row["trials"] == 60  # the evaluator's 48 and the 12 episodes
     run = _bench("--algorithm", "td0", "--seeds", "1")
     assert run.returncode == 2 and "invalid choice: 'td0'" in run.stderr
+
+
+def test_two_files_of_one_name_are_two_cases(tmp_path):
+    """a/take.csv and b/take.csv, two recordings, are labelled by their paths and never
+    pooled into one case; a file whose name is its own keeps the short label."""
+    from coda.bench_grasp import demo_cases
+
+    demos = ROOT / "data" / "demos"
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    a, b = tmp_path / "a" / "take.csv", tmp_path / "b" / "take.csv"
+    a.write_bytes((demos / "cube-p2.csv").read_bytes())
+    b.write_bytes((demos / "sphere-p2.csv").read_bytes())
+    cases = demo_cases([str(a), str(b), str(demos / "cube-p1.csv")])
+    assert [label for _, label, _ in cases] == [f"demo:{a}", f"demo:{b}", "demo:cube-p1.csv"]
+    assert [obj for obj, _, _ in cases] == ["cube:0.05", "sphere:0.027", "cube:0.05"]
+    assert not np.allclose(cases[0][2], cases[1][2])

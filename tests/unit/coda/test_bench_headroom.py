@@ -76,6 +76,10 @@ def test_bad_arguments_are_named():
     run = subprocess.run([sys.executable, "-m", "coda.cli", "bench", "headroom", "--split",
                           "nope"], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert run.returncode != 0 and "nope" in run.stderr
+    demo = str(ROOT / "data" / "demos" / "cube-p2.csv")
+    run = subprocess.run([sys.executable, "-m", "coda.cli", "bench", "headroom", "--demo", demo,
+                          "--split", "dev"], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert run.returncode == 2 and "--split chooses a split's cases, and --demo" in run.stderr
 
 
 def test_the_markdown_names_the_bound_and_the_failed_cases():

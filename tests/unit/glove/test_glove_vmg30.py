@@ -185,6 +185,20 @@ def test_cli_synth_refuses_a_negative_seed_naming_the_flag(tmp_path, capsys):
         assert says in capsys.readouterr().err and not out.exists()
 
 
+@pytest.mark.parametrize("name, read_as", [("x.json", "a JSON antigen"),
+                                            ("x.jsonl", "JSON lines"),
+                                            ("x.tsv", "tab-separated text")])
+def test_cli_synth_refuses_a_name_it_would_not_be_read_back_by(tmp_path, capsys, name, read_as):
+    out = tmp_path / name
+    assert parse(["glove", "synth", "--object", "egg", "--person", "3", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"--out {out}" in err and f"read as {read_as}" in err and "name it .csv" in err
+    assert not out.exists()
+    txt = tmp_path / "x.txt"  # read as CSV, as written
+    assert parse(["glove", "synth", "--object", "egg", "--person", "3", "--out", str(txt)]) == 0
+    assert parse(["glove", "extract", str(txt), "--json"]) == 0
+
+
 def test_cli_no_grasp_names_file_and_flag(tmp_path, capsys):
     rec = demonstrate("cube:0.05", Person.from_seed(2), seed=1)
     frames = rec.frames.copy()
