@@ -30,6 +30,15 @@ MIN_SIZE_M = 0.005
 MAX_SIZE_M = 0.5
 DEFAULT_MASS_KG = 0.1
 DEFAULT_FRICTION = 1.0
+# What the simulation can stand for: below 2 g pybullet's contacts throw the object out of a
+# closing hand (at 1e-9 kg it is not there at all); far above what a hand of this size lifts,
+# or a friction coefficient no pair of everyday materials has, or a break force no touch can
+# stay under or any reach, a value is a slip of the keyboard, not an object
+OPTION_RANGES = {
+    "mass": (0.002, 10.0, "kg"),
+    "friction": (0.05, 2.0, ""),
+    "break": (0.1, 1000.0, "N"),
+}
 
 
 class ObjectSpecError(ValueError):
@@ -322,7 +331,14 @@ def _options(options: list[str], text: str) -> dict:
                 )
             extras["grasp"] = value.lower()
         else:
-            extras[_OPTION_FIELDS[key]] = _number(value, key, text)
+            number = _number(value, key, text)
+            low, high, unit = OPTION_RANGES[key]
+            if not low <= number <= high:
+                raise ObjectSpecError(
+                    f"object spec {text!r}: {key} {number:g}{' ' + unit if unit else ''} is "
+                    f"outside {low:g}..{high:g}{' ' + unit if unit else ''}"
+                )
+            extras[_OPTION_FIELDS[key]] = number
     return extras
 
 

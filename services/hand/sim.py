@@ -25,7 +25,7 @@ from services.hand.quiet import import_pybullet_quietly
 
 p = import_pybullet_quietly()
 
-from shared.objects import ObjectSpec  # noqa: E402
+from shared.objects import ObjectSpec, ObjectSpecError  # noqa: E402
 from shared.ranges import ANGLE_MAX_DEG, ANGLE_MIN_DEG, N_FINGERS, damaged  # noqa: E402
 from shared.schemas import PLACEMENT_JITTER_M  # noqa: E402
 
@@ -125,6 +125,13 @@ def split_posture(posture) -> tuple[np.ndarray, np.ndarray | None]:
     if arr.shape == (N_FINGERS, 2):
         return arr[:, 0].copy(), arr[:, 1].copy()
     raise ValueError(f"posture must have shape (5,) or (5, 2), got {arr.shape}")
+
+
+# how far the open hand, at its approach height over the object as it settled, may reach into
+# it: a 13 cm cube is clear of it, a 13.5 cm one is 1.6 mm inside, and there the first steps
+# of a trial with the hand open press 28 N on it ("damage"); the placement's yaw only makes
+# that worse, so no overlap is let through
+MAX_START_OVERLAP_M = 0.0005
 
 
 class HandSim:
@@ -332,6 +339,15 @@ class HandSim:
         placed.hand_z = palm_bottom + hp.palm_bottom_offset_m
         p.resetBaseVelocity(placed.body, [0, 0, 0], [0, 0, 0], physicsClientId=c)
         self._set_hand(placed.hand_z)
+        inside = -min(
+            (pt[8] for pt in p.getClosestPoints(self.hand, placed.body, 0.0, physicsClientId=c)),
+            default=0.0,
+        )
+        if inside > MAX_START_OVERLAP_M:  # the physics of every trial would start broken
+            raise ObjectSpecError(
+                f"object spec {str(spec)!r}: too wide for the open hand, whose fingers would "
+                f"start {1e3 * inside:.1f} mm inside it (a cube up to about 13 cm fits)"
+            )
         placed.state = p.saveState(physicsClientId=c)
 
     def _probe(self, body: int, n: int = 15) -> tuple[np.ndarray, float]:

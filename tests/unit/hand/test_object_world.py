@@ -34,6 +34,10 @@ def test_break_and_grasp_parse_and_print_back():
     "text, says",
     [
         ("cube:0.05,break=-1", "break must be a positive number"),
+        ("cube:0.05,mass=1e-9", "mass 1e-09 kg is outside 0.002..10 kg"),
+        ("cube:0.05,mass=1000", "mass 1000 kg is outside 0.002..10 kg"),
+        ("cube:0.05,friction=100", "friction 100 is outside 0.05..2"),
+        ("egg,break=1e-6", "break 1e-06 N is outside 0.1..1000 N"),
         ("cube:0.05,grasp=claw", "grasp 'claw' is not one of power, tripod, pinch, lateral"),
         ("cube:0.05,colour=red", "unknown option 'colour=red'"),
         ("cube:0.05,mass=0.1,mass=0.2", "mass is given twice"),
@@ -234,3 +238,14 @@ def test_every_catalogue_object_loads_and_some_posture_holds_it(sim):
         if not result.success:
             failed[name] = (result.held, result.broken, result.damage)
     assert not failed, failed
+
+
+def test_an_object_wider_than_the_open_hand_is_refused_naming_it(sim):
+    """Its fingers would start inside it, and the open hand would "damage" itself on it."""
+    for spec in ("cube:0.15", "box:0.2x0.2x0.05", "cylinder:0.1x0.05"):
+        with pytest.raises(ObjectSpecError, match="too wide for the open hand") as err:
+            sim.trial(spec, posture(0, 1, 1), seed=0)
+        assert repr(spec) in str(err.value) and "mm inside it" in str(err.value)
+    wide = sim.trial("cube:0.13", posture(0, 1, 1), seed=0)  # the widest that fits
+    assert not wide.damage and not wide.success
+    assert sim.trial("cube:0.05", posture(50, 4, 4), seed=0).success  # the sim goes on
