@@ -470,6 +470,13 @@ def run_case(case: dict) -> list[dict]:
     return rows
 
 
+def case_step(processes: int):
+    return lambda case: (
+        f"{case['object']} {case['set']}, repertoire {case['repertoire']} "
+        f"({processes} process{'es' if processes > 1 else ''})"
+    )
+
+
 def demo_cases(
     paths: list[str], obj: str | None = None, reading=None
 ) -> list[tuple[str, str, np.ndarray]]:
@@ -578,16 +585,14 @@ def bench_grasp(
         for o, label, antigen in demos_of
         for r in range(repertoires)
     ]
-    from coda.progress import step
+    from coda.progress import each
 
     t0 = time.perf_counter()
     rows = []
     n_proc = max(1, min(workers, len(cases)))
     if in_case:
         with mp.get_context("spawn").Pool(n_proc) as pool:
-            step(f"{len(cases)} cases on {n_proc} processes", total=len(cases) + 1)
-            for case, out in zip(cases, pool.imap(run_case, cases)):
-                step(f"{case['object']} {case['set']}, repertoire {case['repertoire']} done")
+            for _, out in each(cases, pool.imap(run_case, cases), case_step(n_proc)):
                 rows.extend(out)
     if "ppo" in methods:
         rows.extend(_ppo_rows(cases, seeds, repertoires, ppo_steps, workers))

@@ -26,6 +26,7 @@ from coda.bench_grasp import (
     OBJECTS,
     SETS,
     SPLITS,
+    case_step,
     demo_cases,
     demonstration,
     person_cases,
@@ -121,7 +122,7 @@ def bench_headroom(split: str = "dev", persons: int = 1, repertoires: int = 1,
     `every_antibody` also commands every antibody at every placement, for the best single
     antibody of each repertoire chosen in hindsight (`best_single`): the most a better pick
     by the evaluator could reach, where `by_antibody` may choose anew at each placement."""
-    from coda.progress import step
+    from coda.progress import each
     from coda.stats import interval, paired_difference
 
     if split not in SPLITS:
@@ -140,10 +141,9 @@ def bench_headroom(split: str = "dev", persons: int = 1, repertoires: int = 1,
     cases = [{"object": o, "set": label, "antigen": a, "repertoire": r, "seeds": seeds,
               "every": every_antibody} for o, label, a in cases_of for r in range(repertoires)]
     t0, runs = time.perf_counter(), []
-    with mp.get_context("spawn").Pool(max(1, min(workers, len(cases)))) as pool:
-        step(f"{len(cases)} cases", total=len(cases) + 1)
-        for case, row in zip(cases, pool.imap(headroom_case, cases)):
-            step(f"{case['object']} {case['set']}, repertoire {case['repertoire']} done")
+    n_proc = max(1, min(workers, len(cases)))
+    with mp.get_context("spawn").Pool(n_proc) as pool:
+        for _, row in each(cases, pool.imap(headroom_case, cases), case_step(n_proc)):
             runs.append(row)
     keys = ("direct", "by_antibody", "by_moves", "reachable")
     if every_antibody:

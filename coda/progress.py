@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
-from typing import TextIO
+from typing import Any, TextIO
 
 _current: Job | None = None
 
@@ -103,6 +103,16 @@ class Job:
                 file=self.stream,
                 flush=True,
             )
+
+
+def each(items: list, outputs: Iterable, describe: Callable[[Any], str]) -> Iterator[tuple]:
+    """(item, output) pairs of `outputs` (one per item, in order, as `Pool.imap` gives them),
+    each item a step as it is waited for: once the last output is in, nothing is left, so no
+    line says "about N s left" after the work is done."""
+    outputs = iter(outputs)
+    for i, item in enumerate(items):
+        step(describe(item), total=len(items) if i == 0 else None)
+        yield item, next(outputs)
 
 
 @contextmanager

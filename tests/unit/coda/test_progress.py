@@ -39,3 +39,14 @@ def test_a_job_that_fails_never_says_done():
     except ValueError:
         pass
     assert out.getvalue().splitlines()[-1].startswith("bench x: stopped after")
+
+
+def test_each_steps_through_outputs_and_ends_without_an_estimate():
+    out = io.StringIO()
+    with progress.job("bench x", stream=out):
+        got = list(progress.each(["a", "b", "c"], iter([1, 2, 3]), lambda c: f"case {c}"))
+    lines = out.getvalue().splitlines()
+    assert got == [("a", 1), ("b", 2), ("c", 3)]
+    assert [line.split(" (")[0] for line in lines[:3]] == [
+        "bench x: [1/3] case a", "bench x: [2/3] case b", "bench x: [3/3] case c"]
+    assert lines[3].startswith("bench x: done in") and len(lines) == 4
