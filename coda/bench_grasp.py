@@ -31,6 +31,7 @@ import dataclasses
 import json
 import multiprocessing as mp
 import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -237,7 +238,10 @@ def _measured_score(result: dict, antigen: np.ndarray) -> float:
 def _execute(sim, obj: str, posture: np.ndarray, seeds: int) -> dict:
     results = [sim.trial(obj, posture, EXEC_BASE_SEED + s, JITTER_M) for s in range(seeds)]
     return _outcomes(
-        [r.success for r in results], [r.broken for r in results], [r.damage for r in results]
+        [r.success for r in results],
+        [r.broken for r in results],
+        [r.damage for r in results],
+        [r.failure for r in results],
     )
 
 
@@ -252,22 +256,32 @@ def _grasp_with(policy, sim, obj: str, seeds: int) -> dict:
     from services.trainer.execute import SimHand, grasp
 
     hand = SimHand(sim)
-    ok, broken, damage = [], [], []
+    ok, broken, damage, failures = [], [], [], []
     for s in range(seeds):
         outcome = grasp(policy, hand, obj, EXEC_BASE_SEED + s, JITTER_M)[0]
         broken.append(sim.broken)
         damage.append(bool(outcome["damage"]))
         ok.append(bool(outcome["success"]) and not damage[-1] and not broken[-1])
-    return _outcomes(ok, broken, damage)
+        why = outcome.get("failure") or ("broken" if broken[-1] else "hand damage")
+        failures.append("" if ok[-1] else why)
+    return _outcomes(ok, broken, damage, failures)
 
 
-def _outcomes(ok: list, broken: list, damage: list) -> dict:
-    return {
+NO_GRASP = "no antibody passed the evaluator's trials"  # a CODA row with nothing to command
+
+
+def _outcomes(ok: list, broken: list, damage: list, failures: list | None = None) -> dict:
+    """A row's rates and its placements' outcomes; `failures` (why each failed placement
+    failed, shared.ranges.FAILURES) counted by reason, where the trial says it."""
+    out = {
         "executed_success": float(np.mean(ok)),
         "broken": float(np.mean(broken)),
         "damage": float(np.mean(damage)),
         "outcomes": [bool(v) for v in ok],
     }
+    if failures is not None:
+        out["failures"] = dict(Counter(f for f in failures if f))
+    return out
 
 
 def load_baselines(path: Path | None = None) -> dict:
@@ -448,7 +462,13 @@ def run_case(case: dict) -> list[dict]:
         )
     for method in ("coda", "coda-no-sarsa", "coda-table"):  # no passing antibody: failed here
         if method in methods and rep.best_index < 0:
-            rows.append(base | {"method": method} | coda | _outcomes([False] * seeds, [], []))
+            none = [False] * seeds
+            rows.append(
+                base
+                | {"method": method}
+                | coda
+                | _outcomes(none, none, none, [NO_GRASP] * seeds)
+            )
     fixed = {"raw": lambda: antigen}
     if baselines is not None:
         fixed |= {
@@ -683,6 +703,9 @@ def summarise(rows: list[dict], methods: list[str]) -> list[dict]:
             row["repertoire_success_rate"] = float(
                 np.mean([r["repertoire_success_rate"] for r in mine])
             )
+        if any("failures" in r for r in mine):
+            row["failures"] = dict(sum((Counter(r.get("failures", {})) for r in mine), Counter()))
+            row["placements"] = int(arr.size)
         if coda is not None and m != "coda" and arr.shape == coda.shape:
             d, dlo, dhi = paired_difference(coda, arr)
             row |= {"coda_minus": d, "coda_minus_low": dlo, "coda_minus_high": dhi}
@@ -791,9 +814,39 @@ def grasp_markdown(data: dict) -> str:
                 ("rep", "repertoire pass rate"),
             ],
         )
+        + _failures_markdown(data)
         + _ppo_markdown(data)
         + "\n\nPer case (executed success over all repertoires and placements):\n\n"
         + markdown_table(table, cols)
+    )
+
+
+def _failures_markdown(data: dict) -> str:
+    """Why the failed placements failed, per method (shared.ranges.FAILURES, first that
+    applies), as a share of all its placements; '' for a run that did not record it."""
+    from coda.results import markdown_table
+    from shared.ranges import FAILURES
+
+    with_reasons = [s for s in data["summary"] if s.get("failures")]
+    if not with_reasons:
+        return ""
+    seen = {why for s in with_reasons for why in s["failures"]}
+    reasons = [w for w in (*FAILURES, NO_GRASP) if w in seen] + sorted(
+        seen - {*FAILURES, NO_GRASP}
+    )
+    rows = [
+        {"method": s["method"]}
+        | {
+            why: f"{100 * s['failures'][why] / s['placements']:.1f}%"
+            for why in reasons
+            if s["failures"].get(why)
+        }
+        for s in with_reasons
+    ]
+    return (
+        "\n\nWhy the failed placements failed (the first that applies; a share of all of "
+        "the method's placements):\n\n"
+        + markdown_table(rows, [("method", "method")] + [(w, w) for w in reasons])
     )
 
 

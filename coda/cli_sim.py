@@ -94,6 +94,7 @@ def _table(result: dict) -> str:
         f"held {'yes' if result.get('held') else 'no'}  "
         f"broken {'YES' if result.get('broken') else 'no'}  "
         f"damage {'YES' if result['damage'] else 'no'}"
+        + (f"  failed: {result['failure']}" if result.get("failure") else "")
     )
     motion = (
         f"lift {result['lift_m']:.3f} m  slip {result['slip_m']:.3f} m  "

@@ -85,3 +85,49 @@ def held_cleanly(result) -> bool:
     """
     t = result or {}
     return bool(t.get("success")) and not t.get("damage") and not t.get("broken")
+
+
+# Why a grasp trial failed, the first that applies (the simulator's `failure`, the benchmark's
+# counts): a user whose object scores 0 % learns whether the hand never reached it, could not
+# raise it, or let it go in the hold or a shake
+DROP_PHASES = ("hold", "sideways shake", "vertical shake", "pause after the shakes")
+FAILURES = (
+    "broken",
+    "hand damage",
+    "not touched",
+    "not lifted",
+    *(f"dropped in the {phase}" for phase in DROP_PHASES),
+    "dropped",
+    "slipped in the hand",
+)
+TOUCH_N = 0.05  # a contact force on the object above this is a touch (as the FSRs' contact)
+
+
+def trial_failure(
+    success: bool,
+    damage: bool,
+    broken: bool,
+    object_force_n,
+    rose: bool,
+    in_hand: bool,
+    dropped_in: str | None = None,
+) -> str:
+    """The first of FAILURES that applies, or "" when the trial succeeded. `rose`: the object
+    came up with the hand by the end of the lift; `in_hand`: it touches the hand at the end;
+    `dropped_in`: the phase of DROP_PHASES whose steps found it let go (None when the trial
+    did not watch for it: a drop is then only "dropped")."""
+    if success:
+        return ""
+    if broken:  # first: in the object-physics world what matters is the object
+        return "broken"
+    if damage:
+        return "hand damage"
+    if float(np.max(np.asarray(object_force_n, float), initial=0.0)) <= TOUCH_N:
+        return "not touched"
+    if not rose:
+        return "not lifted"
+    if dropped_in:
+        return f"dropped in the {dropped_in}"
+    if not in_hand:
+        return "dropped"
+    return "slipped in the hand"

@@ -111,6 +111,7 @@ RECORDS: dict[str, dict[str, F]] = {
         "held": F("bool", required=False, default=False),
         "broken": F("bool", required=False, default=False),
         "object_force_n": F("floats", required=False, shape=(5,), lo=0.0, default=(0.0,) * 5),
+        "failure": F("str", required=False, default=""),  # shared.ranges.FAILURES, or ""
         "flex_deg": F("floats", required=False, shape=(5,)),
         "fsr_n": F("floats", required=False, shape=(5,)),
         "peak_force_n": F("floats", required=False, shape=(5,), lo=0.0),

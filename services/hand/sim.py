@@ -26,7 +26,14 @@ from services.hand.quiet import import_pybullet_quietly
 p = import_pybullet_quietly()
 
 from shared.objects import ObjectSpec, ObjectSpecError  # noqa: E402
-from shared.ranges import ANGLE_MAX_DEG, ANGLE_MIN_DEG, N_FINGERS, damaged  # noqa: E402
+from shared.ranges import (  # noqa: E402
+    ANGLE_MAX_DEG,
+    ANGLE_MIN_DEG,
+    DROP_PHASES,
+    N_FINGERS,
+    damaged,
+    trial_failure,
+)
 from shared.schemas import PLACEMENT_JITTER_M  # noqa: E402
 
 from .model import ARM_JOINTS, HandParams, finger_joint_names, hand_urdf  # noqa: E402
@@ -77,6 +84,7 @@ class TrialResult:
     held: bool = False  # lifted and still held after the disturbance, whatever the forces
     broken: bool = False  # some finger pressed on the object past its break force
     object_force_n: np.ndarray = field(default_factory=lambda: np.zeros(N_FINGERS))
+    failure: str = ""  # why it failed, one of shared.ranges.FAILURES; "" when it succeeded
 
     def to_dict(self) -> dict:
         """Plain JSON-able floats, lists and bools."""
@@ -614,44 +622,61 @@ class HandSim:
             self._lift_v = hp.lift_height_m * 0.5 * math.pi / hp.lift_s * math.sin(math.pi * s)
             self._step_once()
         self._lift_v = 0.0
+        rose = self._object_pose()[0][2] - z0 >= hp.success_lift_fraction * hp.lift_height_m
         watch = stop_once_let_go
         if watch:
             lifted = self._palm_pose()
             at_lift = self._object_in_palm_frame(lifted)
-        let_go = self._steps_watching(hp.steps(hp.hold_s), watch)
-        if not let_go:
+        hold, sideways, vertical, pause = DROP_PHASES
+        lost_in = None  # the first phase at whose end nothing of the hand touched the object
+
+        def ended(phase: str, let_go: bool) -> str | None:
+            nonlocal lost_in
+            if lost_in is None and (let_go or not self.in_hand()):
+                lost_in = phase
+            return phase if let_go else None
+
+        dropped_in = ended(hold, self._steps_watching(hp.steps(hp.hold_s), watch))
+        if not dropped_in:
             rel0 = self._object_in_palm_frame(self._palm_pose())
-            let_go = self._shake_axis(
+            dropped_in = ended(sideways, self._shake_axis(
                 "x", hp.shake_amplitude_m, hp.shake_hz, hp.shake_cycles, watch
-            )
-        if not let_go and hp.vertical_shake_cycles > 0:
-            let_go = self._shake_axis(
+            ))
+        if not dropped_in and hp.vertical_shake_cycles > 0:
+            dropped_in = ended(vertical, self._shake_axis(
                 "z", hp.vertical_shake_amplitude_m, hp.vertical_shake_hz,
                 hp.vertical_shake_cycles, watch,
-            )
-        if not let_go:
-            let_go = self._steps_watching(hp.steps(hp.settle_after_shake_s), watch)
-        if let_go:
+            ))
+        if not dropped_in:
+            settle = hp.steps(hp.settle_after_shake_s)
+            dropped_in = ended(pause, self._steps_watching(settle, watch))
+        if dropped_in:
             slip = float(np.linalg.norm(self._object_in_palm_frame(lifted) - at_lift))
-            return self._judge(z0, slip, touching=False)
+            return self._judge(z0, slip, touching=False, rose=rose, dropped_in=dropped_in)
         slip = float(np.linalg.norm(self._object_in_palm_frame(self._palm_pose()) - rel0))
-        return self._judge(z0, slip, touching=self.in_hand())
+        touching = self.in_hand()
+        return self._judge(z0, slip, touching, rose=rose, dropped_in=None if touching else lost_in)
 
-    def _judge(self, z0: float, slip: float, touching: bool) -> dict:
+    def _judge(
+        self, z0: float, slip: float, touching: bool, rose: bool, dropped_in: str | None = None
+    ) -> dict:
         hp = self.params
         lift = float(self._object_pose()[0][2] - z0)
         held = touching and lift >= hp.success_lift_fraction * hp.lift_height_m
         held = bool(held and slip <= hp.max_slip_m)
         broken, damage = self.broken, damaged(self.peak_force_n)
+        success = held and not broken and not damage
+        force = self.peak_object_force_n.tolist()
         return {
-            "success": held and not broken and not damage,
+            "success": success,
             "held": held,
             "broken": broken,
             "damage": damage,
             "lift_m": lift,
             "slip_m": slip,
             "in_hand": touching,
-            "object_force_n": self.peak_object_force_n.tolist(),
+            "object_force_n": force,
+            "failure": trial_failure(success, damage, broken, force, rose, touching, dropped_in),
         }
 
     def grasp(self, posture) -> HandReading:
@@ -706,6 +731,7 @@ class HandSim:
             held=outcome["held"],
             broken=outcome["broken"],
             object_force_n=self.peak_object_force_n.copy(),
+            failure=outcome["failure"],
         )
 
     def trials(

@@ -24,7 +24,7 @@ from shared.ranges import ANGLE_MAX_DEG, ANGLE_MIN_DEG, damaged
 
 # What a lift's result may add, passed on when present: the object physics issue's fields, and
 # a real hand's `judged_by` (a hand bridge judges a hold by contact: no arm lifts it).
-LIFT_FIELDS = ("held", "broken", "object_force_n", "judged_by")
+LIFT_FIELDS = ("held", "broken", "object_force_n", "judged_by", "failure")
 
 
 @runtime_checkable
@@ -138,6 +138,8 @@ def grasp(
         "object": obj,
     }
     trial.update({k: lifted[k] for k in LIFT_FIELDS if k in lifted})
+    if "failure" in trial and trial["damage"]:  # damage in the closure, before the lift's peak
+        trial["failure"] = "hand damage"
     hand.scene("open")
     return trial, run
 

@@ -156,3 +156,21 @@ def test_two_files_of_one_name_are_two_cases(tmp_path):
     assert [label for _, label, _ in cases] == [f"demo:{a}", f"demo:{b}", "demo:cube-p1.csv"]
     assert [obj for obj, _, _ in cases] == ["cube:0.05", "sphere:0.027", "cube:0.05"]
     assert not np.allclose(cases[0][2], cases[1][2])
+
+
+def test_the_table_says_why_the_failed_placements_failed():
+    from coda.bench_grasp import _failures_markdown, summarise
+
+    def row(method, outcomes, failures):
+        return {"object": "cube:0.05", "set": "p1", "repertoire": 0, "method": method,
+                "outcomes": outcomes, "broken": 0.0, "damage": 0.0, "failures": failures}
+
+    rows = [row("coda", [True, True, False, True], {"dropped in the hold": 1}),
+            row("fixed", [False, False, False, True], {"not lifted": 2, "broken": 1})]
+    summary = summarise(rows, ["coda", "fixed"])
+    assert summary[1]["failures"] == {"not lifted": 2, "broken": 1}
+    assert summary[1]["placements"] == 4
+    text = _failures_markdown({"summary": summary})
+    assert "| method | broken | not lifted | dropped in the hold |" in text  # FAILURES order
+    assert "| fixed | 25.0% | 50.0% |  |" in text and "| coda |  |  | 25.0% |" in text
+    assert _failures_markdown({"summary": summarise([dict(rows[0], failures={})], ["coda"])}) == ""

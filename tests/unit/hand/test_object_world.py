@@ -176,6 +176,7 @@ def test_a_fragile_object_under_a_hard_closure_is_broken(sim):
     assert np.max(gentle.object_force_n) < catalogue()["strawberry"].break_n
     data = crushed.to_dict()
     assert data["broken"] is True and len(data["object_force_n"]) == 5
+    assert data["failure"] == "broken" and gentle.failure == ""
 
 
 def test_the_same_closure_on_an_unbreakable_object_is_not_broken(sim):
@@ -199,7 +200,19 @@ def test_the_disturbance_drops_a_grasp_that_only_rests_on_the_fingers(sim):
     assert still.trial("tennis-ball", cradle, seed=0).held
     shaken = sim.trial("tennis-ball", cradle, seed=0)
     assert not shaken.held and not shaken.success
+    assert shaken.failure.startswith("dropped in the ") and "shake" in shaken.failure
     still.close()
+
+
+def test_a_failed_trial_says_why(sim):
+    """The first reason that applies: a user whose object scores 0 % learns whether the hand
+    never reached it, could not raise it, or let it go."""
+    assert sim.trial("cube:0.05", posture(10, 3, 3), seed=0).failure == "not touched"
+    assert sim.trial("cube:0.01", posture(90, 3, 3), seed=0).failure == "not touched"
+    heavy = sim.trial("cube:0.05,mass=0.4", posture(50, 0.5, 0.5), seed=0)
+    assert heavy.failure == "not lifted" and heavy.lift_m < 0.01
+    assert sim.trial("cube:0.05", posture(50, 4, 4), seed=0).failure == ""
+    assert sim.trial("egg", posture(90, 20, 20), seed=0).failure in ("broken", "hand damage")
 
 
 def test_placement_jitter_includes_yaw_up_to_fifteen_degrees(sim):
