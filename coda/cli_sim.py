@@ -41,6 +41,11 @@ def parse_posture(text: str) -> np.ndarray:
     rows = []
     for part, what in zip(parts, ("angles", "forces")):
         items = [s.strip() for s in part.split(",")]
+        if not part.strip():
+            raise PostureError(
+                f"posture {text!r}: no {what} after ':'; give {N_FINGERS} ({', '.join(FINGERS)}) "
+                "or leave out the ':'"
+            )
         if len(items) != N_FINGERS:
             raise PostureError(
                 f"posture {text!r}: {what} need {N_FINGERS} comma-separated numbers "
@@ -250,7 +255,8 @@ def register(subparsers) -> None:
     )
 
     trial = sub.add_parser("trial", help="run one grasp trial and print the result")
-    trial.add_argument("--object", default=DEFAULT_OBJECT, help="object SPEC, e.g. cube:0.05")
+    trial.add_argument("--object", default=DEFAULT_OBJECT,
+                       help="object NAME or SPEC (default %(default)s)")
     trial.add_argument("--posture", required=True, help=posture_help)
     trial.add_argument(
         "--seed", type=int, default=0, help="placement jitter seed, 0 or more (default 0)"
@@ -265,7 +271,8 @@ def register(subparsers) -> None:
     trial.set_defaults(func=run_trial)
 
     snap = sub.add_parser("snapshot", help="render a grasp to a PNG (headless TinyRenderer)")
-    snap.add_argument("--object", default=DEFAULT_OBJECT, help="object SPEC, e.g. cube:0.05")
+    snap.add_argument("--object", default=DEFAULT_OBJECT,
+                      help="object NAME or SPEC (default %(default)s)")
     snap.add_argument("--posture", required=True, help=posture_help)
     snap.add_argument(
         "--seed", type=int, default=0, help="placement jitter seed, 0 or more (default 0)"
@@ -285,7 +292,8 @@ def register(subparsers) -> None:
         help="whether any closure of a fixed grid holds an object: the hand's limit, not a "
         "method's",
     )
-    reach.add_argument("--object", default=DEFAULT_OBJECT, help="object NAME or SPEC")
+    reach.add_argument("--object", default=DEFAULT_OBJECT,
+                       help="object NAME or SPEC (default %(default)s)")
     reach.add_argument("--seeds", type=int, default=2,
                        help="placements per closure, 1 or more (default %(default)s)")
     reach.add_argument("--json", action="store_true", help="print every closure's counts")

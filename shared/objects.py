@@ -258,6 +258,14 @@ def format_spec(spec: ObjectSpec) -> str:
     return body
 
 
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
 def _number(text: str, what: str, spec: str) -> float:
     try:
         value = float(text)
@@ -271,8 +279,8 @@ def _number(text: str, what: str, spec: str) -> float:
 def parse_object_spec(text: str) -> ObjectSpec:
     """Parse a SPEC string; raise ObjectSpecError naming the spec and what is wrong."""
     spec = text.strip()
-    if ":" not in spec:
-        return _from_catalogue(spec, text)
+    if ":" not in spec or ("," in spec and spec.index(",") < spec.index(":")):
+        return _from_catalogue(spec, text)  # `egg,grasp=pinch`; a ':' in an option is its own
     shape, rest = spec.split(":", 1)
     shape = shape.strip().lower()
     if shape not in SHAPES:
@@ -317,9 +325,10 @@ def _options(options: list[str], text: str) -> dict:
         key, sep, value = option.partition("=")
         key = key.strip().lower()
         if not sep or key not in _OPTION_FIELDS:
+            sizes = " (sizes are joined by x, as in cylinder:0.025x0.06)" if _is_number(key) else ""
             raise ObjectSpecError(
                 f"object spec {text!r}: unknown option {option!r}; "
-                "use mass=KG, friction=MU, break=N or grasp=TYPE"
+                f"use mass=KG, friction=MU, break=N or grasp=TYPE{sizes}"
             )
         value = value.strip()
         if _OPTION_FIELDS[key] in extras:

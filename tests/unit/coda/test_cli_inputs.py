@@ -32,6 +32,7 @@ def _coda(*argv: str, cwd: Path = ROOT) -> subprocess.CompletedProcess:
      "middle force limit 25 N is outside the range 0..20 N"),
     (["--posture", "10,20,30,40,50", "--jitter", "-0.01"], "--jitter -0.01 m is outside"),
     (["--posture", "10,20,30,40,50", "--seed", "-1"], "--seed must be 0 or more"),
+    (["--posture", "10,20,30,40,50:"], "no forces after ':'; give 5"),
 ])
 def test_out_of_range_trial_inputs_are_errors(argv, says):
     run = _coda("sim", "trial", *argv)

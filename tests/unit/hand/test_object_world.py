@@ -38,6 +38,9 @@ def test_break_and_grasp_parse_and_print_back():
         ("cube:0.05,mass=1000", "mass 1000 kg is outside 0.002..10 kg"),
         ("cube:0.05,friction=100", "friction 100 is outside 0.05..2"),
         ("egg,break=1e-6", "break 1e-06 N is outside 0.1..1000 N"),
+        ("egg,spec=cube:0.05", "unknown option 'spec=cube:0.05'"),
+        ("cylinder:0.02,0.07", "unknown option '0.07'; use mass=KG, friction=MU, break=N or "
+         "grasp=TYPE (sizes are joined by x, as in cylinder:0.025x0.06)"),
         ("cube:0.05,grasp=claw", "grasp 'claw' is not one of power, tripod, pinch, lateral"),
         ("cube:0.05,colour=red", "unknown option 'colour=red'"),
         ("cube:0.05,mass=0.1,mass=0.2", "mass is given twice"),
