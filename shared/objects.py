@@ -18,6 +18,8 @@ import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+from shared.ranges import is_number
+
 SHAPES = ("cube", "box", "hexprism", "sphere", "cylinder", "mesh", "urdf")
 _SIZE_COUNT = {"cube": 1, "box": 3, "hexprism": 2, "sphere": 1, "cylinder": 2}
 _SIZE_NAMES = {1: "SIZE", 2: "RADIUSxHEIGHT", 3: "XxYxZ"}
@@ -258,14 +260,6 @@ def format_spec(spec: ObjectSpec) -> str:
     return body
 
 
-def _is_number(text: str) -> bool:
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True
-
-
 def _number(text: str, what: str, spec: str) -> float:
     try:
         value = float(text)
@@ -325,7 +319,7 @@ def _options(options: list[str], text: str) -> dict:
         key, sep, value = option.partition("=")
         key = key.strip().lower()
         if not sep or key not in _OPTION_FIELDS:
-            sizes = " (sizes are joined by x, as in cylinder:0.025x0.06)" if _is_number(key) else ""
+            sizes = " (sizes are joined by x, as in cylinder:0.025x0.06)" if is_number(key) else ""
             raise ObjectSpecError(
                 f"object spec {text!r}: unknown option {option!r}; "
                 f"use mass=KG, friction=MU, break=N or grasp=TYPE{sizes}"

@@ -26,6 +26,15 @@ DAMAGE_FORCE_N = np.array([9.0, 6.0, 6.0, 6.0, 6.0])
 POSTURE_SHAPE = (N_FINGERS, 2)
 
 
+def is_number(text: str) -> bool:
+    """Whether `text` reads as a number (a header cell, a size written where an option goes)."""
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
 def int_at_least(name: str, value: object, low: int) -> int:
     """`value` as an int, or a ValueError naming `name` (a bool or a float is no count or seed)."""
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:

@@ -38,6 +38,7 @@ from shared.ranges import (
     FORCE_MAX_N,
     FORCE_MIN_N,
     N_FINGERS,
+    is_number,
 )
 
 ANGLE_FIELDS = tuple(f"{f}_deg" for f in FINGERS)
@@ -548,7 +549,7 @@ def read_csv(path: str | Path, mapping: ColumnMapping | None = None) -> Recordin
 
 def _header_picks(src, lineno, header, wanted, mapping, delimiter) -> list[int | None]:
     """For each header column the FIELDS slot it fills, or None for an ignored column."""
-    if all(_is_number(c) for c in header):
+    if all(is_number(c) for c in header):
         raise RecordingError(
             src,
             f"expected a header line, got numbers; the default header is {DEFAULT_HEADER}",
@@ -589,14 +590,6 @@ def _header_picks(src, lineno, header, wanted, mapping, delimiter) -> list[int |
     if missing:
         raise RecordingError(src, f"missing column(s) {', '.join(missing)}", lineno)
     return picks
-
-
-def _is_number(text: str) -> bool:
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True
 
 
 def read_jsonl(path: str | Path, mapping: ColumnMapping | None = None) -> Recording:
