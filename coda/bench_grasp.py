@@ -30,6 +30,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import multiprocessing as mp
+import os
 import time
 from collections import Counter
 from pathlib import Path
@@ -507,7 +508,8 @@ def demo_cases(
     from shared.objects import parse_object_spec
 
     reading = reading or ReadOptions()
-    twice = sorted({p for p in paths if paths.count(p) > 1})
+    real = [os.path.realpath(p) for p in paths]  # x.csv and ./x.csv are one file
+    twice = [p for p, r in zip(paths, real) if real.count(r) > 1]
     if twice:
         raise ValueError(f"--demo {twice[0]} is given twice")
     names = [Path(p).name for p in paths]
@@ -726,6 +728,8 @@ def _mean_over_repertoires(rows: list[dict]) -> list[dict]:
                 row[k] = [g[k] for g in group]
             elif isinstance(v, (int, float)) and not isinstance(v, bool):
                 row[k] = float(np.mean([g[k] for g in group]))
+        if any("failures" in g for g in group):  # counts over every repertoire, not the first
+            row["failures"] = dict(sum((Counter(g.get("failures", {})) for g in group), Counter()))
         row["executed_success_by_repertoire"] = [g.get("executed_success") for g in group]
         row["outcomes"] = [g["outcomes"] for g in group]
         row.pop("repertoire", None)

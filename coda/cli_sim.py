@@ -42,9 +42,10 @@ def parse_posture(text: str) -> np.ndarray:
     for part, what in zip(parts, ("angles", "forces")):
         items = [s.strip() for s in part.split(",")]
         if not part.strip():
+            where = "no forces after ':'" if what == "forces" else "no angles"
+            leave = " or leave out the ':'" if what == "forces" else ""
             raise PostureError(
-                f"posture {text!r}: no {what} after ':'; give {N_FINGERS} ({', '.join(FINGERS)}) "
-                "or leave out the ':'"
+                f"posture {text!r}: {where}; give {N_FINGERS} ({', '.join(FINGERS)}){leave}"
             )
         if len(items) != N_FINGERS:
             raise PostureError(

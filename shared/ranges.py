@@ -123,8 +123,8 @@ def trial_failure(
 ) -> str:
     """The first of FAILURES that applies, or "" when the trial succeeded. `rose`: the object
     came up with the hand by the end of the lift; `in_hand`: it touches the hand at the end;
-    `dropped_in`: the phase of DROP_PHASES whose steps found it let go (None when the trial
-    did not watch for it: a drop is then only "dropped")."""
+    `dropped_in`: the first phase of DROP_PHASES that ended with nothing of the hand touching
+    it (None when the caller cannot say: a drop is then only "dropped")."""
     if success:
         return ""
     if broken:  # first: in the object-physics world what matters is the object

@@ -111,7 +111,8 @@ RECORDS: dict[str, dict[str, F]] = {
         "held": F("bool", required=False, default=False),
         "broken": F("bool", required=False, default=False),
         "object_force_n": F("floats", required=False, shape=(5,), lo=0.0, default=(0.0,) * 5),
-        "failure": F("str", required=False, default=""),  # shared.ranges.FAILURES, or ""
+        # shared.ranges.FAILURES, "" when it succeeded; absent where the hand does not say
+        "failure": F("str", required=False),
         "flex_deg": F("floats", required=False, shape=(5,)),
         "fsr_n": F("floats", required=False, shape=(5,)),
         "peak_force_n": F("floats", required=False, shape=(5,), lo=0.0),

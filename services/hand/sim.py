@@ -123,6 +123,7 @@ class _Placed:
     park_pos: tuple
     dynamics: list  # (mass, local inertia diagonal) per link, base first
     drop_pose: tuple  # where the settle starts, so a rebuilt state equals the first one
+    refused: str = ""  # why it cannot be placed (too wide for the open hand), once found
 
 
 def split_posture(posture) -> tuple[np.ndarray, np.ndarray | None]:
@@ -135,10 +136,10 @@ def split_posture(posture) -> tuple[np.ndarray, np.ndarray | None]:
     raise ValueError(f"posture must have shape (5,) or (5, 2), got {arr.shape}")
 
 
-# how far the open hand, at its approach height over the object as it settled, may reach into
-# it: a 13 cm cube is clear of it, a 13.5 cm one is 1.6 mm inside, and there the first steps
-# of a trial with the hand open press 28 N on it ("damage"); the placement's yaw only makes
-# that worse, so no overlap is let through
+# how far the open hand, at its approach height over the object as it settled and at any
+# corner of the default placement jitter (5 mm, 15 deg of yaw), may reach into it: where the
+# fingers start a centimetre inside, the first steps of a trial with the hand open press
+# 27-43 N on it ("damage"), so no overlap is let through
 MAX_START_OVERLAP_M = 0.0005
 
 
@@ -267,15 +268,16 @@ class HandSim:
         for j in self._finger_joints:
             p.resetJointState(self.hand, j, 0.0, 0.0, physicsClientId=c)
 
-    def _activate(self, active: _Placed) -> None:
-        """Make `active` the one dynamic object; park the others as static, collision-free.
+    def _activate(self, active: _Placed | None) -> None:
+        """Make `active` the one dynamic object; park the others as static, collision-free
+        (every object, when `active` is None: a refused one leaves the scene empty).
 
         Idle objects must not take part in the solve at all: their contacts would change the
         solver's work and so, in the last digits, every trial's result. Mass and collision
         filters are not part of a saved state, so this runs before every restore.
         """
         c = self.client
-        self._body = active.body
+        self._body = active.body if active is not None else -2
         for placed in self._objects.values():
             on = placed is active
             for link, (mass, inertia) in enumerate(placed.dynamics, start=-1):
@@ -347,16 +349,40 @@ class HandSim:
         placed.hand_z = palm_bottom + hp.palm_bottom_offset_m
         p.resetBaseVelocity(placed.body, [0, 0, 0], [0, 0, 0], physicsClientId=c)
         self._set_hand(placed.hand_z)
-        inside = -min(
-            (pt[8] for pt in p.getClosestPoints(self.hand, placed.body, 0.0, physicsClientId=c)),
-            default=0.0,
-        )
-        if inside > MAX_START_OVERLAP_M:  # the physics of every trial would start broken
+        placed.state = p.saveState(physicsClientId=c)
+        inside = self._start_overlap(placed)
+        if inside > MAX_START_OVERLAP_M:  # the physics of such trials would start broken
             raise ObjectSpecError(
                 f"object spec {str(spec)!r}: too wide for the open hand, whose fingers would "
-                f"start {1e3 * inside:.1f} mm inside it (a cube up to about 13 cm fits)"
+                f"start up to {1e3 * inside:.1f} mm inside it at the placements' jitter "
+                "(a cube up to about 10 cm fits)"
             )
-        placed.state = p.saveState(physicsClientId=c)
+
+    def _start_overlap(self, placed: _Placed) -> float:
+        """How far (m) the open hand reaches into the object at the worst corner of the
+        default placement jitter (x, y and yaw at their bounds, and at 0); the saved state is
+        restored after, so nothing of the trials changes."""
+        c, j, y = self.client, PLACEMENT_JITTER_M, self.params.yaw_jitter_deg
+        worst = 0.0
+        for dx in (-j, 0.0, j):
+            for dy in (-j, 0.0, j):
+                for yaw in (-y, 0.0, y):
+                    p.resetBasePositionAndOrientation(
+                        placed.body, *self._pose(placed, dx, dy, yaw), physicsClientId=c
+                    )
+                    points = p.getClosestPoints(self.hand, placed.body, 0.0, physicsClientId=c)
+                    worst = max(worst, -min((pt[8] for pt in points), default=0.0))
+        p.restoreState(placed.state, physicsClientId=c)
+        return worst
+
+    def _pose(self, placed: _Placed, dx: float, dy: float, yaw: float) -> tuple:
+        """The object's pose at a placement: its rest pose turned by yaw about the palm axis
+        and moved by (dx, dy)."""
+        spin = p.getQuaternionFromEuler([0, 0, math.radians(yaw)])
+        rx, ry, rz = placed.rest_pos
+        cy, sy = math.cos(math.radians(yaw)), math.sin(math.radians(yaw))
+        pos = (cy * rx - sy * ry + dx, sy * rx + cy * ry + dy, rz)
+        return pos, p.multiplyTransforms([0, 0, 0], spin, [0, 0, 0], placed.rest_orn)[1]
 
     def _probe(self, body: int, n: int = 15) -> tuple[np.ndarray, float]:
         """True xy centre and top height of a body, by vertical rays (AABBs of tilted meshes
@@ -383,8 +409,16 @@ class HandSim:
         """
         spec = as_spec(obj)
         placed = self._cache(spec)
+        if placed.refused:
+            raise ObjectSpecError(placed.refused)
         if placed.state is None:
-            self._build_state(spec, placed)
+            try:
+                self._build_state(spec, placed)
+            except ObjectSpecError as exc:  # no object is left in the scene, none current
+                placed.refused, placed.state = str(exc), None
+                self._activate(None)
+                self.current = None
+                raise
         c = self.client
         self._activate(placed)
         p.restoreState(placed.state, physicsClientId=c)
@@ -393,11 +427,7 @@ class HandSim:
         u = rng.uniform(-1.0, 1.0, 3)
         dx, dy = (u[:2] * jitter_m) if jitter_m > 0 else (0.0, 0.0)
         yaw = float(u[2] * self.params.yaw_jitter_deg) if jitter_m > 0 else 0.0
-        spin = p.getQuaternionFromEuler([0, 0, math.radians(yaw)])
-        rx, ry, rz = placed.rest_pos
-        cy, sy = math.cos(math.radians(yaw)), math.sin(math.radians(yaw))
-        pos = (cy * rx - sy * ry + dx, sy * rx + cy * ry + dy, rz)
-        orn = p.multiplyTransforms([0, 0, 0], spin, [0, 0, 0], placed.rest_orn)[1]
+        pos, orn = self._pose(placed, dx, dy, yaw)
         p.resetBasePositionAndOrientation(placed.body, pos, orn, physicsClientId=c)
         p.resetBaseVelocity(placed.body, [0, 0, 0], [0, 0, 0], physicsClientId=c)
         self._reset_controller()
@@ -612,6 +642,8 @@ class HandSim:
         full test would give, at a fraction of the steps. `lift_m` is then where the object
         lies, and `slip_m` how far it has moved in the palm's frame since the hold began.
         """
+        if self.current is None:
+            raise ValueError("lift: no object is placed (place one first)")
         hp = self.params
         z0 = self._object_pose()[0][2]
         base = self._lift
@@ -652,7 +684,8 @@ class HandSim:
             dropped_in = ended(pause, self._steps_watching(settle, watch))
         if dropped_in:
             slip = float(np.linalg.norm(self._object_in_palm_frame(lifted) - at_lift))
-            return self._judge(z0, slip, touching=False, rose=rose, dropped_in=dropped_in)
+            # the first phase that ended without contact, as a lift that did not watch sees it
+            return self._judge(z0, slip, touching=False, rose=rose, dropped_in=lost_in)
         slip = float(np.linalg.norm(self._object_in_palm_frame(self._palm_pose()) - rel0))
         touching = self.in_hand()
         return self._judge(z0, slip, touching, rose=rose, dropped_in=None if touching else lost_in)

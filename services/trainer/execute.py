@@ -138,8 +138,8 @@ def grasp(
         "object": obj,
     }
     trial.update({k: lifted[k] for k in LIFT_FIELDS if k in lifted})
-    if "failure" in trial and trial["damage"]:  # damage in the closure, before the lift's peak
-        trial["failure"] = "hand damage"
+    if trial["damage"] and trial.get("failure") not in (None, "broken"):
+        trial["failure"] = "hand damage"  # in the closure, before the lift: FAILURES' order
     hand.scene("open")
     return trial, run
 

@@ -332,7 +332,7 @@ def build(args: argparse.Namespace, svc: Service):
             trial, execution = {"error": str(exc), "success": False, "damage": False}, {}
             execution["first_cmd_t"] = time.time()
         latency = execution["first_cmd_t"] - msg["t_antigen"]
-        if "error" in trial:  # no command went to any hand: no first-command time to log
+        if "error" in trial:  # the grasp failed on its hand: its time is not a first command's
             log.info(
                 "antigen %s: secondary response from class %s, no grasp ran",
                 msg["antigen_id"],

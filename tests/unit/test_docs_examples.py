@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from coda.cli import build_parser
+from coda.cli import build_parser, pass_through
 
 ROOT = Path(__file__).resolve().parents[2]
 DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
@@ -53,7 +53,7 @@ def test_each_example_parses(where, command, block):
     err = io.StringIO()
     try:
         with contextlib.redirect_stderr(err):
-            build_parser().parse_args(shlex.split(command))
+            build_parser().parse_args(pass_through(shlex.split(command)))
     except SystemExit as exc:
         said = err.getvalue()
         if exc.code and (block or any(w in said for w in WRONG)):

@@ -40,6 +40,13 @@ def test_a_demonstration_file_of_the_users_own(tmp_path):
     coda = next(r for r in data["rows"] if r["method"] == "coda")
     assert len(coda["outcomes"]) == 2 and all(len(o) == 2 for o in coda["outcomes"])
     assert coda["executed_success"] == np.mean(coda["outcomes"])
+    from coda.bench_grasp import NO_GRASP
+    from shared.ranges import FAILURES
+
+    for r in data["rows"]:  # every failed placement has its reason, by both execution paths
+        failed = sum(not ok for rep in r["outcomes"] for ok in rep)
+        assert sum(r["failures"].values()) == failed, r["method"]
+        assert set(r["failures"]) <= {*FAILURES, NO_GRASP}, r["failures"]
     summary = {s["method"]: s for s in data["summary"]}
     assert set(summary) == ALL
     for s in summary.values():

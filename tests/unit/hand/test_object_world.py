@@ -262,6 +262,25 @@ def test_an_object_wider_than_the_open_hand_is_refused_naming_it(sim):
         with pytest.raises(ObjectSpecError, match="too wide for the open hand") as err:
             sim.trial(spec, posture(0, 1, 1), seed=0)
         assert repr(spec) in str(err.value) and "mm inside it" in str(err.value)
-    wide = sim.trial("cube:0.13", posture(0, 1, 1), seed=0)  # the widest that fits
-    assert not wide.damage and not wide.success
+    with pytest.raises(ObjectSpecError, match="too wide"):  # refused again, at once
+        sim.place("cube:0.15")
+    assert sim.current is None  # the refusal left no object in the scene
+    with pytest.raises(ValueError, match="no object is placed"):
+        sim.lift_test()
+    for seed in range(8):  # about the widest that fits: clear of it at every placement
+        wide = sim.trial("cube:0.10", posture(0, 1, 1), seed=seed)
+        assert not wide.damage and wide.failure == "not touched", (seed, wide.to_dict())
     assert sim.trial("cube:0.05", posture(50, 4, 4), seed=0).success  # the sim goes on
+
+
+def test_a_drop_is_named_alike_by_the_trial_and_by_a_lift_that_does_not_watch(sim):
+    """The trial stops once the object lies out of reach; the trainer's lift runs every
+    phase: both name the first phase that ended with nothing touching the object."""
+    for spec, seed in (("cylinder:0.025x0.06", 1), ("egg", 1), ("tennis-ball", 0)):
+        closure = posture(40, 1, 1) if spec != "tennis-ball" else posture(90, 0.1, 0.1)
+        watched = sim.trial(spec, closure, seed=seed)
+        sim.place(spec, seed=seed)
+        sim.grasp(closure)
+        unwatched = sim.lift_test()
+        assert watched.failure.startswith("dropped in the "), (spec, watched.failure)
+        assert unwatched["failure"] == watched.failure, spec

@@ -127,3 +127,33 @@ def test_the_benchmarks_imports_keep_their_signatures():
                                                         "jitter_m"]
     assert list(inspect.signature(SimHand).parameters)[0] == "sim"
     assert isinstance(Execution(), Execution)
+
+
+class SceneModelHand:
+    """The model hand with a scene whose lift says what the test asks (as a hand would)."""
+
+    hand = "scene-model"
+
+    def __init__(self, lift: dict) -> None:
+        self.model, self.lift = HandModel([40] * 5, 0.2, 0.1), lift
+
+    def command(self, angles, force_limit=None):
+        return self.model.command(angles, force_limit)
+
+    def scene(self, action, **kw):
+        return dict(self.lift) if action == "lift" else {}
+
+
+@pytest.mark.parametrize("lift_says, trial_says", [
+    ("broken", "broken"),  # crushed and the hand damaged: broken first, as FAILURES orders
+    ("dropped in the hold", "hand damage"),  # damage in the closure outranks the drop
+    (None, None),  # a hand that does not say (the serial bridge): nothing is made up
+])
+def test_the_grasp_reports_why_it_failed_in_the_order_of_failures(policy, lift_says, trial_says):
+    lift = {"success": False, "lift_m": 0.0, "slip_m": 0.0, "broken": lift_says == "broken",
+            "peak_force_n": [DAMAGE_FORCE_N + 5.0] * 5}
+    if lift_says:
+        lift["failure"] = lift_says
+    trial, _ = grasp(policy, SceneModelHand(lift), "cube:0.05", 0, 0.005)
+    assert trial["damage"] is True
+    assert trial.get("failure") == trial_says
