@@ -111,7 +111,7 @@ def ppo_rows(
     demonstration, so every person's case of that object shares it)."""
     import multiprocessing as mp
 
-    from coda.progress import step
+    from coda.progress import each
 
     checkpoints = ppo_checkpoints(steps)
     jobs = [
@@ -122,9 +122,10 @@ def ppo_rows(
     out = {}
     n_proc = max(1, min(workers, len(jobs)))
     with mp.get_context("spawn").Pool(n_proc) as pool:
-        step(f"PPO: {len(jobs)} trainings of {checkpoints[-1]} steps", total=len(jobs) + 1)
-        for job, got in zip(jobs, pool.imap(train_and_execute, jobs)):
-            step(f"PPO {job['object']} seed {job['seed']} done")
+        trainings = pool.imap(train_and_execute, jobs)
+        for job, got in each(jobs, trainings, lambda j: (
+            f"PPO {j['object']} seed {j['seed']}, {checkpoints[-1]} steps ({n_proc} processes)"
+        )):
             out[(job["object"], job["seed"])] = got
     return out
 

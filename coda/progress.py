@@ -60,8 +60,15 @@ class Job:
         """'about N s left' from the mean time per finished step, or '' before the first."""
         if not self.total or not self.done:
             return ""
-        per = (time.monotonic() - self.t0) / self.done
+        per = (time.monotonic() - getattr(self, "t_count", self.t0)) / self.done
         return f", about {_seconds(per * max(self.total - self.done, 0))} left"
+
+    def recount(self, total: int) -> None:
+        """A second run of steps in the same job (PPO after the grasp cases): counted and
+        estimated from 1 again, the elapsed time and the final "done in" still the job's."""
+        if getattr(self, "_started", False):
+            self.done, self._started, self.t_count = 0, False, time.monotonic()
+        self.total = total
 
     def step(self, what: str, total: int | None = None) -> None:
         """`what` starts now; the step before it is done (the first call starts the job)."""
@@ -110,8 +117,10 @@ def each(items: list, outputs: Iterable, describe: Callable[[Any], str]) -> Iter
     each item a step as it is waited for: once the last output is in, nothing is left, so no
     line says "about N s left" after the work is done."""
     outputs = iter(outputs)
-    for i, item in enumerate(items):
-        step(describe(item), total=len(items) if i == 0 else None)
+    if _current is not None:
+        _current.recount(len(items))
+    for item in items:
+        step(describe(item))
         yield item, next(outputs)
 
 

@@ -50,3 +50,13 @@ def test_each_steps_through_outputs_and_ends_without_an_estimate():
     assert [line.split(" (")[0] for line in lines[:3]] == [
         "bench x: [1/3] case a", "bench x: [2/3] case b", "bench x: [3/3] case c"]
     assert lines[3].startswith("bench x: done in") and len(lines) == 4
+
+
+def test_a_second_run_of_steps_is_counted_from_one_again():
+    out = io.StringIO()
+    with progress.job("bench x", stream=out):
+        list(progress.each(["a", "b"], iter([1, 2]), lambda c: f"case {c}"))
+        list(progress.each(["p"], iter([3]), lambda c: f"ppo {c}"))
+    lines = out.getvalue().splitlines()
+    assert lines[2].startswith("bench x: [1/1] ppo p (")  # not [3/1]
+    assert lines[3].startswith("bench x: done in")
