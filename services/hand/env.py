@@ -125,9 +125,10 @@ class HandGraspEnv(gym.Env):
 
     1. Termination: the agent lifts (`action[5] > 0`); the grasp trial runs and its outcome
        is in `info` (`success`, `is_success`, `held`, `broken`, `damage`, `lift_m`, `slip_m`,
-       `object_force_n`, `lifted` True).
+       `object_force_n`, `failure`, `lifted` True).
     2. Termination: the object is broken or the hand damaged while closing; no trial runs
-       (`lifted` False, `success` and `held` False, `lift_m` 0).
+       (`lifted` False, `success` and `held` False, `lift_m` 0, `failure` "broken" or
+       "hand damage").
     3. Truncation: by the `TimeLimit` wrapper only, after the registration's
        `max_episode_steps` (40 actions, 1 s; `gym.make(..., max_episode_steps=N)` overrides
        it). The env never truncates itself and cannot see the wrapper's limit, so it does not
@@ -317,6 +318,7 @@ class HandGraspEnv(gym.Env):
                 "slip_m": 0.0,
                 "object_force_n": self.sim.peak_object_force_n.tolist(),
                 "lifted": False,
+                "failure": "broken" if broken else "hand damage",  # FAILURES' order
             }
         elif act[LIFT] > 0.0:
             outcome = dict(self.sim.lift_test(), lifted=True)

@@ -78,6 +78,7 @@ def test_a_closing_policy_succeeds_and_an_open_one_fails():
         rewards, terminated, info = _close_and_lift(env, 0.0, hold_steps=0)
         assert terminated and info["lifted"] and len(rewards) == 1
         assert not info["success"] and not info["held"] and info["lift_m"] < 0.01
+        assert info["failure"] == "not touched"  # the open hand, lifted
         assert sum(rewards) == pytest.approx(0.0)
         with pytest.raises(ResetNeeded):
             env.step(OPEN)
@@ -90,6 +91,7 @@ def test_crushing_a_fragile_object_is_broken_and_crushing_the_hand_is_damage():
     try:
         rewards, terminated, info = _close_and_lift(env, 90.0, hold_steps=10)
         assert terminated and info["broken"] and not info["success"] and not info["lifted"]
+        assert info["failure"] == "broken"
         assert sum(rewards) == pytest.approx(-5.0)
         assert max(info["object_force_n"]) > 5.0
     finally:
@@ -98,6 +100,7 @@ def test_crushing_a_fragile_object_is_broken_and_crushing_the_hand_is_damage():
     try:
         rewards, terminated, info = _close_and_lift(env, 90.0, hold_steps=10)
         assert terminated and info["damage"] and not info["broken"] and not info["success"]
+        assert info["failure"] == "hand damage"
         assert sum(rewards) == pytest.approx(-5.0)
     finally:
         env.close()
