@@ -105,9 +105,11 @@ def _teach(args: argparse.Namespace) -> int:
             f"({100 * view['repertoire_success_rate']:.0f}% pass)  "
             + ("stored" if view.get("stored") else f"NOT stored: {view.get('stored_reason')}")
         )
-        error = (view.get("trial") or {}).get("error")
-        if error:  # no grasp ran: say why (an empty repertoire's reason, a hand that failed)
-            print(f"no grasp: {error}")
+        trial = view.get("trial") or {}
+        if trial.get("error"):  # no grasp ran: say why (an empty repertoire's reason, a hand)
+            print(f"no grasp: {trial['error']}")
+        elif trial.get("failure"):  # it ran and failed: how (not lifted, dropped in a shake)
+            print(f"grasp failed: {trial['failure']}")
         if best:
             print(
                 "best angles "

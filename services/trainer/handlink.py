@@ -14,7 +14,12 @@ from shared.keys import Keys
 
 
 class HandError(RuntimeError):
-    """The hand did not answer in time."""
+    """The hand did not answer in time, or refused what it was asked."""
+
+
+class ObjectRefused(HandError):
+    """The hand refused the object itself (a spec it cannot place: too wide for the open
+    hand): every hand would, so asking again, or another hand, cannot help."""
 
 
 class HandLink:
@@ -54,7 +59,9 @@ class HandLink:
         ):
             if reply.ok is not None:
                 return schemas.parse(reply.ok.payload.to_bytes(), "scene_reply")["result"]
-            raise HandError(f"hand {self.hand} refused {action}: {_reason(reply.err)}")
+            reason = _reason(reply.err)
+            refused = ObjectRefused if reason.startswith("object spec ") else HandError
+            raise refused(f"hand {self.hand} refused {action}: {reason}")
         raise HandError(f"hand {self.hand} gave no reply to {action} within {self.timeout} s")
 
     def command(self, angles: np.ndarray, force_limit: np.ndarray | None = None) -> dict:

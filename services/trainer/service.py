@@ -23,7 +23,7 @@ import numpy as np
 from services.trainer.config import GraspConfig
 from services.trainer.execute import grasp as run_grasp
 from services.trainer.grip import GripTable, episodes_needed, learn_grip, train_grip
-from services.trainer.handlink import HandError, HandLink
+from services.trainer.handlink import HandError, HandLink, ObjectRefused
 from services.trainer.policy import GraspPolicy
 from services.trainer.td import ALGORITHMS
 from services.trainer.goals import sensed_goal
@@ -135,8 +135,8 @@ def build(args: argparse.Namespace, svc: Service):
                 for h in used:
                     if h in links:
                         links.pop(h).close()
-                if time.monotonic() + wait > deadline:
-                    raise
+                if isinstance(exc, ObjectRefused) or time.monotonic() + wait > deadline:
+                    raise  # an object no hand can place is refused by every hand: at once
                 log.warning("grasp: %s; trying again in %.1f s", exc, wait)
                 time.sleep(wait)
                 wait = min(2 * wait, 2.0)

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from shared.affinity import affinity
+from shared.ranges import FAILURES
 
 OBJECT = "block"  # the catalogue's 5 cm wooden block
 
@@ -69,3 +70,32 @@ def test_another_take_is_recalled_and_grasped_at_its_own_placement(system, takes
         assert other["response"] == "primary" and other["class_id"] != first["class_id"]
     print(f"another person's take: {other['response']}, success {other['success']}, "
           f"affinity {other.get('best', {}).get('affinity')}")
+
+
+def test_a_recalled_grasp_of_an_object_no_hand_can_place_fails_at_once(system, tmp_path):
+    """Memory recalls by the demonstration (and the object's kind), so a take on a cube too
+    wide for the hand may be answered from the 5 cm cube's class; the hand refuses to place
+    it, and every hand would: the teach says so at once, the trainer does not retry."""
+    first = system.teach("data/demos/cube.json")
+    assert first["success"], first
+    wide = json.loads(open("data/demos/cube.json").read()) | {"object": "cube:0.14"}
+    path = tmp_path / "wide.json"
+    path.write_text(json.dumps(wide))
+    before = system.log().count("trying again in")
+    out = system.teach(str(path))
+    assert out["response"] == "secondary" and out["class_id"] == first["class_id"], out
+    assert out["success"] is False and "too wide for the open hand" in out["trial"]["error"]
+    assert system.log().count("trying again in") == before, system.log()[-3000:]
+
+
+def test_a_grasp_that_ran_and_failed_says_how_in_the_text_output(system, tmp_path):
+    first = system.teach("data/demos/cube.json")
+    assert first["success"], first
+    icy = json.loads(open("data/demos/cube.json").read()) | {"object": "cube:0.05,friction=0.05"}
+    path = tmp_path / "icy.json"
+    path.write_text(json.dumps(icy))
+    done = system.coda("teach", str(path))
+    assert done.returncode == 1, done.stdout + done.stderr  # recalled, ran, and fell
+    assert "response secondary  success False" in done.stdout, done.stdout
+    said = [line for line in done.stdout.splitlines() if line.startswith("grasp failed: ")]
+    assert len(said) == 1 and said[0][len("grasp failed: "):] in FAILURES, done.stdout
