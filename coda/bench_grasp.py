@@ -705,14 +705,22 @@ def summarise(rows: list[dict], methods: list[str]) -> list[dict]:
             row["repertoire_success_rate"] = float(
                 np.mean([r["repertoire_success_rate"] for r in mine])
             )
-        if any("failures" in r for r in mine):
-            row["failures"] = dict(sum((Counter(r.get("failures", {})) for r in mine), Counter()))
-            row["placements"] = int(arr.size)
+        failures = _failure_counts(mine)
+        if failures is not None:
+            row["failures"], row["placements"] = failures, int(arr.size)
         if coda is not None and m != "coda" and arr.shape == coda.shape:
             d, dlo, dhi = paired_difference(coda, arr)
             row |= {"coda_minus": d, "coda_minus_low": dlo, "coda_minus_high": dhi}
         out.append(row)
     return out
+
+
+def _failure_counts(rows: list[dict]) -> dict | None:
+    """The rows' failure reasons counted together; None when no row recorded them (a run
+    made before they were, or PPO's rows)."""
+    if not any("failures" in r for r in rows):
+        return None
+    return dict(sum((Counter(r.get("failures", {})) for r in rows), Counter()))
 
 
 def _mean_over_repertoires(rows: list[dict]) -> list[dict]:
@@ -728,8 +736,9 @@ def _mean_over_repertoires(rows: list[dict]) -> list[dict]:
                 row[k] = [g[k] for g in group]
             elif isinstance(v, (int, float)) and not isinstance(v, bool):
                 row[k] = float(np.mean([g[k] for g in group]))
-        if any("failures" in g for g in group):  # counts over every repertoire, not the first
-            row["failures"] = dict(sum((Counter(g.get("failures", {})) for g in group), Counter()))
+        failures = _failure_counts(group)  # over every repertoire, not the first's
+        if failures is not None:
+            row["failures"] = failures
         row["executed_success_by_repertoire"] = [g.get("executed_success") for g in group]
         row["outcomes"] = [g["outcomes"] for g in group]
         row.pop("repertoire", None)

@@ -28,7 +28,7 @@ class Job:
         self.title, self.total = title, total
         self.stream = stream or sys.stderr
         self.done = 0
-        self.t0 = time.monotonic()
+        self.t0 = self.t_count = time.monotonic()  # t_count: where this run of steps began
         self._bar = None
         if getattr(self.stream, "isatty", lambda: False)():
             from rich.console import Console
@@ -60,7 +60,7 @@ class Job:
         """'about N s left' from the mean time per finished step, or '' before the first."""
         if not self.total or not self.done:
             return ""
-        per = (time.monotonic() - getattr(self, "t_count", self.t0)) / self.done
+        per = (time.monotonic() - self.t_count) / self.done
         return f", about {_seconds(per * max(self.total - self.done, 0))} left"
 
     def recount(self, total: int) -> None:
