@@ -115,7 +115,7 @@ def _one_round(session, keys, hands, todo, request, results, timeout, attempt) -
         try:
             pending.append((hand, idx, _ask(session, keys, hand, request(idx), timeout)))
         except zenoh.ZError as exc:  # the session lost its router as the get went out
-            log.warning("could not ask hand %s for trials: %s", hand, exc)
+            log.warning("could not ask hand %r for trials: %s", hand, exc)
             pending.append((hand, idx, ()))
     failed: list[int] = []
     refused: list[str] = []  # the reasons given
@@ -127,7 +127,7 @@ def _one_round(session, keys, hands, todo, request, results, timeout, attempt) -
             refusing.add(hand)
         if got is None or len(got) != len(idx):
             log.warning(
-                "hand %s did not answer %d trials (attempt %d); retrying elsewhere",
+                "hand %r did not answer %d trials (attempt %d); retrying elsewhere",
                 hand,
                 len(idx),
                 attempt,
@@ -154,20 +154,20 @@ def claimed_results(
     found: dict[str, list[dict]] = {}
     for reply in replies:
         if reply.ok is None:
-            reason = _err_text(reply)
-            log.warning("hand %s refused trials: %s", hand, reason)
+            reason = schemas.error_of(reply.err.payload.to_bytes())[0]
+            log.warning("hand %r refused trials: %s", hand, reason)
             if refused is not None:
-                refused.append(f"hand {hand}: {reason}")
+                refused.append(f"hand {hand!r}: {reason}")
             continue
         key = str(reply.ok.key_expr)
         try:
             msg = schemas.parse(reply.ok.payload.to_bytes(), "trial_reply")
         except schemas.MessageError as exc:
-            log.warning("hand %s sent a bad trial reply: %s", hand, exc)
+            log.warning("hand %r sent a bad trial reply: %s", hand, exc)
             continue
         if key != want or msg["hand"] != hand:
             log.warning(
-                "ignored trial results for hand %s from key %s claiming hand %s",
+                "ignored trial results for hand %r from key %s claiming hand %r",
                 hand,
                 key,
                 msg["hand"],
@@ -176,7 +176,7 @@ def claimed_results(
         found[_replier(reply)] = msg["results"]
     if len(found) > 1:
         log.warning(
-            "hand %s: trial results from %d repliers (%s); taking none",
+            "hand %r: trial results from %d repliers (%s); taking none",
             hand,
             len(found),
             ", ".join(sorted(found)),
@@ -191,9 +191,3 @@ def _replier(reply: zenoh.Reply) -> str:
     except Exception:  # no replier id (an older zenoh): one replier as far as we can tell
         return "?"
 
-
-def _err_text(reply: zenoh.Reply) -> str:
-    try:
-        return str(codec.decode(reply.err.payload.to_bytes()).get("reason"))
-    except Exception:
-        return "unknown error"

@@ -572,7 +572,7 @@ class Service:
                 request = schemas.parse(query.payload.to_bytes(), schema)
             result = handler(request)
         except schemas.MessageError as exc:
-            self.reply_error(query, str(exc))
+            self.reply_error(query, str(exc), exc.refused)
             return
         except Exception as exc:
             log.exception("query handler failed")
@@ -714,9 +714,9 @@ class Service:
     def reply(self, query: zenoh.Query, message: dict) -> None:
         query.reply(query.key_expr, codec.encode(message), encoding=MSGPACK)
 
-    def reply_error(self, query: zenoh.Query, reason: str) -> None:
+    def reply_error(self, query: zenoh.Query, reason: str, refused: str | None = None) -> None:
         self.reject(reason, str(query.key_expr))
-        report = schemas.error_report(self.name, reason, str(query.key_expr))
+        report = schemas.error_report(self.name, reason, str(query.key_expr), refused)
         query.reply_err(codec.encode(report), encoding=MSGPACK)
 
     # running -------------------------------------------------------------------

@@ -37,7 +37,15 @@ MAX_TRIALS_PER_REQUEST = 2048
 
 
 class MessageError(ValueError):
-    """A message rejected on arrival; str() is the reason published on the errors key."""
+    """A message rejected on arrival; str() is the reason published on the errors key.
+    `refused` names what in it was refused when a caller must tell it apart: `"object"`, an
+    object spec no hand can place, which asking again or asking another hand cannot mend."""
+
+    OBJECT = "object"
+
+    def __init__(self, reason: str, refused: str | None = None) -> None:
+        super().__init__(reason)
+        self.refused = refused
 
 
 @dataclass(frozen=True)
@@ -308,7 +316,13 @@ SCHEMAS: dict[str, dict[str, F]] = {
         "changed": F("list", required=False),
         "maturing": F("str", required=False),
     },
-    "error": {"service": ID, "reason": F("str"), "key": F("str", required=False), "t": F("float")},
+    "error": {
+        "service": ID,
+        "reason": F("str"),
+        "key": F("str", required=False),
+        "refused": F("str", required=False),
+        "t": F("float"),
+    },
 }
 VERSIONS = {name: 1 for name in SCHEMAS}
 
@@ -604,12 +618,34 @@ def validate(message: Any, expected: str) -> dict:
     return out
 
 
-def error_report(service: str, reason: str, key: str | None = None) -> dict:
+def error_report(
+    service: str, reason: str, key: str | None = None, refused: str | None = None
+) -> dict:
     """An `error` message that always passes its own schema: a key longer than a field may
     be is cut (and says so) rather than make the report itself fail and vanish."""
     if key and len(key) > MAX_TEXT:
         key = key[: MAX_TEXT - 20] + f"...(+{len(key) - MAX_TEXT + 20} chars)"
-    return make("error", service=service, reason=reason[:2000], key=key or None, t=time.time())
+    return make(
+        "error",
+        service=service,
+        reason=reason[:2000],
+        key=key or None,
+        refused=refused,
+        t=time.time(),
+    )
+
+
+def error_of(raw: bytes) -> tuple[str, str | None]:
+    """An error reply's reason and what it refused (`MessageError.refused`): a service's
+    `error` map, or Zenoh's own text (a query that timed out is answered `Timeout`)."""
+    try:
+        msg = codec.decode(raw)
+    except codec.CodecError:
+        return raw.decode("utf-8", "replace")[:200] or "no reason given", None
+    if not isinstance(msg, dict):
+        return repr(msg)[:200], None
+    refused = msg.get("refused")
+    return str(msg.get("reason")), refused if isinstance(refused, str) else None
 
 
 def make(name: str, **fields: Any) -> dict:

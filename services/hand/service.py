@@ -79,7 +79,11 @@ def build(args: argparse.Namespace, svc: Service):
         t0 = time.perf_counter()
         try:
             results = trials.trials(msg["object"], msg["postures"], msg["seeds"], msg["jitter_m"])
-        except (ObjectSpecError, ValueError) as exc:
+        except ObjectSpecError as exc:
+            raise schemas.MessageError(
+                f"trial_request.object: {exc}", schemas.MessageError.OBJECT
+            ) from None
+        except ValueError as exc:
             raise schemas.MessageError(f"trial_request.object: {exc}") from None
         log.info(
             "ran %d trials on %s in %.2f s", len(results), msg["object"], time.perf_counter() - t0
@@ -105,7 +109,9 @@ def build(args: argparse.Namespace, svc: Service):
             elif action == "open":
                 live.command(np.zeros(5))
                 live.step(live.params.steps(0.3))
-        except (ObjectSpecError, ValueError) as exc:
+        except ObjectSpecError as exc:
+            raise schemas.MessageError(str(exc), schemas.MessageError.OBJECT) from None
+        except ValueError as exc:
             raise schemas.MessageError(str(exc)) from None
         state.cmd_seq = -1
         reply = schemas.make("scene_reply", hand=hand_id, action=action, result=result)

@@ -59,10 +59,10 @@ class HandLink:
         ):
             if reply.ok is not None:
                 return schemas.parse(reply.ok.payload.to_bytes(), "scene_reply")["result"]
-            reason = _reason(reply.err)
-            refused = ObjectRefused if reason.startswith("object spec ") else HandError
-            raise refused(f"hand {self.hand} refused {action}: {reason}")
-        raise HandError(f"hand {self.hand} gave no reply to {action} within {self.timeout} s")
+            reason, refused = schemas.error_of(reply.err.payload.to_bytes())
+            error = ObjectRefused if refused == schemas.MessageError.OBJECT else HandError
+            raise error(f"hand {self.hand!r} refused {action}: {reason}")
+        raise HandError(f"hand {self.hand!r} gave no reply to {action} within {self.timeout} s")
 
     def command(self, angles: np.ndarray, force_limit: np.ndarray | None = None) -> dict:
         """Send one command and return the state that answers it."""
@@ -80,7 +80,8 @@ class HandLink:
             left = deadline - time.monotonic()
             if left <= 0:
                 raise HandError(
-                    f"hand {self.hand} sent no state for command {self.seq} within {self.timeout} s"
+                    f"hand {self.hand!r} sent no state for command {self.seq} "
+                    f"within {self.timeout} s"
                 )
             try:
                 state = self.states.get(timeout=left)
@@ -89,13 +90,3 @@ class HandLink:
             if state["cmd_seq"] == self.seq:
                 return state
 
-
-def _reason(err) -> str:
-    """An error reply's reason: a service's msgpack `error` map, or Zenoh's own text (a
-    query that timed out is answered `Timeout`)."""
-    raw = err.payload.to_bytes()
-    try:
-        msg = codec.decode(raw)
-    except codec.CodecError:
-        return raw.decode("utf-8", "replace")[:200] or "no reason given"
-    return str(msg.get("reason")) if isinstance(msg, dict) else repr(msg)[:200]

@@ -204,7 +204,7 @@ def test_a_teach_whose_bridge_does_not_answer_fails_naming_the_port(tmp_path):
             out = up.teach("data/demos/cube.json")
             assert out["success"] is False
             error = out["trial"]["error"]
-            assert "hand-bridge refused place" in error and "sent no reading" in error, out
+            assert "'hand-bridge' refused place" in error and "sent no reading" in error, out
             assert hand.path in error
         finally:
             code = up.stop()

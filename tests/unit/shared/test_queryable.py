@@ -125,3 +125,21 @@ def test_query_parameters_split_on_semicolon_and_ampersand():
     assert query_params("") == {} and query_params(None) == {}
     with pytest.raises(schemas.MessageError, match="parameter 'angles' is given twice"):
         query_params("angles=1,2,3,4,5&forces=1,1,1,1,1&angles=9,9,9,9,9")
+
+
+def test_an_error_reply_says_when_the_object_itself_was_refused():
+    """A caller tells an object no hand can place from a hand's trouble by the report's
+    `refused`, not by its text."""
+    svc, published = _service()
+
+    def too_wide(msg: dict) -> dict:
+        raise schemas.MessageError("object spec 'cube:0.15': too wide", schemas.MessageError.OBJECT)
+
+    def silent(msg: dict) -> dict:
+        raise schemas.MessageError("hand on /dev/x sent no reading")
+
+    for handler, refused in [(too_wide, "object"), (silent, None)]:
+        q = FakeQuery("t/hand/h/scene", _scene(action="open"))
+        svc.answer(q, "scene", handler)
+        report = codec.decode(q.err[0][0])
+        assert report.get("refused") == refused and published[-1][1]["reason"] == report["reason"]

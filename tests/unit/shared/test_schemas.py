@@ -224,3 +224,13 @@ def test_a_label_may_be_any_name_of_one_line():
     for bad in ("a\u2028b", "a\x85b", "a\tb"):
         with pytest.raises(MessageError, match="control character"):
             schemas.validate(antigen(person=bad), "antigen")
+
+
+def test_an_error_reply_gives_its_reason_and_what_it_refused_whatever_sent_it():
+    msg = schemas.error_report("hand-bridge", "hand on /dev/x sent no reading")
+    assert schemas.error_of(codec.encode(msg)) == ("hand on /dev/x sent no reading", None)
+    msg = schemas.error_report("hand", "object spec 'cube:0.15': too wide", "t/k", "object")
+    assert schemas.error_of(codec.encode(msg)) == ("object spec 'cube:0.15': too wide", "object")
+    # a queryable that took longer than the get's timeout: Zenoh answers b"Timeout"
+    assert schemas.error_of(b"Timeout") == ("Timeout", None)
+    assert schemas.error_of(b"") == ("no reason given", None)
