@@ -110,6 +110,12 @@ def _teach(args: argparse.Namespace) -> int:
             print(f"no grasp: {trial['error']}")
         elif trial.get("failure"):  # it ran and failed: how (not lifted, dropped in a shake)
             print(f"grasp failed: {trial['failure']}")
+        if view.get("maturing"):
+            print(
+                f"memory is maturing class {view['class_id']} (antigen {view['maturing']}): a "
+                "new primary response runs in the background; `coda query "
+                f"'memory/stored?antigen={view['maturing']}'` shows its outcome"
+            )
         if best:
             print(
                 "best angles "

@@ -220,7 +220,10 @@ class Client:
                 continue
             if kind == "stored":
                 if outcome is not None or not msg["stored"]:
-                    return _stored(outcome or _unrecorded(msg), msg["stored"], msg.get("reason"))
+                    out = _stored(outcome or _unrecorded(msg), msg["stored"], msg.get("reason"))
+                    if msg.get("maturing"):  # the failed recall made memory start one
+                        out["maturing"] = msg["maturing"]
+                    return out
                 continue
             if kind == "outcome" and outcome is not None:
                 continue  # sent again until memory acknowledged it (a memory restart): once
@@ -416,6 +419,7 @@ def outcome_view(msg: dict) -> dict:
         "object",
         "stored",
         "stored_reason",
+        "maturing",
         "trial",
         "execution",
         "stages",

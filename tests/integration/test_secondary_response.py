@@ -99,3 +99,5 @@ def test_a_grasp_that_ran_and_failed_says_how_in_the_text_output(system, tmp_pat
     assert "response secondary  success False" in done.stdout, done.stdout
     said = [line for line in done.stdout.splitlines() if line.startswith("grasp failed: ")]
     assert len(said) == 1 and said[0][len("grasp failed: "):] in FAILURES, done.stdout
+    # the failed recall starts a maturation of the class, and the teach says so
+    assert f"memory is maturing class {first['class_id']} (antigen " in done.stdout, done.stdout

@@ -69,3 +69,16 @@ def test_a_long_wait_names_the_stage_it_waits_in() -> None:
     assert "memory's recall" in describe_wait(None, None, 10)
     assert "the trainer's secondary response" in describe_wait("recall", {"hit": True}, 10)
     assert "the cloner's antibodies" in describe_wait("recall", {"hit": False}, 10)
+
+
+def test_a_failed_recall_reports_the_maturation_memory_started() -> None:
+    events: queue.Queue = queue.Queue()
+    outcome = {"antigen_id": "a-1", "class_id": "c-1", "success": False, "response": "secondary"}
+    events.put(("outcome", outcome))
+    events.put(("stored", {"antigen_id": "a-1", "class_id": "c-1", "stored": True,
+                           "maturing": "a-1~m"}))
+    got = _client()._await_outcome("a-1", events, _Watch(), 30.0, 15.0, None)
+    assert got["maturing"] == "a-1~m" and got["stored"] is True and got["success"] is False
+    events.put(("outcome", {**outcome, "success": True}))
+    events.put(("stored", {"antigen_id": "a-1", "class_id": "c-1", "stored": True}))
+    assert "maturing" not in _client()._await_outcome("a-1", events, _Watch(), 30.0, 15.0, None)
