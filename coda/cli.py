@@ -55,9 +55,9 @@ def _teach(args: argparse.Namespace) -> int:
         if live is not None and kind in ("recall", "antibodies", "repertoire", "outcome"):
             live.handle(kind, msg)
 
-    def on_quiet(kind: str | None, msg: dict | None, quiet_s: float) -> None:
-        took = time.monotonic() - t0
-        print(f"{took:6.1f} s  {describe_wait(kind, msg, quiet_s)}", file=progress, flush=True)
+    def on_quiet(kind: str | None, msg: dict | None, quiet_s: float, trouble=None) -> None:
+        line = describe_wait(kind, msg, quiet_s, trouble)
+        print(f"{time.monotonic() - t0:6.1f} s  {line}", file=progress, flush=True)
 
     subs = []
     try:

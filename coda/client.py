@@ -125,8 +125,9 @@ class Client:
         acknowledged storing it (`stored` true, or false with `stored_reason`). Fails early,
         naming the service, when one the demonstration needs has no live instance for
         gone_after_s (or the router for router_grace_s) rather than wait out `timeout`.
-        on_quiet(last kind, its message, seconds) is called every quiet_s without news, so a
-        caller can say the teach is waiting, not hung."""
+        on_quiet(last kind, its message, seconds, trouble) is called every quiet_s without news,
+        so a caller can say the teach is waiting, not hung, and what already looks wrong
+        (LiveWatch.trouble) before the teach gives up on it."""
         events: queue.Queue = queue.Queue()
         watched = ("recall", "antibodies", "repertoire", "outcome", "stored")
         subs = []
@@ -191,9 +192,11 @@ class Client:
         heard = next_quiet = time.monotonic()
         while True:
             now = time.monotonic()
+            # once the outcome is in, only memory (whose acknowledgement is awaited) matters
+            watched = None if outcome is None else ("memory",)
             if on_quiet and now - next_quiet >= quiet_s:
                 next_quiet = now
-                on_quiet(*last, now - heard)
+                on_quiet(*last, now - heard, watch.trouble(watched))
             if outcome is not None and now > ack_by:
                 return _stored(
                     outcome,
@@ -202,9 +205,7 @@ class Client:
                 )
             if outcome is None and now > deadline:
                 raise ClientError(f"no outcome for antigen {antigen_id} within {timeout:g} s")
-            # ClientError naming a service gone for good; once the outcome is in, only memory
-            # (whose acknowledgement is awaited) can still stop the teach
-            watch.check(None if outcome is None else ("memory",))
+            watch.check(watched)  # ClientError naming a service gone for good
             if now >= next_ask:  # a message missed while the router was away: ask memory
                 next_ask = now + ASK_EVERY_S
                 ack = self._stored_record(antigen_id)
@@ -353,6 +354,22 @@ class LiveWatch:
                 f"{service} is not live: no instance for {now - self.since[service]:.0f} s "
                 "and none came back, so this demonstration cannot finish"
             )
+
+    def trouble(self, only: tuple[str, ...] | None = None) -> str | None:
+        """What looks wrong now, as check() last saw it, before any grace has run out: no
+        router, or the needed service (of `only`, if given) whose instances left first."""
+        now = time.monotonic()
+        if self.no_router_since is not None:
+            return (
+                f"no router at {', '.join(self.client.bus.connect)} for "
+                f"{now - self.no_router_since:.0f} s (the teach gives up after "
+                f"{self.router_grace_s:.0f} s)"
+            )
+        with self._lock:
+            left = sorted((t, s) for s, t in self.since.items() if only is None or s in only)
+        if left:
+            return f"{left[0][1]} has had no live instance for {now - left[0][0]:.0f} s"
+        return None
 
     def refuse_given_up(self, services) -> None:
         """Before anything is sent: a needed service with no live instance that its supervisor

@@ -77,9 +77,10 @@ def main(argv: list[str] | None = None) -> int:
                     took = time.monotonic() - t_teach
                     print(f"   {took:5.1f} s  " + describe(kind, msg), flush=True)
 
-                def on_quiet(kind, msg, quiet_s, t_teach=t_teach) -> None:
+                def on_quiet(kind, msg, quiet_s, trouble=None, t_teach=t_teach) -> None:
                     took = time.monotonic() - t_teach
-                    print(f"   {took:5.1f} s  " + describe_wait(kind, msg, quiet_s), flush=True)
+                    line = describe_wait(kind, msg, quiet_s, trouble)
+                    print(f"   {took:5.1f} s  {line}", flush=True)
 
                 msg = client.teach(
                     ex.antigen,
@@ -171,8 +172,13 @@ def awaited(kind: str | None, msg: dict | None) -> str:
     return "memory's acknowledgement that it stored the outcome"
 
 
-def describe_wait(kind: str | None, msg: dict | None, quiet_s: float) -> str:
-    return f"teach     still waiting for {awaited(kind, msg)}: nothing new for {quiet_s:.0f} s"
+def describe_wait(
+    kind: str | None, msg: dict | None, quiet_s: float, trouble: str | None = None
+) -> str:
+    """The waiting line; `trouble` (LiveWatch.trouble: no router, a service not live) says
+    what already looks wrong before the teach gives up on it."""
+    line = f"teach     still waiting for {awaited(kind, msg)}: nothing new for {quiet_s:.0f} s"
+    return f"{line}; {trouble}" if trouble else line
 
 
 if __name__ == "__main__":

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import queue
+import threading
+import time
 
 from coda.client import Client
 from coda.demo import describe, describe_wait
@@ -11,6 +13,9 @@ from coda.demo import describe, describe_wait
 class _Watch:
     def check(self, only=None) -> None:
         pass
+
+    def trouble(self, only=None) -> str | None:
+        return None
 
 
 def _client() -> Client:
@@ -50,8 +55,9 @@ def test_a_long_wait_names_the_stage_it_waits_in() -> None:
     events.put(("repertoire", {"antigen_id": "a-1", "antibodies": []}))
     quiet: list[tuple] = []
 
-    def on_quiet(kind, msg, quiet_s):  # the outcome comes only after two quiet spells
+    def on_quiet(kind, msg, quiet_s, trouble):  # the outcome comes only after two quiet spells
         quiet.append((kind, quiet_s))
+        assert trouble is None
         if len(quiet) == 2:
             events.put(("outcome", {"antigen_id": "a-1", "success": False,
                                     "response": "primary", "class_id": "c-1"}))
@@ -82,3 +88,25 @@ def test_a_failed_recall_reports_the_maturation_memory_started() -> None:
     events.put(("outcome", {**outcome, "success": True}))
     events.put(("stored", {"antigen_id": "a-1", "class_id": "c-1", "stored": True}))
     assert "maturing" not in _client()._await_outcome("a-1", events, _Watch(), 30.0, 15.0, None)
+
+
+def test_a_waiting_line_says_what_already_looks_wrong() -> None:
+    """No router, or a needed service without a live instance, is named in the waiting
+    lines as soon as it is seen, not only when the teach gives up on it."""
+    from types import SimpleNamespace
+
+    from coda.client import LiveWatch
+
+    watch = LiveWatch.__new__(LiveWatch)  # no session: trouble() reads only its own record
+    watch.client = SimpleNamespace(bus=SimpleNamespace(connect=["tcp/127.0.0.1:7447"]))
+    watch.router_grace_s, watch._lock = 30.0, threading.Lock()
+    watch.no_router_since, watch.since = None, {}
+    assert watch.trouble() is None
+    watch.since = {"evaluator": time.monotonic() - 3, "memory": time.monotonic() - 1}
+    assert watch.trouble() == "evaluator has had no live instance for 3 s"
+    assert watch.trouble(("memory",)) == "memory has had no live instance for 1 s"
+    watch.no_router_since = time.monotonic() - 12
+    said = watch.trouble()
+    assert said == "no router at tcp/127.0.0.1:7447 for 12 s (the teach gives up after 30 s)"
+    line = describe_wait("repertoire", {}, 12, said)
+    assert line.endswith("nothing new for 12 s; " + said)
