@@ -664,7 +664,7 @@ def _ppo_rows(cases: list[dict], seeds: int, repertoires: int, steps, workers: i
                 "env_steps": last["env_steps"],
                 "curve": got["curve"],
             }
-            | _outcomes(last["ok"], last["broken"], last["damage"])
+            | _outcomes(last["ok"], last["broken"], last["damage"], last.get("failure"))
         )
     return rows
 

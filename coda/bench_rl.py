@@ -61,9 +61,13 @@ def _counting(env):
     return TrialCounter(env)
 
 
+NEVER_LIFTED = "never lifted"  # the episode limit cut it before the policy lifted: no trial ran
+
+
 def execute_policy(model, env, placements: list[int]) -> dict:
-    """Run the policy once per placement seed; an episode that never lifts is a failure."""
-    ok, broken, damage = [], [], []
+    """Run the policy once per placement seed; an episode that never lifts is a failure.
+    `failure` is the env's reason (shared.ranges.FAILURES), or NEVER_LIFTED, "" on success."""
+    ok, broken, damage, failure = [], [], [], []
     for seed in placements:
         obs, info = env.reset(options={"placement_seed": int(seed)})
         done = False
@@ -74,7 +78,8 @@ def execute_policy(model, env, placements: list[int]) -> dict:
         ok.append(bool(info.get("success", False)))
         broken.append(bool(info.get("broken", False)))
         damage.append(bool(info.get("damage", False)))
-    return {"ok": ok, "broken": broken, "damage": damage}
+        failure.append("" if ok[-1] else info.get("failure") or NEVER_LIFTED)
+    return {"ok": ok, "broken": broken, "damage": damage, "failure": failure}
 
 
 def train_and_execute(job: dict) -> dict:

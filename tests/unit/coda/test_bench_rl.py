@@ -80,3 +80,32 @@ def test_efficiency_puts_ppo_beside_coda_and_names_missing_runs(tmp_path):
     (tmp_path / "grasp-ppo-dev.json").write_text(json.dumps(ppo))
     run = bench()
     assert run.returncode != 0 and "other objects or placements" in run.stderr
+
+
+def test_an_executed_policy_says_why_each_failed_placement_failed():
+    """PPO's rows get the same *Why the failed placements failed* counts as every other
+    method: the env's reason, or `never lifted` where the episode limit came first."""
+    import gymnasium as gym
+    import numpy as np
+
+    import coda  # noqa: F401  (registers coda/HandGrasp-v0)
+    from coda.bench_rl import NEVER_LIFTED, execute_policy
+    from services.hand import ENV_ID
+    from shared.ranges import FAILURES
+
+    class Still:  # a policy that holds the hand open, lifting or not
+        def __init__(self, lift: float) -> None:
+            self.lift = lift
+
+        def predict(self, obs, deterministic=True):
+            return np.array([-1, -1, -1, -1, -1, self.lift], np.float32), None
+
+    env = gym.make(ENV_ID, obj="cube:0.05", max_episode_steps=3)
+    try:
+        waits = execute_policy(Still(-1.0), env, [1, 2])
+        lifts = execute_policy(Still(1.0), env, [1])
+    finally:
+        env.close()
+    assert waits["ok"] == [False, False] and waits["failure"] == [NEVER_LIFTED] * 2
+    assert lifts["ok"] == [False] and lifts["failure"] == ["not touched"]
+    assert "not touched" in FAILURES and NEVER_LIFTED not in FAILURES
