@@ -399,7 +399,8 @@ img{{max-width:100%}}figure{{margin:1em 0}}figcaption{{color:#444;font-size:90%}
 </head><body>
 <h1>CODA run {html.escape(run_dir.name)}</h1>
 <p>One row per demonstration taught, in order. <i>Affinity distance</i>: the Eq. 4 distance
-from the demonstration to the class memory recalled (0 for an identical repeat); <i>pass
+from the demonstration to the nearest class memory held, the one it recalled for a secondary
+response (0 for an identical repeat; blank when memory held no class of its kind); <i>pass
 rate</i>: the share of repertoire antibodies that passed the grasp trial.</p>
 <table><tr>{head}</tr>
 {chr(10).join(rows)}

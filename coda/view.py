@@ -124,7 +124,8 @@ class LiveView:
         self._count("recall")
         self._at(msg["antigen_id"])
         self._postures("antigen", np.asarray(msg["antigen"])[None], RED, radius=1.5)
-        self.rec.log("recall/affinity_distance", rr.Scalars(float(msg["affinity"])))
+        if msg.get("affinity") is not None:  # absent: memory had no class to compare with
+            self.rec.log("recall/affinity_distance", rr.Scalars(float(msg["affinity"])))
         if msg["hit"]:
             self._text(
                 f"memory recalled class {msg['class_id']} "

@@ -210,7 +210,8 @@ SCHEMAS: dict[str, dict[str, F]] = {
         "antigen_id": ID,
         "hit": F("bool"),
         "class_id": ID,
-        "affinity": F("float", lo=0.0),
+        # Eq. 4 distance to the nearest class; absent when there was none to compare with
+        "affinity": F("float", required=False, lo=0.0),
         "antigen": POSTURE,
         "t_antigen": F("float"),
         "object": OBJECT,

@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import os
 import sqlite3
 import threading
@@ -216,7 +217,8 @@ def build(args: argparse.Namespace, svc: Service):
             antigen_id=antigen_id,
             hit=False,
             class_id=result.class_id,
-            affinity=float(min(result.affinity, 1e9)),
+            # absent when memory held no class to compare with (the first of its kind)
+            affinity=float(result.affinity) if math.isfinite(result.affinity) else None,
             antigen=msg["posture"],
             t_antigen=msg["t"],
             object=msg.get("object"),
@@ -241,7 +243,9 @@ def build(args: argparse.Namespace, svc: Service):
             antigen_id,
             "recalled" if stored is not None else "new" if not result.hit else "resumes",
             result.class_id,
-            f"affinity {result.affinity:.2f}" if result.affinity < 1e9 else "no class to compare",
+            f"affinity {result.affinity:.2f}"
+            if math.isfinite(result.affinity)
+            else "no class to compare",
             result.scope,
         )
         send_recall(antigen_id, recall_msg(fields, stored))

@@ -150,6 +150,8 @@ def test_repeats_of_a_class_being_learnt_wait_and_are_answered_from_its_primary(
     recalls = svc.take("recall")
     assert [(r["antigen_id"], r["hit"]) for r in recalls] == [("a-0", False), ("a-1", False)]
     c0, c1 = recalls[0]["class_id"], recalls[1]["class_id"]
+    assert "affinity" not in recalls[0]  # an empty memory: no class to give a distance to
+    assert recalls[1]["affinity"] > 0  # the distance to a-0's class, which it missed
     svc.handlers["outcome"](_outcome("a-0", c0))
     (ack,) = svc.take("stored")
     assert ack == {**ack, "antigen_id": "a-0", "class_id": c0, "stored": True}
