@@ -151,9 +151,12 @@ def describe(kind: str, msg: dict) -> str:
             f"{100 * msg['success_rate']:.0f}% pass the grasp trial "
             f"({msg['trials_used']} trials, {msg['generations']} generations)"
         )
-    return (
-        f"trainer   {msg['response']} response, grasp {'succeeded' if msg['success'] else 'failed'}"
-    )
+    line = f"trainer   {msg['response']} response, grasp "
+    if msg["success"]:
+        return line + "succeeded"
+    trial = msg.get("trial") or {}
+    why = trial.get("error") or trial.get("failure")  # no grasp ran, or how the one that ran failed
+    return line + (f"failed: {why}" if why else "failed")
 
 
 def awaited(kind: str | None, msg: dict | None) -> str:

@@ -110,3 +110,12 @@ def test_a_waiting_line_says_what_already_looks_wrong() -> None:
     assert said == "no router at tcp/127.0.0.1:7447 for 12 s (the teach gives up after 30 s)"
     line = describe_wait("repertoire", {}, 12, said)
     assert line.endswith("nothing new for 12 s; " + said)
+
+
+def test_the_outcome_line_says_how_a_grasp_failed() -> None:
+    ran = {"response": "primary", "success": False,
+           "trial": {"failure": "dropped in the vertical shake"}}
+    assert describe("outcome", ran).endswith("grasp failed: dropped in the vertical shake")
+    none = {"response": "primary", "success": False, "trial": {"error": "every hand refused"}}
+    assert describe("outcome", none).endswith("grasp failed: every hand refused")
+    assert describe("outcome", {"response": "secondary", "success": True}).endswith("succeeded")
