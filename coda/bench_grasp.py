@@ -346,17 +346,25 @@ def _cma_es(sim, obj, antigen, budget, seed) -> tuple[np.ndarray, int]:
     return best, used
 
 
-def repertoire_of(sim, obj: str, antigen: np.ndarray, seed: int):
+def _default_trial_budget() -> int:
+    from services.evaluator.selection import SelectionConfig
+
+    return SelectionConfig().trial_budget
+
+
+def repertoire_of(sim, obj: str, antigen: np.ndarray, seed: int, trial_budget: int | None = None):
     """The repertoire the cloner and the evaluator grow from `antigen` with repertoire seed
-    `seed`, its trials at placements of that seed's own (seed x 1e6 up)."""
+    `seed`, its trials at placements of that seed's own (seed x 1e6 up); `trial_budget`: the
+    evaluator's (its `--trial-budget`), None for its default."""
     from services.cloner.cloning import CloneConfig, clone
     from services.evaluator.selection import SelectionConfig, select
 
+    budget = {} if trial_budget is None else {"trial_budget": trial_budget}
     return select(
         antigen,
         clone(antigen, CloneConfig(), np.random.default_rng(seed)),
         _trial_fn(sim, obj, [seed * 1_000_000]),
-        SelectionConfig(),
+        SelectionConfig(**budget),
         None,
         np.random.default_rng(seed),
     )
@@ -403,7 +411,7 @@ def run_case(case: dict) -> list[dict]:
         "antigen_forces": antigen[:, 1].round(2).tolist(),
     }
     t0 = time.perf_counter()
-    rep = repertoire_of(sim, obj, antigen, seed)
+    rep = repertoire_of(sim, obj, antigen, seed, case.get("trial_budget"))
     t_sel = time.perf_counter() - t0
     learns_grip = grasp_cfg.grip.enabled and rep.best_index >= 0
     episodes = 0
@@ -542,6 +550,7 @@ def bench_grasp(
     ppo_steps=None,
     enable: list[str] | None = None,
     algorithm: str = "sarsa",
+    trial_budget: int | None = None,
 ) -> dict:
     """The table over a split's cases (or over demonstration files, `demos`, each on its
     recorded object or on the one object of `objects`), each case run from `repertoires`
@@ -555,6 +564,8 @@ def bench_grasp(
         raise ValueError(f"--seeds must be at least 1, got {seeds}")
     if persons < 1:
         raise ValueError(f"--persons must be at least 1, got {persons}")
+    if trial_budget is not None and trial_budget < 1:
+        raise ValueError(f"--trial-budget must be at least 1, got {trial_budget}")
     if split not in SPLITS:
         raise ValueError(f"unknown split {split!r}; choose from {', '.join(SPLITS)}")
     from services.trainer.td import ALGORITHMS
@@ -603,7 +614,7 @@ def bench_grasp(
     cases = [
         {"object": o, "set": label, "antigen": antigen, "seeds": seeds, "repertoire": r,
          "methods": in_case, "baselines": baselines, "ablate": list(ablate or []),
-         "enable": list(enable or []), "algorithm": algorithm}
+         "enable": list(enable or []), "algorithm": algorithm, "trial_budget": trial_budget}
         for o, label, antigen in demos_of
         for r in range(repertoires)
     ]
@@ -626,6 +637,7 @@ def bench_grasp(
         "ablate": list(ablate or []),
         "enable": list(enable or []),
         "algorithm": algorithm,
+        "trial_budget": trial_budget,
         "objects": list(dict.fromkeys(c["object"] for c in cases)),
         "sets": list(dict.fromkeys(c["set"] for c in cases)),
         "wall_s": time.perf_counter() - t0,
@@ -811,6 +823,12 @@ def grasp_markdown(data: dict) -> str:
         + (
             f" CODA's tables learnt by {data['algorithm']}."
             if data.get("algorithm", "sarsa") != "sarsa"
+            else ""
+        )
+        + (
+            f" The evaluator's trial budget {data['trial_budget']} (its default is "
+            f"{_default_trial_budget()})."
+            if data.get("trial_budget") is not None
             else ""
         )
         + "\n\n"

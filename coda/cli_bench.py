@@ -252,6 +252,13 @@ def _grasp_options(p: argparse.ArgumentParser) -> None:
         "the chapter's) or qlearning (Eq. 1) (default %(default)s)",
     )
     p.add_argument(
+        "--trial-budget",
+        type=count(1),
+        metavar="N",
+        help="the evaluator's trial budget, confirmation included, as its --trial-budget "
+        "(default 48); random and cma-es get the budget CODA then uses",
+    )
+    p.add_argument(
         "--quick",
         action="store_true",
         help="easy split only: two objects (cube:0.05, sphere:0.027) and two demonstration "
@@ -315,6 +322,7 @@ def _grasp(args: argparse.Namespace) -> tuple[str, dict, Table]:
             ppo_steps=_ints(args.ppo_steps, "--ppo-steps") if args.ppo_steps else None,
             enable=[n for n in args.enable.split(",") if n.strip()] if args.enable else None,
             algorithm=args.algorithm,
+            trial_budget=args.trial_budget,
         )
     except (ValueError, RecordingError, MissingExtra) as exc:  # a bad spec, flag, file, extra
         raise SystemExit(f"coda bench grasp: {exc}") from None

@@ -80,6 +80,7 @@ def test_bad_arguments_are_named(tmp_path):
         (["--demo", "x.csv", "--quick"], "--quick chooses a split's cases"),
         (["--workers", "0"], "--workers: must be 1 or more, got 0"),
         (["--demo", "x.csv", "--demo", "x.csv"], "--demo x.csv is given twice"),
+        (["--trial-budget", "0"], "--trial-budget: must be 1 or more, got 0"),
     ]:
         run = _bench(*argv, "--seeds", "1")
         assert run.returncode == 2 and says in run.stderr, (argv, run.stderr)
@@ -181,3 +182,15 @@ def test_the_table_says_why_the_failed_placements_failed():
     assert "| method | broken | not lifted | dropped in the hold |" in text  # FAILURES order
     assert "| fixed | 25.0% | 50.0% |  |" in text and "| coda |  |  | 25.0% |" in text
     assert _failures_markdown({"summary": summarise([dict(rows[0], failures={})], ["coda"])}) == ""
+
+
+def test_a_smaller_trial_budget_reaches_the_evaluator_and_the_search_baselines(tmp_path):
+    run = _bench("--split", "dev", "--object", "block", "--seeds", "1", "--repertoires", "1",
+                 "--methods", "coda-no-sarsa,random", "--trial-budget", "12", "--section",
+                 "grasp-small", "--results", str(tmp_path / "R.md"))
+    assert run.returncode == 0, run.stderr
+    assert "The evaluator's trial budget 12 (its default is 48)." in (tmp_path / "R.md").read_text()
+    data = json.loads((tmp_path / "results" / "grasp-small.json").read_text())
+    assert data["trial_budget"] == 12
+    trials = {r["method"]: r["trials"] for r in data["runs"]}
+    assert trials["coda-no-sarsa"] == 12 and trials["random"] >= 12, trials
