@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import os
 import queue
 import re
@@ -282,6 +283,22 @@ def parse_service_args(
         for flag in flags[dest]
     })
     return args
+
+
+def check_numbers(
+    args: argparse.Namespace, positive: Iterable[str] = (), non_negative: Iterable[str] = ()
+) -> None:
+    """ValueError naming the first flag (by its dest) whose value is not a finite number > 0
+    (`positive`) or >= 0 (`non_negative`): a rate of 0 or nan, or a negative period, would
+    otherwise stop or spin a service's timers after it started. None (unset) passes."""
+    for names, rule in ((positive, "> 0"), (non_negative, ">= 0")):
+        for name in names:
+            value = getattr(args, name)
+            if value is None:
+                continue
+            ok = math.isfinite(value) and (value > 0 if rule == "> 0" else value >= 0)
+            if not ok:
+                raise ValueError(f"--{name.replace('_', '-')} must be {rule}, got {value}")
 
 
 def as_given(args: argparse.Namespace, message: str) -> str:

@@ -11,6 +11,7 @@ and what it measured.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field, fields, is_dataclass, replace
 from typing import Any
 
@@ -32,11 +33,11 @@ def _at_least(group: str, obj: Any, names: tuple[str, ...], lo: float = 0.0,
               strict: bool = False) -> None:
     for name in names:
         v = getattr(obj, name)
-        ok = isinstance(v, (int, float)) and not isinstance(v, bool) and (
+        ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and (
             v > lo if strict else v >= lo)
         if not ok:
-            raise ValueError(f"{group}.{name} must be {'>' if strict else '>='} {lo:g}, "
-                             f"got {v!r}")
+            raise ValueError(f"{group}.{name} must be a finite number {'>' if strict else '>='} "
+                             f"{lo:g}, got {v!r}")
 
 
 def _whole(group: str, obj: Any, names: tuple[str, ...], lo: int) -> None:
@@ -308,8 +309,14 @@ class GripRule:
                                  "w_drop", "w_slip", "w_break", "w_damage", "w_sim",
                                  "step_cost", "epsilon"))
         _at_least("grip", self, ("sigma_force_n", "mu"), strict=True)
-        _whole("grip", self, ("episodes", "max_adjust", "skip_if_held", "min_visits"), 0)
-        _whole("grip", self, ("closure_commands", "adjust_commands", "batch"), 1)
+        _at_least("grip", self, ("prior_hold",), lo=-math.inf)  # a reward: any finite value
+        _whole("grip", self, ("episodes", "max_adjust", "skip_if_held", "min_visits",
+                              "compare"), 0)
+        _whole("grip", self, ("closure_commands", "adjust_commands", "batch",
+                              "compare_candidates"), 1)
+        if not 0.5 <= self.compare_confidence < 1:  # a posterior probability worth a switch
+            raise ValueError(f"grip.compare_confidence must be in [0.5, 1), got "
+                             f"{self.compare_confidence!r}")
         if not 0 < self.step_fraction < 1:
             raise ValueError(f"grip.step_fraction must be in (0, 1), got {self.step_fraction!r}")
         for name in ("gamma", "epsilon", "epsilon_decay"):

@@ -33,7 +33,7 @@ from shared.affinity import affinity
 from shared.outbox import Recent
 from shared.ranges import held_cleanly
 from shared.reward import RewardConfig, reward
-from shared.runner import Service, add_config_args, config_from_flags, run_service
+from shared.runner import Service, add_config_args, check_numbers, config_from_flags, run_service
 from shared.seeding import demonstration_seed
 
 log = logging.getLogger("coda")
@@ -398,7 +398,6 @@ def main(argv: list[str] | None = None) -> int:
 
 def check(args: argparse.Namespace) -> GraspConfig:
     """The flags, before the trainer starts: ValueError names a bad one."""
-    for name in ("bridge_timeout", "grasp_deadline"):
-        if not getattr(args, name) > 0:
-            raise ValueError(f"--{name.replace('_', '-')} must be > 0, got {getattr(args, name)}")
+    check_numbers(args, positive=("bridge_timeout", "grasp_deadline"),
+                  non_negative=("jitter", "seed"))
     return grasp_config(args)

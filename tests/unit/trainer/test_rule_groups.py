@@ -173,10 +173,19 @@ def test_flags_and_a_config_file_reach_the_grasp_config(tmp_path):
 
 
 @pytest.mark.parametrize("argv, says", [
-    (["--grasp.squeeze.steps", "-1"], "--grasp.squeeze.steps -1: squeeze.steps must be >= 0"),
+    (["--grasp.squeeze.steps", "-1"],
+     "--grasp.squeeze.steps -1: squeeze.steps must be a finite number >= 0"),
+    (["--grasp.goal_caps.damage_margin_n", "inf"], "goal_caps.damage_margin_n must be a finite"),
+    (["--grasp.grip.w_sim", "nan"], "grip.w_sim must be a finite number >= 0, got nan"),
+    (["--grasp.grip.prior_hold=-inf"], "grip.prior_hold must be a finite number"),
+    (["--grasp.grip.compare_confidence", "7"], "grip.compare_confidence must be in [0.5, 1)"),
+    (["--grasp.grip.compare", "-1"], "grip.compare must be a whole number >= 0"),
+    (["--grasp.grip.compare_candidates", "0"], "grip.compare_candidates must be a whole"),
+    (["--jitter", "nan"], "--jitter must be >= 0, got nan"),
+    (["--seed", "-1"], "--seed must be >= 0, got -1"),
     (["--grasp.squeeze.enabled", "perhaps"], "expected true or false, got 'perhaps'"),
     (["--grasp.td.mu", "0"], "--grasp.td.mu 0.0: "),
-    (["--grasp.balance.fraction", "0"], "balance.fraction must be > 0"),
+    (["--grasp.balance.fraction", "0"], "balance.fraction must be a finite number > 0"),
     (["--grasp.flex_edges_deg", "3,1"], "grasp.flex_edges_deg must be strictly increasing"),
     (["--algorithm", "td-lambda"], "invalid choice: 'td-lambda'"),
 ])
