@@ -593,7 +593,10 @@ def bench_grasp(
 
         # an unknown rule group, or one both on and off, fails before any trial
         switch(switch(GraspConfig(), ablate or []), enable or [], enabled=True)
-        both = sorted({n.strip() for n in ablate or []} & {n.strip() for n in enable or []})
+        def names(given):  # as ablate() reads them: push-floor is push_floor
+            return {n.strip().replace("-", "_") for n in given or []}
+
+        both = sorted(names(ablate) & names(enable))
         if both:
             raise ValueError(f"rule group(s) {', '.join(both)} given to both --ablate and --enable")
     needs_fit = {"fixed", "posture-only", "retarget"} & set(methods)

@@ -11,6 +11,7 @@ from coda.argparsing import EXIT_BAD_INPUT, count, seconds, spec_text
 from shared.bus import BusError, add_bus_args, add_zenoh_args, config_from_args
 
 EXIT_BROKEN_PIPE = 141  # what a shell reports for a writer killed by SIGPIPE (128 + 13)
+EXIT_INTERRUPTED = 130  # what a shell reports for a command stopped by Ctrl-C (128 + 2)
 
 
 def _teach(args: argparse.Namespace) -> int:
@@ -50,7 +51,11 @@ def _teach(args: argparse.Namespace) -> int:
         flush=True,
     )
 
+    sent: list[str] = []  # the antigen id, once the glove source took the demonstration
+
     def on_event(kind: str, msg: dict) -> None:
+        if kind == "antigen":
+            sent.append(msg["antigen_id"])
         print(f"{time.monotonic() - t0:6.1f} s  {describe(kind, msg)}", file=progress, flush=True)
         if live is not None and kind in ("recall", "antibodies", "repertoire", "outcome"):
             live.handle(kind, msg)
@@ -79,6 +84,17 @@ def _teach(args: argparse.Namespace) -> int:
     except (BusError, ClientError) as exc:
         print(f"{who}: {exc}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:  # Ctrl-C: only this command stops, not the demonstration
+        if sent:
+            print(
+                f"{who}: interrupted; the demonstration was already sent as antigen {sent[0]} "
+                "and the system goes on with it: `coda query "
+                f"'memory/stored?antigen={sent[0]}'` shows its outcome",
+                file=sys.stderr,
+            )
+        else:
+            print(f"{who}: interrupted before the demonstration was sent", file=sys.stderr)
+        return EXIT_INTERRUPTED
     except schemas.MessageError as exc:  # the request itself: a label the bus refuses
         print(f"{who}: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -543,15 +559,64 @@ def pass_through(argv: list[str]) -> list[str]:
     return argv
 
 
+# what a newcomer types that belongs elsewhere: (command, token) -> where it goes
+ELSEWHERE = {
+    ("up", "--config"): "a service's settings file goes with --service-config SERVICE=FILE",
+    ("view", None): "coda view records with --rrd FILE; open a saved recording with "
+    ".venv/bin/rerun FILE",
+}
+
+
+def _subcommand(parser: argparse.ArgumentParser, argv: list[str]):
+    """The deepest subcommand parser that `argv` names (`coda bench grasp`), and its path."""
+    path = []
+    for token in argv:
+        subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+        if not subs or token not in subs[0].choices:
+            if subs:
+                continue
+            break
+        parser = subs[0].choices[token]
+        path.append(token)
+    return parser, path
+
+
+def unknown_arguments(parser: argparse.ArgumentParser, argv: list[str], extras: list[str]):
+    """Refuse flags a subcommand does not take with that subcommand's usage, the closest of
+    its flags and, for a few common slips, where the thing belongs (never the top usage)."""
+    import difflib
+
+    sub, path = _subcommand(parser, argv)
+    flags = [o for a in sub._actions for o in a.option_strings]
+    hints = []
+    command = path[0] if path else None
+    for token in extras:
+        name = token.split("=", 1)[0]
+        where = ELSEWHERE.get((command, name)) or ELSEWHERE.get((command, None))
+        close = difflib.get_close_matches(name, flags, n=1, cutoff=0.6)
+        if where:
+            hints.append(where)
+        elif token.startswith("-") and close:
+            hints.append(f"{token}: did you mean {close[0]}?")
+    sub.error(f"unrecognized arguments: {' '.join(extras)}"
+              + "".join(f"\n  {h}" for h in dict.fromkeys(hints)))
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(pass_through(sys.argv[1:] if argv is None else list(argv)))
+    argv = pass_through(sys.argv[1:] if argv is None else list(argv))
+    args, extras = parser.parse_known_args(argv)
+    if extras:
+        unknown_arguments(parser, argv, extras)
     try:
         code = args.func(args)
         sys.stdout.flush()
     except BrokenPipeError:  # `coda sim objects | head`: the reader had all it wanted
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         code = EXIT_BROKEN_PIPE
+    except KeyboardInterrupt:  # Ctrl-C in a command with nothing of its own to say: one line
+        print(f"coda {args.command}: interrupted", file=sys.stderr)
+        code = EXIT_INTERRUPTED
     sys.stderr.flush()
     os._exit(code)
 

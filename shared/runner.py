@@ -120,8 +120,8 @@ def service_parser(
 ) -> argparse.ArgumentParser:
     """The flags every service has; `module` (default: the service's name) is what
     `python -m services.MODULE` runs."""
-    parser = argparse.ArgumentParser(
-        prog=f"python -m services.{module or service}", description=description
+    parser = argparse.ArgumentParser(  # no abbreviations: --top 3 is not taken for --top-k
+        prog=f"python -m services.{module or service}", description=description, allow_abbrev=False
     )
     add_bus_args(parser)
     parser.add_argument(
@@ -131,8 +131,8 @@ def service_parser(
         "--config",
         metavar="FILE",
         help="settings from a JSON or TOML file: each key is a flag of this service without its "
-        "dashes (`seed = 3`), tables are the dotted groups (`[grasp.squeeze]` `enabled = false` "
-        "for --grasp.squeeze.enabled); flags given on the command line win",
+        "dashes (`seed = 3`), tables are its dotted settings groups (a table `[a.b]` with "
+        "`c = 1` is --a.b.c 1); flags given on the command line win",
     )
     return parser
 
@@ -145,6 +145,29 @@ def service_parser(
 
 _ORIGIN = "_config_origin"  # args attribute: dest -> "config file F key K" for file values
 _FLAG_ORIGIN = "_config_flag_origin"  # args attribute: the same, by flag (--object -> ...)
+_TYPED = "_config_typed"  # args attribute: dest -> the option typed (--top-k for selection.top_k)
+
+
+class _Alias(argparse.Action):
+    """Stores like the default action and remembers which option string set the value, so an
+    error about it names the flag the user typed."""
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        setattr(namespace, self.dest, values)
+        typed = dict(getattr(namespace, _TYPED, None) or {})
+        typed[self.dest] = option_string
+        setattr(namespace, _TYPED, typed)
+
+
+def add_config_alias(
+    parser, flag: str, dest: str, type: Callable[[Any], Any], help: str, **kwargs: Any
+) -> None:
+    """A short flag for one settings field (--top-k for --selection.top_k): the same dest, so
+    the two are one setting; a --config key may use either name (`top_k` or
+    `[selection] top_k`), and flags given on the command line win over the file."""
+    parser.add_argument(
+        flag, dest=dest, type=type, default=argparse.SUPPRESS, action=_Alias, help=help, **kwargs
+    )
 
 
 def add_config_args(parser: argparse.ArgumentParser, section: str, cls: type) -> None:
@@ -169,6 +192,7 @@ def config_from_flags(args: argparse.Namespace, section: str, cls: type, base: A
     """`cls` (or `base`) with every --section.* flag and config-file key given applied.
     ValueError names the flag (or the file and key) whose value the dataclass refused."""
     origin = getattr(args, _ORIGIN, {}) or {}
+    typed = getattr(args, _TYPED, {}) or {}
     given = {
         tuple(dest.split(".")[1:]): value
         for dest, value in vars(args).items()
@@ -183,7 +207,7 @@ def config_from_flags(args: argparse.Namespace, section: str, cls: type, base: A
                 _apply(start, {path: value})
             except (ValueError, TypeError) as alone:
                 dest = ".".join((section, *path))
-                where = origin.get(dest, "--" + dest)
+                where = origin.get(dest) or typed.get(dest) or "--" + dest
                 raise ValueError(f"{where} {_show(value)}: {alone}") from None
         raise ValueError(f"{section} settings: {exc}") from None
 
@@ -196,17 +220,39 @@ def load_config_file(path: str, parser: argparse.ArgumentParser) -> dict[str, An
     from pathlib import Path
 
     try:
-        text = Path(path).read_text()
+        text = Path(path).read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise ValueError(f"config file {path}: not UTF-8 text (JSON or TOML)") from None
     except OSError as exc:
         raise ValueError(f"--config {path}: {exc.strerror or exc}") from None
+
+    def refuse_repeats(pairs: list[tuple[str, Any]]) -> dict:
+        seen = [k for i, (k, _) in enumerate(pairs) if k in dict(pairs[:i])]
+        if seen:
+            raise ValueError(f"config file {path}: key {seen[0]!r} is given twice; give it once")
+        return dict(pairs)
+
+    def read_json(text: str) -> Any:
+        return json.loads(text, object_pairs_hook=refuse_repeats)
+
     try:
         if path.endswith(".toml"):
-            data = tomllib.loads(text)
+            try:
+                data = tomllib.loads(text)
+            except tomllib.TOMLDecodeError as exc:
+                try:
+                    read_json(text)
+                except ValueError:
+                    raise exc from None
+                raise ValueError(
+                    f"config file {path}: read as TOML for its name, but it is JSON; name it "
+                    f"{Path(path).stem}.json"
+                ) from None
         elif path.endswith(".json"):
-            data = json.loads(text)
+            data = read_json(text)
         else:
             try:
-                data = json.loads(text)
+                data = read_json(text)
             except json.JSONDecodeError:
                 data = tomllib.loads(text)
     except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
@@ -214,14 +260,24 @@ def load_config_file(path: str, parser: argparse.ArgumentParser) -> dict[str, An
     if not isinstance(data, dict):
         raise ValueError(f"config file {path}: expected a map of settings")
     actions = {a.dest: a for a in parser._actions if a.dest not in ("help", "config")}
+    by_flag = {  # a key may also be a flag's own name: `top_k` or `top-k` for --top-k
+        opt[2:]: a for a in parser._actions for opt in a.option_strings
+        if opt.startswith("--") and a.dest in actions
+    }
     out: dict[str, Any] = {}
     origin: dict[str, str] = {}
     for key, value in _flatten(data):
-        dest = key if key in actions else key.replace("-", "_")
-        action = actions.get(dest)
+        if key == "config":
+            raise ValueError(f"config file {path}: key 'config': a config file cannot name "
+                             "another; give one --config on the command line")
+        action = actions.get(key) or actions.get(key.replace("-", "_"))
+        action = action or by_flag.get(key) or by_flag.get(key.replace("_", "-"))
         if action is None:
             raise ValueError(f"config file {path}: unknown key {key!r} (no --{key} flag here)")
+        dest = action.dest
         where = f"config file {path} key {key}"
+        if dest in origin:
+            raise ValueError(f"{where}: {origin[dest]} sets the same setting; give it once")
         try:
             out[dest] = _file_value(action, value)
         except (ValueError, TypeError, argparse.ArgumentTypeError) as exc:
@@ -253,6 +309,9 @@ def parse_service_args(
     """Parse the flags over the --config file's settings (the flags win). A required flag
     (the hand bridge's --port) may come from the file instead."""
     required = [a for a in parser._actions if a.required]
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if sum(a == "--config" or a.startswith("--config=") for a in argv) > 1:
+        parser.error("--config is given more than once; give one file")
     with _not_required(required):  # the pre-pass looks only for --config
         pre, _ = parser.parse_known_args(argv)
     if not getattr(pre, "config", None):
@@ -274,6 +333,15 @@ def parse_service_args(
     given.clear()
     with _not_required([a for a in required if a.dest in settings]):
         args = argparse.Namespace(**vars(parser.parse_args(argv, namespace=typed)))
+    for group in parser._mutually_exclusive_groups:  # as argparse refuses two such flags
+        said = []
+        for a in group._group_actions:
+            if a.dest in settings and a.dest not in given:
+                said.append(origin[a.dest])  # the file's value stands
+            elif a.dest in given and getattr(args, a.dest) != a.default:  # the command line's
+                said.append("/".join(a.option_strings))
+        if len(said) > 1:
+            parser.error(f"{said[0]} and {said[1]} cannot both be given: choose one")
     # a value the command line gave (even the file's own) is the flag's to answer for
     setattr(args, _ORIGIN, {dest: where for dest, where in origin.items() if dest not in given})
     flags = {a.dest: a.option_strings for a in parser._actions}

@@ -19,7 +19,13 @@ import numpy as np
 from services.cloner.cloning import SEED_SHARE, CloneConfig, clone, clone_seeded
 from shared import schemas
 from shared.outbox import Recent
-from shared.runner import Service, run_service
+from shared.runner import (
+    Service,
+    add_config_alias,
+    add_config_args,
+    config_from_flags,
+    run_service,
+)
 from shared.seeding import demonstration_seed
 
 
@@ -27,20 +33,16 @@ log = logging.getLogger("coda")
 
 
 def add_args(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--clones", type=int, default=500, help="N antibodies per antigen")
-    parser.add_argument(
-        "--angle-sigma",
-        type=float,
-        default=CloneConfig.angle_sigma_deg,
-        help="Gaussian spread of angles, degrees",
-    )
-    parser.add_argument(
-        "--force-sigma",
-        type=float,
-        default=CloneConfig.force_sigma_n,
-        help="Gaussian spread of forces, newtons",
-    )
-    parser.add_argument("--seed", type=int, default=0, help="base seed, mixed with what was shown")
+    d = CloneConfig()
+    # the first flags, kept: each is one CloneConfig field, the same setting as --clone.<field>
+    add_config_alias(parser, "--clones", "clone.n", int,
+                     f"N antibodies per antigen (default {d.n})")
+    add_config_alias(parser, "--angle-sigma", "clone.angle_sigma_deg", float,
+                     f"Gaussian spread of angles, degrees (default {d.angle_sigma_deg})")
+    add_config_alias(parser, "--force-sigma", "clone.force_sigma_n", float,
+                     f"Gaussian spread of forces, newtons (default {d.force_sigma_n})")
+    add_config_alias(parser, "--seed", "clone.seed", int,
+                     f"base seed, mixed with what was shown (default {d.seed})")
     parser.add_argument(
         "--seed-share",
         type=float,
@@ -48,6 +50,7 @@ def add_args(parser: argparse.ArgumentParser) -> None:
         help="share of a maturation's clones cloned from the class's stored repertoire rather"
         " than from the new antigen (default %(default)s)",
     )
+    add_config_args(parser, "clone", CloneConfig)  # every field of the operators
 
 
 def antigen_seed(base: int, antigen: np.ndarray, object_spec: str | None) -> int:
@@ -55,13 +58,13 @@ def antigen_seed(base: int, antigen: np.ndarray, object_spec: str | None) -> int
     return demonstration_seed(antigen, object_spec, base, "clones")
 
 
+def clone_config(args: argparse.Namespace) -> CloneConfig:
+    """Defaults, then the --config file, then the flags; ValueError names a bad one."""
+    return config_from_flags(args, "clone", CloneConfig)
+
+
 def build(args: argparse.Namespace, svc: Service):
-    config = CloneConfig(
-        n=args.clones,
-        angle_sigma_deg=args.angle_sigma,
-        force_sigma_n=args.force_sigma,
-        seed=args.seed,
-    )
+    config = clone_config(args)
 
     send = svc.hand_over("evaluator", [svc.keys.repertoire("*")])
     cloned = Recent()
@@ -110,6 +113,7 @@ def build(args: argparse.Namespace, svc: Service):
 def check_args(args: argparse.Namespace) -> None:
     if not 0.0 <= args.seed_share <= 1.0:
         raise ValueError(f"--seed-share must be between 0 and 1, got {args.seed_share}")
+    clone_config(args)  # a bad operator setting stops the cloner before it starts
 
 
 def main(argv: list[str] | None = None) -> int:

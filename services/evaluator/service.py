@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import logging
 import time
-from dataclasses import replace
 
 import numpy as np
 
@@ -25,7 +24,14 @@ from shared import handclient, schemas
 from shared.outbox import Recent
 from shared.ranges import held_cleanly
 from shared.reward import RewardConfig
-from shared.runner import Service, add_config_args, config_from_flags, run_service
+from shared.runner import (
+    Service,
+    add_config_alias,
+    add_config_args,
+    check_numbers,
+    config_from_flags,
+    run_service,
+)
 
 log = logging.getLogger("coda")
 
@@ -34,53 +40,29 @@ class SetAside(Exception):
     """A maturation stopped between generations for a primary response waiting behind it."""
 
 
-# The evaluator's first flags, kept: flag dest -> SelectionConfig field. Every field, these
-# included, is also --selection.<field> (and a [selection] key of --config); given, these win.
-SHORT_FLAGS = {
-    "affinity_threshold": "affinity_threshold",
-    "top_k": "top_k",
-    "trial_budget": "trial_budget",
-    "generations": "max_generations",
-    "patience": "patience",
-    "confirm_rounds": "confirm_rounds",
-    "robust_radius": "robust_radius",
-    "closure_step": "closure_step_deg",
-}
-
-
 def add_args(parser: argparse.ArgumentParser) -> None:
     d = SelectionConfig()
-    unset = argparse.SUPPRESS  # absent unless given: --selection.* and --config apply then
-    parser.add_argument(
-        "--affinity-threshold", type=float, default=unset, help=f"default {d.affinity_threshold}"
-    )
-    parser.add_argument(
-        "--top-k", type=int, default=unset, help=f"trials per generation (default {d.top_k})"
-    )
-    parser.add_argument("--trial-budget", type=int, default=unset, help=f"default {d.trial_budget}")
-    parser.add_argument(
-        "--generations", type=int, default=unset, help=f"default {d.max_generations}"
-    )
-    parser.add_argument("--patience", type=int, default=unset, help=f"default {d.patience}")
-    parser.add_argument(
+    # The evaluator's first flags, kept: each is one SelectionConfig field, the same setting as
+    # --selection.<field> (and a `[selection]` key or its own name in --config)
+    for flag, field, kind, text in (
+        ("--affinity-threshold", "affinity_threshold", float, ""),
+        ("--top-k", "top_k", int, "trials per generation "),
+        ("--trial-budget", "trial_budget", int, ""),
+        ("--generations", "max_generations", int, ""),
+        ("--patience", "patience", int, ""),
+        ("--robust-radius", "robust_radius", float, "Eq. 4 units "),
+        ("--closure-step", "closure_step_deg", float, "degrees; 0: no drift "),
+    ):
+        add_config_alias(parser, flag, f"selection.{field}", kind,
+                         f"{text}(default {getattr(d, field)})")
+    add_config_alias(
+        parser,
         "--confirm-rounds",
-        type=_rounds,
-        default=unset,
-        metavar="KxN,...",
-        help="confirmation: K candidates on N fresh placements per round "
+        "selection.confirm_rounds",
+        _rounds,
+        "confirmation: K candidates on N fresh placements per round "
         f"(default {','.join(f'{k}x{n}' for k, n in d.confirm_rounds)}; 'none' switches it off)",
-    )
-    parser.add_argument(
-        "--robust-radius",
-        type=float,
-        default=unset,
-        help=f"Eq. 4 units (default {d.robust_radius})",
-    )
-    parser.add_argument(
-        "--closure-step",
-        type=float,
-        default=unset,
-        help=f"degrees; 0: no drift (default {d.closure_step_deg})",
+        metavar="KxN,...",
     )
     parser.add_argument(
         "--jitter",
@@ -106,16 +88,26 @@ def add_args(parser: argparse.ArgumentParser) -> None:
         "live hands (a hand restarting, a router outage); past it the batch gets an empty "
         "repertoire naming why (default %(default)s)",
     )
-    add_config_args(parser, "selection", SelectionConfig)  # all 20 fields
+    add_config_args(parser, "selection", SelectionConfig)  # all 24 fields
 
 
-def _rounds(text: str) -> tuple[tuple[int, int], ...]:
-    if text.strip().lower() in ("", "none", "off"):
+def _rounds(text) -> tuple[tuple[int, int], ...]:
+    """`8x1,4x2` (or `none`) from a flag; a file's native list of pairs as it is."""
+    if isinstance(text, (list, tuple)):
+        try:
+            rounds = tuple(tuple(int(v) for v in r) for r in text)
+        except (TypeError, ValueError):
+            rounds = ((),)
+        text = str(text)
+    elif text.strip().lower() in ("", "none", "off"):
         return ()
-    try:
-        rounds = tuple(tuple(int(v) for v in part.lower().split("x")) for part in text.split(","))
-    except ValueError:
-        rounds = ((),)
+    else:
+        try:
+            rounds = tuple(
+                tuple(int(v) for v in part.lower().split("x")) for part in text.split(",")
+            )
+        except ValueError:
+            rounds = ((),)
     if any(len(r) != 2 or min(r) < 1 for r in rounds):
         raise argparse.ArgumentTypeError(
             f"confirm rounds must look like 8x1,4x2 (candidates x placements, each >= 1), "
@@ -124,12 +116,14 @@ def _rounds(text: str) -> tuple[tuple[int, int], ...]:
     return rounds
 
 
+_rounds.native = True  # type: ignore[attr-defined]  # a file's list of pairs as it is
+
+
 def selection_config(args: argparse.Namespace) -> SelectionConfig:
-    """The flags as a SelectionConfig: defaults, then the --config file, then --selection.*,
-    then the short flags; ValueError names a bad one (checked before starting)."""
-    base = config_from_flags(args, "selection", SelectionConfig)
-    short = {f: getattr(args, dest) for dest, f in SHORT_FLAGS.items() if hasattr(args, dest)}
-    return replace(base, **short)
+    """The flags as a SelectionConfig: defaults, then the --config file, then the flags
+    (--selection.* and the short ones); ValueError names a bad one (checked before starting)."""
+    check_numbers(args, positive=("trial_timeout", "batch_deadline"), non_negative=("jitter",))
+    return config_from_flags(args, "selection", SelectionConfig)
 
 
 def build(args: argparse.Namespace, svc: Service):

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import time
 
 import numpy as np
@@ -20,7 +21,7 @@ from services.hand.sim import HandSim
 from services.hand.states import StateSender
 from shared import schemas
 from shared.objects import ObjectSpecError, parse_object_spec
-from shared.runner import Service, run_service
+from shared.runner import Service, check_numbers, run_service
 
 log = logging.getLogger("coda")
 
@@ -46,6 +47,10 @@ def build(args: argparse.Namespace, svc: Service):
     hand_id = svc.instance
     if args.objects_dir:
         restrict_object_files(args.objects_dir)
+        for folder in args.objects_dir:
+            if not os.path.isdir(folder):
+                log.warning("--objects-dir %s does not exist (yet): until it does, mesh: and "
+                            "urdf: files open only from pybullet_data", folder)
     live = HandSim()
     trials = HandSim()
     state = StateSender(svc, hand_id)
@@ -130,5 +135,16 @@ def build(args: argparse.Namespace, svc: Service):
     return close
 
 
+def check(args: argparse.Namespace) -> None:
+    """The flags, before the simulator starts: a rate of 0 or nan would stop or spin its state
+    timer. An --objects-dir that is a file is refused; one not made yet is allowed (`coda up
+    --secure` names DATA_DIR/objects whether or not it exists), and build() says so."""
+    check_numbers(args, positive=("rate",), non_negative=("settle",))
+    for folder in args.objects_dir or ():
+        if os.path.exists(folder) and not os.path.isdir(folder):
+            raise ValueError(f"--objects-dir {folder}: not a directory")
+
+
 def main(argv: list[str] | None = None) -> int:
-    return run_service("hand", "CODA hand simulator (pybullet)", build, add_args, argv)
+    return run_service("hand", "CODA hand simulator (pybullet)", build, add_args, argv,
+                       check=check)

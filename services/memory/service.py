@@ -31,13 +31,23 @@ from pathlib import Path
 
 from services.memory.book import MemoryBook
 from services.memory.index import object_kind
-from services.memory.inflight import DEFAULT_DEADLINE_S, Release
+from services.memory.inflight import Release
 from services.memory.queries import answer, to_jsonable
 from services.memory.recall import MemoryConfig
 from services.memory.store import MemoryFileError, UnknownClassError, exposed
 from shared import codec, schemas
 from shared.outbox import Recent
-from shared.runner import QueryRequest, Reply, Service, query_params, run_service
+from shared.runner import (
+    QueryRequest,
+    Reply,
+    Service,
+    add_config_alias,
+    add_config_args,
+    check_numbers,
+    config_from_flags,
+    query_params,
+    run_service,
+)
 
 log = logging.getLogger("coda")
 
@@ -48,37 +58,36 @@ def add_args(parser: argparse.ArgumentParser) -> None:
         default=os.environ.get("CODA_DATA_DIR", ".coda"),
         help="directory holding memory.sqlite (default %(default)s)",
     )
-    parser.add_argument(
-        "--recall-threshold",
-        type=float,
-        default=None,
-        help="Eq. 4 distance (normalised units) under which an antigen is recalled",
-    )
+    d = MemoryConfig()
+    # the first flags, kept: each is one MemoryConfig field, the same setting as --memory.<field>
+    add_config_alias(parser, "--recall-threshold", "memory.recall_threshold", float,
+                     "Eq. 4 distance (normalised units) under which an antigen is recalled "
+                     f"(default {d.recall_threshold})")
     parser.add_argument(
         "--forget-every",
         type=float,
         default=60.0,
         help="seconds between forgetting passes (default %(default)s)",
     )
-    parser.add_argument(
-        "--primary-deadline",
-        type=float,
-        default=DEFAULT_DEADLINE_S,
-        help="seconds demonstrations recalling a class wait on its running primary response"
-        " before one of them resumes it (default %(default)s)",
-    )
+    add_config_alias(parser, "--primary-deadline", "memory.primary_deadline_s", float,
+                     "seconds demonstrations recalling a class wait on its running primary "
+                     f"response before one of them resumes it (default {d.primary_deadline_s})")
+    add_config_args(parser, "memory", MemoryConfig)  # every field
+
+
+def memory_config(args: argparse.Namespace) -> MemoryConfig:
+    """Defaults, then the --config file, then the flags; ValueError names a bad one."""
+    return config_from_flags(args, "memory", MemoryConfig)
 
 
 def check_args(args: argparse.Namespace) -> None:
-    if not args.primary_deadline > 0:
-        raise ValueError(f"--primary-deadline must be > 0, got {args.primary_deadline}")
+    check_numbers(args, positive=("forget_every",))  # 0 would spin the forgetting timer
+    memory_config(args)
 
 
 def build(args: argparse.Namespace, svc: Service):
     data_dir = Path(args.data_dir)
-    config = MemoryConfig(primary_deadline_s=args.primary_deadline)
-    if args.recall_threshold is not None:
-        config = replace(config, recall_threshold=args.recall_threshold)
+    config = memory_config(args)
     claim = None
     try:  # the service re-clusters itself, off the worker thread
         data_dir.mkdir(mode=0o700, parents=True, exist_ok=True)  # a new one: owner-only
@@ -374,7 +383,7 @@ def build(args: argparse.Namespace, svc: Service):
     svc.subscribe(keys.outcome("*"), "outcome", on_outcome)
     svc.queryable(keys.memory("**"), handler=on_query)
     svc.every(args.forget_every, forget)
-    svc.every(min(1.0, args.primary_deadline / 4), check_deadlines)
+    svc.every(min(1.0, config.primary_deadline_s / 4), check_deadlines)
 
     def close() -> None:
         if recluster:

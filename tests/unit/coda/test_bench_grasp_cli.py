@@ -70,6 +70,7 @@ def test_bad_arguments_are_named(tmp_path):
         (["--ablate", "squeeze,magic"], "unknown rule group 'magic'"),
         (["--enable", "magic"], "unknown rule group 'magic'"),
         (["--ablate", "balance", "--enable", "balance"], "balance given to both --ablate and"),
+        (["--ablate", "push-floor", "--enable", "push_floor"], "push_floor given to both"),
         (["--split", "dev", "--persons", "9"], "--persons must be 1..4"),
         (["--persons", "-1"], "--persons must be at least 1"),
         (["--section", "Unseen objects"], "--section must be grasp-NAME"),

@@ -139,3 +139,32 @@ def test_a_settings_file_s_repeatable_flag_takes_a_list_and_the_flags_add_to_it(
     assert args.cfg == [("scouting/multicast/enabled", "false")]  # as --cfg parses it
     args = parse_service_args(parser, ["--config", str(path), "--connect", "tcp/10.0.0.3:7447"])
     assert args.connect == ["tcp/10.0.0.1:7447", "tcp/10.0.0.2:7447", "tcp/10.0.0.3:7447"]
+
+
+def test_a_short_flag_is_the_same_setting_as_its_long_one_in_flags_and_files(tmp_path, capsys):
+    """--top-k is --selection.top_k: a flag typed wins over either name in the file, one file
+    may not set it twice, a file's native list reaches --confirm-rounds, and an error names
+    the flag as typed."""
+    from shared.runner import parse_service_args, service_parser
+
+    parser = service_parser("evaluator", "test")
+    add_args(parser)
+    path = tmp_path / "evaluator.toml"
+    path.write_text("top_k = 3\nconfirm_rounds = [[8, 1], [4, 2]]\n")
+    cfg = selection_config(parse_service_args(parser, ["--config", str(path),
+                                                       "--selection.top_k", "5"]))
+    assert cfg.top_k == 5 and cfg.confirm_rounds == ((8, 1), (4, 2))
+    path.write_text("top_k = 3\n[selection]\ntop_k = 4\n")
+    with pytest.raises(SystemExit):
+        parse_service_args(parser, ["--config", str(path)])
+    assert "key selection.top_k: config file" in capsys.readouterr().err
+    for argv, says in [
+        (["--generations", "0"], "--generations 0: max_generations must be"),
+        (["--trial-timeout", "0"], "--trial-timeout must be > 0, got 0.0"),
+        (["--batch-deadline", "nan"], "--batch-deadline must be > 0, got nan"),
+        (["--jitter", "-0.1"], "--jitter must be >= 0"),
+        (["--top", "3"], "unrecognized arguments: --top 3"),  # no abbreviations
+    ]:
+        with pytest.raises(SystemExit) as exc:
+            main(argv + ["--connect", "tcp/127.0.0.1:9"])
+        assert exc.value.code == 2 and says in capsys.readouterr().err, argv

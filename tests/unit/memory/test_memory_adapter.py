@@ -66,7 +66,7 @@ class FakeService:
 
 def _args(data: Path, deadline: float = 180.0) -> argparse.Namespace:
     return argparse.Namespace(
-        data_dir=str(data), recall_threshold=None, forget_every=60.0, primary_deadline=deadline
+        data_dir=str(data), forget_every=60.0, **{"memory.primary_deadline_s": deadline}
     )
 
 
@@ -357,3 +357,28 @@ def test_a_reply_over_the_bus_limit_is_a_413_that_says_how_to_ask(memory, monkey
     monkeypatch.setattr(codec, "MAX_MESSAGE_BYTES", 100)
     reply = svc.query_handler(QueryRequest("t/memory/classes", {"format": "json"}))
     assert reply.error.startswith("the reply to classes is ") and "cluster=N" in reply.error
+
+
+def test_every_memory_setting_is_a_flag_and_a_config_key_and_a_bad_one_stops_it(tmp_path, capsys):
+    from dataclasses import fields
+
+    from services.memory.recall import MemoryConfig
+    from shared.runner import parse_service_args, service_parser
+
+    parser = service_parser("memory", "test")
+    service.add_args(parser)
+    assert {f"memory.{f.name}" for f in fields(MemoryConfig)} <= {a.dest for a in parser._actions}
+    path = tmp_path / "memory.toml"
+    path.write_text("recall_threshold = 2.0\n[memory]\nfail_limit = 5\nmature_on_failure = false\n")
+    args = parse_service_args(parser, ["--config", str(path), "--memory.fail_limit", "4"])
+    cfg = service.memory_config(args)
+    assert (cfg.recall_threshold, cfg.fail_limit, cfg.mature_on_failure) == (2.0, 4, False)
+    for argv, says in [
+        (["--recall-threshold", "0"], "--recall-threshold 0.0: memory config recall_threshold"),
+        (["--forget-every", "0"], "--forget-every must be > 0"),
+        (["--memory.max_classes", "0"], "--memory.max_classes 0: "),
+    ]:
+        with pytest.raises(SystemExit) as exc:
+            service.main(argv + ["--data-dir", str(tmp_path / "d"), "--connect", "tcp/127.0.0.1:9"])
+        assert exc.value.code == 2 and says in capsys.readouterr().err, argv
+    assert not (tmp_path / "d").exists()  # refused before anything was made

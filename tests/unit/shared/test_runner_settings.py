@@ -89,3 +89,55 @@ def test_a_required_flag_comes_from_the_file_or_the_command_line(tmp_path, capsy
     assert "required: --port" in capsys.readouterr().err
     with pytest.raises(SystemExit):  # the parser is as it was: --port still required
         parse_service_args(parser_of("hand.bridge"), [])
+
+
+@pytest.mark.parametrize("name, content, says", [
+    ("bad.toml", b"\xff\xfeseed = 3\n", "not UTF-8 text"),
+    ("json.toml", b'{"seed": 3}', "read as TOML for its name, but it is JSON; name it json.json"),
+    ("twice.json", b'{"seed": 3, "seed": 4}', "key 'seed' is given twice"),
+    ("inner.toml", b'config = "other.toml"\n', "a config file cannot name another"),
+    ("both.toml", b"seed = 3\n[clone]\nseed = 4\n", "key clone.seed: config file"),
+])
+def test_a_settings_file_that_cannot_be_read_as_meant_is_named(name, content, says, tmp_path,
+                                                               capsys):
+    path = tmp_path / name
+    path.write_bytes(content)
+    with pytest.raises(SystemExit):
+        parse_service_args(parser_of("cloner"), ["--config", str(path)])
+    err = capsys.readouterr().err
+    assert f"config file {path}" in err and says in err, err
+
+
+def test_two_config_files_are_refused_not_one_dropped(tmp_path, capsys):
+    (tmp_path / "a.toml").write_text("seed = 3\n")
+    (tmp_path / "b.toml").write_text("seed = 4\n")
+    with pytest.raises(SystemExit):
+        parse_service_args(parser_of("cloner"), ["--config", str(tmp_path / "a.toml"),
+                                                 f"--config={tmp_path / 'b.toml'}"])
+    assert "--config is given more than once" in capsys.readouterr().err
+
+
+def test_the_gloves_one_source_holds_for_file_values_too(tmp_path, capsys):
+    """--teacher and --port may not both be given; from the file they were both taken."""
+    path = tmp_path / "glove.toml"
+    path.write_text('teacher = "cube:0.05"\nport = "/dev/null"\n')
+    with pytest.raises(SystemExit):
+        parse_service_args(parser_of("glove"), ["--config", str(path)])
+    assert "cannot both be given" in capsys.readouterr().err
+    path.write_text('port = "/dev/null"\n')
+    with pytest.raises(SystemExit):
+        parse_service_args(parser_of("glove"), ["--config", str(path), "--teacher", "cube:0.05"])
+    err = capsys.readouterr().err
+    assert f"config file {path} key port and --teacher cannot both be given" in err, err
+    path.write_text('teacher = "cube:0.05"\n')  # one source, from the file: fine
+    assert parse_service_args(parser_of("glove"), ["--config", str(path)]).teacher == "cube:0.05"
+
+
+@pytest.mark.parametrize("service", SERVICES)
+def test_no_flag_is_taken_from_an_abbreviation(service, capsys):
+    parser = parser_of(service)
+    longest = max((o for a in parser._actions for o in a.option_strings), key=len)
+    with pytest.raises(SystemExit):
+        parse_service_args(parser, [longest[:-2], "1"] + [
+            f"--{k}={v}" for k, v in REQUIRED.get(service, {}).items()])
+    assert f"unrecognized arguments: {longest[:-2]} 1" in capsys.readouterr().err
