@@ -115,12 +115,20 @@ def _instance_id(text: str) -> str:
     return text
 
 
+class _ServiceParser(argparse.ArgumentParser):
+    """A bad flag or setting is one line (and where the flags are listed), not a hundred lines
+    of usage above it: under `coda up` the line is what its log shows."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message}\n({self.prog} --help lists its flags)\n")
+
+
 def service_parser(
     service: str, description: str, module: str | None = None
 ) -> argparse.ArgumentParser:
     """The flags every service has; `module` (default: the service's name) is what
     `python -m services.MODULE` runs."""
-    parser = argparse.ArgumentParser(  # no abbreviations: --top 3 is not taken for --top-k
+    parser = _ServiceParser(  # no abbreviations: --top 3 is not taken for --top-k
         prog=f"python -m services.{module or service}", description=description, allow_abbrev=False
     )
     add_bus_args(parser)
@@ -131,8 +139,9 @@ def service_parser(
         "--config",
         metavar="FILE",
         help="settings from a JSON or TOML file: each key is a flag of this service without its "
-        "dashes (`seed = 3`), tables are its dotted settings groups (a table `[a.b]` with "
-        "`c = 1` is --a.b.c 1); flags given on the command line win",
+        "dashes (`connect = \"tcp/10.0.0.1:7447\"` is --connect tcp/10.0.0.1:7447), tables are "
+        "its dotted settings groups (a table `[a.b]` with `c = 1` is --a.b.c 1); flags given on "
+        "the command line win",
     )
     return parser
 

@@ -141,3 +141,11 @@ def test_no_flag_is_taken_from_an_abbreviation(service, capsys):
         parse_service_args(parser, [longest[:-2], "1"] + [
             f"--{k}={v}" for k, v in REQUIRED.get(service, {}).items()])
     assert f"unrecognized arguments: {longest[:-2]} 1" in capsys.readouterr().err
+
+
+def test_a_bad_flag_is_one_line_not_the_whole_usage(capsys):
+    with pytest.raises(SystemExit) as exc:
+        parse_service_args(parser_of("trainer"), ["--grasp.sqeeze.enabled", "false"])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and "usage:" not in err and len(err.splitlines()) == 2, err
+    assert "unrecognized arguments: --grasp.sqeeze.enabled false" in err
