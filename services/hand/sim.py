@@ -357,6 +357,26 @@ class HandSim:
                 f"start up to {1e3 * inside:.1f} mm inside it at the placements' jitter "
                 "(a cube up to about 10 cm fits)"
             )
+        across, span = self._narrowest(placed.body), self._open_span()
+        if across > span:  # the hand sits on its top and its fingers close on nothing of it
+            raise ObjectSpecError(
+                f"object spec {str(spec)!r}: too wide for the open hand, {100 * across:.0f} cm "
+                f"across where it is narrowest, more than the open hand's whole "
+                f"{100 * span:.0f} cm span (a cube up to about 10 cm fits)"
+            )
+
+    def _narrowest(self, body: int) -> float:
+        """The object's smallest horizontal extent (m), from its bounding box as settled."""
+        lo, hi = aabb(body, self.client)
+        return float(min(hi[0] - lo[0], hi[1] - lo[1]))
+
+    def _open_span(self) -> float:
+        """The open hand's largest horizontal extent (m), thumb tip to fingertips: an object
+        wider than this in every horizontal direction cannot be taken between them."""
+        boxes = [p.getAABB(self.hand, link, physicsClientId=self.client)
+                 for link in self._hand_links]
+        lo, hi = np.min([b[0] for b in boxes], axis=0), np.max([b[1] for b in boxes], axis=0)
+        return float(max(hi[0] - lo[0], hi[1] - lo[1]))
 
     def _start_overlap(self, placed: _Placed) -> float:
         """How far (m) the open hand reaches into the object at the worst corner of the

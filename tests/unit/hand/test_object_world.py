@@ -273,6 +273,15 @@ def test_an_object_wider_than_the_open_hand_is_refused_naming_it(sim):
     assert sim.trial("cube:0.05", posture(50, 4, 4), seed=0).success  # the sim goes on
 
 
+def test_an_object_wider_than_the_whole_open_hand_is_refused_though_the_hand_sits_above_it(sim):
+    """A 30 cm teddy: the open hand stops above its top, so its fingers start clear of it and
+    close on nothing ("not touched"); it is refused by its width instead."""
+    with pytest.raises(ObjectSpecError, match="cm across where it is narrowest") as err:
+        sim.place("mesh:teddy2_VHACD_CHs.obj@0.3")
+    assert "more than the open hand's whole 23 cm span" in str(err.value)
+    sim.place("mesh:teddy2_VHACD_CHs.obj@0.2")  # 22 cm across: no wider than the hand
+
+
 def test_a_drop_is_named_alike_by_the_trial_and_by_a_lift_that_does_not_watch(sim):
     """The trial stops once the object lies out of reach; the trainer's lift runs every
     phase: both name the first phase that ended with nothing touching the object."""
