@@ -138,6 +138,21 @@ READ_AS = {  # suffixes services.glove.recording reads as something synth does n
 }
 
 
+def _refused_by_hand(spec) -> str | None:
+    """Why the simulated hand would refuse to place `spec` (too wide for it), or None."""
+    from services.hand.sim import HandSim
+    from shared.objects import ObjectSpecError
+
+    sim = HandSim()
+    try:
+        sim.place(spec)
+    except ObjectSpecError as exc:
+        return str(exc)
+    finally:
+        sim.close()
+    return None
+
+
 def run_synth(args: argparse.Namespace) -> int:
     from services.glove.recording import write_csv
     from services.glove.teacher import Person, demonstrate
@@ -171,6 +186,10 @@ def run_synth(args: argparse.Namespace) -> int:
     if unsized:
         print(f"coda glove synth: warning: {unsized}; the grasp is sized from the scale alone "
               f"({spec.scale:g} m across)", file=sys.stderr)
+    refused = _refused_by_hand(spec)
+    if refused:  # a person may still demonstrate it, for another hand: said, not refused
+        print(f"coda glove synth: warning: the simulated hand refuses this object ({refused}); "
+              "a teach of the recording fails with that reason", file=sys.stderr)
     person = Person.from_seed(args.person)
     rec = demonstrate(spec, person, seed=args.seed)
     try:

@@ -216,3 +216,16 @@ def test_cli_no_grasp_names_file_and_flag(tmp_path, capsys):
     assert "--min-duration must be a positive number" in capsys.readouterr().err
     assert parse(["glove", "extract", str(path), "--light-grip", "-1"]) == 2
     assert "--light-grip must be a number >= 0" in capsys.readouterr().err
+
+
+def test_cli_synth_warns_of_an_object_the_simulated_hand_refuses(tmp_path, capsys):
+    """A person can demonstrate a 40 cm ball (for another hand); the recording is written,
+    and the warning says the teach of it will fail, and why."""
+    out = tmp_path / "ball.csv"
+    assert parse(["glove", "synth", "--object", "sphere:0.2", "--person", "3",
+                  "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "warning: the simulated hand refuses this object" in err and "too wide" in err
+    assert out.exists()
+    assert parse(["glove", "synth", "--object", "egg", "--person", "3", "--out", str(out)]) == 0
+    assert "warning" not in capsys.readouterr().err
