@@ -57,6 +57,8 @@ def open_recording(rrd: str | None = None, viewer_url: str | None = None, spawn:
         folder = Path(rrd).resolve().parent
         if not folder.is_dir():
             raise ViewError(f"--rrd {rrd}: no such directory {folder}")
+        if Path(rrd).exists():  # said, not refused: `coda up --view` restarts its view child
+            print(f"view: --rrd {rrd} exists; this recording replaces it", file=sys.stderr)
         rec.save(rrd)
     elif viewer_url:
         rec.connect_grpc(viewer_url)

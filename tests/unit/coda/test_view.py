@@ -97,3 +97,12 @@ def _no_analytics(tmp: Path) -> dict:
 def test_a_missing_directory_is_named(tmp_path):
     with pytest.raises(ViewError, match="no such directory"):
         open_recording(str(tmp_path / "nope" / "x.rrd"))
+
+
+def test_a_recording_that_replaces_a_file_says_so(tmp_path, capsys):
+    rrd = tmp_path / "teach.rrd"
+    open_recording(str(rrd))
+    assert "exists" not in capsys.readouterr().err
+    rrd.write_bytes(b"an earlier recording")
+    open_recording(str(rrd))
+    assert f"--rrd {rrd} exists; this recording replaces it" in capsys.readouterr().err
