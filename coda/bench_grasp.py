@@ -346,25 +346,18 @@ def _cma_es(sim, obj, antigen, budget, seed) -> tuple[np.ndarray, int]:
     return best, used
 
 
-def _default_trial_budget() -> int:
-    from services.evaluator.selection import SelectionConfig
-
-    return SelectionConfig().trial_budget
-
-
-def repertoire_of(sim, obj: str, antigen: np.ndarray, seed: int, trial_budget: int | None = None):
+def repertoire_of(sim, obj: str, antigen: np.ndarray, seed: int, selection=None):
     """The repertoire the cloner and the evaluator grow from `antigen` with repertoire seed
-    `seed`, its trials at placements of that seed's own (seed x 1e6 up); `trial_budget`: the
-    evaluator's (its `--trial-budget`), None for its default."""
+    `seed`, its trials at placements of that seed's own (seed x 1e6 up); `selection`: the
+    evaluator's SelectionConfig (`--selection.*`), None for its defaults."""
     from services.cloner.cloning import CloneConfig, clone
     from services.evaluator.selection import SelectionConfig, select
 
-    budget = {} if trial_budget is None else {"trial_budget": trial_budget}
     return select(
         antigen,
         clone(antigen, CloneConfig(), np.random.default_rng(seed)),
         _trial_fn(sim, obj, [seed * 1_000_000]),
-        SelectionConfig(**budget),
+        selection or SelectionConfig(),
         None,
         np.random.default_rng(seed),
     )
@@ -399,7 +392,7 @@ def run_case(case: dict) -> list[dict]:
     methods, antigen, baselines = case["methods"], case["antigen"], case.get("baselines")
     from services.trainer.config import GraspConfig, ablate
 
-    grasp_cfg = ablate(GraspConfig(), case.get("ablate") or [])
+    grasp_cfg = ablate(case.get("grasp_config") or GraspConfig(), case.get("ablate") or [])
     grasp_cfg = ablate(grasp_cfg, case.get("enable") or [], enabled=True)
     sim = HandSim()
     rows = []
@@ -411,7 +404,7 @@ def run_case(case: dict) -> list[dict]:
         "antigen_forces": antigen[:, 1].round(2).tolist(),
     }
     t0 = time.perf_counter()
-    rep = repertoire_of(sim, obj, antigen, seed, case.get("trial_budget"))
+    rep = repertoire_of(sim, obj, antigen, seed, case.get("selection_config"))
     t_sel = time.perf_counter() - t0
     learns_grip = grasp_cfg.grip.enabled and rep.best_index >= 0
     episodes = 0
@@ -550,12 +543,16 @@ def bench_grasp(
     ppo_steps=None,
     enable: list[str] | None = None,
     algorithm: str = "sarsa",
-    trial_budget: int | None = None,
+    grasp_config=None,
+    selection_config=None,
+    settings: dict[str, str] | None = None,
 ) -> dict:
     """The table over a split's cases (or over demonstration files, `demos`, each on its
     recorded object or on the one object of `objects`), each case run from `repertoires`
     repertoire seeds, each executed over `seeds` placements; summary rates with bootstrap
-    intervals and paired CODA-minus-baseline intervals."""
+    intervals and paired CODA-minus-baseline intervals. `grasp_config` and `selection_config`:
+    the trainer's and the evaluator's settings for CODA (defaults when None); `settings`: the
+    flags that gave them, as the tables name them ({"--selection.trial_budget": "12"})."""
     from shared.objects import parse_object_spec
 
     if repertoires < 1:
@@ -564,8 +561,6 @@ def bench_grasp(
         raise ValueError(f"--seeds must be at least 1, got {seeds}")
     if persons < 1:
         raise ValueError(f"--persons must be at least 1, got {persons}")
-    if trial_budget is not None and trial_budget < 1:
-        raise ValueError(f"--trial-budget must be at least 1, got {trial_budget}")
     if split not in SPLITS:
         raise ValueError(f"unknown split {split!r}; choose from {', '.join(SPLITS)}")
     from services.trainer.td import ALGORITHMS
@@ -592,7 +587,7 @@ def bench_grasp(
         from services.trainer.config import ablate as switch
 
         # an unknown rule group, or one both on and off, fails before any trial
-        switch(switch(GraspConfig(), ablate or []), enable or [], enabled=True)
+        switch(switch(grasp_config or GraspConfig(), ablate or []), enable or [], enabled=True)
         def names(given):  # as ablate() reads them: push-floor is push_floor
             return {n.strip().replace("-", "_") for n in given or []}
 
@@ -617,7 +612,8 @@ def bench_grasp(
     cases = [
         {"object": o, "set": label, "antigen": antigen, "seeds": seeds, "repertoire": r,
          "methods": in_case, "baselines": baselines, "ablate": list(ablate or []),
-         "enable": list(enable or []), "algorithm": algorithm, "trial_budget": trial_budget}
+         "enable": list(enable or []), "algorithm": algorithm, "grasp_config": grasp_config,
+         "selection_config": selection_config}
         for o, label, antigen in demos_of
         for r in range(repertoires)
     ]
@@ -640,7 +636,7 @@ def bench_grasp(
         "ablate": list(ablate or []),
         "enable": list(enable or []),
         "algorithm": algorithm,
-        "trial_budget": trial_budget,
+        "settings": dict(settings or {}),
         "objects": list(dict.fromkeys(c["object"] for c in cases)),
         "sets": list(dict.fromkeys(c["set"] for c in cases)),
         "wall_s": time.perf_counter() - t0,
@@ -829,9 +825,10 @@ def grasp_markdown(data: dict) -> str:
             else ""
         )
         + (
-            f" The evaluator's trial budget {data['trial_budget']} (its default is "
-            f"{_default_trial_budget()})."
-            if data.get("trial_budget") is not None
+            " CODA's settings for the run: "
+            + ", ".join(f"`{flag} {value}`" for flag, value in data["settings"].items())
+            + " (every other setting its default)."
+            if data.get("settings")
             else ""
         )
         + "\n\n"

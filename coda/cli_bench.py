@@ -251,13 +251,17 @@ def _grasp_options(p: argparse.ArgumentParser) -> None:
         help="how CODA's tables learn, the per-finger tables and the grip table: sarsa (Eq. 2, "
         "the chapter's) or qlearning (Eq. 1) (default %(default)s)",
     )
-    p.add_argument(
-        "--trial-budget",
-        type=count(1),
-        metavar="N",
-        help="the evaluator's trial budget, confirmation included, as its --trial-budget "
-        "(default 48); random and cma-es get the budget CODA then uses",
-    )
+    from services.evaluator.selection import SelectionConfig
+    from services.trainer.config import GraspConfig
+    from shared.runner import add_config_alias, add_config_args
+
+    add_config_alias(p, "--trial-budget", "selection.trial_budget", count(1),
+                     "the evaluator's trial budget, confirmation included, as its --trial-budget "
+                     f"(default {SelectionConfig().trial_budget}); random and cma-es get the "
+                     "budget CODA then uses", metavar="N")
+    # CODA's settings as the trainer and the evaluator take them, for a run that changes one
+    add_config_args(p, "grasp", GraspConfig)
+    add_config_args(p, "selection", SelectionConfig)
     p.add_argument(
         "--quick",
         action="store_true",
@@ -293,6 +297,21 @@ def _grasp_options(p: argparse.ArgumentParser) -> None:
     add_window_options(p)  # how --demo files are read, as on glove extract and teach
 
 
+def _coda_settings(args: argparse.Namespace) -> dict:
+    """The --grasp.* and --selection.* flags given, as CODA's configs and as the table names
+    them; ValueError names a bad one, as the trainer and the evaluator would."""
+    from services.evaluator.selection import SelectionConfig
+    from services.trainer.config import GraspConfig
+    from shared.runner import config_from_flags, show_value
+
+    given = {d: v for d, v in vars(args).items() if d.startswith(("grasp.", "selection."))}
+    return {
+        "grasp_config": config_from_flags(args, "grasp", GraspConfig),
+        "selection_config": config_from_flags(args, "selection", SelectionConfig),
+        "settings": {f"--{d}": show_value(v) for d, v in sorted(given.items())},
+    }
+
+
 @bench("grasp", "grasp quality against the baselines, per object and demonstration", _grasp_options)
 def _grasp(args: argparse.Namespace) -> tuple[str, dict, Table]:
     from coda.bench_grasp import bench_grasp, grasp_markdown
@@ -322,7 +341,7 @@ def _grasp(args: argparse.Namespace) -> tuple[str, dict, Table]:
             ppo_steps=_ints(args.ppo_steps, "--ppo-steps") if args.ppo_steps else None,
             enable=[n for n in args.enable.split(",") if n.strip()] if args.enable else None,
             algorithm=args.algorithm,
-            trial_budget=args.trial_budget,
+            **_coda_settings(args),
         )
     except (ValueError, RecordingError, MissingExtra) as exc:  # a bad spec, flag, file, extra
         raise SystemExit(f"coda bench grasp: {exc}") from None

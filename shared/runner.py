@@ -193,7 +193,7 @@ def add_config_args(parser: argparse.ArgumentParser, section: str, cls: type) ->
             type=_converter(hint, f"--{dest}"),
             default=argparse.SUPPRESS,
             metavar=_metavar(hint),
-            help=f"default {_show(default)}",
+            help=f"default {show_value(default)}",
         )
 
 
@@ -217,7 +217,7 @@ def config_from_flags(args: argparse.Namespace, section: str, cls: type, base: A
             except (ValueError, TypeError) as alone:
                 dest = ".".join((section, *path))
                 where = origin.get(dest) or typed.get(dest) or "--" + dest
-                raise ValueError(f"{where} {_show(value)}: {alone}") from None
+                raise ValueError(f"{where} {show_value(value)}: {alone}") from None
         raise ValueError(f"{section} settings: {exc}") from None
 
 
@@ -459,7 +459,8 @@ def _apply(obj: Any, given: dict[tuple, Any]) -> Any:
     return build(obj, tree)
 
 
-def _show(value: Any) -> str:
+def show_value(value: Any) -> str:
+    """A setting's value as its flag takes it (true, none, 8x1,4x2)."""
     if isinstance(value, bool):
         return "true" if value else "false"
     if value is None:

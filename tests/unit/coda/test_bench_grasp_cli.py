@@ -186,12 +186,18 @@ def test_the_table_says_why_the_failed_placements_failed():
 
 
 def test_a_smaller_trial_budget_reaches_the_evaluator_and_the_search_baselines(tmp_path):
+    """--trial-budget is the evaluator's --selection.trial_budget; any --selection.* or
+    --grasp.* flag sets CODA for the run as it sets the service, and the table says so."""
+    run = _bench("--split", "dev", "--object", "block", "--seeds", "1", "--repertoires", "1",
+                 "--selection.top_k", "0", "--methods", "coda-no-sarsa")
+    assert run.returncode == 2 and "--selection.top_k 0: top_k must be" in run.stderr, run.stderr
     run = _bench("--split", "dev", "--object", "block", "--seeds", "1", "--repertoires", "1",
                  "--methods", "coda-no-sarsa,random", "--trial-budget", "12", "--section",
                  "grasp-small", "--results", str(tmp_path / "R.md"))
     assert run.returncode == 0, run.stderr
-    assert "The evaluator's trial budget 12 (its default is 48)." in (tmp_path / "R.md").read_text()
+    text = (tmp_path / "R.md").read_text()
+    assert "CODA's settings for the run: `--selection.trial_budget 12`" in text
     data = json.loads((tmp_path / "results" / "grasp-small.json").read_text())
-    assert data["trial_budget"] == 12
+    assert data["settings"] == {"--selection.trial_budget": "12"}
     trials = {r["method"]: r["trials"] for r in data["runs"]}
     assert trials["coda-no-sarsa"] == 12 and trials["random"] >= 12, trials
