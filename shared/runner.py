@@ -471,6 +471,7 @@ def show_value(value: Any) -> str:
 
 
 def _metavar(hint: Any) -> str:
+    import collections.abc
     import types
     import typing
 
@@ -483,8 +484,9 @@ def _metavar(hint: Any) -> str:
     args = typing.get_args(hint)
     if isinstance(hint, types.UnionType) or typing.get_origin(hint) is typing.Union:
         inner = [a for a in args if a is not type(None)]
-        return f"{_metavar(inner[0])}|none"
-    if typing.get_origin(hint) is tuple:
+        shown = "|".join(dict.fromkeys(_metavar(a) for a in inner))
+        return f"{shown}|none" if len(inner) < len(args) else shown
+    if typing.get_origin(hint) in (tuple, collections.abc.Sequence):
         return "A,B,..."
     return "VALUE"
 
@@ -492,6 +494,7 @@ def _metavar(hint: Any) -> str:
 def _converter(hint: Any, name: str) -> Callable[[Any], Any]:
     """A function that reads one value of type `hint` from flag text or from a file's native
     value (bool, number, list), raising argparse.ArgumentTypeError naming what it expected."""
+    import collections.abc
     import types
     import typing
 
@@ -523,10 +526,20 @@ def _converter(hint: Any, name: str) -> Callable[[Any], Any]:
             except ValueError:
                 raise bad(f"expected a number, got {value!r}") from None
         if isinstance(hint, types.UnionType) or origin is typing.Union:
-            if value is None or str(value).strip().lower() in ("none", "null"):
-                return None
             inner = [a for a in args if a is not type(None)]
-            return _converter(inner[0], name)(value)
+            if len(inner) < len(args) and (
+                value is None or str(value).strip().lower() in ("none", "null")
+            ):
+                return None
+            first = None
+            for kind in inner:  # `float | Sequence[float]`: one value, else one per finger
+                try:
+                    return _converter(kind, name)(value)
+                except argparse.ArgumentTypeError as exc:
+                    first = first or exc
+            raise first
+        if origin is collections.abc.Sequence:  # as tuple[X, ...]
+            return _converter(tuple[args[0], ...], name)(value)
         if origin is tuple:
             if isinstance(value, str):
                 text = value.strip()

@@ -89,6 +89,8 @@ def add_args(parser: argparse.ArgumentParser) -> None:
         "repertoire naming why (default %(default)s)",
     )
     add_config_args(parser, "selection", SelectionConfig)  # all 24 fields
+    # the task reward (shared/reward.py): give the trainer the same, it trains toward it too
+    add_config_args(parser, "reward", RewardConfig)
 
 
 def _rounds(text) -> tuple[tuple[int, int], ...]:
@@ -123,12 +125,13 @@ def selection_config(args: argparse.Namespace) -> SelectionConfig:
     """The flags as a SelectionConfig: defaults, then the --config file, then the flags
     (--selection.* and the short ones); ValueError names a bad one (checked before starting)."""
     check_numbers(args, positive=("trial_timeout", "batch_deadline"), non_negative=("jitter",))
+    config_from_flags(args, "reward", RewardConfig)  # a bad --reward.* stops it here too
     return config_from_flags(args, "selection", SelectionConfig)
 
 
 def build(args: argparse.Namespace, svc: Service):
     config = selection_config(args)
-    reward_cfg = RewardConfig()
+    reward_cfg = config_from_flags(args, "reward", RewardConfig)
     pending: dict[str, dict] = {}
     live: set[str] = set()
     done = Recent()  # batches whose repertoire went out: a resent batch is not run twice

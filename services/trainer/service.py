@@ -75,6 +75,8 @@ def add_args(parser: argparse.ArgumentParser) -> None:
         "The grip rule's episodes always run on simulators",
     )
     add_config_args(parser, "grasp", GraspConfig)  # --grasp.squeeze.enabled false, ...
+    # the task reward it trains toward (shared/reward.py): give the evaluator the same
+    add_config_args(parser, "reward", RewardConfig)
 
 
 def grasp_config(args: argparse.Namespace) -> GraspConfig:
@@ -94,7 +96,7 @@ def learning_curve(returns: np.ndarray, points: int = 100) -> list[float]:
 def build(args: argparse.Namespace, svc: Service):
     keys = svc.keys
     config = grasp_config(args)
-    reward_cfg = RewardConfig()
+    reward_cfg = config_from_flags(args, "reward", RewardConfig)
     links: dict[str, HandLink] = {}
     done = Recent()  # antigens answered: a resent repertoire or recall is not grasped twice
     maturing: OrderedDict[str, dict] = OrderedDict()  # maturation antigen -> what memory said
@@ -400,4 +402,5 @@ def check(args: argparse.Namespace) -> GraspConfig:
     """The flags, before the trainer starts: ValueError names a bad one."""
     check_numbers(args, positive=("bridge_timeout", "grasp_deadline"),
                   non_negative=("jitter", "seed"))
+    config_from_flags(args, "reward", RewardConfig)  # a bad --reward.* stops it here too
     return grasp_config(args)

@@ -168,3 +168,25 @@ def test_a_short_flag_is_the_same_setting_as_its_long_one_in_flags_and_files(tmp
         with pytest.raises(SystemExit) as exc:
             main(argv + ["--connect", "tcp/127.0.0.1:9"])
         assert exc.value.code == 2 and says in capsys.readouterr().err, argv
+
+
+def test_the_task_reward_is_a_setting_of_the_evaluator_and_the_trainer(tmp_path, capsys):
+    """Section 7's reward is still under experimentation: both services take it, field by
+    field, a per-finger band as one value or five."""
+    from services.trainer import service as trainer
+    from shared.reward import RewardConfig
+    from shared.runner import config_from_flags, parse_service_args, service_parser
+
+    path = tmp_path / "reward.toml"
+    path.write_text("[reward]\nangle_weight = 0.5\ntarget_low_n = [2, 1, 1, 1, 1]\n")
+    for module in (trainer, None):
+        parser = service_parser("svc", "test")
+        (module.add_args if module else add_args)(parser)
+        args = parse_service_args(parser, ["--config", str(path), "--reward.target_high_n", "4"])
+        cfg = config_from_flags(args, "reward", RewardConfig)
+        assert cfg.angle_weight == 0.5 and cfg.target_low_n == (2.0, 1.0, 1.0, 1.0, 1.0)
+        assert cfg.target_high_n == (4.0,) * 5
+    with pytest.raises(SystemExit) as exc:
+        main(["--reward.damage_margin", "2", "--connect", "tcp/127.0.0.1:9"])
+    assert exc.value.code == 2 and "--reward.damage_margin 2.0: damage_margin" in \
+        capsys.readouterr().err
