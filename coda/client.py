@@ -101,6 +101,12 @@ class Client:
                 )
         if not out:
             if time.monotonic() - t0 < 0.5 * timeout:  # the router knew at once: none serves it
+                if not self.alive(timeout=1.0):  # nothing at all under this prefix
+                    raise ClientError(
+                        f"nothing answers {selector}: no service is live under prefix "
+                        f"{self.keys.prefix!r} (is `coda up` running with this --prefix? it "
+                        "prints its prefix when it starts)"
+                    )
                 raise ClientError(
                     f"nothing answers {selector}: no service serves that key (the keys are in "
                     "docs/architecture.md; `coda query supervisor/status` lists what runs)"

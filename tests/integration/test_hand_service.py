@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import queue
 import time
 
@@ -118,6 +119,10 @@ def test_commands_states_trials_and_rejections(procs):
         with pytest.raises(ClientError, match="nothing answers .*/nosuch: no service serves"):
             client.query(f"{keys.prefix}/nosuch", timeout=30)
         assert time.monotonic() - t0 < 10
+        # a mistyped --prefix: no service at all under it, which is what the error says
+        with Client(dataclasses.replace(procs.bus(), prefix="nosuch")) as elsewhere:
+            with pytest.raises(ClientError, match="no service is live under prefix 'nosuch'"):
+                elsewhere.query("nosuch/memory/stats", timeout=30)
         assert client.alive("hand") == [("hand", "hand-a")]
         s.put(
             keys.hand_cmd("hand-a"),
