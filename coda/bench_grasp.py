@@ -346,10 +346,10 @@ def _cma_es(sim, obj, antigen, budget, seed) -> tuple[np.ndarray, int]:
     return best, used
 
 
-def repertoire_of(sim, obj: str, antigen: np.ndarray, seed: int, selection=None):
+def repertoire_of(sim, obj: str, antigen: np.ndarray, seed: int, selection=None, reward=None):
     """The repertoire the cloner and the evaluator grow from `antigen` with repertoire seed
-    `seed`, its trials at placements of that seed's own (seed x 1e6 up); `selection`: the
-    evaluator's SelectionConfig (`--selection.*`), None for its defaults."""
+    `seed`, its trials at placements of that seed's own (seed x 1e6 up); `selection` and
+    `reward`: the evaluator's SelectionConfig and RewardConfig, None for their defaults."""
     from services.cloner.cloning import CloneConfig, clone
     from services.evaluator.selection import SelectionConfig, select
 
@@ -358,7 +358,7 @@ def repertoire_of(sim, obj: str, antigen: np.ndarray, seed: int, selection=None)
         clone(antigen, CloneConfig(), np.random.default_rng(seed)),
         _trial_fn(sim, obj, [seed * 1_000_000]),
         selection or SelectionConfig(),
-        None,
+        reward,
         np.random.default_rng(seed),
     )
 
@@ -404,7 +404,8 @@ def run_case(case: dict) -> list[dict]:
         "antigen_forces": antigen[:, 1].round(2).tolist(),
     }
     t0 = time.perf_counter()
-    rep = repertoire_of(sim, obj, antigen, seed, case.get("selection_config"))
+    reward_cfg = case.get("reward_config")  # CODA's task reward (the baselines keep theirs)
+    rep = repertoire_of(sim, obj, antigen, seed, case.get("selection_config"), reward_cfg)
     t_sel = time.perf_counter() - t0
     learns_grip = grasp_cfg.grip.enabled and rep.best_index >= 0
     episodes = 0
@@ -428,7 +429,7 @@ def run_case(case: dict) -> list[dict]:
             rep.expected_reward,
             case.get("algorithm", "sarsa"),
             seed,
-            task_reward=lambda p: reward(p, antigen),
+            task_reward=lambda p: reward(p, antigen, reward_cfg),
             config=grasp_cfg,
         )
         learnt = {}
@@ -545,13 +546,14 @@ def bench_grasp(
     algorithm: str = "sarsa",
     grasp_config=None,
     selection_config=None,
+    reward_config=None,
     settings: dict[str, str] | None = None,
 ) -> dict:
     """The table over a split's cases (or over demonstration files, `demos`, each on its
     recorded object or on the one object of `objects`), each case run from `repertoires`
     repertoire seeds, each executed over `seeds` placements; summary rates with bootstrap
-    intervals and paired CODA-minus-baseline intervals. `grasp_config` and `selection_config`:
-    the trainer's and the evaluator's settings for CODA (defaults when None); `settings`: the
+    intervals and paired CODA-minus-baseline intervals. `grasp_config`, `selection_config` and
+    `reward_config`: CODA's trainer, evaluator and task reward (defaults when None); `settings`: the
     flags that gave them, as the tables name them ({"--selection.trial_budget": "12"})."""
     from shared.objects import parse_object_spec
 
@@ -613,7 +615,7 @@ def bench_grasp(
         {"object": o, "set": label, "antigen": antigen, "seeds": seeds, "repertoire": r,
          "methods": in_case, "baselines": baselines, "ablate": list(ablate or []),
          "enable": list(enable or []), "algorithm": algorithm, "grasp_config": grasp_config,
-         "selection_config": selection_config}
+         "selection_config": selection_config, "reward_config": reward_config}
         for o, label, antigen in demos_of
         for r in range(repertoires)
     ]

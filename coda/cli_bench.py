@@ -253,6 +253,7 @@ def _grasp_options(p: argparse.ArgumentParser) -> None:
     )
     from services.evaluator.selection import SelectionConfig
     from services.trainer.config import GraspConfig
+    from shared.reward import RewardConfig
     from shared.runner import add_config_alias, add_config_args
 
     add_config_alias(p, "--trial-budget", "selection.trial_budget", count(1),
@@ -262,6 +263,7 @@ def _grasp_options(p: argparse.ArgumentParser) -> None:
     # CODA's settings as the trainer and the evaluator take them, for a run that changes one
     add_config_args(p, "grasp", GraspConfig)
     add_config_args(p, "selection", SelectionConfig)
+    add_config_args(p, "reward", RewardConfig)
     p.add_argument(
         "--quick",
         action="store_true",
@@ -298,16 +300,19 @@ def _grasp_options(p: argparse.ArgumentParser) -> None:
 
 
 def _coda_settings(args: argparse.Namespace) -> dict:
-    """The --grasp.* and --selection.* flags given, as CODA's configs and as the table names
-    them; ValueError names a bad one, as the trainer and the evaluator would."""
+    """The --grasp.*, --selection.* and --reward.* flags given, as CODA's configs and as the
+    table names them; ValueError names a bad one, as the trainer and the evaluator would."""
     from services.evaluator.selection import SelectionConfig
     from services.trainer.config import GraspConfig
+    from shared.reward import RewardConfig
     from shared.runner import config_from_flags, show_value
 
-    given = {d: v for d, v in vars(args).items() if d.startswith(("grasp.", "selection."))}
+    sections = ("grasp.", "selection.", "reward.")
+    given = {d: v for d, v in vars(args).items() if d.startswith(sections)}
     return {
         "grasp_config": config_from_flags(args, "grasp", GraspConfig),
         "selection_config": config_from_flags(args, "selection", SelectionConfig),
+        "reward_config": config_from_flags(args, "reward", RewardConfig),
         "settings": {f"--{d}": show_value(v) for d, v in sorted(given.items())},
     }
 
