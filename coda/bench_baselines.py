@@ -14,7 +14,7 @@ The test split is never touched here.
 from __future__ import annotations
 
 import itertools
-import multiprocessing as mp
+from coda.workers import worker_pool
 import time
 
 import numpy as np
@@ -64,7 +64,7 @@ def fit_baselines(placements: int = 2, workers: int = 2) -> dict:
     objects = split_objects("dev")
     postures = grid()
     step(f"{len(postures)} grid postures x {len(objects)} dev objects", total=3)
-    with mp.get_context("spawn").Pool(workers) as pool:
+    with worker_pool(workers) as pool:
         rates = np.array(pool.map(_held, [(o, postures, placements) for o in objects]))
         mean = rates.mean(axis=0)
         gentle = np.array([p[:, 1].sum() for p in postures])

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import multiprocessing as mp
+from coda.workers import worker_pool
 import os
 import time
 from collections import Counter
@@ -625,7 +625,7 @@ def bench_grasp(
     rows = []
     n_proc = max(1, min(workers, len(cases)))
     if in_case:
-        with mp.get_context("spawn").Pool(n_proc) as pool:
+        with worker_pool(n_proc) as pool:
             for _, out in each(cases, pool.imap(run_case, cases), case_step(n_proc)):
                 rows.extend(out)
     if "ppo" in methods:

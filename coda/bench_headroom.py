@@ -15,7 +15,7 @@ seeds are the grasp benchmark's, so `direct` is that benchmark's `coda-no-sarsa`
 from __future__ import annotations
 
 import itertools
-import multiprocessing as mp
+from coda.workers import worker_pool
 import time
 
 import numpy as np
@@ -142,7 +142,7 @@ def bench_headroom(split: str = "dev", persons: int = 1, repertoires: int = 1,
               "every": every_antibody} for o, label, a in cases_of for r in range(repertoires)]
     t0, runs = time.perf_counter(), []
     n_proc = max(1, min(workers, len(cases)))
-    with mp.get_context("spawn").Pool(n_proc) as pool:
+    with worker_pool(n_proc) as pool:
         for _, row in each(cases, pool.imap(headroom_case, cases), case_step(n_proc)):
             runs.append(row)
     keys = ("direct", "by_antibody", "by_moves", "reachable")

@@ -114,7 +114,7 @@ def ppo_rows(
 ) -> dict[tuple[str, int], dict]:
     """(object, repertoire seed) -> its PPO curve, one training per object and seed (PPO sees no
     demonstration, so every person's case of that object shares it)."""
-    import multiprocessing as mp
+    from coda.workers import worker_pool
 
     from coda.progress import each
 
@@ -126,7 +126,7 @@ def ppo_rows(
     ]
     out = {}
     n_proc = max(1, min(workers, len(jobs)))
-    with mp.get_context("spawn").Pool(n_proc) as pool:
+    with worker_pool(n_proc) as pool:
         trainings = pool.imap(train_and_execute, jobs)
         for job, got in each(jobs, trainings, lambda j: (
             f"PPO {j['object']} seed {j['seed']}, {checkpoints[-1]} steps ({n_proc} processes)"

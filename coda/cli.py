@@ -92,8 +92,10 @@ def _teach(args: argparse.Namespace) -> int:
                 f"'memory/stored?antigen={sent[0]}'` shows its outcome",
                 file=sys.stderr,
             )
-        else:
-            print(f"{who}: interrupted before the demonstration was sent", file=sys.stderr)
+        else:  # the glove source may have taken it and not yet answered
+            print(f"{who}: interrupted before the glove source said it took the demonstration "
+                  "(it may not have been sent; `coda query memory/classes` shows what memory "
+                  "holds)", file=sys.stderr)
         return EXIT_INTERRUPTED
     except schemas.MessageError as exc:  # the request itself: a label the bus refuses
         print(f"{who}: {exc}", file=sys.stderr)

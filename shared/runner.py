@@ -192,6 +192,7 @@ def add_config_args(parser: argparse.ArgumentParser, section: str, cls: type) ->
             dest=dest,
             type=_converter(hint, f"--{dest}"),
             default=argparse.SUPPRESS,
+            action=_Alias,  # the last flag typed for a setting is the one an error names
             metavar=_metavar(hint),
             help=f"default {show_value(default)}",
         )
@@ -271,7 +272,7 @@ def load_config_file(path: str, parser: argparse.ArgumentParser) -> dict[str, An
     actions = {a.dest: a for a in parser._actions if a.dest not in ("help", "config")}
     by_flag = {  # a key may also be a flag's own name: `top_k` or `top-k` for --top-k
         opt[2:]: a for a in parser._actions for opt in a.option_strings
-        if opt.startswith("--") and a.dest in actions
+        if opt.startswith("--") and not opt.startswith("--no-") and a.dest in actions
     }
     out: dict[str, Any] = {}
     origin: dict[str, str] = {}
@@ -375,7 +376,9 @@ def check_numbers(
                 continue
             ok = math.isfinite(value) and (value > 0 if rule == "> 0" else value >= 0)
             if not ok:
-                raise ValueError(f"--{name.replace('_', '-')} must be {rule}, got {value}")
+                raise ValueError(
+                    f"--{name.replace('_', '-')} must be a finite number {rule}, got {value}"
+                )
 
 
 def as_given(args: argparse.Namespace, message: str) -> str:

@@ -95,6 +95,10 @@ def add_args(parser: argparse.ArgumentParser) -> None:
 
 def _rounds(text) -> tuple[tuple[int, int], ...]:
     """`8x1,4x2` (or `none`) from a flag; a file's native list of pairs as it is."""
+    if isinstance(text, (bool, int, float)):  # a file's `confirm_rounds = 8`
+        raise argparse.ArgumentTypeError(
+            f"confirm rounds must look like 8x1,4x2 or [[8, 1], [4, 2]], got {text!r}"
+        )
     if isinstance(text, (list, tuple)):
         try:
             rounds = tuple(tuple(int(v) for v in r) for r in text)

@@ -435,6 +435,8 @@ class HandSim:
             try:
                 self._build_state(spec, placed)
             except ObjectSpecError as exc:  # no object is left in the scene, none current
+                if placed.state is not None:
+                    p.removeState(placed.state, physicsClientId=self.client)
                 placed.refused, placed.state = str(exc), None
                 self._activate(None)
                 self.current = None

@@ -309,7 +309,8 @@ class GripRule:
                                  "w_drop", "w_slip", "w_break", "w_damage", "w_sim",
                                  "step_cost", "epsilon"))
         _at_least("grip", self, ("sigma_force_n", "mu"), strict=True)
-        _at_least("grip", self, ("prior_hold",), lo=-math.inf)  # a reward: any finite value
+        if not (isinstance(self.prior_hold, (int, float)) and math.isfinite(self.prior_hold)):
+            raise ValueError(f"grip.prior_hold must be a finite number, got {self.prior_hold!r}")
         _whole("grip", self, ("episodes", "max_adjust", "skip_if_held", "min_visits",
                               "compare"), 0)
         _whole("grip", self, ("closure_commands", "adjust_commands", "batch",

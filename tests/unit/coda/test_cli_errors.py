@@ -4,6 +4,7 @@ subcommand does not take gets that subcommand's usage and a hint, not the top us
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -13,16 +14,18 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[3]
 
 
-def _interrupted(argv: list[str], ready: str, stream: str = "stdout"):
-    """Run `coda ARGV`, send SIGINT once `ready` is printed on `stream` (past its imports)."""
+def _interrupted(argv: list[str], ready: str, stream: str = "stdout", then_s: float = 0.5):
+    """Run `coda ARGV`, send SIGINT once `ready` is printed on `stream` (past its imports), to
+    its whole process group, as a terminal's Ctrl-C does (worker processes get it too)."""
     proc = subprocess.Popen([sys.executable, "-m", "coda.cli", *argv], cwd=ROOT, text=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            start_new_session=True)
     seen = ""
     deadline = time.monotonic() + 60
     while ready not in seen and time.monotonic() < deadline:
         seen += getattr(proc, stream).readline()
-    time.sleep(0.5)
-    proc.send_signal(signal.SIGINT)
+    time.sleep(then_s)
+    os.killpg(proc.pid, signal.SIGINT)
     out, err = proc.communicate(timeout=60)
     return subprocess.CompletedProcess(argv, proc.returncode, out, seen + err)
 
@@ -32,14 +35,15 @@ def test_ctrl_c_in_a_teach_before_anything_was_sent_is_one_line():
                         "--timeout", "60"], "waiting for memory")
     assert run.returncode == 130, run.stderr
     assert "Traceback" not in run.stderr, run.stderr
-    assert "coda teach: interrupted before the demonstration was sent" in run.stderr
+    assert "coda teach: interrupted before the glove source said it took" in run.stderr
 
 
 def test_ctrl_c_in_a_long_command_is_one_line():
     run = _interrupted(["bench", "grasp", "--object", "cube:0.05", "--sets", "clean",
-                        "--methods", "coda", "--repertoires", "2", "--workers", "1"],
-                       "bench grasp: [1/2]", "stderr")
+                        "--methods", "coda", "--repertoires", "2", "--workers", "2"],
+                       "bench grasp: [1/2]", "stderr", then_s=2.5)  # the workers are in a case
     assert run.returncode == 130 and "Traceback" not in run.stderr, run.stderr
+    assert "SpawnPoolWorker" not in run.stderr, run.stderr  # the workers ignore Ctrl-C
     assert "\ncoda bench: interrupted\n" in run.stderr, run.stderr
 
 

@@ -102,12 +102,16 @@ def test_a_waiting_line_says_what_already_looks_wrong() -> None:
     watch.router_grace_s, watch._lock = 30.0, threading.Lock()
     watch.no_router_since, watch.since = None, {}
     assert watch.trouble() is None
-    watch.since = {"evaluator": time.monotonic() - 3, "memory": time.monotonic() - 1}
-    assert watch.trouble() == "evaluator has had no live instance for 3 s"
-    assert watch.trouble(("memory",)) == "memory has had no live instance for 1 s"
+    import re
+
+    watch.since = {"evaluator": time.monotonic() - 30, "memory": time.monotonic() - 10}
+    # seconds as whole numbers, from a clock that moves on while the test runs
+    assert re.fullmatch(r"evaluator has had no live instance for 3\d s", watch.trouble())
+    assert re.fullmatch(r"memory has had no live instance for 1\d s", watch.trouble(("memory",)))
     watch.no_router_since = time.monotonic() - 12
     said = watch.trouble()
-    assert said == "no router at tcp/127.0.0.1:7447 for 12 s (the teach gives up after 30 s)"
+    assert re.fullmatch(r"no router at tcp/127\.0\.0\.1:7447 for 1\d s \(the teach gives up "
+                        r"after 30 s\)", said), said
     line = describe_wait("repertoire", {}, 12, said)
     assert line.endswith("nothing new for 12 s; " + said)
 

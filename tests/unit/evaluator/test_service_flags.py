@@ -158,11 +158,21 @@ def test_a_short_flag_is_the_same_setting_as_its_long_one_in_flags_and_files(tmp
     with pytest.raises(SystemExit):
         parse_service_args(parser, ["--config", str(path)])
     assert "key selection.top_k: config file" in capsys.readouterr().err
+    path.write_text("confirm_rounds = 8\n")  # a number where rounds go: named, no traceback
+    with pytest.raises(SystemExit):
+        parse_service_args(parser, ["--config", str(path)])
+    assert "key confirm_rounds: confirm rounds must look like 8x1,4x2" in capsys.readouterr().err
+    path.write_text("no-yield-to-primary = true\n")  # not read as the opposite of what it says
+    with pytest.raises(SystemExit):
+        parse_service_args(parser, ["--config", str(path)])
+    assert "unknown key 'no-yield-to-primary'" in capsys.readouterr().err
     for argv, says in [
+        (["--generations", "3", "--selection.max_generations", "0"],
+         "--selection.max_generations 0: max_generations must be"),  # the flag that gave 0
         (["--generations", "0"], "--generations 0: max_generations must be"),
-        (["--trial-timeout", "0"], "--trial-timeout must be > 0, got 0.0"),
-        (["--batch-deadline", "nan"], "--batch-deadline must be > 0, got nan"),
-        (["--jitter", "-0.1"], "--jitter must be >= 0"),
+        (["--trial-timeout", "0"], "--trial-timeout must be a finite number > 0, got 0.0"),
+        (["--batch-deadline", "nan"], "--batch-deadline must be a finite number > 0, got nan"),
+        (["--jitter", "-0.1"], "--jitter must be a finite number >= 0"),
         (["--top", "3"], "unrecognized arguments: --top 3"),  # no abbreviations
     ]:
         with pytest.raises(SystemExit) as exc:

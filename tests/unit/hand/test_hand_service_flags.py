@@ -9,9 +9,9 @@ from services.hand import service
 
 
 @pytest.mark.parametrize("argv, says", [
-    (["--rate", "0"], "--rate must be > 0, got 0.0"),
-    (["--rate", "nan"], "--rate must be > 0, got nan"),
-    (["--settle=-1"], "--settle must be >= 0, got -1.0"),
+    (["--rate", "0"], "--rate must be a finite number > 0, got 0.0"),
+    (["--rate", "nan"], "--rate must be a finite number > 0, got nan"),
+    (["--settle=-1"], "--settle must be a finite number >= 0, got -1.0"),
     (["--objects-dir", __file__], f"--objects-dir {__file__}: not a directory"),
 ])
 def test_a_bad_flag_stops_the_hand_before_it_starts(argv, says, capsys):

@@ -375,7 +375,7 @@ def test_every_memory_setting_is_a_flag_and_a_config_key_and_a_bad_one_stops_it(
     assert (cfg.recall_threshold, cfg.fail_limit, cfg.mature_on_failure) == (2.0, 4, False)
     for argv, says in [
         (["--recall-threshold", "0"], "--recall-threshold 0.0: memory config recall_threshold"),
-        (["--forget-every", "0"], "--forget-every must be > 0"),
+        (["--forget-every", "0"], "--forget-every must be a finite number > 0"),
         (["--memory.max_classes", "0"], "--memory.max_classes 0: "),
     ]:
         with pytest.raises(SystemExit) as exc:
