@@ -502,8 +502,13 @@ def service_config_files(pairs: list[str]) -> dict[str, str]:
         if service not in SERVICE_ORDER:
             raise ValueError(f"--service-config {pair!r}: unknown service {service!r}; "
                              f"known: {', '.join(SERVICE_ORDER)}")
+        if Path(path).is_dir():
+            raise ValueError(f"--service-config {pair!r}: {path} is a directory, not a file")
         if not Path(path).is_file():
             raise ValueError(f"--service-config {pair!r}: no such file {path}")
+        if service in out:  # a service takes one --config: the second would silently win
+            raise ValueError(f"--service-config {pair!r}: {service} already has "
+                             f"{out[service]}; give a service one file")
         out[service] = str(Path(path).resolve())
     return out
 

@@ -149,6 +149,10 @@ def test_service_config_files_name_what_is_wrong(tmp_path):
         service_config_files([f"trainr={toml}"])
     with pytest.raises(ValueError, match="no such file"):
         service_config_files([f"trainer={tmp_path / 'missing.toml'}"])
+    with pytest.raises(ValueError, match="is a directory, not a file"):
+        service_config_files([f"trainer={tmp_path}"])
+    with pytest.raises(ValueError, match="trainer already has .*; give a service one file"):
+        service_config_files([f"trainer={toml}", f"trainer={toml}"])
 
 
 def test_coda_up_refuses_a_bad_service_config_before_starting_anything(tmp_path):
