@@ -432,7 +432,8 @@ class GraspConfig:
             raise ValueError("grasp.fine_step_bounds_deg must satisfy 0 < lo <= hi <= "
                              f"big_step_deg, got {self.fine_step_bounds_deg!r}")
         _at_least("grasp", self, ("step_cost", "w_task", "goal_bonus", "damage_penalty",
-                                  "contact_jitter_deg", "stiffness_jitter", "free_margin_deg"))
+                                  "contact_jitter_deg", "stiffness_jitter", "free_margin_deg",
+                                  "w_sim"))
         if self.stiffness_jitter >= 1.0:
             raise ValueError(f"grasp.stiffness_jitter must be < 1, got {self.stiffness_jitter}")
         _whole("grasp", self, ("parallel", "exec_max_steps"), 1)

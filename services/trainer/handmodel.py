@@ -11,6 +11,7 @@ docs/sarsa.md, *The hand model*.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -55,11 +56,13 @@ class FitConfig:
 
     def __post_init__(self) -> None:
         for name in ("censor_fraction", "compliance_prior_sd", "max_compliance"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"fit.{name} must be > 0, got {getattr(self, name)!r}")
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
+                raise ValueError(f"fit.{name} must be a finite number > 0, got "
+                                 f"{getattr(self, name)!r}")
         for name in ("censor_slack_n", "blocked_deg", "min_spread_deg", "min_past_deg"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"fit.{name} must be >= 0, got {getattr(self, name)!r}")
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
+                raise ValueError(f"fit.{name} must be a finite number >= 0, got "
+                                 f"{getattr(self, name)!r}")
         lo, hi = self.stiffness_range
         if not 0 < lo <= hi:
             raise ValueError(f"fit.stiffness_range must satisfy 0 < lo <= hi, got {lo}, {hi}")

@@ -149,3 +149,28 @@ def test_a_bad_flag_is_one_line_not_the_whole_usage(capsys):
     err = capsys.readouterr().err
     assert exc.value.code == 2 and "usage:" not in err and len(err.splitlines()) == 2, err
     assert "unrecognized arguments: --grasp.sqeeze.enabled false" in err
+
+
+def test_no_number_of_any_settings_dataclass_takes_inf_or_nan():
+    """A setting is a finite number: inf was accepted by 42 of the trainer's and passed its
+    checks (`inf >= 0`), to fail, if at all, in the middle of a grasp."""
+    import math
+
+    from services.cloner.cloning import CloneConfig
+    from services.evaluator.selection import SelectionConfig
+    from services.memory.recall import MemoryConfig
+    from services.trainer.config import GraspConfig
+    from shared.reward import RewardConfig
+    from shared.runner import _apply, _leaves
+
+    taken = []
+    for cls in (GraspConfig, SelectionConfig, CloneConfig, MemoryConfig, RewardConfig):
+        for path, _, default in _leaves(cls, cls()):
+            if isinstance(default, float):
+                for value in (math.inf, -math.inf, math.nan):
+                    try:
+                        _apply(cls(), {path: value})
+                        taken.append((cls.__name__, ".".join(path), value))
+                    except (ValueError, TypeError):
+                        pass
+    assert not taken, taken
