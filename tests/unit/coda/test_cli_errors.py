@@ -14,12 +14,18 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[3]
 
 
+def _as_from_a_terminal() -> None:
+    """Ctrl-C as a terminal's command gets it: a test run in the background (`make test &`,
+    CI) starts with SIGINT ignored, which Python and its children would inherit."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _interrupted(argv: list[str], ready: str, stream: str = "stdout", then_s: float = 0.5):
     """Run `coda ARGV`, send SIGINT once `ready` is printed on `stream` (past its imports), to
     its whole process group, as a terminal's Ctrl-C does (worker processes get it too)."""
     proc = subprocess.Popen([sys.executable, "-m", "coda.cli", *argv], cwd=ROOT, text=True,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            start_new_session=True)
+                            start_new_session=True, preexec_fn=_as_from_a_terminal)
     seen = ""
     deadline = time.monotonic() + 60
     while ready not in seen and time.monotonic() < deadline:
