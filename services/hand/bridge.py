@@ -32,7 +32,7 @@ from services.hand.serial_hand import (
 from services.hand.states import StateSender
 from shared import handclient, schemas
 from shared.ranges import N_FINGERS, damaged
-from shared.runner import Service, run_service
+from shared.runner import Service, check_numbers, run_service
 
 log = logging.getLogger("coda")
 
@@ -71,13 +71,12 @@ def add_args(parser: argparse.ArgumentParser) -> None:
 
 
 def check(args: argparse.Namespace) -> None:
-    for name in ("rate", "control_hz", "speed", "move_timeout", "reading_timeout",
-                 "startup_timeout"):
-        if not getattr(args, name) > 0:
-            raise ValueError(f"--{name.replace('_', '-')} must be > 0, got {getattr(args, name)}")
-    for name in ("settle", "place_wait", "hold", "contact"):
-        if not getattr(args, name) >= 0:
-            raise ValueError(f"--{name.replace('_', '-')} must be >= 0, got {getattr(args, name)}")
+    check_numbers(
+        args,
+        positive=("rate", "control_hz", "speed", "move_timeout", "reading_timeout",
+                  "startup_timeout"),
+        non_negative=("settle", "place_wait", "hold", "contact"),
+    )
     if args.calibration:
         HandCalibration.load(args.calibration)  # CalibrationError is a ValueError
 

@@ -96,7 +96,7 @@ def test_bridge_flags_are_checked_before_it_starts(tmp_path):
     parser = __import__("argparse").ArgumentParser()
     bridge.add_args(parser)
     args = parser.parse_args(["--port", "/dev/null", "--speed", "0"])
-    with pytest.raises(ValueError, match="--speed must be > 0"):
+    with pytest.raises(ValueError, match="--speed must be a finite number > 0"):
         bridge.check(args)
     args = parser.parse_args(["--port", "/dev/null", "--calibration", str(tmp_path / "no.json")])
     with pytest.raises(ValueError, match="no.json: cannot read"):
