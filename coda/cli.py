@@ -574,12 +574,11 @@ def _subcommand(parser: argparse.ArgumentParser, argv: list[str]):
     path = []
     for token in argv:
         subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
-        if not subs or token not in subs[0].choices:
-            if subs:
-                continue
+        if not subs:
             break
-        parser = subs[0].choices[token]
-        path.append(token)
+        if token in subs[0].choices:
+            parser = subs[0].choices[token]
+            path.append(token)
     return parser, path
 
 
