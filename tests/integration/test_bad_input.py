@@ -98,8 +98,11 @@ def test_a_message_past_the_codec_limit_is_dropped_by_the_router_and_the_link_li
         time.sleep(0.5)
         while not got.empty():
             got.get()
+        # BLOCK, as the services send what must arrive: with the default DROP the 2 MB put
+        # was dropped now and then on a busy machine while the 20 MB one still filled the
+        # publisher's queue (CI failed on it once), which says nothing about the router
         for n in (1_000_000, 20_000_000, 2_000_000):
-            pub.put("big/x", b"x" * n)
+            pub.put("big/x", b"x" * n, congestion_control=zenoh.CongestionControl.BLOCK)
         sizes = [got.get(timeout=10), got.get(timeout=10)]
         time.sleep(1.0)
         assert sizes == [1_000_000, 2_000_000] and got.empty()
