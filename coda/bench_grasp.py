@@ -528,6 +528,27 @@ def demo_cases(
     return cases
 
 
+def rule_groups(names) -> tuple[list[str], list[str]]:
+    """`names` (--ablate or --enable: a list, `-` read as `_`) as (the trainer's rule groups,
+    the evaluator's); ValueError names one that is neither and lists both kinds."""
+    from services.evaluator.selection import SELECTION_RULES
+    from services.trainer.config import RULE_GROUPS
+
+    trainer, evaluator = [], []
+    for raw in names or []:
+        name = raw.strip().replace("-", "_")
+        if name in RULE_GROUPS:
+            trainer.append(name)
+        elif name in SELECTION_RULES:
+            evaluator.append(name)
+        else:
+            raise ValueError(
+                f"unknown rule group {raw!r}; the trainer's: {', '.join(RULE_GROUPS)}; the "
+                f"evaluator's: {', '.join(SELECTION_RULES)}"
+            )
+    return trainer, evaluator
+
+
 def bench_grasp(
     seeds: int = 10,
     quick: bool = False,
@@ -584,18 +605,16 @@ def bench_grasp(
         unknown = [s for s in sets if s not in SETS]
         if unknown:
             raise ValueError(f"unknown demonstration set(s) {unknown}; choose from {list(SETS)}")
-    if ablate or enable:
-        from services.trainer.config import GraspConfig
-        from services.trainer.config import ablate as switch
+    trainer_off, evaluator_off = rule_groups(ablate)
+    trainer_on, evaluator_on = rule_groups(enable)
+    both = sorted(set(trainer_off + evaluator_off) & set(trainer_on + evaluator_on))
+    if both:
+        raise ValueError(f"rule group(s) {', '.join(both)} given to both --ablate and --enable")
+    if evaluator_off or evaluator_on:
+        from services.evaluator.selection import SelectionConfig, switch_rules
 
-        # an unknown rule group, or one both on and off, fails before any trial
-        switch(switch(grasp_config or GraspConfig(), ablate or []), enable or [], enabled=True)
-        def names(given):  # as ablate() reads them: push-floor is push_floor
-            return {n.strip().replace("-", "_") for n in given or []}
-
-        both = sorted(names(ablate) & names(enable))
-        if both:
-            raise ValueError(f"rule group(s) {', '.join(both)} given to both --ablate and --enable")
+        selection_config = switch_rules(selection_config or SelectionConfig(), evaluator_off)
+        selection_config = switch_rules(selection_config, evaluator_on, enabled=True)
     needs_fit = {"fixed", "posture-only", "retarget"} & set(methods)
     baselines = load_baselines() if needs_fit else None
     demos_of: list[tuple[str, str, np.ndarray]] = []
@@ -613,8 +632,8 @@ def bench_grasp(
     in_case = [m for m in methods if m not in OPTIONAL_METHODS]
     cases = [
         {"object": o, "set": label, "antigen": antigen, "seeds": seeds, "repertoire": r,
-         "methods": in_case, "baselines": baselines, "ablate": list(ablate or []),
-         "enable": list(enable or []), "algorithm": algorithm, "grasp_config": grasp_config,
+         "methods": in_case, "baselines": baselines, "ablate": trainer_off,
+         "enable": trainer_on, "algorithm": algorithm, "grasp_config": grasp_config,
          "selection_config": selection_config, "reward_config": reward_config}
         for o, label, antigen in demos_of
         for r in range(repertoires)
@@ -812,12 +831,12 @@ def grasp_markdown(data: dict) -> str:
         "are 95 % bootstrap intervals over cases, repertoires and placements; `coda minus` is "
         "the paired difference."
         + (
-            f" CODA trained with the rule group(s) {', '.join(data['ablate'])} switched off."
+            f" CODA with the rule group(s) {', '.join(data['ablate'])} switched off."
             if data.get("ablate")
             else ""
         )
         + (
-            f" CODA trained with the rule group(s) {', '.join(data['enable'])} switched on."
+            f" CODA with the rule group(s) {', '.join(data['enable'])} switched on."
             if data.get("enable")
             else ""
         )

@@ -231,18 +231,25 @@ def _grasp_options(p: argparse.ArgumentParser) -> None:
         help="ppo: environment-step budgets, multiples of 2048; the policy is executed after "
         "each and the last is its budget (default 2048,8192,32768)",
     )
+    from services.evaluator.selection import SELECTION_RULES, SelectionConfig
+    from services.trainer.config import RULE_GROUPS, GraspConfig
+
+    def off_by_default(config, names):
+        return ", ".join(n for n in names if not getattr(config, n).enabled)
+
     p.add_argument(
         "--ablate",
         metavar="RULE[,RULE]",
-        help="train CODA with these trainer rule groups switched off (sensed_goal, wrap, "
-        "goal_caps, balance, contact_estimate, push_floor, cycle_damping, squeeze, shield, "
-        "preshape, grip; docs/sarsa.md)",
+        help="run CODA with these rule groups switched off: the trainer's "
+        f"({', '.join(RULE_GROUPS)}; docs/sarsa.md) or the evaluator's "
+        f"({', '.join(SELECTION_RULES)}; docs/immune.md)",
     )
     p.add_argument(
         "--enable",
         metavar="RULE[,RULE]",
-        help="train CODA with these rule groups switched on, for a group off by default "
-        "(balance, preshape; docs/sarsa.md)",
+        help="run CODA with these rule groups switched on, for a group off by default (the "
+        f"trainer's {off_by_default(GraspConfig(), RULE_GROUPS)}; the evaluator's "
+        f"{off_by_default(SelectionConfig(), SELECTION_RULES)})",
     )
     p.add_argument(
         "--algorithm",
@@ -251,9 +258,8 @@ def _grasp_options(p: argparse.ArgumentParser) -> None:
         help="how CODA's tables learn, the per-finger tables and the grip table: sarsa (Eq. 2, "
         "the chapter's) or qlearning (Eq. 1) (default %(default)s)",
     )
-    from services.evaluator.selection import SelectionConfig
-    from services.trainer.config import GraspConfig
     from shared.reward import RewardConfig
+    from services.evaluator.service import add_selection_args
     from shared.runner import add_config_alias, add_config_args
 
     add_config_alias(p, "--trial-budget", "selection.trial_budget", count(1),
@@ -262,7 +268,7 @@ def _grasp_options(p: argparse.ArgumentParser) -> None:
                      "budget CODA then uses", metavar="N")
     # CODA's settings as the trainer and the evaluator take them, for a run that changes one
     add_config_args(p, "grasp", GraspConfig)
-    add_config_args(p, "selection", SelectionConfig)
+    add_selection_args(p)  # with the flat names of before its rule groups
     add_config_args(p, "reward", RewardConfig)
     p.add_argument(
         "--quick",

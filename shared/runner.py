@@ -161,22 +161,40 @@ class _Alias(argparse.Action):
     """Stores like the default action and remembers which option string set the value, so an
     error about it names the flag the user typed."""
 
+    implies: Callable[[Any], dict[str, Any]] | None = None
+
     def __call__(self, parser, namespace, values, option_string=None) -> None:
-        setattr(namespace, self.dest, values)
         typed = dict(getattr(namespace, _TYPED, None) or {})
-        typed[self.dest] = option_string
+        for dest, value in {self.dest: values, **implied(self, values)}.items():
+            setattr(namespace, dest, value)
+            typed[dest] = option_string
         setattr(namespace, _TYPED, typed)
 
 
+def implied(action: argparse.Action, value: Any) -> dict[str, Any]:
+    """The other settings an alias's value sets ({} for most flags)."""
+    implies = getattr(action, "implies", None)
+    return implies(value) if implies else {}
+
+
 def add_config_alias(
-    parser, flag: str, dest: str, type: Callable[[Any], Any], help: str, **kwargs: Any
+    parser,
+    flag: str,
+    dest: str,
+    type: Callable[[Any], Any],
+    help: str,
+    implies: Callable[[Any], dict[str, Any]] | None = None,
+    **kwargs: Any,
 ) -> None:
     """A short flag for one settings field (--top-k for --selection.top_k): the same dest, so
     the two are one setting; a --config key may use either name (`top_k` or
-    `[selection] top_k`), and flags given on the command line win over the file."""
-    parser.add_argument(
+    `[selection] top_k`), and flags given on the command line win over the file. `implies`
+    (value -> {dest: value}) sets more settings with it: a flag kept from before a setting
+    became a group (`--selection.suppression_growth 2` is the group's factor 2, and on)."""
+    action = parser.add_argument(
         flag, dest=dest, type=type, default=argparse.SUPPRESS, action=_Alias, help=help, **kwargs
     )
+    action.implies = implies
 
 
 def add_config_args(parser: argparse.ArgumentParser, section: str, cls: type) -> None:
@@ -190,7 +208,7 @@ def add_config_args(parser: argparse.ArgumentParser, section: str, cls: type) ->
         group.add_argument(
             f"--{dest}",
             dest=dest,
-            type=_converter(hint, f"--{dest}"),
+            type=setting_converter(hint, f"--{dest}"),
             default=argparse.SUPPRESS,
             action=_Alias,  # the last flag typed for a setting is the one an error names
             metavar=_metavar(hint),
@@ -292,6 +310,10 @@ def load_config_file(path: str, parser: argparse.ArgumentParser) -> dict[str, An
             out[dest] = _file_value(action, value)
         except (ValueError, TypeError, argparse.ArgumentTypeError) as exc:
             raise ValueError(f"{where}: {exc}") from None
+        for also, also_value in implied(action, out[dest]).items():
+            if also in origin:
+                raise ValueError(f"{where}: {origin[also]} sets the same setting; give it once")
+            out[also], origin[also] = also_value, where
         given = out[dest] if isinstance(action, argparse._AppendAction) else [out[dest]]
         wrong = [v for v in given if action.choices is not None and v not in action.choices]
         if wrong:
@@ -494,7 +516,7 @@ def _metavar(hint: Any) -> str:
     return "VALUE"
 
 
-def _converter(hint: Any, name: str) -> Callable[[Any], Any]:
+def setting_converter(hint: Any, name: str) -> Callable[[Any], Any]:
     """A function that reads one value of type `hint` from flag text or from a file's native
     value (bool, number, list), raising argparse.ArgumentTypeError naming what it expected."""
     import collections.abc
@@ -537,12 +559,12 @@ def _converter(hint: Any, name: str) -> Callable[[Any], Any]:
             first = None
             for kind in inner:  # `float | Sequence[float]`: one value, else one per finger
                 try:
-                    return _converter(kind, name)(value)
+                    return setting_converter(kind, name)(value)
                 except argparse.ArgumentTypeError as exc:
                     first = first or exc
             raise first
         if origin is collections.abc.Sequence:  # as tuple[X, ...]
-            return _converter(tuple[args[0], ...], name)(value)
+            return setting_converter(tuple[args[0], ...], name)(value)
         if origin is tuple:
             if isinstance(value, str):
                 text = value.strip()
@@ -559,7 +581,7 @@ def _converter(hint: Any, name: str) -> Callable[[Any], Any]:
                 if len(items) != len(args):
                     raise bad(f"expected {len(args)} values, got {len(items)}")
                 kinds = list(args)
-            return tuple(_converter(k, name)(v) for k, v in zip(kinds, items))
+            return tuple(setting_converter(k, name)(v) for k, v in zip(kinds, items))
         return value
 
     conv.native = True  # type: ignore[attr-defined]  # reads file values as they are

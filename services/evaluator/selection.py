@@ -12,7 +12,7 @@ measured flex and fingertip force (the *sensed reward*): a finger that never tou
 force however far it was commanded. A trialled antibody is ranked by its sensed reward instead
 of its expected one (affinity maturation driven by what the hand measured), the best are
 cloned into the next generation, and each parent is first moved along its sensed deficit: a
-finger that pressed less than the target band closes by up to `closure_step_deg` more, one
+finger that pressed less than the target band closes by up to `closure_drift.step_deg` more, one
 that pressed past the band opens (`closure_drift`); a parent whose trial crushed the object
 releases the fingers that stopped on it instead (`release_on_break`). Closing every finger on
 the object by the full step after a fall (`squeeze_on_drop`) was tried and is off.
@@ -25,7 +25,7 @@ Further generations stop when the repertoire has made no progress (a better succ
 a better mean sensed reward) for `patience` generations, at the generation limit, or when the
 trial budget less the confirmation reserve is spent.
 
-Finally the confirmation (`confirm_rounds`, successive halving): the antibodies that passed are
+Finally the confirmation (`confirmation.rounds`, successive halving): the antibodies that passed are
 retrialled on fresh placements, the most robust so far first (`_Pool.robustness`: own trials
 and neighbours' in Eq. 4 distance, Laplace-smoothed), and the maximum reward-antibody pair
 (appendix line 24) is the most robust of them — a posture that held on several placements and
@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -70,26 +70,144 @@ def _number_at_least(name: str, value: object, low: float, high: float = math.in
     return float(value)
 
 
+# -- the evaluator's rules: each a named group with `enabled` ---------------------------------
+# Beyond the chapter's clone-filter-trial loop, each was added for a failure seen on the dev
+# side, and is switched off by its `enabled` (--selection.NAME.enabled false, or
+# `coda bench grasp --ablate NAME`); docs/immune.md says why each is there, and
+# docs/RESULTS.md's choices table how those tried on dev were decided.
+
+
+@dataclass(frozen=True)
+class ClosureDrift:
+    """Each parent is moved along its sensed deficit before it is cloned: a finger that pressed
+    less than the target band closes by up to `step_deg`, one past it opens (`closure_drift`),
+    at each multiple in `levels` (a line search; 0 keeps a copy where it is)."""
+
+    enabled: bool = True
+    step_deg: float = 10.0
+    levels: tuple[float, ...] = (0.0, 1.0, 2.0)
+
+    def __post_init__(self) -> None:
+        _number_at_least("closure_drift.step_deg", self.step_deg, 0.0)
+        levels = tuple(self.levels)
+        if not levels:
+            raise ValueError("closure_drift.levels must hold at least one multiple")
+        for v in levels:
+            _number_at_least("closure_drift.levels", v, 0.0)
+        object.__setattr__(self, "levels", tuple(float(v) for v in levels))
+
+
+@dataclass(frozen=True)
+class Confirmation:
+    """The passing antibodies are retrialled on fresh placements at the end, as (candidates,
+    placements) per round, the most robust so far first (successive halving); its trials are
+    reserved out of the budget once an antibody has passed."""
+
+    enabled: bool = True
+    rounds: tuple[tuple[int, int], ...] = ((8, 1), (4, 2), (2, 3))
+
+    def __post_init__(self) -> None:
+        rounds = tuple(tuple(r) for r in self.rounds)
+        for r in rounds:
+            if len(r) != 2:
+                raise ValueError(
+                    f"confirmation.rounds must hold (candidates, placements), got {r}"
+                )
+            int_at_least("confirmation.rounds candidates", r[0], 1)
+            int_at_least("confirmation.rounds placements", r[1], 1)
+        object.__setattr__(self, "rounds", tuple((int(k), int(n)) for k, n in rounds))
+
+    @property
+    def active(self) -> tuple[tuple[int, int], ...]:
+        return self.rounds if self.enabled else ()
+
+
+@dataclass(frozen=True)
+class ReleaseOnBreak:
+    """A parent whose trial broke the object is cloned with its fingers back where they
+    stopped on it, not where it stands (`closure_drift`, *release*); chosen on the delicate
+    split."""
+
+    enabled: bool = True
+
+
+@dataclass(frozen=True)
+class SqueezeOnDrop:
+    """While nothing has passed, a parent whose trial touched the object but let it fall
+    (nothing broken, no hand damage) is cloned with every finger on the object closed by the
+    full drift step (`closure_drift`, *squeeze*); with `short_only`, only the fingers that
+    pressed less than the person did. Tried on the heavy split and not adopted."""
+
+    enabled: bool = False
+    short_only: bool = False
+
+
+@dataclass(frozen=True)
+class AffinityGrowth:
+    """After a generation at whose end no antibody trialled so far has passed, the affinity
+    threshold is multiplied by `factor` for the next one: the demonstration's neighbourhood
+    held nothing (a glove that misreads the thumb, a person whose grip does not fit the
+    robot's hand), so the search reaches further from it. Chosen on dev (1.5)."""
+
+    enabled: bool = True
+    factor: float = 1.5
+
+    def __post_init__(self) -> None:
+        _number_at_least("affinity_growth.factor", self.factor, 1.0)
+
+
+@dataclass(frozen=True)
+class SuppressionGrowth:
+    """On the same condition, and while no trial so far has broken the object (after one, the
+    radius is back at suppression_radius), the suppression radius is multiplied by `factor`:
+    the next candidates keep further from every antibody trialled, all of which failed. A
+    crush is left out: it says the grasp is in the right place but too hard, and the release
+    corrects it by a small step, which a grown radius would suppress. Tried on the dev side
+    (factor 2) and not adopted."""
+
+    enabled: bool = False
+    factor: float = 2.0
+
+    def __post_init__(self) -> None:
+        _number_at_least("suppression_growth.factor", self.factor, 1.0)
+
+
+@dataclass(frozen=True)
+class StopWhenAllPass:
+    """Stop the generations as soon as the repertoire is full and every antibody in it passed
+    (the confirmation still runs). A speed rule, tried on dev and the probe split and not
+    adopted: the primary response did not get faster."""
+
+    enabled: bool = False
+
+
+@dataclass(frozen=True)
+class BestFromPool:
+    """The best may be any antibody trialled in the run (it then takes the M-th place of the
+    repertoire); off: only the top M by score are candidates."""
+
+    enabled: bool = True
+
+
+SELECTION_RULES: dict[str, type] = {
+    "closure_drift": ClosureDrift,
+    "confirmation": Confirmation,
+    "release_on_break": ReleaseOnBreak,
+    "squeeze_on_drop": SqueezeOnDrop,
+    "affinity_growth": AffinityGrowth,
+    "suppression_growth": SuppressionGrowth,
+    "stop_when_all_pass": StopWhenAllPass,
+    "best_from_pool": BestFromPool,
+}
+
+
 @dataclass(frozen=True)
 class SelectionConfig:
-    """Selection parameters (appendix lines 16-24, plus trials, sensing and generations).
+    """Selection parameters (appendix lines 16-24, plus trials, sensing and generations), and
+    the evaluator's rules as named groups (SELECTION_RULES, each with `enabled`).
 
     affinity_threshold: keep an antibody iff its Eq. 4 distance to the antigen (normalised
         units, shared.affinity) is <= this.
-    affinity_growth: after a generation at whose end no antibody trialled so far has
-        passed, the threshold is multiplied by this for the next one: the demonstration's
-        neighbourhood held nothing (a glove that misreads the thumb, a person whose grip does
-        not fit the robot's hand), so the search reaches further from it; 1 keeps it fixed.
-    suppression_growth: on the same condition, and while no trial so far has broken the
-        object (after one, the radius is back at suppression_radius), the suppression radius
-        is multiplied by this: the next candidates keep further from every antibody that was
-        trialled, all of which failed, so the search leaves the neighbourhood that held
-        nothing instead of trying it again (diversity, the chapter's reason for its mutation
-        operators). A crush is left out: it says the grasp is in the right place but too
-        hard, and `release_on_break` corrects it by a small step, which a grown radius would
-        suppress.
-        1 keeps it fixed: 2 was tried on the dev side and not adopted (docs/RESULTS.md,
-        choices).
     top_k: antibodies confirmed by grasp trial per generation.
     repertoire_size: M, the size of the final repertoire; None means top_k.
     suppression_radius: candidates closer than this (normalised units) to a better candidate or
@@ -99,39 +217,19 @@ class SelectionConfig:
     patience: stop after this many generations without progress: a better repertoire success
         rate, or the same rate and a mean sensed reward of the repertoire better by more than
         min_gain.
-    stop_when_all_pass: also stop as soon as the repertoire is full and every antibody in it
-        passed (fewer trials; off by default, as later generations still firm the grasps up).
     n_parents: survivors cloned into the next generation.
     affinity_weight: lambda in score = reward - lambda * affinity.
     min_expected_reward: if set, candidates expected below it are never trialled.
     sensed_weight: w in a trialled antibody's reward (1 - w) expected + w sensed; 0 ranks
         by the expected reward alone (no feedback from the trials' sensors).
-    closure_step_deg: the largest angle step of `closure_drift`; 0 switches the drift off.
-    drift_levels: each parent is cloned from these multiples of its drift (a line search
-        along the sensed direction; 0 keeps a copy where it is).
-    confirm_rounds: the confirmation at the end, as (candidates, placements) per round: each
-        round retrials that many of the passing antibodies, the most robust so far first
-        (`_Pool.robustness`), on that many fresh placements each; successive rounds narrow
-        down (successive halving). Its trials are reserved out of the budget once an antibody
-        has passed; () switches confirmation off.
-    release_on_break: a parent whose trial broke the object is cloned with its fingers back
-        where they stopped on it, not where it stands (`closure_drift`, *release*); on,
-        chosen on the delicate split (docs/RESULTS.md, choices).
-    squeeze_on_drop: a parent whose trial touched the object but did not hold it (nothing
-        broken, no hand damage) is cloned with every finger on the object closed by the full
-        `closure_step_deg` (`closure_drift`, *squeeze*); it acts only while nothing has passed.
-        Tried on the heavy split and not adopted (docs/RESULTS.md, choices).
-    squeeze_short_only: the squeeze closes only the fingers on the object that pressed less
-        than the person did (the demonstration's force), not every one.
     robust_radius: kernel radius (Eq. 4 units) of the robustness estimate; 0: own trials only.
-    best_from_pool: the best may be any antibody trialled in the run (it then takes the M-th
-        place of the repertoire); False: only the top M by score are candidates.
     seed: seed for the generator used when the caller passes none.
+    The rule groups: closure_drift, confirmation, release_on_break, squeeze_on_drop,
+    affinity_growth, suppression_growth, stop_when_all_pass, best_from_pool (each class's
+    docstring above says what it does).
     """
 
     affinity_threshold: float = 4.5
-    affinity_growth: float = 1.5
-    suppression_growth: float = 1.0
     top_k: int = 10
     repertoire_size: int | None = None
     suppression_radius: float = 0.5
@@ -139,36 +237,30 @@ class SelectionConfig:
     trial_budget: int = 48
     patience: int = 2
     min_gain: float = 0.005
-    stop_when_all_pass: bool = False
     n_parents: int = 4
     affinity_weight: float = 0.01
     min_expected_reward: float | None = None
     sensed_weight: float = 1.0
-    closure_step_deg: float = 10.0
-    drift_levels: tuple[float, ...] = (0.0, 1.0, 2.0)
-    confirm_rounds: tuple[tuple[int, int], ...] = ((8, 1), (4, 2), (2, 3))
-    release_on_break: bool = True
-    squeeze_on_drop: bool = False
-    squeeze_short_only: bool = False
     robust_radius: float = 1.0
-    best_from_pool: bool = True
+    closure_drift: ClosureDrift = field(default_factory=ClosureDrift)
+    confirmation: Confirmation = field(default_factory=Confirmation)
+    release_on_break: ReleaseOnBreak = field(default_factory=ReleaseOnBreak)
+    squeeze_on_drop: SqueezeOnDrop = field(default_factory=SqueezeOnDrop)
+    affinity_growth: AffinityGrowth = field(default_factory=AffinityGrowth)
+    suppression_growth: SuppressionGrowth = field(default_factory=SuppressionGrowth)
+    stop_when_all_pass: StopWhenAllPass = field(default_factory=StopWhenAllPass)
+    best_from_pool: BestFromPool = field(default_factory=BestFromPool)
     seed: int | None = 0
 
     def __post_init__(self) -> None:
+        for name, cls in SELECTION_RULES.items():
+            if not isinstance(getattr(self, name), cls):
+                raise ValueError(f"selection.{name} must be a {cls.__name__}")
         _number_at_least("affinity_threshold", self.affinity_threshold, 0.0)
-        _number_at_least("affinity_growth", self.affinity_growth, 1.0)
-        _number_at_least("suppression_growth", self.suppression_growth, 1.0)
         _number_at_least("suppression_radius", self.suppression_radius, 0.0)
         _number_at_least("affinity_weight", self.affinity_weight, 0.0)
         _number_at_least("sensed_weight", self.sensed_weight, 0.0, 1.0)
-        _number_at_least("closure_step_deg", self.closure_step_deg, 0.0)
         _number_at_least("robust_radius", self.robust_radius, 0.0)
-        levels = tuple(self.drift_levels)
-        if not levels:
-            raise ValueError("drift_levels must hold at least one multiple")
-        for v in levels:
-            _number_at_least("drift_levels", v, 0.0)
-        object.__setattr__(self, "drift_levels", tuple(float(v) for v in levels))
         int_at_least("top_k", self.top_k, 1)
         if self.repertoire_size is not None:
             int_at_least("repertoire_size", self.repertoire_size, 1)
@@ -177,13 +269,6 @@ class SelectionConfig:
         int_at_least("patience", self.patience, 1)
         _number_at_least("min_gain", self.min_gain, 0.0)
         int_at_least("n_parents", self.n_parents, 1)
-        rounds = tuple(tuple(r) for r in self.confirm_rounds)
-        for r in rounds:
-            if len(r) != 2:
-                raise ValueError(f"confirm_rounds must hold (candidates, placements), got {r}")
-            int_at_least("confirm_rounds candidates", r[0], 1)
-            int_at_least("confirm_rounds placements", r[1], 1)
-        object.__setattr__(self, "confirm_rounds", tuple((int(k), int(n)) for k, n in rounds))
         if self.min_expected_reward is not None:
             _number_at_least("min_expected_reward", self.min_expected_reward, -math.inf)
         if self.seed is not None:
@@ -193,6 +278,29 @@ class SelectionConfig:
     def m(self) -> int:
         """The repertoire size M."""
         return self.top_k if self.repertoire_size is None else self.repertoire_size
+
+    @property
+    def affinity_factor(self) -> float:
+        return self.affinity_growth.factor if self.affinity_growth.enabled else 1.0
+
+    @property
+    def suppression_factor(self) -> float:
+        return self.suppression_growth.factor if self.suppression_growth.enabled else 1.0
+
+
+def switch_rules(config: SelectionConfig, names, enabled: bool = False) -> SelectionConfig:
+    """`config` with the rule groups `names` (SELECTION_RULES; an iterable, `-` read as `_`)
+    switched off (on, with enabled=True); their other fields are kept. For `coda bench grasp
+    --ablate` and `--enable`. ValueError names an unknown group and lists the known ones."""
+    changes = {}
+    for raw in names:
+        name = raw.strip().replace("-", "_")
+        if name not in SELECTION_RULES:
+            raise ValueError(
+                f"unknown evaluator rule group {raw!r}; known: {', '.join(SELECTION_RULES)}"
+            )
+        changes[name] = replace(getattr(config, name), enabled=enabled)
+    return replace(config, **changes)
 
 
 def filter_by_affinity(
@@ -599,7 +707,7 @@ class _Pool:
 def _reserve(pool: _Pool, cfg: SelectionConfig) -> int:
     """Trials kept back for the confirmation: only once something has passed."""
     passed = int(pool.passed.sum())
-    return sum(min(k, passed) * n for k, n in cfg.confirm_rounds)
+    return sum(min(k, passed) * n for k, n in cfg.confirmation.active)
 
 
 def select(
@@ -647,11 +755,11 @@ def select(
             parents, fitness = _parents(pool, last_kept, last_kept_score, ag, cfg, rcfg)
             candidates = clamp(check_postures(mutate_fn(parents, fitness, rng), "mutate_fn output"))
             if not pool.passed.any():  # nothing near the demonstration held: reach further,
-                threshold *= cfg.affinity_growth
+                threshold *= cfg.affinity_factor
                 if any(r.get("broken") for r in pool.results):  # a crush is to be released
                     radius = cfg.suppression_radius  # by a small step: back to the start
                 else:  # and away from all that failed
-                    radius *= cfg.suppression_growth
+                    radius *= cfg.suppression_factor
         kept, aff, _ = filter_by_affinity(candidates, ag, threshold)
         rew = reward(kept, ag, rcfg)
         sc = rew - cfg.affinity_weight * aff
@@ -696,14 +804,14 @@ def select(
         else:
             stall += 1
         if (
-            (cfg.stop_when_all_pass and rate >= 1.0 and len(rows) >= cfg.m)
+            (cfg.stop_when_all_pass.enabled and rate >= 1.0 and len(rows) >= cfg.m)
             or cfg.trial_budget - trials_used - _reserve(pool, cfg) <= 0
             or stall >= cfg.patience
         ):
             break
 
     rows = pool.repertoire_rows()
-    candidates = np.arange(len(pool)) if cfg.best_from_pool else rows
+    candidates = np.arange(len(pool)) if cfg.best_from_pool.enabled else rows
     trials_used += _confirm(
         pool, candidates, run_trials, cfg, cfg.trial_budget - trials_used, ag, rcfg
     )
@@ -746,9 +854,9 @@ def _confirm(
     rcfg: RewardConfig,
 ) -> int:
     """Retrial the passing antibodies among `rows` on fresh placements, round by round, the
-    most robust first (`confirm_rounds`); returns the trials used. One batch per round."""
+    most robust first (`confirmation.rounds`); returns the trials used. One batch per round."""
     used = 0
-    for k, n in cfg.confirm_rounds:
+    for k, n in cfg.confirmation.active:
         passed = rows[pool.passed[rows]]
         if not len(passed) or used >= budget:
             break
@@ -794,7 +902,7 @@ def _parents(
     cfg: SelectionConfig,
     rcfg: RewardConfig,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Who is cloned next, moved along their sensed drift at each of `drift_levels`.
+    """Who is cloned next, moved along their sensed drift at each of `closure_drift.levels`.
 
     The best survivors by score; if none passed, the best trialled antibodies; if nothing was
     trialled, the best kept candidates; failing all, the antigen itself. Returns (P * L, 5, 2)
@@ -810,15 +918,16 @@ def _parents(
         x, s = pool.x[rows], score[rows]
         broken = np.array([bool(pool.results[i].get("broken")) for i in rows], dtype=bool)
         dropped = ~pool.ok[rows] & ~pool.dmg[rows] & ~broken
-        drift = closure_drift(pool.sensed[rows], antigen, cfg.closure_step_deg, rcfg, broken,
-                              x if cfg.release_on_break else None,
-                              dropped if cfg.squeeze_on_drop else None,
-                              cfg.squeeze_short_only)
+        step = cfg.closure_drift.step_deg if cfg.closure_drift.enabled else 0.0
+        release_on, squeeze_on = cfg.release_on_break.enabled, cfg.squeeze_on_drop.enabled
+        drift = closure_drift(pool.sensed[rows], antigen, step, rcfg, broken,
+                              x if release_on else None, dropped if squeeze_on else None,
+                              cfg.squeeze_on_drop.short_only)
         # a parent that crushed the object, or (squeeze on) let it fall, is not cloned where
         # it stands: its clones would outscore the moved ones on the expected reward and be
         # trialled, and fail, again
-        moved_on = broken if cfg.release_on_break else np.zeros(len(rows), dtype=bool)
-        if cfg.squeeze_on_drop:
+        moved_on = broken if release_on else np.zeros(len(rows), dtype=bool)
+        if squeeze_on:
             moved_on = moved_on | dropped
     elif len(last_kept):
         x, s = last_kept[: cfg.n_parents], last_kept_score[: cfg.n_parents]
@@ -827,11 +936,12 @@ def _parents(
         return antigen[None].copy(), np.zeros(1)
     if not np.any(drift):
         return x, s
-    levels = np.asarray(cfg.drift_levels)[:, None, None, None]
+    multiples = np.asarray(cfg.closure_drift.levels)
+    levels = multiples[:, None, None, None]
     moved = clamp(x[None] + levels * drift[None]).reshape(-1, *POSTURE_SHAPE)
-    fitness = np.tile(s, len(cfg.drift_levels))
+    fitness = np.tile(s, len(multiples))
     if moved_on.any():
-        stays = (np.asarray(cfg.drift_levels) == 0)[:, None] & moved_on[None, :]
+        stays = (multiples == 0)[:, None] & moved_on[None, :]
         keep = ~stays.reshape(-1)
         if keep.any():
             moved, fitness = moved[keep], fitness[keep]

@@ -31,6 +31,7 @@ from shared.runner import (
     check_numbers,
     config_from_flags,
     run_service,
+    setting_converter,
 )
 
 log = logging.getLogger("coda")
@@ -51,17 +52,19 @@ def add_args(parser: argparse.ArgumentParser) -> None:
         ("--generations", "max_generations", int, ""),
         ("--patience", "patience", int, ""),
         ("--robust-radius", "robust_radius", float, "Eq. 4 units "),
-        ("--closure-step", "closure_step_deg", float, "degrees; 0: no drift "),
     ):
         add_config_alias(parser, flag, f"selection.{field}", kind,
                          f"{text}(default {getattr(d, field)})")
+    add_config_alias(parser, "--closure-step", "selection.closure_drift.step_deg", float,
+                     f"degrees (default {d.closure_drift.step_deg})")
     add_config_alias(
         parser,
         "--confirm-rounds",
-        "selection.confirm_rounds",
+        "selection.confirmation.rounds",
         _rounds,
         "confirmation: K candidates on N fresh placements per round "
-        f"(default {','.join(f'{k}x{n}' for k, n in d.confirm_rounds)}; 'none' switches it off)",
+        f"(default {','.join(f'{k}x{n}' for k, n in d.confirmation.rounds)}; 'none': no "
+        "rounds)",
         metavar="KxN,...",
     )
     parser.add_argument(
@@ -88,9 +91,40 @@ def add_args(parser: argparse.ArgumentParser) -> None:
         "live hands (a hand restarting, a router outage); past it the batch gets an empty "
         "repertoire naming why (default %(default)s)",
     )
-    add_config_args(parser, "selection", SelectionConfig)  # all 24 fields
+    add_selection_args(parser)
     # the task reward (shared/reward.py): give the trainer the same, it trains toward it too
     add_config_args(parser, "reward", RewardConfig)
+
+
+# the flat settings of before the rule groups, kept as flags (docs/RESULTS.md's commands use
+# them): name -> (the group's field it sets, its type, what else it sets)
+_FLAT = {
+    "closure_step_deg": ("closure_drift.step_deg", float, None),
+    "drift_levels": ("closure_drift.levels", tuple[float, ...], None),
+    "confirm_rounds": ("confirmation.rounds", None, None),
+    "release_on_break": ("release_on_break.enabled", bool, None),
+    "squeeze_on_drop": ("squeeze_on_drop.enabled", bool, None),
+    "squeeze_short_only": ("squeeze_on_drop.short_only", bool, None),
+    "affinity_growth": ("affinity_growth.factor", float, None),
+    # the factor 1 was "off": a factor over 1 also switches the group on
+    "suppression_growth": ("suppression_growth.factor", float,
+                           lambda v: {"selection.suppression_growth.enabled": v > 1}),
+    "stop_when_all_pass": ("stop_when_all_pass.enabled", bool, None),
+    "best_from_pool": ("best_from_pool.enabled", bool, None),
+}
+
+
+def add_selection_args(parser: argparse.ArgumentParser) -> None:
+    """--selection.* for every SelectionConfig field and rule group (--selection.NAME.enabled),
+    and the flat flags of before the groups, each the same setting as the field it names."""
+    add_config_args(parser, "selection", SelectionConfig)
+    for flat, (field, kind, implies) in _FLAT.items():
+        add_config_alias(
+            parser, f"--selection.{flat}", f"selection.{field}",
+            _rounds if kind is None else setting_converter(kind, f"--selection.{flat}"),
+            f"--selection.{field}, as it was named before the rule groups",
+            implies=implies, metavar="VALUE",
+        )
 
 
 def _rounds(text) -> tuple[tuple[int, int], ...]:

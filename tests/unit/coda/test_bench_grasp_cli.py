@@ -67,7 +67,9 @@ def test_bad_arguments_are_named(tmp_path):
         (["--demo", "/no/such/file.csv"], "/no/such/file.csv"),
         (["--repertoires", "0"], "--repertoires must be at least 1"),
         (["--methods", "coda,ppo2"], "unknown method(s) ['ppo2']"),
-        (["--ablate", "squeeze,magic"], "unknown rule group 'magic'"),
+        (["--ablate", "squeeze,magic"], "unknown rule group 'magic'; the trainer's: "),
+        (["--ablate", "relese_on_break"], "the evaluator's: closure_drift, confirmation,"),
+        (["--ablate", "confirmation", "--enable", "confirmation"], "confirmation given to both"),
         (["--enable", "magic"], "unknown rule group 'magic'"),
         (["--ablate", "balance", "--enable", "balance"], "balance given to both --ablate and"),
         (["--ablate", "push-floor", "--enable", "push_floor"], "push_floor given to both"),
@@ -132,6 +134,20 @@ def test_a_rule_switched_on_reaches_coda_and_its_table(tmp_path):
     (coda,) = [r for r in data["runs"] if r["method"] == "coda"]
     # the block's best antibody held on all seven placements: no grip episodes, 48 trials
     assert coda["grip_episodes_held"] == [] and coda["trials"] == 48
+
+
+def test_an_evaluator_rule_switched_off_reaches_the_repertoire_and_its_table(tmp_path):
+    run = _bench("--split", "dev", "--object", "block", "--seeds", "1", "--repertoires", "1",
+                 "--methods", "coda-no-sarsa", "--ablate", "confirmation", "--section",
+                 "grasp-off", "--results", str(tmp_path / "R.md"))
+    assert run.returncode == 0, run.stderr
+    assert "rule group(s) confirmation switched off" in (tmp_path / "R.md").read_text()
+    data = json.loads((tmp_path / "results" / "grasp-off.json").read_text())
+    assert data["ablate"] == ["confirmation"]
+    (row,) = data["runs"]
+    # with the defaults the block's search spends all 48 trials, confirmation included (the
+    # test above); without it, its four generations of ten
+    assert row["trials"] == 40
 
 
 def test_the_algorithm_reaches_both_tables_and_is_recorded(tmp_path):

@@ -2,13 +2,21 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from services.cloner.cloning import CloneConfig, clone, expand
 from services.evaluator.selection import (
+    SELECTION_RULES,
+    AffinityGrowth,
+    ClosureDrift,
+    Confirmation,
     Repertoire,
     SelectionConfig,
+    StopWhenAllPass,
+    SuppressionGrowth,
     best_pair_index,
     closure_drift,
     filter_by_affinity,
@@ -17,6 +25,7 @@ from services.evaluator.selection import (
     sensed_postures,
     sensed_reward,
     suppress,
+    switch_rules,
 )
 from shared.affinity import ANGLE_UNIT_DEG, FORCE_UNIT_N, affinity, pairwise_affinity
 from shared.reward import RewardConfig, damaged, reward
@@ -121,7 +130,7 @@ def test_selection_finds_passing_postures_from_a_failing_demonstration():
     generation_calls = hand.calls[: rep.generations]
     assert generation_calls == [h["trialled"] for h in rep.history]
     assert sum(hand.calls[rep.generations :]) >= rep.confirm_trials.sum() > 0
-    assert 0 < len(hand.calls) - rep.generations <= len(cfg.confirm_rounds)
+    assert 0 < len(hand.calls) - rep.generations <= len(cfg.confirmation.rounds)
     assert len(rep) == cfg.m
     assert rep.passed.any() and rep.success_rate > 0
     assert rep.passed[rep.best_index]
@@ -164,7 +173,8 @@ def test_a_trial_that_broke_the_object_never_passes():
 def test_selection_respects_a_small_budget():
     hand = FakeHand()
     cfg = SelectionConfig(
-        top_k=8, trial_budget=20, max_generations=10, patience=10, confirm_rounds=()
+        top_k=8, trial_budget=20, max_generations=10, patience=10,
+        confirmation=Confirmation(enabled=False),
     )
     rng = np.random.default_rng(1)
     rep = select(ANTIGEN, clone(ANTIGEN, CloneConfig(n=200), rng), hand, cfg, rng=rng)
@@ -177,7 +187,8 @@ def test_confirmation_is_reserved_out_of_the_budget():
     easy = ANTIGEN.copy()
     easy[:, 0] = 60.0
     cfg = SelectionConfig(
-        top_k=8, trial_budget=20, max_generations=10, patience=10, confirm_rounds=((2, 2),)
+        top_k=8, trial_budget=20, max_generations=10, patience=10,
+        confirmation=Confirmation(rounds=((2, 2),)),
     )
     rng = np.random.default_rng(1)
     rep = select(easy, clone(easy, CloneConfig(n=200), rng), hand, cfg, rng=rng)
@@ -193,7 +204,7 @@ def test_selection_can_stop_at_once_when_every_repertoire_antibody_passes():
     easy = ANTIGEN.copy()
     easy[:, 0] = 60.0
     rng = np.random.default_rng(2)
-    cfg = SelectionConfig(stop_when_all_pass=True)
+    cfg = SelectionConfig(stop_when_all_pass=StopWhenAllPass(enabled=True))
     rep = select(easy, clone(easy, CloneConfig(n=300), rng), hand, cfg, rng=rng)
     assert rep.generations == 1 and rep.success_rate == 1.0
     assert rep.trials_used == cfg.top_k + rep.confirm_trials.sum() <= cfg.trial_budget
@@ -271,12 +282,13 @@ class FarHand(FakeHand):
 
 
 def test_when_nothing_near_the_demonstration_holds_the_threshold_grows():
-    def run(growth: float):
-        cfg = SelectionConfig(affinity_threshold=2.0, affinity_growth=growth, patience=4)
+    def run(growth: float | None):  # None: the rule off
+        cfg = SelectionConfig(affinity_threshold=2.0, patience=4, affinity_growth=AffinityGrowth(
+            enabled=growth is not None, factor=growth or 1.5))
         batch = clone(ANTIGEN, CloneConfig(n=200), np.random.default_rng(0))
         return select(ANTIGEN, batch, FarHand(), cfg, rng=np.random.default_rng(0))
 
-    fixed, grown = run(1.0), run(1.8)
+    fixed, grown = run(None), run(1.8)
     assert fixed.success_rate == 0.0 and fixed.best_affinity <= 2.0
     assert [h["affinity_threshold"] for h in fixed.history] == [2.0] * fixed.generations
     assert grown.success_rate > 0 and grown.best_affinity > 2.0
@@ -284,8 +296,9 @@ def test_when_nothing_near_the_demonstration_holds_the_threshold_grows():
     assert thresholds[:2] == [2.0, 3.6]  # grown after the generation that held nothing ...
     first = next(i for i, h in enumerate(grown.history) if h["passed"])
     assert len(set(thresholds[first:])) == 1  # ... and no further once something held
-    with pytest.raises(ValueError, match="affinity_growth"):
-        SelectionConfig(affinity_growth=0.5)
+    assert run(1.0).history == fixed.history  # a factor of 1 grows nothing either
+    with pytest.raises(ValueError, match="affinity_growth.factor"):
+        AffinityGrowth(factor=0.5)
 
 
 class SensingHand(FakeHand):
@@ -397,8 +410,8 @@ def _passes_off_and_on(antigen, hand, rule: str) -> dict[bool, bool]:
     for on in (False, True):
         rng = np.random.default_rng(3)
         near = CloneConfig(n=200, angle_sigma_deg=2.0, p_substring=0.0, p_substitution=0.0)
-        rep = select(antigen, clone(antigen, near, rng), hand, SelectionConfig(**{rule: on}),
-                     rng=rng,
+        cfg = switch_rules(SelectionConfig(), [rule], enabled=on)
+        rep = select(antigen, clone(antigen, near, rng), hand, cfg, rng=rng,
                      mutate_fn=lambda parents, fitness, r: expand(parents, near, r, fitness))
         outcomes[on] = bool(rep.trial_success.any())
     return outcomes
@@ -469,7 +482,8 @@ def test_sensing_ranks_the_repertoire_and_drives_closure():
 def test_without_sensing_feedback_no_posture_reaches_contact():
     hand = SensingHand()
     cfg = SelectionConfig(
-        top_k=8, trial_budget=40, max_generations=6, patience=6, closure_step_deg=0.0
+        top_k=8, trial_budget=40, max_generations=6, patience=6,
+        closure_drift=ClosureDrift(enabled=False),
     )
     rng = np.random.default_rng(7)
     rep = select(ANTIGEN, clone(ANTIGEN, CloneConfig(n=300), rng), hand, cfg, RewardConfig(), rng)
@@ -524,11 +538,6 @@ def test_confirmation_picks_a_best_that_holds_on_more_placements():
     [
         ({"affinity_threshold": -1.0}, "affinity_threshold"),
         ({"sensed_weight": 1.5}, "sensed_weight"),
-        ({"closure_step_deg": -1.0}, "closure_step_deg"),
-        ({"drift_levels": ()}, "drift_levels"),
-        ({"drift_levels": (0.0, -1.0)}, "drift_levels"),
-        ({"confirm_rounds": ((2,),)}, "confirm_rounds"),
-        ({"confirm_rounds": ((0, 1),)}, "confirm_rounds"),
         ({"robust_radius": -0.5}, "robust_radius"),
         ({"min_gain": float("inf")}, "min_gain"),
         ({"top_k": 0}, "top_k"),
@@ -544,9 +553,45 @@ def test_config_rejects_bad_values(kwargs, word):
         SelectionConfig(**kwargs)
 
 
+@pytest.mark.parametrize(
+    "group, kwargs, word",
+    [
+        (ClosureDrift, {"step_deg": -1.0}, "closure_drift.step_deg"),
+        (ClosureDrift, {"levels": ()}, "closure_drift.levels"),
+        (ClosureDrift, {"levels": (0.0, -1.0)}, "closure_drift.levels"),
+        (Confirmation, {"rounds": ((2,),)}, "confirmation.rounds"),
+        (Confirmation, {"rounds": ((0, 1),)}, "confirmation.rounds"),
+        (AffinityGrowth, {"factor": float("inf")}, "affinity_growth.factor"),
+    ],
+)
+def test_a_rule_group_rejects_bad_values(group, kwargs, word):
+    with pytest.raises(ValueError, match=word):
+        group(**kwargs)
+
+
+def test_a_rule_is_its_group_not_a_bare_value():
+    """The flat settings of before the groups (release_on_break=False) are refused by name,
+    not taken as a truthy object that leaves the rule on."""
+    with pytest.raises(ValueError, match="selection.release_on_break must be a ReleaseOnBreak"):
+        SelectionConfig(release_on_break=False)
+
+
+def test_switching_rules_off_and_on_by_name():
+    cfg = switch_rules(SelectionConfig(), ["release-on-break", "affinity_growth"])
+    assert not cfg.release_on_break.enabled and cfg.affinity_factor == 1.0
+    assert cfg.affinity_growth.factor == 1.5  # its other fields are kept
+    on = switch_rules(cfg, ["suppression_growth", "squeeze_on_drop"], enabled=True)
+    assert on.suppression_factor == 2.0 and on.squeeze_on_drop.enabled
+    groups = [f.name for f in dataclasses.fields(SelectionConfig)
+              if dataclasses.is_dataclass(getattr(SelectionConfig(), f.name))]
+    assert groups == list(SELECTION_RULES)  # every group can be switched by name
+    with pytest.raises(ValueError, match="unknown evaluator rule group 'relese'.*release_on_break"):
+        switch_rules(cfg, ["relese"])
+
+
 def test_default_budget_fits_the_primary_response():
     cfg = SelectionConfig()
-    reserve = sum(k * n for k, n in cfg.confirm_rounds)
+    reserve = sum(k * n for k, n in cfg.confirmation.rounds)
     assert cfg.trial_budget <= 48 and reserve < cfg.trial_budget
 
 
@@ -563,14 +608,16 @@ class _Recording(FarHand):
 
 
 def test_when_nothing_holds_the_next_trials_keep_further_from_every_failed_one():
-    def run(growth: float):
+    def run(growth: float | None):  # None: the rule off, as by default
         hand = _Recording()
-        cfg = SelectionConfig(affinity_threshold=2.0, affinity_growth=1.8, patience=4,
-                              suppression_growth=growth, confirm_rounds=())
+        cfg = SelectionConfig(affinity_threshold=2.0, affinity_growth=AffinityGrowth(factor=1.8),
+                              patience=4, confirmation=Confirmation(enabled=False),
+                              suppression_growth=SuppressionGrowth(enabled=growth is not None,
+                                                                   factor=growth or 2.0))
         batch = clone(ANTIGEN, CloneConfig(n=200), np.random.default_rng(0))
         return select(ANTIGEN, batch, hand, cfg, rng=np.random.default_rng(0)), hand.sent
 
-    (fixed, _), (grown, sent) = run(1.0), run(2.0)
+    (fixed, _), (grown, sent) = run(None), run(2.0)
     assert [h["suppression_radius"] for h in fixed.history] == [0.5] * fixed.generations
     radii = [h["suppression_radius"] for h in grown.history]
     assert radii[:2] == [0.5, 1.0]  # grown after the generation that held nothing ...
@@ -578,8 +625,8 @@ def test_when_nothing_holds_the_next_trials_keep_further_from_every_failed_one()
     assert len(set(radii[first:])) == 1  # ... and no further once something held
     failed = sent[0]  # generation 1 held nothing: generation 2 keeps 1.0 from all of it
     assert pairwise_affinity(sent[1], failed).min() > 1.0
-    with pytest.raises(ValueError, match="suppression_growth"):
-        SelectionConfig(suppression_growth=0.9)
+    with pytest.raises(ValueError, match="suppression_growth.factor"):
+        SuppressionGrowth(factor=0.9)
 
 
 class _Crushing(FarHand):
@@ -590,8 +637,9 @@ class _Crushing(FarHand):
 
 
 def test_a_crush_keeps_the_radius_so_the_release_can_correct_it_nearby():
-    cfg = SelectionConfig(affinity_threshold=2.0, affinity_growth=1.8, patience=4,
-                          suppression_growth=2.0, confirm_rounds=())
+    cfg = SelectionConfig(affinity_threshold=2.0, affinity_growth=AffinityGrowth(factor=1.8),
+                          patience=4, suppression_growth=SuppressionGrowth(enabled=True),
+                          confirmation=Confirmation(enabled=False))
     batch = clone(ANTIGEN, CloneConfig(n=200), np.random.default_rng(0))
     rep = select(ANTIGEN, batch, _Crushing(), cfg, rng=np.random.default_rng(0))
     assert [h["suppression_radius"] for h in rep.history] == [0.5] * rep.generations
@@ -612,8 +660,9 @@ class _CrushingLater(FarHand):
 
 
 def test_a_crush_after_the_radius_grew_takes_it_back_to_the_start():
-    cfg = SelectionConfig(affinity_threshold=2.0, affinity_growth=1.8, patience=4,
-                          suppression_growth=2.0, confirm_rounds=())
+    cfg = SelectionConfig(affinity_threshold=2.0, affinity_growth=AffinityGrowth(factor=1.8),
+                          patience=4, suppression_growth=SuppressionGrowth(enabled=True),
+                          confirmation=Confirmation(enabled=False))
     batch = clone(ANTIGEN, CloneConfig(n=200), np.random.default_rng(0))
     rep = select(ANTIGEN, batch, _CrushingLater(), cfg, rng=np.random.default_rng(0))
     radii = [h["suppression_radius"] for h in rep.history]

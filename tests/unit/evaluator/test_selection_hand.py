@@ -11,6 +11,7 @@ import pytest
 
 from services.cloner.cloning import CloneConfig, clone
 from services.evaluator.selection import (
+    Confirmation,
     SelectionConfig,
     closure_drift,
     select,
@@ -120,7 +121,7 @@ def test_selection_on_the_simulator_is_seeded(sim):
 def test_bench_evaluates_a_demonstration_end_to_end(sim):
     from services.evaluator.bench import evaluate_demo, markdown
 
-    cfg = SelectionConfig(top_k=4, trial_budget=6, confirm_rounds=((1, 2),))
+    cfg = SelectionConfig(top_k=4, trial_budget=6, confirmation=Confirmation(rounds=((1, 2),)))
     row = evaluate_demo(DEMOS / "cube-p1.csv", None, CloneConfig(n=100), cfg, None, 0, sim, 3)
     assert row["object"] == "cube:0.05" and row["raw_demo_passed"] is False
     assert row["trials_used"] <= 6 and row["repertoire_size"] == 4

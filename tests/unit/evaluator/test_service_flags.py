@@ -25,10 +25,10 @@ def test_flags_reach_the_config():
         _parse("--confirm-rounds", "6x1,3x2", "--robust-radius", "0.5", "--patience", "3",
                "--closure-step", "0", "--trial-budget", "64")
     )
-    assert cfg.confirm_rounds == ((6, 1), (3, 2))
-    assert (cfg.robust_radius, cfg.patience, cfg.closure_step_deg, cfg.trial_budget) == (
+    assert cfg.confirmation.rounds == ((6, 1), (3, 2))
+    assert (cfg.robust_radius, cfg.patience, cfg.closure_drift.step_deg, cfg.trial_budget) == (
         0.5, 3, 0.0, 64)
-    assert selection_config(_parse("--confirm-rounds", "none")).confirm_rounds == ()
+    assert selection_config(_parse("--confirm-rounds", "none")).confirmation.active == ()
 
 
 @pytest.mark.parametrize(
@@ -48,13 +48,19 @@ def test_a_bad_flag_is_named_before_the_service_starts(argv, says, capsys):
 
 
 def test_every_selection_field_has_a_flag():
-    from dataclasses import fields
+    from dataclasses import fields, is_dataclass
 
     parser = argparse.ArgumentParser()
     add_args(parser)
     dests = {a.dest for a in parser._actions}
-    assert {f"selection.{f.name}" for f in fields(SelectionConfig)} <= dests
-    assert len(fields(SelectionConfig)) == 24
+    leaves = set()
+    for f in fields(SelectionConfig):
+        group = getattr(SelectionConfig(), f.name)
+        names = [f"{f.name}.{g.name}" for g in fields(group)] if is_dataclass(group) else [f.name]
+        leaves |= {f"selection.{n}" for n in names}
+    assert leaves <= dests
+    assert len(leaves) == 28 and {"selection.release_on_break.enabled",
+                                  "selection.suppression_growth.factor"} <= leaves
 
 
 def test_the_generic_flags_reach_the_config_and_the_short_ones_win():
@@ -64,10 +70,51 @@ def test_the_generic_flags_reach_the_config_and_the_short_ones_win():
         "--selection.confirm_rounds", "3x1,1x2", "--selection.repertoire_size", "none",
         "--selection.top_k", "7", "--top-k", "9",
     ))
-    assert (cfg.suppression_radius, cfg.stop_when_all_pass, cfg.min_expected_reward) == (
+    assert (cfg.suppression_radius, cfg.stop_when_all_pass.enabled, cfg.min_expected_reward) == (
         0.25, True, 0.3)
-    assert cfg.drift_levels == (0.0, 1.5) and cfg.confirm_rounds == ((3, 1), (1, 2))
+    assert cfg.closure_drift.levels == (0.0, 1.5) and cfg.confirmation.rounds == ((3, 1), (1, 2))
     assert cfg.repertoire_size is None and cfg.top_k == 9
+    cfg = selection_config(_parse("--selection.release_on_break.enabled", "false",
+                                  "--selection.suppression_growth.enabled", "true",
+                                  "--selection.confirmation.rounds", "2x1"))
+    assert not cfg.release_on_break.enabled and cfg.suppression_factor == 2.0
+    assert cfg.confirmation.rounds == ((2, 1),)
+
+
+@pytest.mark.parametrize("argv, group, field, value", [
+    (["--selection.release_on_break", "false"], "release_on_break", "enabled", False),
+    (["--selection.squeeze_on_drop", "true"], "squeeze_on_drop", "enabled", True),
+    (["--selection.squeeze_short_only", "true"], "squeeze_on_drop", "short_only", True),
+    (["--selection.affinity_growth", "1"], "affinity_growth", "factor", 1.0),
+    (["--selection.closure_step_deg", "4"], "closure_drift", "step_deg", 4.0),
+    (["--selection.best_from_pool", "false"], "best_from_pool", "enabled", False),
+    (["--selection.suppression_growth", "2"], "suppression_growth", "enabled", True),
+    (["--selection.suppression_growth", "3", "--selection.suppression_growth.enabled", "false"],
+     "suppression_growth", "enabled", False),
+])
+def test_the_flat_flags_of_before_the_rule_groups_still_set_them(argv, group, field, value):
+    """docs/RESULTS.md's recorded commands use them; `--selection.suppression_growth 2` (the
+    factor 1 was off) also switches its group on; the last flag typed wins."""
+    cfg = selection_config(_parse(*argv))
+    assert getattr(getattr(cfg, group), field) == value
+
+
+def test_a_flat_key_and_its_group_s_field_in_one_file_are_refused(tmp_path, capsys):
+    from shared.runner import parse_service_args, service_parser
+
+    parser = service_parser("evaluator", "test")
+    add_args(parser)
+    path = tmp_path / "evaluator.toml"
+    path.write_text("[selection]\nsuppression_growth = 2\n")
+    assert selection_config(parse_service_args(parser, ["--config", str(path)])
+                            ).suppression_factor == 2.0
+    path.write_text('"selection.suppression_growth.enabled" = false\n'
+                    "[selection]\nsuppression_growth = 2\n")
+    with pytest.raises(SystemExit):
+        parse_service_args(parser, ["--config", str(path)])
+    err = capsys.readouterr().err
+    assert "key selection.suppression_growth: config file" in err
+    assert "key selection.suppression_growth.enabled sets the same setting" in err
 
 
 def test_a_config_file_sets_the_evaluator_and_the_flags_win(tmp_path, capsys):
@@ -80,8 +127,8 @@ def test_a_config_file_sets_the_evaluator_and_the_flags_win(tmp_path, capsys):
     add_args(parser)
     args = parse_service_args(parser, ["--config", str(path), "--selection.top_k", "5"])
     cfg = selection_config(args)
-    assert args.jitter == 0.002 and cfg.top_k == 5 and cfg.confirm_rounds == ((2, 1),)
-    assert cfg.stop_when_all_pass is True
+    assert args.jitter == 0.002 and cfg.top_k == 5 and cfg.confirmation.rounds == ((2, 1),)
+    assert cfg.stop_when_all_pass.enabled is True
     path.write_text('[selection]\nsensed_weight = 2.0\n')
     args = parse_service_args(parser, ["--config", str(path)])
     with pytest.raises(ValueError, match=f"config file {path} key selection.sensed_weight 2.0"):
@@ -153,7 +200,7 @@ def test_a_short_flag_is_the_same_setting_as_its_long_one_in_flags_and_files(tmp
     path.write_text("top_k = 3\nconfirm_rounds = [[8, 1], [4, 2]]\n")
     cfg = selection_config(parse_service_args(parser, ["--config", str(path),
                                                        "--selection.top_k", "5"]))
-    assert cfg.top_k == 5 and cfg.confirm_rounds == ((8, 1), (4, 2))
+    assert cfg.top_k == 5 and cfg.confirmation.rounds == ((8, 1), (4, 2))
     path.write_text("top_k = 3\n[selection]\ntop_k = 4\n")
     with pytest.raises(SystemExit):
         parse_service_args(parser, ["--config", str(path)])
