@@ -16,8 +16,6 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-DEFAULT_DEADLINE_S = 180.0
-
 
 @dataclass
 class Primary:
@@ -48,7 +46,7 @@ class InFlight:
     released as the new primary, the others wait on it in turn.
     """
 
-    def __init__(self, deadline_s: float = DEFAULT_DEADLINE_S) -> None:
+    def __init__(self, deadline_s: float) -> None:  # MemoryConfig.primary_deadline_s
         if not deadline_s > 0:
             raise ValueError(f"deadline_s must be > 0, got {deadline_s}")
         self.deadline_s = float(deadline_s)
