@@ -831,12 +831,12 @@ def grasp_markdown(data: dict) -> str:
         "are 95 % bootstrap intervals over cases, repertoires and placements; `coda minus` is "
         "the paired difference."
         + (
-            f" CODA with the rule group(s) {', '.join(data['ablate'])} switched off."
+            f" CODA's methods ran with the rule group(s) {', '.join(data['ablate'])} switched off."
             if data.get("ablate")
             else ""
         )
         + (
-            f" CODA with the rule group(s) {', '.join(data['enable'])} switched on."
+            f" CODA's methods ran with the rule group(s) {', '.join(data['enable'])} switched on."
             if data.get("enable")
             else ""
         )

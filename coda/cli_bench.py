@@ -240,14 +240,16 @@ def _grasp_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--ablate",
         metavar="RULE[,RULE]",
-        help="run CODA with these rule groups switched off: the trainer's "
+        help="run CODA's methods (coda, coda-table; an evaluator's group also coda-no-sarsa, "
+        "whose repertoire it changes) with these rule groups switched off: the trainer's "
         f"({', '.join(RULE_GROUPS)}; docs/sarsa.md) or the evaluator's "
         f"({', '.join(SELECTION_RULES)}; docs/immune.md)",
     )
     p.add_argument(
         "--enable",
         metavar="RULE[,RULE]",
-        help="run CODA with these rule groups switched on, for a group off by default (the "
+        help="run CODA's methods with these rule groups switched on, for a group off by "
+        "default (the "
         f"trainer's {off_by_default(GraspConfig(), RULE_GROUPS)}; the evaluator's "
         f"{off_by_default(SelectionConfig(), SELECTION_RULES)})",
     )

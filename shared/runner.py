@@ -211,7 +211,7 @@ def add_config_args(parser: argparse.ArgumentParser, section: str, cls: type) ->
             type=setting_converter(hint, f"--{dest}"),
             default=argparse.SUPPRESS,
             action=_Alias,  # the last flag typed for a setting is the one an error names
-            metavar=_metavar(hint),
+            metavar=setting_metavar(hint),
             help=f"default {show_value(default)}",
         )
 
@@ -284,7 +284,10 @@ def load_config_file(path: str, parser: argparse.ArgumentParser) -> dict[str, An
             except json.JSONDecodeError:
                 data = tomllib.loads(text)
     except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise ValueError(f"config file {path}: not JSON or TOML: {exc}") from None
+        hint = ("; a key and a table of one name (`release_on_break = false` beside a "
+                "`[selection.release_on_break]` table) set one setting twice: give one"
+                if "Cannot overwrite a value" in str(exc) else "")
+        raise ValueError(f"config file {path}: not JSON or TOML: {exc}{hint}") from None
     if not isinstance(data, dict):
         raise ValueError(f"config file {path}: expected a map of settings")
     actions = {a.dest: a for a in parser._actions if a.dest not in ("help", "config")}
@@ -445,7 +448,7 @@ def _one_value(action: argparse.Action, value: Any) -> Any:
     if getattr(convert, "native", False) or isinstance(value, str):
         return convert(value)
     if isinstance(value, bool):
-        raise ValueError(f"expected {_metavar(convert)}, got {value!r}")
+        raise ValueError(f"expected {setting_metavar(convert)}, got {value!r}")
     text = ",".join(map(str, value)) if isinstance(value, list) else str(value)
     return convert(text)
 
@@ -495,7 +498,7 @@ def show_value(value: Any) -> str:
     return str(value)
 
 
-def _metavar(hint: Any) -> str:
+def setting_metavar(hint: Any) -> str:
     import collections.abc
     import types
     import typing
@@ -509,7 +512,7 @@ def _metavar(hint: Any) -> str:
     args = typing.get_args(hint)
     if isinstance(hint, types.UnionType) or typing.get_origin(hint) is typing.Union:
         inner = [a for a in args if a is not type(None)]
-        shown = "|".join(dict.fromkeys(_metavar(a) for a in inner))
+        shown = "|".join(dict.fromkeys(setting_metavar(a) for a in inner))
         return f"{shown}|none" if len(inner) < len(args) else shown
     if typing.get_origin(hint) in (tuple, collections.abc.Sequence):
         return "A,B,..."
@@ -585,7 +588,7 @@ def setting_converter(hint: Any, name: str) -> Callable[[Any], Any]:
         return value
 
     conv.native = True  # type: ignore[attr-defined]  # reads file values as they are
-    conv.__name__ = _metavar(hint)
+    conv.__name__ = setting_metavar(hint)
     return conv
 
 

@@ -96,6 +96,11 @@ class ClosureDrift:
             _number_at_least("closure_drift.levels", v, 0.0)
         object.__setattr__(self, "levels", tuple(float(v) for v in levels))
 
+    @property
+    def applied(self) -> float:
+        """The step in effect: 0 when off (a release still moves a crushing parent)."""
+        return self.step_deg if self.enabled else 0.0
+
 
 @dataclass(frozen=True)
 class Confirmation:
@@ -118,7 +123,8 @@ class Confirmation:
         object.__setattr__(self, "rounds", tuple((int(k), int(n)) for k, n in rounds))
 
     @property
-    def active(self) -> tuple[tuple[int, int], ...]:
+    def applied(self) -> tuple[tuple[int, int], ...]:
+        """The rounds in effect: none when off."""
         return self.rounds if self.enabled else ()
 
 
@@ -135,8 +141,9 @@ class ReleaseOnBreak:
 class SqueezeOnDrop:
     """While nothing has passed, a parent whose trial touched the object but let it fall
     (nothing broken, no hand damage) is cloned with every finger on the object closed by the
-    full drift step (`closure_drift`, *squeeze*); with `short_only`, only the fingers that
-    pressed less than the person did. Tried on the heavy split and not adopted."""
+    full drift step (`closure_drift`, *squeeze*; with that group off there is no step, and
+    no squeeze); with `short_only`, only the fingers that pressed less than the person did.
+    Tried on the heavy split and not adopted."""
 
     enabled: bool = False
     short_only: bool = False
@@ -155,6 +162,11 @@ class AffinityGrowth:
     def __post_init__(self) -> None:
         _number_at_least("affinity_growth.factor", self.factor, 1.0)
 
+    @property
+    def applied(self) -> float:
+        """The factor in effect: 1 (no growth) when off."""
+        return self.factor if self.enabled else 1.0
+
 
 @dataclass(frozen=True)
 class SuppressionGrowth:
@@ -170,6 +182,11 @@ class SuppressionGrowth:
 
     def __post_init__(self) -> None:
         _number_at_least("suppression_growth.factor", self.factor, 1.0)
+
+    @property
+    def applied(self) -> float:
+        """The factor in effect: 1 (no growth) when off."""
+        return self.factor if self.enabled else 1.0
 
 
 @dataclass(frozen=True)
@@ -278,14 +295,6 @@ class SelectionConfig:
     def m(self) -> int:
         """The repertoire size M."""
         return self.top_k if self.repertoire_size is None else self.repertoire_size
-
-    @property
-    def affinity_factor(self) -> float:
-        return self.affinity_growth.factor if self.affinity_growth.enabled else 1.0
-
-    @property
-    def suppression_factor(self) -> float:
-        return self.suppression_growth.factor if self.suppression_growth.enabled else 1.0
 
 
 def switch_rules(config: SelectionConfig, names, enabled: bool = False) -> SelectionConfig:
@@ -707,7 +716,7 @@ class _Pool:
 def _reserve(pool: _Pool, cfg: SelectionConfig) -> int:
     """Trials kept back for the confirmation: only once something has passed."""
     passed = int(pool.passed.sum())
-    return sum(min(k, passed) * n for k, n in cfg.confirmation.active)
+    return sum(min(k, passed) * n for k, n in cfg.confirmation.applied)
 
 
 def select(
@@ -755,11 +764,11 @@ def select(
             parents, fitness = _parents(pool, last_kept, last_kept_score, ag, cfg, rcfg)
             candidates = clamp(check_postures(mutate_fn(parents, fitness, rng), "mutate_fn output"))
             if not pool.passed.any():  # nothing near the demonstration held: reach further,
-                threshold *= cfg.affinity_factor
+                threshold *= cfg.affinity_growth.applied
                 if any(r.get("broken") for r in pool.results):  # a crush is to be released
                     radius = cfg.suppression_radius  # by a small step: back to the start
                 else:  # and away from all that failed
-                    radius *= cfg.suppression_factor
+                    radius *= cfg.suppression_growth.applied
         kept, aff, _ = filter_by_affinity(candidates, ag, threshold)
         rew = reward(kept, ag, rcfg)
         sc = rew - cfg.affinity_weight * aff
@@ -856,7 +865,7 @@ def _confirm(
     """Retrial the passing antibodies among `rows` on fresh placements, round by round, the
     most robust first (`confirmation.rounds`); returns the trials used. One batch per round."""
     used = 0
-    for k, n in cfg.confirmation.active:
+    for k, n in cfg.confirmation.applied:
         passed = rows[pool.passed[rows]]
         if not len(passed) or used >= budget:
             break
@@ -918,9 +927,8 @@ def _parents(
         x, s = pool.x[rows], score[rows]
         broken = np.array([bool(pool.results[i].get("broken")) for i in rows], dtype=bool)
         dropped = ~pool.ok[rows] & ~pool.dmg[rows] & ~broken
-        step = cfg.closure_drift.step_deg if cfg.closure_drift.enabled else 0.0
         release_on, squeeze_on = cfg.release_on_break.enabled, cfg.squeeze_on_drop.enabled
-        drift = closure_drift(pool.sensed[rows], antigen, step, rcfg, broken,
+        drift = closure_drift(pool.sensed[rows], antigen, cfg.closure_drift.applied, rcfg, broken,
                               x if release_on else None, dropped if squeeze_on else None,
                               cfg.squeeze_on_drop.short_only)
         # a parent that crushed the object, or (squeeze on) let it fall, is not cloned where

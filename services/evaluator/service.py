@@ -32,6 +32,7 @@ from shared.runner import (
     config_from_flags,
     run_service,
     setting_converter,
+    setting_metavar,
 )
 
 log = logging.getLogger("coda")
@@ -97,33 +98,39 @@ def add_args(parser: argparse.ArgumentParser) -> None:
 
 
 # the flat settings of before the rule groups, kept as flags (docs/RESULTS.md's commands use
-# them): name -> (the group's field it sets, its type, what else it sets)
+# them): name -> (the group's field it sets, what else a value sets)
 _FLAT = {
-    "closure_step_deg": ("closure_drift.step_deg", float, None),
-    "drift_levels": ("closure_drift.levels", tuple[float, ...], None),
-    "confirm_rounds": ("confirmation.rounds", None, None),
-    "release_on_break": ("release_on_break.enabled", bool, None),
-    "squeeze_on_drop": ("squeeze_on_drop.enabled", bool, None),
-    "squeeze_short_only": ("squeeze_on_drop.short_only", bool, None),
-    "affinity_growth": ("affinity_growth.factor", float, None),
+    "closure_step_deg": ("closure_drift.step_deg", None),
+    "drift_levels": ("closure_drift.levels", None),
+    "confirm_rounds": ("confirmation.rounds", None),
+    "release_on_break": ("release_on_break.enabled", None),
+    "squeeze_on_drop": ("squeeze_on_drop.enabled", None),
+    "squeeze_short_only": ("squeeze_on_drop.short_only", None),
+    "affinity_growth": ("affinity_growth.factor", None),
     # the factor 1 was "off": a factor over 1 also switches the group on
-    "suppression_growth": ("suppression_growth.factor", float,
+    "suppression_growth": ("suppression_growth.factor",
                            lambda v: {"selection.suppression_growth.enabled": v > 1}),
-    "stop_when_all_pass": ("stop_when_all_pass.enabled", bool, None),
-    "best_from_pool": ("best_from_pool.enabled", bool, None),
+    "stop_when_all_pass": ("stop_when_all_pass.enabled", None),
+    "best_from_pool": ("best_from_pool.enabled", None),
 }
 
 
 def add_selection_args(parser: argparse.ArgumentParser) -> None:
     """--selection.* for every SelectionConfig field and rule group (--selection.NAME.enabled),
     and the flat flags of before the groups, each the same setting as the field it names."""
+    import typing
+
     add_config_args(parser, "selection", SelectionConfig)
-    for flat, (field, kind, implies) in _FLAT.items():
+    for flat, (field, implies) in _FLAT.items():
+        group, name = field.split(".")
+        hint = typing.get_type_hints(type(getattr(SelectionConfig(), group)))[name]
+        flag = f"--selection.{flat}"
         add_config_alias(
-            parser, f"--selection.{flat}", f"selection.{field}",
-            _rounds if kind is None else setting_converter(kind, f"--selection.{flat}"),
-            f"--selection.{field}, as it was named before the rule groups",
-            implies=implies, metavar="VALUE",
+            parser, flag, f"selection.{field}",
+            _rounds if field == "confirmation.rounds" else setting_converter(hint, flag),
+            f"--selection.{field}, as it was named before the rule groups"
+            + (" (over 1 it also switches the group on)" if implies else ""),
+            implies=implies, metavar=setting_metavar(hint),
         )
 
 

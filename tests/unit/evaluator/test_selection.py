@@ -578,10 +578,10 @@ def test_a_rule_is_its_group_not_a_bare_value():
 
 def test_switching_rules_off_and_on_by_name():
     cfg = switch_rules(SelectionConfig(), ["release-on-break", "affinity_growth"])
-    assert not cfg.release_on_break.enabled and cfg.affinity_factor == 1.0
+    assert not cfg.release_on_break.enabled and cfg.affinity_growth.applied == 1.0
     assert cfg.affinity_growth.factor == 1.5  # its other fields are kept
     on = switch_rules(cfg, ["suppression_growth", "squeeze_on_drop"], enabled=True)
-    assert on.suppression_factor == 2.0 and on.squeeze_on_drop.enabled
+    assert on.suppression_growth.applied == 2.0 and on.squeeze_on_drop.enabled
     groups = [f.name for f in dataclasses.fields(SelectionConfig)
               if dataclasses.is_dataclass(getattr(SelectionConfig(), f.name))]
     assert groups == list(SELECTION_RULES)  # every group can be switched by name

@@ -28,7 +28,7 @@ def test_flags_reach_the_config():
     assert cfg.confirmation.rounds == ((6, 1), (3, 2))
     assert (cfg.robust_radius, cfg.patience, cfg.closure_drift.step_deg, cfg.trial_budget) == (
         0.5, 3, 0.0, 64)
-    assert selection_config(_parse("--confirm-rounds", "none")).confirmation.active == ()
+    assert selection_config(_parse("--confirm-rounds", "none")).confirmation.applied == ()
 
 
 @pytest.mark.parametrize(
@@ -77,7 +77,7 @@ def test_the_generic_flags_reach_the_config_and_the_short_ones_win():
     cfg = selection_config(_parse("--selection.release_on_break.enabled", "false",
                                   "--selection.suppression_growth.enabled", "true",
                                   "--selection.confirmation.rounds", "2x1"))
-    assert not cfg.release_on_break.enabled and cfg.suppression_factor == 2.0
+    assert not cfg.release_on_break.enabled and cfg.suppression_growth.applied == 2.0
     assert cfg.confirmation.rounds == ((2, 1),)
 
 
@@ -107,7 +107,7 @@ def test_a_flat_key_and_its_group_s_field_in_one_file_are_refused(tmp_path, caps
     path = tmp_path / "evaluator.toml"
     path.write_text("[selection]\nsuppression_growth = 2\n")
     assert selection_config(parse_service_args(parser, ["--config", str(path)])
-                            ).suppression_factor == 2.0
+                            ).suppression_growth.applied == 2.0
     path.write_text('"selection.suppression_growth.enabled" = false\n'
                     "[selection]\nsuppression_growth = 2\n")
     with pytest.raises(SystemExit):
@@ -115,6 +115,11 @@ def test_a_flat_key_and_its_group_s_field_in_one_file_are_refused(tmp_path, caps
     err = capsys.readouterr().err
     assert "key selection.suppression_growth: config file" in err
     assert "key selection.suppression_growth.enabled sets the same setting" in err
+    path.write_text("[selection]\nrelease_on_break = false\n"
+                    "[selection.release_on_break]\nenabled = true\n")
+    with pytest.raises(SystemExit):
+        parse_service_args(parser, ["--config", str(path)])
+    assert "a key and a table of one name" in capsys.readouterr().err
 
 
 def test_a_config_file_sets_the_evaluator_and_the_flags_win(tmp_path, capsys):
