@@ -668,3 +668,14 @@ def test_a_crush_after_the_radius_grew_takes_it_back_to_the_start():
     radii = [h["suppression_radius"] for h in rep.history]
     assert radii[:2] == [0.5, 1.0]  # generation 1 failed without a crush: grown
     assert rep.generations >= 3 and radii[2] == 0.5, radii  # generation 2 crushed: back
+
+
+def test_every_rule_group_has_a_row_in_the_docs():
+    """docs/immune.md, *Rule groups*: one table row per group, as `NAME` (default)."""
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).parents[3] / "docs" / "immune.md").read_text()
+    rows = re.findall(r"^\| `([a-z_]+)` \((on|off)\)", text, re.M)
+    defaults = SelectionConfig()
+    assert rows == [(n, "on" if getattr(defaults, n).enabled else "off") for n in SELECTION_RULES]

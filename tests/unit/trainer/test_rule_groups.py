@@ -255,3 +255,13 @@ def test_a_flag_given_over_the_config_file_is_named_as_the_flag(tmp_path, capsys
                       "--connect", "tcp/127.0.0.1:9"])
     err = capsys.readouterr().err
     assert "--grasp.squeeze.steps -2: squeeze.steps" in err and "config file" not in err
+
+
+def test_every_rule_group_has_a_row_in_the_docs():
+    """docs/sarsa.md, *Rule groups*: one table row per group, in RULE_GROUPS order."""
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).parents[3] / "docs" / "sarsa.md").read_text()
+    table = text.split("## Rule groups", 1)[1].split("\n## ", 1)[0]
+    assert re.findall(r"^\| `([a-z_]+)`[ |(]", table, re.M) == list(RULE_GROUPS)
