@@ -618,6 +618,13 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:  # Ctrl-C in a command with nothing of its own to say: one line
         print(f"coda {args.command}: interrupted", file=sys.stderr)
         code = EXIT_INTERRUPTED
+    if code == EXIT_INTERRUPTED:
+        # what the interrupted frames held (a benchmark's worker pool and its semaphores) is
+        # let go before the exit, which runs no finalizers: else the resource tracker warns
+        # of "leaked semaphore objects" after the one line
+        import gc
+
+        gc.collect()
     sys.stderr.flush()
     os._exit(code)
 

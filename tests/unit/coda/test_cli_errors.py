@@ -51,6 +51,7 @@ def test_ctrl_c_in_a_long_command_is_one_line():
     assert run.returncode == 130 and "Traceback" not in run.stderr, run.stderr
     assert "SpawnPoolWorker" not in run.stderr, run.stderr  # the workers ignore Ctrl-C
     assert "\ncoda bench: interrupted\n" in run.stderr, run.stderr
+    assert "leaked semaphore" not in run.stderr, run.stderr  # the pool is let go before exit
 
 
 def test_an_unknown_flag_gets_its_subcommands_usage_and_a_hint():
