@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping, Sequence
+from typing import ClassVar
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -150,17 +151,15 @@ class SqueezeOnDrop:
 
 
 @dataclass(frozen=True)
-class AffinityGrowth:
-    """After a generation at whose end no antibody trialled so far has passed, the affinity
-    threshold is multiplied by `factor` for the next one: the demonstration's neighbourhood
-    held nothing (a glove that misreads the thumb, a person whose grip does not fit the
-    robot's hand), so the search reaches further from it. Chosen on dev (1.5)."""
+class _Growth:
+    """A factor a selection setting grows by after a generation that held nothing."""
 
-    enabled: bool = True
-    factor: float = 1.5
+    name: ClassVar[str]
+    enabled: bool
+    factor: float
 
     def __post_init__(self) -> None:
-        _number_at_least("affinity_growth.factor", self.factor, 1.0)
+        _number_at_least(f"{self.name}.factor", self.factor, 1.0)
 
     @property
     def applied(self) -> float:
@@ -169,7 +168,19 @@ class AffinityGrowth:
 
 
 @dataclass(frozen=True)
-class SuppressionGrowth:
+class AffinityGrowth(_Growth):
+    """After a generation at whose end no antibody trialled so far has passed, the affinity
+    threshold is multiplied by `factor` for the next one: the demonstration's neighbourhood
+    held nothing (a glove that misreads the thumb, a person whose grip does not fit the
+    robot's hand), so the search reaches further from it. Chosen on dev (1.5)."""
+
+    name: ClassVar[str] = "affinity_growth"
+    enabled: bool = True
+    factor: float = 1.5
+
+
+@dataclass(frozen=True)
+class SuppressionGrowth(_Growth):
     """On the same condition, and while no trial so far has broken the object (after one, the
     radius is back at suppression_radius), the suppression radius is multiplied by `factor`:
     the next candidates keep further from every antibody trialled, all of which failed. A
@@ -177,16 +188,9 @@ class SuppressionGrowth:
     corrects it by a small step, which a grown radius would suppress. Tried on the dev side
     (factor 2) and not adopted."""
 
+    name: ClassVar[str] = "suppression_growth"
     enabled: bool = False
     factor: float = 2.0
-
-    def __post_init__(self) -> None:
-        _number_at_least("suppression_growth.factor", self.factor, 1.0)
-
-    @property
-    def applied(self) -> float:
-        """The factor in effect: 1 (no growth) when off."""
-        return self.factor if self.enabled else 1.0
 
 
 @dataclass(frozen=True)
