@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import math
 import threading
 import time
 from collections.abc import Mapping
@@ -26,7 +27,7 @@ from typing import Any, Self
 import numpy as np
 
 from services.memory import clustering, forgetting
-from services.memory.index import RecallIndex, object_kind
+from services.memory.index import RecallIndex, object_kind, object_size
 from services.memory.inflight import InFlight
 from services.memory.recall import MemoryConfig, RecallResult
 from services.memory.store import (
@@ -83,7 +84,8 @@ class MemoryBook:
             ids, antigens, specs = self.store.class_index()
             self._ids = ids
             self._kind = {cid: object_kind(spec) for cid, spec in zip(ids, specs)}
-            self.index = RecallIndex(ids, antigens, [self._kind[c] for c in ids])
+            sizes = [object_size(spec) for spec in specs]
+            self.index = RecallIndex(ids, antigens, [self._kind[c] for c in ids], sizes)
             classes = self.store.list_classes()
             self._ready = {
                 c["id"] for c in classes if c["repertoire_size"] or c["best_reward"] is not None
@@ -133,13 +135,15 @@ class MemoryBook:
         self, antigen: np.ndarray, threshold: float | None = None, object: str | None = None
     ) -> RecallResult:
         """Nearest class and hit/miss, with no side effect (the `match` query). With `object`,
-        only classes of that object's kind are considered (index.object_kind)."""
+        only classes of that object's kind and about its size are considered
+        (index.object_kind, index.object_size)."""
         threshold = self.config.recall_threshold if threshold is None else float(threshold)
         if not (threshold > 0 and np.isfinite(threshold)):
             raise ValueError(f"recall threshold must be a positive number, got {threshold}")
         antigen = check_posture(antigen, "antigen")
-        kind = object_kind(object)
-        found = self.index.nearest(antigen, kind)
+        kind, size = object_kind(object), object_size(object)
+        ratio = self.config.recall_size_ratio if kind is not None and size else None
+        found = self.index.nearest(antigen, kind, size, ratio or math.inf)
         hit = found.class_id is not None and found.affinity <= threshold
         with self._lock:
             ready = None
@@ -154,6 +158,7 @@ class MemoryBook:
             ready,
             kind,
             found.considered,
+            ratio,
         )
 
     def observe(
@@ -189,7 +194,7 @@ class MemoryBook:
             self._ids.append(class_id)
             kind = object_kind(spec)
             self._kind[class_id] = kind
-            self.index.add(class_id, antigen, kind)
+            self.index.add(class_id, antigen, kind, object_size(spec))
         self._index_changed()
         return replace(result, class_id=class_id, ready=False)
 

@@ -21,6 +21,13 @@ a parametric spec (`cube:0.05,mass=0.3` and `cube:0.04` are both `cube`: sizes, 
 frictions of one shape share memory, as the recall threshold already lets neighbouring sizes
 do), `mesh:<file stem>` / `urdf:<file stem>` for a mesh (`mesh:/m/phone.obj@0.1` is
 `mesh:phone`), and the catalogue name for a catalogue object.
+
+Within a kind, recall with an object also asks that the class's object be of about the same
+size (`object_size`: a parametric spec's dimensions, a mesh's scale): every dimension within a
+factor `MemoryConfig.recall_size_ratio` of the antigen's. Neighbouring sizes share memory, as
+the threshold lets them; a 30 cm cylinder is not answered with a 3 cm one's grasp because the
+demonstration was the same. A class whose object has no size (a catalogue object, no object)
+fits every size of its kind.
 """
 
 from __future__ import annotations
@@ -41,6 +48,7 @@ TAIL_MAX = 1024
 _TIES = 2  # extra tree neighbours asked for, so equal distances resolve to the oldest class
 _EPS = 1e-12
 ALL = "*"  # the partition of every class (recall without an object)
+SIZE_DIMS = 3  # a box's three; a cube, sphere or mesh has one, a cylinder or prism two
 
 
 def object_kind(spec: str | None) -> str | None:
@@ -73,6 +81,29 @@ def _kind(spec: str) -> str | None:
     return head.strip().lower() or None
 
 
+def object_size(spec: str | None) -> tuple[float, ...]:
+    """The dimensions recall compares within a kind (module doc): a parametric spec's size,
+    a mesh's or URDF's scale, () for a catalogue object, no object or a spec that does not
+    parse (such a class fits any size)."""
+    if spec is None:
+        return ()
+    return _size(str(spec))
+
+
+@functools.lru_cache(maxsize=4096)
+def _size(spec: str) -> tuple[float, ...]:
+    try:
+        from shared.objects import parse_object_spec
+
+        parsed = parse_object_spec(spec.strip())
+    except (ValueError, ImportError):
+        return ()
+    if parsed.name:
+        return ()
+    dims = (parsed.scale,) if parsed.shape in ("mesh", "urdf") else tuple(parsed.size)
+    return tuple(float(d) for d in dims[:SIZE_DIMS] if d > 0)
+
+
 def features(postures: np.ndarray) -> np.ndarray:
     """(n, 5, 2) postures to (n, 10) Eq. 4 coordinates: Euclidean there is Eq. 4."""
     return normalise(np.asarray(postures, dtype=np.float64)).reshape(-1, 10)
@@ -85,18 +116,23 @@ class _Rows:
         self.x = np.empty((max(capacity, 1), 10))
         self.seq = np.empty(max(capacity, 1), dtype=np.int64)
         self.alive = np.empty(max(capacity, 1), dtype=bool)
+        self.size = np.full((max(capacity, 1), SIZE_DIMS), np.nan)  # log dimensions, NaN: none
         self.ids: list[str] = []
         self.n = 0
 
-    def append(self, class_id: str, x: np.ndarray, seq: int, alive: bool = True) -> int:
+    def append(
+        self, class_id: str, x: np.ndarray, seq: int, alive: bool = True, size=None
+    ) -> int:
         if self.n == len(self.x):
             grow = 2 * len(self.x)
             self.x = np.resize(self.x, (grow, 10))
             self.seq = np.resize(self.seq, grow)
             self.alive = np.resize(self.alive, grow)
+            self.size = np.vstack([self.size, np.full((grow - len(self.size), SIZE_DIMS), np.nan)])
         self.x[self.n] = x
         self.seq[self.n] = seq
         self.alive[self.n] = alive
+        self.size[self.n] = _log_size(()) if size is None else size
         self.ids.append(class_id)
         self.n += 1
         return self.n - 1
@@ -111,12 +147,27 @@ class _Part:
     dead_in_tree: int = 0
 
 
-def _new_part(ids: list[str], x: np.ndarray, seqs) -> _Part:
+def _log_size(dims) -> np.ndarray:
+    out = np.full(SIZE_DIMS, np.nan)
+    out[: len(dims)] = np.log(np.asarray(dims, dtype=np.float64))
+    return out
+
+
+def _fits(size: np.ndarray, q: np.ndarray, log_ratio: float) -> np.ndarray:
+    """Which rows of (n, SIZE_DIMS) log sizes are within log_ratio of q in every dimension
+    both have (a dimension either lacks fits)."""
+    off = np.abs(size - q)
+    return ~np.any(off > log_ratio + _EPS, axis=-1)
+
+
+def _new_part(ids: list[str], x: np.ndarray, seqs, sizes=None) -> _Part:
     n = len(ids)
     rows = _Rows(max(64, 2 * n))
     rows.x[:n] = x
     rows.seq[:n] = seqs
     rows.alive[:n] = True
+    if sizes is not None and n:
+        rows.size[:n] = sizes
     rows.ids = list(ids)
     rows.n = n
     part = _Part(rows, {cid: i for i, cid in enumerate(ids)})
@@ -142,11 +193,18 @@ class RecallIndex:
     """Nearest class by Eq. 4, over every class or over one object kind (module doc)."""
 
     def __init__(
-        self, ids: list[str], antigens: np.ndarray, kinds: list[str | None] | None = None
+        self,
+        ids: list[str],
+        antigens: np.ndarray,
+        kinds: list[str | None] | None = None,
+        sizes: list[tuple[float, ...]] | None = None,
     ) -> None:
         kinds = list(kinds) if kinds is not None else [None] * len(ids)
-        if len(kinds) != len(ids) or len(antigens) != len(ids):
-            raise ValueError(f"{len(ids)} ids, {len(antigens)} antigens, {len(kinds)} kinds")
+        sizes = list(sizes) if sizes is not None else [()] * len(ids)
+        if not len(kinds) == len(sizes) == len(antigens) == len(ids):
+            raise ValueError(
+                f"{len(ids)} ids, {len(antigens)} antigens, {len(kinds)} kinds, {len(sizes)} sizes"
+            )
         self._lock = threading.Lock()
         self._build_lock = threading.Lock()
         self._seq = 0
@@ -157,18 +215,24 @@ class RecallIndex:
         seqs = list(range(len(ids)))
         self._seq = len(ids)
         self._kind = dict(zip(ids, kinds))
-        self._parts[ALL] = _new_part(list(ids), x, seqs)
+        logs = np.array([_log_size(d) for d in sizes]).reshape(-1, SIZE_DIMS)
+        self._parts[ALL] = _new_part(list(ids), x, seqs, logs)
         by_kind: dict[str, list[int]] = {}
         for i, kind in enumerate(kinds):
             if kind is not None:
                 by_kind.setdefault(kind, []).append(i)
         for kind, rows in by_kind.items():
-            self._parts[kind] = _new_part([ids[i] for i in rows], x[rows], [seqs[i] for i in rows])
+            self._parts[kind] = _new_part(
+                [ids[i] for i in rows], x[rows], [seqs[i] for i in rows], logs[rows]
+            )
 
     # -- changes -------------------------------------------------------------------------------
 
-    def add(self, class_id: str, antigen: np.ndarray, kind: str | None = None) -> None:
+    def add(
+        self, class_id: str, antigen: np.ndarray, kind: str | None = None, size=()
+    ) -> None:
         x = features(antigen)[0]
+        log = _log_size(size)
         with self._lock:
             seq = self._seq
             self._seq += 1
@@ -179,7 +243,7 @@ class RecallIndex:
                 part = self._parts.get(name)
                 if part is None:
                     part = self._parts[name] = _Part(_Rows(), {})
-                part.where[class_id] = part.rows.append(class_id, x, seq)
+                part.where[class_id] = part.rows.append(class_id, x, seq, size=log)
 
     def remove(self, class_ids) -> None:
         with self._lock:
@@ -207,10 +271,15 @@ class RecallIndex:
 
     # -- recall --------------------------------------------------------------------------------
 
-    def nearest(self, antigen: np.ndarray, kind: str | None = None) -> Nearest:
+    def nearest(
+        self, antigen: np.ndarray, kind: str | None = None, size=(), size_ratio: float = math.inf
+    ) -> Nearest:
         """The nearest live class to `antigen`: among every class (kind None), or among the
-        classes of one object kind."""
+        classes of one object kind; with `size`, only those whose object's every dimension is
+        within a factor `size_ratio` of it (module doc)."""
         q = features(antigen)[0]
+        log_ratio = math.log(size_ratio) if size and math.isfinite(size_ratio) else None
+        qs = _log_size(size)
         with self._lock:
             part = self._parts.get(ALL if kind is None else kind)
             if part is None or not part.where:
@@ -219,17 +288,26 @@ class RecallIndex:
             rows = part.rows
             if part.tree is not None and part.built:
                 k = min(part.built, 1 + part.dead_in_tree + _TIES)
-                dist, idx = part.tree.query(q, k=k)
-                for d, i in zip(dist.tolist(), idx.tolist()):
-                    if not rows.alive[i]:
-                        continue
-                    if d < best_d - _EPS or (d <= best_d + _EPS and rows.seq[i] < best_seq):
-                        best_d, best_seq, best_row = float(d), int(rows.seq[i]), int(i)
+                while True:  # a size that does not fit asks the tree for more neighbours
+                    dist, idx = part.tree.query(q, k=k)
+                    for d, i in zip(np.atleast_1d(dist).tolist(), np.atleast_1d(idx).tolist()):
+                        if not rows.alive[i] or (
+                            log_ratio is not None and not _fits(rows.size[i], qs, log_ratio)
+                        ):
+                            continue
+                        if d < best_d - _EPS or (d <= best_d + _EPS and rows.seq[i] < best_seq):
+                            best_d, best_seq, best_row = float(d), int(rows.seq[i]), int(i)
+                    if best_row >= 0 or k >= part.built:
+                        break
+                    k = min(part.built, 4 * k)
             start = part.built if part.tree is not None else 0
             if rows.n > start:
                 diff = rows.x[start : rows.n] - q
                 d2 = np.einsum("ij,ij->i", diff, diff)
-                d2[~rows.alive[start : rows.n] | ~np.isfinite(d2)] = np.inf
+                skip = ~rows.alive[start : rows.n] | ~np.isfinite(d2)
+                if log_ratio is not None:
+                    skip |= ~_fits(rows.size[start : rows.n], qs, log_ratio)
+                d2[skip] = np.inf
                 j = int(np.argmin(d2))
                 d = math.sqrt(d2[j]) if math.isfinite(d2[j]) else math.inf
                 if d < best_d - _EPS or (
@@ -265,6 +343,7 @@ class RecallIndex:
                         part.rows.x[: part.rows.n].copy(),
                         part.rows.seq[: part.rows.n].copy(),
                         list(part.rows.ids),
+                        part.rows.size[: part.rows.n].copy(),
                     )
                     for name, part in self._parts.items()
                     if part.dead_in_tree > 64
@@ -272,8 +351,8 @@ class RecallIndex:
                     or (part.tree is None and len(part.where) > LINEAR_MAX)
                 }
             fresh = {}
-            for name, (n, live, x, seq, ids) in due.items():
-                fresh[name] = (n, _new_part([ids[i] for i in live], x[live], seq[live]))
+            for name, (n, live, x, seq, ids, size) in due.items():
+                fresh[name] = (n, _new_part([ids[i] for i in live], x[live], seq[live], size[live]))
             with self._lock:
                 for name, (n, new) in fresh.items():
                     old = self._parts[name]
@@ -286,7 +365,9 @@ class RecallIndex:
                     for i in range(n, old.rows.n):  # added since the snapshot
                         if old.rows.alive[i]:
                             cid = old.rows.ids[i]
-                            new.where[cid] = new.rows.append(cid, old.rows.x[i], old.rows.seq[i])
+                            new.where[cid] = new.rows.append(
+                                cid, old.rows.x[i], old.rows.seq[i], size=old.rows.size[i]
+                            )
                     self._parts[name] = new
                 self.builds += 1
             return len(fresh)

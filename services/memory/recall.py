@@ -74,6 +74,10 @@ class MemoryConfig:
     repeated successes strengthen a class (chapter §4: memory cells mature with use)."""
     mature_on_failure: bool = True
     """A failed secondary response starts a maturation of the class (docs/memory.md)."""
+    recall_size_ratio: float = 2.0
+    """Recall with an object answers only from classes whose object is within this factor of
+    its size in every dimension (index.object_size): neighbouring sizes share memory, a
+    ten-times larger object of the same shape does not."""
     fail_limit: int = 3
     """After this many failed takes in a row (primary or secondary responses; a maturation
     that did not help is not counted) a class is marked `failing` and is not recalled until
@@ -98,6 +102,7 @@ class MemoryConfig:
             need(ok and value >= low, name, f"an integer >= {low}")
 
         need(finite("recall_threshold") > 0, "recall_threshold", "> 0")
+        need(finite("recall_size_ratio") >= 1, "recall_size_ratio", ">= 1")
         for name in (
             "max_antibodies",
             "max_outcomes",
@@ -152,6 +157,8 @@ class RecallResult:
     and can answer (a `failing` class cannot: it is re-taught instead).
     `object_kind` is the scope recall searched: the kind of the antigen's object (only classes
     of that kind were considered), or None (every class); `considered` counts them.
+    `size_ratio` is set when the object had a size: only classes within that factor of it
+    could answer.
     """
 
     hit: bool
@@ -162,10 +169,14 @@ class RecallResult:
     ready: bool | None = None
     object_kind: str | None = None
     considered: int | None = None
+    size_ratio: float | None = None
 
     @property
     def scope(self) -> str:
-        return "all classes" if self.object_kind is None else f"classes of kind {self.object_kind}"
+        if self.object_kind is None:
+            return "all classes"
+        within = "" if self.size_ratio is None else f" within {self.size_ratio:g}x its size"
+        return f"classes of kind {self.object_kind}{within}"
 
     def as_dict(self) -> dict:
         distance = None if math.isinf(self.affinity) else self.affinity

@@ -73,18 +73,25 @@ def test_another_take_is_recalled_and_grasped_at_its_own_placement(system, takes
 
 
 def test_a_recalled_grasp_of_an_object_no_hand_can_place_fails_at_once(system, tmp_path):
-    """Memory recalls by the demonstration (and the object's kind), so a take on a cube too
-    wide for the hand may be answered from the 5 cm cube's class; the hand refuses to place
-    it, and every hand would: the teach says so at once, the trainer does not retry."""
-    first = system.teach("data/demos/cube.json")
-    assert first["success"], first
-    wide = json.loads(open("data/demos/cube.json").read()) | {"object": "cube:0.14"}
-    path = tmp_path / "wide.json"
-    path.write_text(json.dumps(wide))
+    """Memory recalls by the demonstration, the object's kind and about its size: a take on a
+    12 cm cube is answered from a 6 cm cube's class (2x), one on a 13 cm cube (2.2x) gets a
+    primary response of its own. Neither cube fits the open hand, and every hand would refuse
+    them: both teaches fail at once, saying so, and the trainer does not retry."""
+    take = json.loads(open("data/demos/cube.json").read())
+
+    def teach(obj: str) -> dict:
+        path = tmp_path / f"{obj.replace(':', '-')}.json"
+        path.write_text(json.dumps(take | {"object": obj}))
+        return system.teach(str(path))
+
+    first = teach("cube:0.06")
+    assert first["response"] == "primary" and first["stored"], first
     before = system.log().count("trying again in")
-    out = system.teach(str(path))
-    assert out["response"] == "secondary" and out["class_id"] == first["class_id"], out
-    assert out["success"] is False and "too wide for the open hand" in out["trial"]["error"]
+    for obj, response in [("cube:0.12", "secondary"), ("cube:0.13", "primary")]:
+        out = teach(obj)
+        assert out["response"] == response, out
+        assert (out["class_id"] == first["class_id"]) is (response == "secondary"), out
+        assert out["success"] is False and "too wide for the open hand" in json.dumps(out), out
     assert system.log().count("trying again in") == before, system.log()[-3000:]
 
 

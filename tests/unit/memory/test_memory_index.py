@@ -3,6 +3,7 @@ adds, removals and rebuilds, with recall going on while a rebuild or re-clusteri
 
 from __future__ import annotations
 
+import math
 import threading
 
 import numpy as np
@@ -11,7 +12,7 @@ import pytest
 from services.memory import clustering, index
 from services.memory.bench import scaled_antigens
 from services.memory.book import MemoryBook
-from services.memory.index import RecallIndex, object_kind
+from services.memory.index import RecallIndex, object_kind, object_size
 from services.memory.recall import MemoryConfig, recall
 
 
@@ -22,40 +23,60 @@ def small_index(monkeypatch):
     monkeypatch.setattr(index, "TAIL_MAX", 20)
 
 
-def _check(idx: RecallIndex, ids, postures, specs, queries, alive) -> None:
-    for q in queries:
-        for kind in (None, "cube", "sphere"):
+def _fits(spec: str, size: tuple, ratio: float) -> bool:
+    return all(abs(math.log(a / b)) <= math.log(ratio) for a, b in zip(object_size(spec), size))
+
+
+def _check(idx: RecallIndex, ids, postures, specs, queries, alive, sizes=None) -> None:
+    for q, size in zip(queries, sizes or [()] * len(queries)):
+        for kind in (None, "cube", "sphere", "cylinder"):
+            ratio = 1.3 if size and kind else math.inf
             keep = [
                 i
                 for i in range(len(ids))
-                if alive[i] and (kind is None or object_kind(specs[i]) == kind)
+                if alive[i]
+                and (kind is None or object_kind(specs[i]) == kind)
+                and (not math.isfinite(ratio) or _fits(specs[i], size, ratio))
             ]
             want = recall(q, postures[keep], [ids[i] for i in keep]) if keep else None
-            got = idx.nearest(q, kind)
+            got = idx.nearest(q, kind, size, ratio)
             if want is None:
                 assert got.class_id is None
                 continue
             assert got.class_id == want.nearest and got.affinity == pytest.approx(want.affinity)
-            assert got.considered == len(keep)
+            assert got.considered == sum(
+                alive[i] and (kind is None or object_kind(specs[i]) == kind)
+                for i in range(len(ids))
+            )
 
 
 def test_the_index_answers_as_the_linear_scan(small_index) -> None:
     postures, specs = scaled_antigens(400, seed=3)
     ids = [f"c-{i:06d}" for i in range(400)]
     queries = postures[::37] + np.random.default_rng(0).normal(0, [2, 0.2], (11, 5, 2))
-    idx = RecallIndex(ids[:200], postures[:200], [object_kind(s) for s in specs[:200]])
+    # each query also asks once for an object's size: of its own class, and twice as large
+    sizes = [object_size(s) for s in specs[::37]] + [
+        tuple(2 * d for d in object_size(s)) for s in specs[: 11 * 37 : 37]
+    ]
+    queries = np.concatenate([queries, queries])
+    idx = RecallIndex(
+        ids[:200],
+        postures[:200],
+        [object_kind(s) for s in specs[:200]],
+        [object_size(s) for s in specs[:200]],
+    )
     alive = [True] * 200
-    _check(idx, ids[:200], postures[:200], specs[:200], queries, alive)
+    _check(idx, ids[:200], postures[:200], specs[:200], queries, alive, sizes)
     for i in range(200, 400):  # past the tail limit: a rebuild is due
-        idx.add(ids[i], postures[i], object_kind(specs[i]))
+        idx.add(ids[i], postures[i], object_kind(specs[i]), object_size(specs[i]))
         alive.append(True)
     idx.remove([ids[i] for i in range(0, 400, 3)])
     for i in range(0, 400, 3):
         alive[i] = False
     assert idx.rebuild_due
-    _check(idx, ids, postures, specs, queries, alive)
+    _check(idx, ids, postures, specs, queries, alive, sizes)
     assert idx.rebuild() >= 1 and not idx.rebuild_due
-    _check(idx, ids, postures, specs, queries, alive)
+    _check(idx, ids, postures, specs, queries, alive, sizes)
     assert len(idx) == sum(alive)
 
 

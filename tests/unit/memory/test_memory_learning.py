@@ -139,7 +139,8 @@ def test_a_phone_demonstration_never_gets_the_mouse_grasp(svc: FakeService) -> N
     q = {"angles": ",".join(str(a) for a in near[:, 0]), "forces": ",".join(map(str, near[:, 1]))}
     status, got = answer("match", dict(q, object=MOUSE), book)
     assert status == 200 and got["class_id"] == mouse and got["object_kind"] == "mesh:mouse"
-    assert got["scope"] == "classes of kind mesh:mouse" and got["considered"] == 1
+    assert got["scope"] == "classes of kind mesh:mouse within 2x its size"
+    assert got["considered"] == 1
     status, got = answer("match", dict(q, object="mesh:/other/kettle.obj@1"), book)
     assert status == 200 and not got["hit"] and got["nearest"] is None and got["considered"] == 0
     status, got = answer("match", q, book)  # no object: every class, as before
@@ -157,6 +158,30 @@ def test_a_variant_of_the_same_shape_recalls_the_class(svc: FakeService) -> None
     svc.handlers["antigen"](_antigen(2, REST, "sphere:0.027"))
     (recall,) = svc.take("recall")
     assert not recall["hit"] and recall["class_id"] != cube
+
+
+def test_a_much_larger_object_of_the_same_shape_is_not_answered_from_memory(
+    svc: FakeService,
+) -> None:
+    small = _teach(svc, 0, REST, "cylinder:0.03x0.06")
+    for n, (obj, hit) in enumerate(
+        [
+            ("cylinder:0.3x0.06", False),  # ten times the radius: the same take, a typo
+            ("cylinder:0.04x0.08", True),  # the next size shares the class
+            ("cylinder:0.03x0.2", False),  # taller past the ratio in one dimension
+            ("mesh:/objects/duck.obj@0.6", False),  # another kind
+        ],
+        start=1,
+    ):
+        svc.handlers["antigen"](_antigen(n, REST, obj))
+        (recall,) = svc.take("recall")
+        assert recall["hit"] is hit and (recall["class_id"] == small) is hit, obj
+    status, got = answer("match", {"angles": "0,0,0,0,0", "forces": "0,0,0,0,0",
+                                   "object": "cylinder:0.3x0.06"}, svc.book)
+    assert status == 200 and got["scope"] == "classes of kind cylinder within 2x its size"
+    assert MemoryConfig(recall_size_ratio=1.0).recall_size_ratio == 1.0
+    with pytest.raises(ValueError, match="recall_size_ratio"):
+        MemoryConfig(recall_size_ratio=0.5)
 
 
 def test_an_antigen_without_an_object_recalls_among_every_class(tmp_path: Path) -> None:
