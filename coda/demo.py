@@ -163,7 +163,9 @@ def awaited(kind: str | None, msg: dict | None) -> str:
     """What a teach waits for after its last message `kind` (None: nothing came yet), so that
     a long wait (a grasp retried on a silent hand) names the stage it sits in."""
     if kind in (None, "antigen"):
-        return "memory's recall"
+        # memory answers a take that matches a class whose primary response still runs only
+        # once that primary ends (coalescing), which takes as long as a primary response
+        return "memory's recall (or a running primary response of the class it matches)"
     if kind == "recall":
         if (msg or {}).get("hit"):
             return "the trainer's secondary response (the grasp on the hand)"

@@ -72,7 +72,7 @@ def test_a_long_wait_names_the_stage_it_waits_in() -> None:
     assert "the trainer's outcome (training, then the grasp on the hand)" in describe_wait(
         "repertoire", {}, 12
     )
-    assert "memory's recall" in describe_wait(None, None, 10)
+    assert "memory's recall (or a running primary response" in describe_wait(None, None, 10)
     assert "the trainer's secondary response" in describe_wait("recall", {"hit": True}, 10)
     assert "the cloner's antibodies" in describe_wait("recall", {"hit": False}, 10)
 
