@@ -253,14 +253,19 @@ def _grip_seeds(repertoire: int, episodes: int) -> np.ndarray:
 
 
 def _grasp_with(policy, sim, obj: str, seeds: int) -> dict:
-    """The trainer's closed loop (services.trainer.execute.grasp) over the placements."""
+    """The trainer's closed loop (services.trainer.execute.grasp) over the placements.
+
+    `broken` is the grasp's own, as the trial judges it at the end of the lift and shakes
+    (what `_execute` reads for the direct command): the hand opens after that, and an object
+    it lets fall can press a finger past its break force then, which is no part of the grasp
+    (the simulator's `broken` keeps counting until the next placement)."""
     from services.trainer.execute import SimHand, grasp
 
     hand = SimHand(sim)
     ok, broken, damage, failures = [], [], [], []
     for s in range(seeds):
         outcome = grasp(policy, hand, obj, EXEC_BASE_SEED + s, JITTER_M)[0]
-        broken.append(sim.broken)
+        broken.append(bool(outcome.get("broken", False)))
         damage.append(bool(outcome["damage"]))
         ok.append(bool(outcome["success"]) and not damage[-1] and not broken[-1])
         why = outcome.get("failure") or ("broken" if broken[-1] else "hand damage")
