@@ -522,8 +522,10 @@ def demo_cases(
     names = [Path(p).name for p in paths]
     cases = []
     for path, name in zip(paths, names):
-        ex = reading.extract(path)  # RecordingError names the file and what is wrong with it
-        spec = obj or ex.object
+        # RecordingError names the file and what is wrong with it; `obj` replaces the object
+        # the file names, which is then not read at all (as `coda glove extract --object`)
+        ex = reading.extract(path, object=obj)
+        spec = ex.object
         if not spec:
             raise ValueError(f"{path}: the recording names no object; pass --object SPEC")
         # the file's name labels its rows; two files of one name (a/take.csv, b/take.csv)
@@ -595,7 +597,13 @@ def bench_grasp(
 
     if algorithm not in ALGORITHMS:
         raise ValueError(f"unknown algorithm {algorithm!r}; choose from {', '.join(ALGORITHMS)}")
-    methods = list(methods or METHODS)
+    methods = list(METHODS) if methods is None else [str(m).strip() for m in methods]
+    if not methods or not all(methods):
+        raise ValueError(f"--methods: an empty method name; choose from "
+                         f"{', '.join(METHODS + OPTIONAL_METHODS)} (leave it out for all)")
+    twice = sorted({m for m in methods if methods.count(m) > 1})
+    if twice:
+        raise ValueError(f"--methods names {', '.join(twice)} more than once")
     unknown = [m for m in methods if m not in METHODS + OPTIONAL_METHODS]
     if unknown:
         raise ValueError(

@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import glob
 import json
+import os
 import re
 import sys
 import time
@@ -349,7 +350,7 @@ def _grasp(args: argparse.Namespace) -> tuple[str, dict, Table]:
             repertoires=args.repertoires,
             split=args.split,
             persons=args.persons,
-            methods=args.methods.split(",") if args.methods else None,
+            methods=args.methods.split(",") if args.methods is not None else None,
             ablate=[n for n in args.ablate.split(",") if n.strip()] if args.ablate else None,
             ppo_steps=_ints(args.ppo_steps, "--ppo-steps") if args.ppo_steps else None,
             enable=[n for n in args.enable.split(",") if n.strip()] if args.enable else None,
@@ -884,6 +885,19 @@ def _results_path(args: argparse.Namespace) -> Path:
     return Path("runs") / f"bench-{args.which}-{stamp}" / "RESULTS.md"
 
 
+def _check_output(which: str, flag: str, path: Path) -> None:
+    """Refuse an output path the run could not write, before the run rather than after it."""
+    if path.is_dir():
+        raise SystemExit(f"coda bench {which}: {flag} {path} is a directory; give a file name")
+    parent = path.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise SystemExit(f"coda bench {which}: {flag} {path}: {parent} is not a directory")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise SystemExit(f"coda bench {which}: {flag} {path}: {parent} is not writable")
+
+
 def _run(args: argparse.Namespace) -> int:
     from coda import progress
 
@@ -892,6 +906,9 @@ def _run(args: argparse.Namespace) -> int:
     what = "quick run" if getattr(args, "quick", False) else "full run"
     try:
         section = _section(args)  # a bad --section fails before the benchmark runs, not after
+        _check_output(args.which, "--results", results)
+        if args.json:
+            _check_output(args.which, "--json", Path(args.json))
         with progress.job(f"bench {args.which}"):
             title, data, md = BENCHES[args.which].run(args)
     except SystemExit as exc:

@@ -197,6 +197,9 @@ def run_synth(args: argparse.Namespace) -> int:
     except OSError as exc:
         print(f"coda glove synth: --out {args.out}: {exc.strerror or exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    unread = _read_back(args.out, args.format)
+    if unread:
+        print(f"coda glove synth: warning: {unread}", file=sys.stderr)
     hold = rec.meta["hold_glove"]
     print(
         f"wrote {args.out}: {spec} by {person.name} (seed {args.seed}), "
@@ -208,6 +211,28 @@ def run_synth(args: argparse.Namespace) -> int:
         + " N"
     )
     return 0
+
+
+def _read_back(path: str, fmt: str) -> str | None:
+    """Why `coda glove extract` (and a teach) would find no hold in a recording synth wrote,
+    with the flag that reads it, or None when the defaults read it. A person holding an
+    object that breaks below a newton presses less than a hold is found at by default."""
+    from services.glove.recording import RecordingError, StableWindowConfig, extract
+
+    glove = "vmg30" if fmt == "vmg30" else "coda"
+    try:
+        extract(path, glove=glove)
+        return None
+    except RecordingError as exc:
+        refusal = str(exc)
+    for light in (0.2, 0.1, 0.05):
+        try:
+            extract(path, StableWindowConfig(light_grip_n=light), glove=glove)
+        except RecordingError:
+            continue
+        return (f"{refusal}; it is read back with --light-grip {light:g} (give that flag to "
+                "`coda glove extract`, `coda teach` and `coda bench grasp --demo`)")
+    return f"{refusal}; the recording is not read back as a grasp with any light grip"
 
 
 def describe(extraction: Extraction) -> str:

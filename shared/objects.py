@@ -126,7 +126,9 @@ def obj_vertex_bounds(path: str) -> tuple[list[float], list[float]]:
                 hi = [max(a, b) for a, b in zip(hi, xyz)]
                 count += 1
     if count < 4:
-        raise ValueError("no mesh vertices")
+        raise ValueError(
+            "no mesh vertices" if not count else f"{count} mesh vertices; a mesh needs at least 4"
+        )
     return lo, hi
 
 
@@ -197,13 +199,24 @@ def _read_extent(shape: str, path: str, scale: float) -> tuple[float, float, flo
     raise _Unsized(f"URDF {found!r}: its collision geometry is a {node.tag}", False)
 
 
+def _shown(value: float, low: float, high: float) -> str:
+    """`value` to 3 significant digits, or as many more as it takes not to look inside
+    low..high (1000.0001 is not "1000", outside 0.1..1000)."""
+    for digits in range(3, 17):
+        text = f"{value:.{digits}g}"
+        if not low <= float(text) <= high:
+            return text
+    return repr(value)
+
+
 def check_size(spec: ObjectSpec, extent) -> None:
     """ObjectSpecError unless the object's largest side is one a hand can hold at all
     (MIN_SIZE_M..MAX_SIZE_M, as for a primitive's sizes); a file's scale is easy to get wrong."""
     largest = max(float(v) for v in extent)
     if not MIN_SIZE_M <= largest <= MAX_SIZE_M:
         raise ObjectSpecError(
-            f"object spec {str(spec)!r}: the object is {largest:.3g} m across at scale "
+            f"object spec {str(spec)!r}: the object is "
+            f"{_shown(largest, MIN_SIZE_M, MAX_SIZE_M)} m across at scale "
             f"{spec.scale:g}; its largest side must be within {MIN_SIZE_M:g}..{MAX_SIZE_M:g} m "
             "(change @SCALE)"
         )
@@ -304,7 +317,8 @@ def parse_object_spec(text: str) -> ObjectSpec:
     for s in size:
         if not MIN_SIZE_M <= s <= MAX_SIZE_M:
             raise ObjectSpecError(
-                f"object spec {text!r}: size {s:g} m is outside {MIN_SIZE_M:g}..{MAX_SIZE_M:g} m"
+                f"object spec {text!r}: size {_shown(s, MIN_SIZE_M, MAX_SIZE_M)} m is outside "
+                f"{MIN_SIZE_M:g}..{MAX_SIZE_M:g} m"
             )
     return ObjectSpec(shape, size, text=spec, **extras)
 
@@ -338,7 +352,8 @@ def _options(options: list[str], text: str) -> dict:
             low, high, unit = OPTION_RANGES[key]
             if not low <= number <= high:
                 raise ObjectSpecError(
-                    f"object spec {text!r}: {key} {number:g}{' ' + unit if unit else ''} is "
+                    f"object spec {text!r}: {key} {_shown(number, low, high)}"
+                    f"{' ' + unit if unit else ''} is "
                     f"outside {low:g}..{high:g}{' ' + unit if unit else ''}"
                 )
             extras[_OPTION_FIELDS[key]] = number

@@ -993,6 +993,10 @@ def _find_hold(frames: np.ndarray, config: StableWindowConfig, contact_n: float,
             if not loaded.any()
             else f"lower {FLAGS['leave_deg']}"
         )
+        most = float(total.max())
+        if not loaded.any() and 0 < round(most, 2) < config.light_grip_n:  # a fragile object
+            relax += (f", or {FLAGS['light_grip_n']} below {most:.2f} N for a light grasp "
+                      f"(now {config.light_grip_n:g} N)")
         raise NoHold(f"no grasp: {seen}; {flexed}; {relax} if this is a grasp")
     loaded[: first_move or 0] = False
     gap = max(1, round(0.1 / max(float(np.median(np.diff(t))), 1e-6)))

@@ -84,10 +84,25 @@ def test_bad_arguments_are_named(tmp_path):
         (["--workers", "0"], "--workers: must be 1 or more, got 0"),
         (["--demo", "x.csv", "--demo", "x.csv"], "--demo x.csv is given twice"),
         (["--trial-budget", "0"], "--trial-budget: must be 1 or more, got 0"),
+        (["--methods", ""], "--methods: an empty method name"),
+        (["--methods", "coda,raw,coda"], "--methods names coda more than once"),
+        (["--json", str(tmp_path)], f"--json {tmp_path} is a directory"),
+        (["--results", str(tmp_path)], f"--results {tmp_path} is a directory"),
+        (["--results", str(bad_object / "R.md")], "bad-object.json is not a directory"),
     ]:
         run = _bench(*argv, "--seeds", "1")
         assert run.returncode == 2 and says in run.stderr, (argv, run.stderr)
         assert "done in" not in run.stderr  # refused before any work
+
+
+def test_object_replaces_the_one_a_demonstration_names_without_reading_it(tmp_path):
+    from coda.bench_grasp import demo_cases
+
+    take = json.loads((ROOT / "data" / "demos" / "cube.json").read_text())
+    path = tmp_path / "take.json"
+    path.write_text(json.dumps(take | {"object": "cube:0.05,mass=0.1,mass=0.2"}))
+    ((obj, label, antigen),) = demo_cases([str(path)], "cube:0.04")
+    assert obj == "cube:0.04" and label == "demo:take.json" and antigen.shape == (5, 2)
 
 
 def test_a_catalogue_object_by_name_in_its_own_section(tmp_path):

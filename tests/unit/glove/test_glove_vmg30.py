@@ -229,3 +229,18 @@ def test_cli_synth_warns_of_an_object_the_simulated_hand_refuses(tmp_path, capsy
     assert out.exists()
     assert parse(["glove", "synth", "--object", "egg", "--person", "3", "--out", str(out)]) == 0
     assert "warning" not in capsys.readouterr().err
+
+
+def test_cli_synth_says_when_extract_would_find_no_hold_and_which_flag_reads_it(
+    tmp_path, capsys
+):
+    """A person holds a 0.2 N-break cylinder with less than the 0.4 N light grip that extract
+    looks for: the recording is written, and synth names the flag that reads it back."""
+    out = tmp_path / "fragile.csv"
+    spec = "cylinder:0.015x0.05,mass=0.01,break=0.2"
+    assert parse(["glove", "synth", "--object", spec, "--person", "3", "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "no grasp: forces never rise" in err and "--light-grip below 0.20 N" in err, err
+    assert "it is read back with --light-grip 0.1" in err, err
+    assert parse(["glove", "extract", str(out)]) == 2
+    assert parse(["glove", "extract", str(out), "--light-grip", "0.1"]) == 0

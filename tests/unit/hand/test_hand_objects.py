@@ -80,3 +80,16 @@ def test_a_file_object_outside_the_hands_sizes_is_refused_naming_the_scale(sim):
         sim.trial("mesh:duck_vhacd.obj@100", FIRM)
     with pytest.raises(ObjectSpecError, match="plane.urdf.*200 m across"):
         sim.trial("urdf:plane.urdf@1", FIRM)
+
+
+def test_a_value_just_outside_its_range_is_shown_with_the_digits_that_say_so(tmp_path):
+    from shared.objects import obj_vertex_bounds, parse_object_spec
+
+    with pytest.raises(ObjectSpecError, match=r"break 1000\.0001 N is outside 0\.1\.\.1000 N"):
+        parse_object_spec("cube:0.05,break=1000.0001")
+    with pytest.raises(ObjectSpecError, match=r"size 0\.0049 m is outside 0\.005\.\.0\.5 m"):
+        parse_object_spec("cube:0.0049")
+    tri = tmp_path / "tri.obj"
+    tri.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    with pytest.raises(ValueError, match="3 mesh vertices; a mesh needs at least 4"):
+        obj_vertex_bounds(str(tri))
