@@ -907,8 +907,8 @@ def _run(args: argparse.Namespace) -> int:
     try:
         section = _section(args)  # a bad --section fails before the benchmark runs, not after
         _check_output(args.which, "--results", results)
-        if args.json:
-            _check_output(args.which, "--json", Path(args.json))
+        default_json = results.parent / "results" / f"{section}.json"
+        _check_output(args.which, "--json", Path(args.json or default_json))
         with progress.job(f"bench {args.which}"):
             title, data, md = BENCHES[args.which].run(args)
     except SystemExit as exc:
@@ -919,7 +919,7 @@ def _run(args: argparse.Namespace) -> int:
     if getattr(args, "quick", False):
         title += " (quick run)"
         data["quick"] = True
-    json_path = args.json or str(results.parent / "results" / f"{section}.json")
+    json_path = args.json or str(default_json)
     if callable(md):  # a long run's table is drawn only once its figures are safe on disk
         saved = save_json(section, data, json_path, results)
         try:

@@ -971,6 +971,7 @@ def _find_hold(frames: np.ndarray, config: StableWindowConfig, contact_n: float,
                 f"for the rest is a grip; pass {FLAGS['rest_s']} 0 if the recording has no "
                 "rest (forces then count from zero)"
             )
+    reach_rise = seen.get("reach_rise_n")  # what find_hold's light grasp compares
     if not loaded.any() or first_move is None:
         seen = (
             f"forces never rise above {where} by {config.grip_force_n:g} N "
@@ -993,10 +994,10 @@ def _find_hold(frames: np.ndarray, config: StableWindowConfig, contact_n: float,
             if not loaded.any()
             else f"lower {FLAGS['leave_deg']}"
         )
-        most = float(total.max())
-        if not loaded.any() and 0 < round(most, 2) < config.light_grip_n:  # a fragile object
-            relax += (f", or {FLAGS['light_grip_n']} below {most:.2f} N for a light grasp "
-                      f"(now {config.light_grip_n:g} N)")
+        light = math.floor(100 * reach_rise) / 100 if reach_rise else 0.0
+        if not loaded.any() and 0 < light < config.light_grip_n:  # a fragile object's take
+            relax += (f", or {FLAGS['light_grip_n']} {light:.2f} or less for a light grasp "
+                      f"(the most a finger rose at the reach; now {config.light_grip_n:g} N)")
         raise NoHold(f"no grasp: {seen}; {flexed}; {relax} if this is a grasp")
     loaded[: first_move or 0] = False
     gap = max(1, round(0.1 / max(float(np.median(np.diff(t))), 1e-6)))

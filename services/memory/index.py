@@ -26,8 +26,8 @@ Within a kind, recall with an object also asks that the class's object be of abo
 size (`object_size`: a parametric spec's dimensions, a mesh's scale): every dimension within a
 factor `MemoryConfig.recall_size_ratio` of the antigen's. Neighbouring sizes share memory, as
 the threshold lets them; a 30 cm cylinder is not answered with a 3 cm one's grasp because the
-demonstration was the same. A class whose object has no size (a catalogue object, no object)
-fits every size of its kind.
+demonstration was the same. A class whose object has no size (a catalogue object, a spec
+that does not parse) fits every size of its kind.
 """
 
 from __future__ import annotations
@@ -49,6 +49,7 @@ _TIES = 2  # extra tree neighbours asked for, so equal distances resolve to the 
 _EPS = 1e-12
 ALL = "*"  # the partition of every class (recall without an object)
 SIZE_DIMS = 3  # a box's three; a cube, sphere or mesh has one, a cylinder or prism two
+SIZE_NEIGHBOURS = 64  # tree neighbours asked for with a size, before scanning every tree row
 
 
 def object_kind(spec: str | None) -> str | None:
@@ -158,6 +159,21 @@ def _fits(size: np.ndarray, q: np.ndarray, log_ratio: float) -> np.ndarray:
     both have (a dimension either lacks fits)."""
     off = np.abs(size - q)
     return ~np.any(off > log_ratio + _EPS, axis=-1)
+
+
+def _scan(rows: _Rows, q: np.ndarray, lo: int, hi: int, qs, log_ratio) -> tuple[float, int]:
+    """The nearest live row of rows [lo, hi) (that fits the size, with log_ratio), ties to
+    the lowest row, which is the oldest: (distance, row), (inf, -1) when none."""
+    if hi <= lo:
+        return math.inf, -1
+    diff = rows.x[lo:hi] - q
+    d2 = np.einsum("ij,ij->i", diff, diff)
+    skip = ~rows.alive[lo:hi] | ~np.isfinite(d2)
+    if log_ratio is not None:
+        skip |= ~_fits(rows.size[lo:hi], qs, log_ratio)
+    d2[skip] = np.inf
+    j = int(np.argmin(d2))
+    return (math.sqrt(d2[j]), lo + j) if math.isfinite(d2[j]) else (math.inf, -1)
 
 
 def _new_part(ids: list[str], x: np.ndarray, seqs, sizes=None) -> _Part:
@@ -284,39 +300,44 @@ class RecallIndex:
             part = self._parts.get(ALL if kind is None else kind)
             if part is None or not part.where:
                 return Nearest(None, math.inf, 0)
-            best_d, best_seq, best_row = math.inf, None, -1
             rows = part.rows
-            if part.tree is not None and part.built:
-                k = min(part.built, 1 + part.dead_in_tree + _TIES)
-                while True:  # a size that does not fit asks the tree for more neighbours
-                    dist, idx = part.tree.query(q, k=k)
-                    for d, i in zip(np.atleast_1d(dist).tolist(), np.atleast_1d(idx).tolist()):
-                        if not rows.alive[i] or (
-                            log_ratio is not None and not _fits(rows.size[i], qs, log_ratio)
-                        ):
-                            continue
-                        if d < best_d - _EPS or (d <= best_d + _EPS and rows.seq[i] < best_seq):
-                            best_d, best_seq, best_row = float(d), int(rows.seq[i]), int(i)
-                    if best_row >= 0 or k >= part.built:
-                        break
-                    k = min(part.built, 4 * k)
+            tree = part.tree is not None and part.built
+            best_d, best_row = math.inf, -1
+            if tree and log_ratio is None:
+                best_d, best_row = self._tree_nearest(part, q)
+            elif tree:  # the nearest that fit among a few more neighbours, else every tree row
+                k = min(part.built, SIZE_NEIGHBOURS + part.dead_in_tree + _TIES)
+                dist, idx = part.tree.query(q, k=k)
+                dist, idx = np.atleast_1d(dist), np.atleast_1d(idx)
+                ok = rows.alive[idx] & _fits(rows.size[idx], qs, log_ratio)
+                if ok.any() and (k == part.built or dist[-1] > dist[ok].min() + _EPS):
+                    tied = ok & (dist <= dist[ok].min() + _EPS)
+                    best_row = int(idx[tied][np.argmin(rows.seq[idx[tied]])])
+                    best_d = float(dist[ok].min())
+                else:
+                    best_d, best_row = _scan(rows, q, 0, part.built, qs, log_ratio)
             start = part.built if part.tree is not None else 0
-            if rows.n > start:
-                diff = rows.x[start : rows.n] - q
-                d2 = np.einsum("ij,ij->i", diff, diff)
-                skip = ~rows.alive[start : rows.n] | ~np.isfinite(d2)
-                if log_ratio is not None:
-                    skip |= ~_fits(rows.size[start : rows.n], qs, log_ratio)
-                d2[skip] = np.inf
-                j = int(np.argmin(d2))
-                d = math.sqrt(d2[j]) if math.isfinite(d2[j]) else math.inf
-                if d < best_d - _EPS or (
-                    d <= best_d + _EPS and best_seq is not None and rows.seq[start + j] < best_seq
-                ):
-                    best_d, best_row = d, start + j
+            d, j = _scan(rows, q, start, rows.n, qs, log_ratio)
+            if d < best_d - _EPS or (
+                d <= best_d + _EPS and best_row >= 0 and rows.seq[j] < rows.seq[best_row]
+            ):
+                best_d, best_row = d, j
             if best_row < 0 or not math.isfinite(best_d):
                 return Nearest(None, math.inf, len(part.where))
             return Nearest(rows.ids[best_row], best_d, len(part.where))
+
+    @staticmethod
+    def _tree_nearest(part: _Part, q: np.ndarray) -> tuple[float, int]:
+        rows = part.rows
+        best_d, best_seq, best_row = math.inf, None, -1
+        k = min(part.built, 1 + part.dead_in_tree + _TIES)
+        dist, idx = part.tree.query(q, k=k)
+        for d, i in zip(np.atleast_1d(dist).tolist(), np.atleast_1d(idx).tolist()):
+            if not rows.alive[i]:
+                continue
+            if d < best_d - _EPS or (d <= best_d + _EPS and rows.seq[i] < best_seq):
+                best_d, best_seq, best_row = float(d), int(rows.seq[i]), int(i)
+        return best_d, best_row
 
     # -- rebuilding ----------------------------------------------------------------------------
 

@@ -156,9 +156,9 @@ class RecallResult:
     MemoryBook: whether the class already has a stored repertoire (its primary response ended)
     and can answer (a `failing` class cannot: it is re-taught instead).
     `object_kind` is the scope recall searched: the kind of the antigen's object (only classes
-    of that kind were considered), or None (every class); `considered` counts them.
-    `size_ratio` is set when the object had a size: only classes within that factor of it
-    could answer.
+    of that kind were considered), or None (every class); `considered` counts them (the
+    kind's classes, whatever their size). `size_ratio` is set when the object had a size:
+    only classes of the kind within that factor of it could answer.
     """
 
     hit: bool

@@ -226,7 +226,7 @@ def build(args: argparse.Namespace, svc: Service):
             antigen_id=antigen_id,
             hit=False,
             class_id=result.class_id,
-            # absent when memory held no class to compare with (the first of its kind)
+            # absent when memory held no class to compare with (the first of its kind and size)
             affinity=float(result.affinity) if math.isfinite(result.affinity) else None,
             antigen=msg["posture"],
             t_antigen=msg["t"],

@@ -240,7 +240,7 @@ def test_cli_synth_says_when_extract_would_find_no_hold_and_which_flag_reads_it(
     spec = "cylinder:0.015x0.05,mass=0.01,break=0.2"
     assert parse(["glove", "synth", "--object", spec, "--person", "3", "--out", str(out)]) == 0
     err = capsys.readouterr().err
-    assert "no grasp: forces never rise" in err and "--light-grip below 0.20 N" in err, err
+    assert "no grasp: forces never rise" in err and "or less for a light grasp" in err, err
     assert "it is read back with --light-grip 0.1" in err, err
     assert parse(["glove", "extract", str(out)]) == 2
     assert parse(["glove", "extract", str(out), "--light-grip", "0.1"]) == 0

@@ -160,3 +160,27 @@ def test_many_postures_decode_at_once_as_one_by_one() -> None:
     ]
     np.testing.assert_allclose(decode_arrays(odd, (5, 2)), postures[:4], atol=1e-5)
     assert decode_arrays([], (5, 2)).shape == (0, 5, 2)
+
+
+def test_a_size_finds_the_oldest_fitting_class_past_the_nearest_neighbours(small_index) -> None:
+    """Classes of one kind, most of another size: the nearest that fits is found however
+    many nearer ones do not fit, and of equal ones the oldest, on the tree as linearly."""
+    rng = np.random.default_rng(5)
+    same = np.tile(np.array([[30.0, 1.0]] * 5), (300, 1, 1))  # one posture, 300 classes
+    far = same[0] + 20.0  # one class far from it
+    ids = [f"c-{i:04d}" for i in range(302)]
+    postures = np.concatenate([same, far[None], same[:1] + rng.normal(0, 0.01, (1, 5, 2))])
+    sizes = [(0.02, 0.06)] + [(0.05, 0.06)] * 299 + [(0.3, 0.06), (0.05, 0.06)]
+    idx = RecallIndex(ids, postures, ["cylinder"] * 302, sizes)
+    assert idx.rebuild() == 0 and idx._parts["cylinder"].tree is not None  # all in the tree
+    for size, ratio, want in [
+        ((0.035, 0.06), 2.0, "c-0000"),  # the 2 cm and every 5 cm class fit: the oldest
+        ((0.05, 0.06), 1.5, "c-0001"),  # the 2 cm one does not
+        ((0.3, 0.06), 2.0, "c-0300"),  # only the far class fits
+        ((0.9, 0.06), 2.0, None),  # nothing fits
+    ]:
+        got = idx.nearest(same[0], "cylinder", size, ratio)
+        assert got.class_id == want, (size, got)
+        assert got.considered == 302
+    idx.add("c-0302", same[0], "cylinder", (0.9, 0.06))  # in the linear tail
+    assert idx.nearest(same[0], "cylinder", (0.9, 0.06), 2.0).class_id == "c-0302"
