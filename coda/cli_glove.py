@@ -208,7 +208,8 @@ def run_synth(args: argparse.Namespace) -> int:
         + ", ".join(f"{a:.0f}" for a in hold[:, 0])
         + " deg, "
         + ", ".join(f"{f:.1f}" for f in hold[:, 1])
-        + " N"
+        + " N as the glove reads it (its pressure sensors read a little at rest); the person "
+        f"pressed at most {float(np.max(rec.meta['peak_pressed_n'])):.2f} N"
     )
     return 0
 

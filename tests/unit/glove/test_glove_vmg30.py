@@ -239,8 +239,11 @@ def test_cli_synth_says_when_extract_would_find_no_hold_and_which_flag_reads_it(
     out = tmp_path / "fragile.csv"
     spec = "cylinder:0.015x0.05,mass=0.01,break=0.2"
     assert parse(["glove", "synth", "--object", spec, "--person", "3", "--out", str(out)]) == 0
-    err = capsys.readouterr().err
+    said = capsys.readouterr()
+    err = said.err
     assert "no grasp: forces never rise" in err and "or less for a light grasp" in err, err
+    pressed = float(said.out.split("the person pressed at most ")[1].split(" N")[0])
+    assert 0 < pressed < 0.2, said.out  # under the break force, whatever the glove reads
     assert "it is read back with --light-grip 0.1" in err, err
     assert parse(["glove", "extract", str(out)]) == 2
     assert parse(["glove", "extract", str(out), "--light-grip", "0.1"]) == 0
