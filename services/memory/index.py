@@ -305,15 +305,18 @@ class RecallIndex:
             best_d, best_row = math.inf, -1
             if tree and log_ratio is None:
                 best_d, best_row = self._tree_nearest(part, q)
-            elif tree:  # the nearest that fit among a few more neighbours, else every tree row
-                k = min(part.built, SIZE_NEIGHBOURS + part.dead_in_tree + _TIES)
-                dist, idx = part.tree.query(q, k=k)
-                dist, idx = np.atleast_1d(dist), np.atleast_1d(idx)
-                ok = rows.alive[idx] & _fits(rows.size[idx], qs, log_ratio)
-                if ok.any() and (k == part.built or dist[-1] > dist[ok].min() + _EPS):
-                    tied = ok & (dist <= dist[ok].min() + _EPS)
-                    best_row = int(idx[tied][np.argmin(rows.seq[idx[tied]])])
-                    best_d = float(dist[ok].min())
+            elif tree:  # the nearest that fit among the nearest few, then more, then all
+                for extra in (1, SIZE_NEIGHBOURS):
+                    k = min(part.built, extra + part.dead_in_tree + _TIES)
+                    dist, idx = part.tree.query(q, k=k)
+                    dist, idx = np.atleast_1d(dist), np.atleast_1d(idx)
+                    ok = rows.alive[idx] & _fits(rows.size[idx], qs, log_ratio)
+                    # every row level with the best that fits is among these: it is theirs
+                    if ok.any() and (k == part.built or dist[-1] > dist[ok].min() + _EPS):
+                        tied = ok & (dist <= dist[ok].min() + _EPS)
+                        best_row = int(idx[tied][np.argmin(rows.seq[idx[tied]])])
+                        best_d = float(dist[ok].min())
+                        break
                 else:
                     best_d, best_row = _scan(rows, q, 0, part.built, qs, log_ratio)
             start = part.built if part.tree is not None else 0
