@@ -199,11 +199,12 @@ def _read_extent(shape: str, path: str, scale: float) -> tuple[float, float, flo
     raise _Unsized(f"URDF {found!r}: its collision geometry is a {node.tag}", False)
 
 
-def _shown(value: float, low: float, high: float) -> str:
-    """`value` to 3 significant digits, or as many more as it takes not to look inside
-    low..high (1000.0001 is not "1000", outside 0.1..1000)."""
-    for digits in range(3, 17):
-        text = f"{value:.{digits}g}"
+def _shown(value: float, low: float, high: float, digits: int = 6) -> str:
+    """`value` to `digits` significant digits (6: as `:g` shows a number typed in), or as
+    many more as it takes not to look inside low..high (1000.0001 is not "1000", outside
+    0.1..1000)."""
+    for n in range(digits, 18):
+        text = f"{value:.{n}g}"
         if not low <= float(text) <= high:
             return text
     return repr(value)
@@ -216,7 +217,7 @@ def check_size(spec: ObjectSpec, extent) -> None:
     if not MIN_SIZE_M <= largest <= MAX_SIZE_M:
         raise ObjectSpecError(
             f"object spec {str(spec)!r}: the object is "
-            f"{_shown(largest, MIN_SIZE_M, MAX_SIZE_M)} m across at scale "
+            f"{_shown(largest, MIN_SIZE_M, MAX_SIZE_M, digits=3)} m across at scale "
             f"{spec.scale:g}; its largest side must be within {MIN_SIZE_M:g}..{MAX_SIZE_M:g} m "
             "(change @SCALE)"
         )
