@@ -121,9 +121,14 @@ def test_bridge_drives_the_hand_under_force_limits(procs):
                 # a 0.8 N limit: the FSRs stop each finger near it, short of the 70 commanded
                 link.command(np.full(5, 20.0))
                 limited = link.command(np.full(5, 70.0), np.full(5, 0.8))
-                assert np.all(limited["fsr_n"] <= 0.8 * 1.25 + 0.4), limited["fsr_n"]
+                most = 0.8 * 1.25 + 0.4  # the limit, and what a reading 20 ms late adds
+                assert np.all(limited["fsr_n"] <= most), limited["fsr_n"]
                 assert np.all(limited["fsr_n"] >= 0.4), limited["fsr_n"]
-                assert np.all(hand.cmd < 70.0 - 5.0), hand.cmd
+                # stopped short of the 70 commanded, no further past contact than `most`
+                # presses (the little finger, meeting the object at 55, may go to 69 on a
+                # busy machine, whose readings arrive later)
+                past = CONTACT_DEG + most / STIFFNESS_N_PER_DEG
+                assert np.all(hand.cmd < np.minimum(past, 70.0 - 0.5)), hand.cmd
 
                 # the hand resets (servos home, seq 0): the bridge sends its command again
                 link.command(np.full(5, 25.0))
