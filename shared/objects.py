@@ -114,14 +114,19 @@ def find_file(path: str) -> str | None:
 
 def obj_vertex_bounds(path: str) -> tuple[list[float], list[float]]:
     """(min corner, max corner) of an OBJ file's vertices: OSError when it cannot be read,
-    ValueError when a vertex is not three numbers or there are fewer than four."""
-    lo, hi, count = [math.inf] * 3, [-math.inf] * 3, 0
+    ValueError when a vertex is not three numbers, there are fewer than four or no faces."""
+    lo, hi, count, faces = [math.inf] * 3, [-math.inf] * 3, 0, 0
     with open(path, encoding="utf-8", errors="replace") as handle:
-        for line in handle:
+        for number, line in enumerate(handle, 1):
+            faces += line[:2] in ("f ", "f\t")
             if line.startswith("v "):
-                xyz = [float(v) for v in line.split()[1:4]]
+                try:
+                    xyz = [float(v) for v in line.split()[1:4]]
+                except ValueError:
+                    xyz = []
                 if len(xyz) != 3 or not all(math.isfinite(v) for v in xyz):
-                    raise ValueError(f"bad vertex line {line.strip()!r}")
+                    raise ValueError(f"line {number}: {line.strip()!r} is not a vertex of three "
+                                     "finite numbers")
                 lo = [min(a, b) for a, b in zip(lo, xyz)]
                 hi = [max(a, b) for a, b in zip(hi, xyz)]
                 count += 1
@@ -129,6 +134,9 @@ def obj_vertex_bounds(path: str) -> tuple[list[float], list[float]]:
         raise ValueError(
             "no mesh vertices" if not count else f"{count} mesh vertices; a mesh needs at least 4"
         )
+    if not faces:
+        raise ValueError(f"{count} vertices but no faces ('f' lines): the simulator cannot "
+                         "build a shape from it")
     return lo, hi
 
 

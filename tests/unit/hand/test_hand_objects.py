@@ -49,7 +49,10 @@ def test_unreadable_mesh_error_names_it(sim, tmp_path):
 def test_a_mesh_with_a_bad_vertex_names_the_file_and_the_line(sim, tmp_path):
     bad = tmp_path / "torn.obj"
     bad.write_text("v 0 0 0\nv 1 0 0\nv 0 1 nan\nv 0 0 1\nf 1 2 3\n")
-    with pytest.raises(ObjectSpecError, match="torn.obj.*bad vertex line 'v 0 1 nan'"):
+    with pytest.raises(ObjectSpecError, match="torn.obj.*line 3: 'v 0 1 nan' is not a vertex"):
+        sim.trial(f"mesh:{bad}@1", FIRM)
+    bad.write_text("# a header\nv 0 0 0\nv one 0 0\n")
+    with pytest.raises(ObjectSpecError, match="torn.obj.*line 3: 'v one 0 0' is not a vertex"):
         sim.trial(f"mesh:{bad}@1", FIRM)
 
 
@@ -92,4 +95,7 @@ def test_a_value_just_outside_its_range_is_shown_with_the_digits_that_say_so(tmp
     tri = tmp_path / "tri.obj"
     tri.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
     with pytest.raises(ValueError, match="3 mesh vertices; a mesh needs at least 4"):
+        obj_vertex_bounds(str(tri))
+    tri.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\n")
+    with pytest.raises(ValueError, match="4 vertices but no faces"):
         obj_vertex_bounds(str(tri))
