@@ -28,7 +28,7 @@ demo: setup
 	$(PY) -m coda.demo
 
 test: setup
-	$(PY) -m pytest -q tests
+	$(PY) -m pytest -q --durations=15 tests
 
 lint: setup
 	$(VENV)/bin/ruff check .
