@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -61,7 +62,7 @@ def test_bad_arguments_are_named(tmp_path):
     bad_object = tmp_path / "bad-object.json"
     bad_object.write_text('{"angles_deg": [10, 20, 30, 40, 50], "forces_n": [1, 1, 1, 1, 1], '
                           '"object": "torus:1"}')
-    for argv, says in [
+    cases = [
         (["--sets", "dirty"], "unknown demonstration set"),
         (["--object", "cube:big"], "object spec 'cube:big'"),
         (["--demo", "/no/such/file.csv"], "/no/such/file.csv"),
@@ -89,8 +90,10 @@ def test_bad_arguments_are_named(tmp_path):
         (["--json", str(tmp_path)], f"--json {tmp_path} is a directory"),
         (["--results", str(tmp_path)], f"--results {tmp_path} is a directory"),
         (["--results", str(bad_object / "R.md")], "bad-object.json is not a directory"),
-    ]:
-        run = _bench(*argv, "--seeds", "1")
+    ]
+    with ThreadPoolExecutor(2) as pool:  # each is a process start: two at a time, on two cores
+        runs = list(pool.map(lambda case: _bench(*case[0], "--seeds", "1"), cases))
+    for (argv, says), run in zip(cases, runs):
         assert run.returncode == 2 and says in run.stderr, (argv, run.stderr)
         assert "done in" not in run.stderr  # refused before any work
 
