@@ -317,6 +317,8 @@ class RecallIndex:
                         best_row = int(idx[tied][np.argmin(rows.seq[idx[tied]])])
                         best_d = float(dist[ok].min())
                         break
+                    if k == part.built:  # every tree row was asked, and none fits
+                        break
                 else:
                     best_d, best_row = _scan(rows, q, 0, part.built, qs, log_ratio)
             start = part.built if part.tree is not None else 0
